@@ -1,0 +1,399 @@
+"""The closed-loop engine: supervisor plus plant, advanced many ticks per call.
+
+Everything that runs the paper's loop (``simulate``, ``tpsm reproduce``, the
+Gymnasium and PettingZoo environments) drives an :class:`Engine`; none of them
+re-implements the loop (DESIGN, contracts). Two engines exist:
+
+* :class:`ReferenceEngine`: the readable NumPy supervisor of
+  :mod:`tpsm_envs.supervisor`, one Python call per tick (the specification);
+* ``FastEngine`` (:mod:`tpsm_envs.fast`): the same tick compiled.
+
+One call of :meth:`Engine.run` advances up to ``ticks`` supervisor periods with
+a fixed :class:`~tpsm_envs.supervisor.Command` and returns a
+:class:`StepSummary` of what the shield did during them.
+"""
+
+from __future__ import annotations
+
+import copy
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.scenarios.base import Scenario
+from tpsm_envs.supervisor import Command, SupervisorState
+
+__all__ = ["Engine", "Recorder", "ReferenceEngine", "StepSummary", "integrate"]
+
+
+def integrate(q: NDArray[np.float64], qdot: NDArray[np.float64], qddot: NDArray[np.float64], ts: float):
+    """Exact zero-order-hold step of the double integrator of eqs. (5), (21).
+
+    ``q <- q + Ts qdot + Ts^2/2 qddot``, ``qdot <- qdot + Ts qddot`` with
+    ``qddot = qddot_c + d_c`` held over the step.
+
+    Args:
+        q, qdot: State, shape (n,), [rad], [rad/s].
+        qddot: Acceleration held over the step, shape (n,), [rad/s^2].
+        ts: Step [s].
+
+    Returns:
+        ``(q_next, qdot_next)``.
+    """
+    return q + ts * qdot + (0.5 * ts * ts) * qddot, qdot + ts * qddot
+
+
+@dataclass(frozen=True)
+class StepSummary:
+    """What happened during one :meth:`Engine.run` call.
+
+    Attributes:
+        ticks: Supervisor ticks run (fewer than asked when the path ended or
+            the system came to rest after a safe stop).
+        t: Time after the call [s].
+        s: Path parameter after the call; ``ds`` its increase in this call.
+        f_ar: Speed factor after the call; ``f_ar_min`` its minimum over the ticks.
+        regulated: Eq. (42) asked to slow down (``u_AR = -1``) at some tick.
+        phi, sigma: Level-1 rows at the last tick, shape (m1,).
+        active: Rows in the active set at any tick, shape (m1,).
+        active_last: Rows in the active set at the last tick, shape (m1,).
+        intervention: Fraction of ticks with an active level-1 inequality row.
+        max_excess: Worst level-1 excursion beyond the (toleranced) band over
+            the ticks: ``max(phi - band, |phi_eq| - band, 0)``; zero when the
+            shield holds.
+        max_sigma_ineq: Worst inequality sigma over the ticks (> 0: the
+            original constraint itself was violated).
+        max_abs_sigma_eq: Worst ``|sigma|`` of the equality rows over the ticks.
+        e, edot: Tracking error and rate at the last tick, shape (k,).
+        e_sq_sum: Sum over the ticks of the weighted squared error ``sum W2 e^2``.
+        max_abs_qdot: Largest joint speed over the ticks [rad/s].
+        aborted: A safe stop is latched; ``reason`` says why.
+        finished: The path parameter reached its end.
+        stopped: After a safe stop, the joints have come to rest.
+    """
+
+    ticks: int
+    t: float
+    s: float
+    ds: float
+    f_ar: float
+    f_ar_min: float
+    regulated: bool
+    phi: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+    active: NDArray[np.bool_]
+    active_last: NDArray[np.bool_]
+    intervention: float
+    max_excess: float
+    max_sigma_ineq: float
+    max_abs_sigma_eq: float
+    e: NDArray[np.float64]
+    edot: NDArray[np.float64]
+    e_sq_sum: float
+    max_abs_qdot: float
+    aborted: bool
+    reason: str
+    finished: bool
+    stopped: bool
+
+
+class Recorder:
+    """Per-tick time series, filled by :meth:`Engine.run` (see :class:`~tpsm_envs.sim.Trajectory`).
+
+    Args:
+        capacity: Most ticks it can hold.
+        n, k, m: Joints, coordination-vector size and level-1 rows.
+    """
+
+    FIELDS = ("t", "q", "qdot", "qddot", "s", "sdot", "f_ar", "u_ar", "e", "edot", "phi", "sigma", "active", "aborted")
+
+    def __init__(self, capacity: int, n: int, k: int, m: int) -> None:
+        self.capacity = int(capacity)
+        c = self.capacity
+        self.t = np.empty(c)
+        self.q = np.empty((c, n))
+        self.qdot = np.empty((c, n))
+        self.qddot = np.empty((c, n))
+        self.s = np.empty(c)
+        self.sdot = np.empty(c)
+        self.f_ar = np.empty(c)
+        self.u_ar = np.empty(c)
+        self.e = np.empty((c, k))
+        self.edot = np.empty((c, k))
+        self.phi = np.empty((c, m))
+        self.sigma = np.empty((c, m))
+        self.active = np.empty((c, m), dtype=bool)
+        self.aborted = np.empty(c, dtype=bool)
+        self.size = 0
+
+    def arrays(self) -> dict[str, NDArray]:
+        """The recorded rows, trimmed to the ticks run."""
+        return {name: getattr(self, name)[: self.size] for name in self.FIELDS}
+
+
+class Engine(ABC):
+    """Supervisor plus plant for one scenario.
+
+    Args:
+        scenario: The built scenario (parameters, start state, disturbance).
+    """
+
+    #: Name of the implementation ("reference" or "fast").
+    backend: str = ""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        p = scenario.params
+        self.sample_time = scenario.sample_time
+        self.band = scenario.band
+        self.band_limit = float(getattr(p, "band_limit", self.band))
+        sup = scenario.supervisor
+        self.n = scenario.n
+        self.k = sup.tracking.size
+        self.m = sup.level1.size
+        self.equality = sup.level1.equality.copy()
+        self.weights = sup.tracking.weights.copy()
+        self.s_end = scenario.s_end
+        self.stop_speed = sup.config.stop_speed
+
+    @abstractmethod
+    def reset(self, q0: NDArray[np.float64] | None = None, qdot0: NDArray[np.float64] | None = None) -> None:
+        """Back to the start state (the scenario's, unless given); t = 0, s = 0.
+
+        Raises:
+            InfeasibleStartError: The start violates level 1.
+        """
+
+    @abstractmethod
+    def run(
+        self, ticks: int, command: Command = Command(), recorder: Recorder | None = None, until_stopped: bool = False
+    ) -> StepSummary:
+        """Advance up to ``ticks`` supervisor periods with a fixed command.
+
+        Args:
+            ticks: Most supervisor ticks to run.
+            command: Path speed and set-point offset, held for every tick.
+            recorder: Optional per-tick recorder (must have room for ``ticks``).
+            until_stopped: After a safe stop latches, keep braking (within
+                ``ticks``) until the joints are at rest; by default the call
+                ends on the tick the stop latched.
+
+        The call also ends on the tick at which s reaches its end.
+
+        Returns:
+            The :class:`StepSummary` of the ticks run.
+        """
+
+    # State access, common to both engines ---------------------------------
+    @property
+    @abstractmethod
+    def q(self) -> NDArray[np.float64]:
+        """Joint positions, shape (n,), [rad]."""
+
+    @property
+    @abstractmethod
+    def qdot(self) -> NDArray[np.float64]:
+        """Joint speeds, shape (n,), [rad/s]."""
+
+    @property
+    @abstractmethod
+    def t(self) -> float:
+        """Time [s]."""
+
+    @property
+    @abstractmethod
+    def s(self) -> float:
+        """Path parameter."""
+
+    @property
+    @abstractmethod
+    def f_ar(self) -> float:
+        """Speed factor of eq. (43)."""
+
+    @property
+    @abstractmethod
+    def aborted(self) -> bool:
+        """A safe stop is latched."""
+
+    @property
+    @abstractmethod
+    def reason(self) -> str:
+        """Why the safe stop happened ('' if none)."""
+
+    @abstractmethod
+    def get_state(self) -> dict:
+        """A deep copy of the full engine state (for snapshots and tests)."""
+
+    @abstractmethod
+    def set_state(self, state: dict) -> None:
+        """Restore a state returned by :meth:`get_state`."""
+
+    def excess(self, phi: NDArray[np.float64]) -> float:
+        """Worst excursion of level-1 rows beyond the toleranced band (>= 0)."""
+        mag = np.where(self.equality, np.abs(phi), phi)
+        return float(max(0.0, np.max(mag) - self.band_limit))
+
+
+class ReferenceEngine(Engine):
+    """The NumPy reference: :meth:`Supervisor.tick` plus :func:`integrate` per tick."""
+
+    backend = "reference"
+
+    def __init__(self, scenario: Scenario) -> None:
+        super().__init__(scenario)
+        self.reset()
+
+    def reset(self, q0=None, qdot0=None) -> None:
+        sc = self.scenario
+        q = sc.q0.copy() if q0 is None else np.asarray(q0, dtype=float).copy()
+        qdot = sc.qdot0.copy() if qdot0 is None else np.asarray(qdot0, dtype=float).copy()
+        f_ar0 = float(getattr(sc.params, "f_ar0", 1.0))
+        self._state: SupervisorState = sc.supervisor.initial_state(q, qdot, f_ar=f_ar0)
+        self._q, self._qdot = q, qdot
+        self._phi = self._state.phi_prev.copy()
+
+    @property
+    def q(self):
+        return self._q.copy()
+
+    @property
+    def qdot(self):
+        return self._qdot.copy()
+
+    @property
+    def t(self) -> float:
+        return float(self._state.t)
+
+    @property
+    def s(self) -> float:
+        return float(self._state.s)
+
+    @property
+    def f_ar(self) -> float:
+        return float(self._state.f_ar)
+
+    @property
+    def aborted(self) -> bool:
+        return bool(self._state.aborted)
+
+    @property
+    def reason(self) -> str:
+        return self._state.reason
+
+    def get_state(self) -> dict:
+        return {
+            "q": self._q.copy(),
+            "qdot": self._qdot.copy(),
+            "phi": self._phi.copy(),
+            "supervisor": self._state.copy(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        self._q = np.asarray(state["q"], dtype=float).copy()
+        self._qdot = np.asarray(state["qdot"], dtype=float).copy()
+        self._phi = np.asarray(state["phi"], dtype=float).copy()
+        self._state = copy.deepcopy(state["supervisor"])
+
+    def run(
+        self, ticks: int, command: Command = Command(), recorder: Recorder | None = None, until_stopped: bool = False
+    ) -> StepSummary:
+        if not isinstance(ticks, (int, np.integer)) or ticks < 0:
+            raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
+        sup = self.scenario.supervisor
+        dist = self.scenario.disturbance
+        ts = self.sample_time
+        st = self._state
+        q, qdot = self._q, self._qdot
+        s0 = st.s
+        eq = self.equality
+        f_min = st.f_ar
+        regulated = False
+        active_any = np.zeros(self.m, dtype=bool)
+        active_last = np.zeros(self.m, dtype=bool)
+        n_int = 0
+        max_excess = 0.0
+        max_sig_in = -np.inf
+        max_sig_eq = 0.0
+        e = np.zeros(self.k)
+        edot = np.zeros(self.k)
+        e_sq = 0.0
+        max_qd = 0.0
+        phi = self._phi
+        sigma = np.zeros(self.m)
+        done = 0
+        finished = st.s >= self.s_end
+        stopped = st.aborted and float(np.max(np.abs(qdot))) < self.stop_speed
+        for _ in range(int(ticks)):
+            if finished or stopped:
+                break
+            t = st.t
+            was_aborted = st.aborted
+            info = sup.tick(st, q, qdot, command)
+            if recorder is not None:
+                i = recorder.size
+                recorder.t[i] = t
+                recorder.q[i] = q
+                recorder.qdot[i] = qdot
+                recorder.qddot[i] = info.qddot
+                recorder.s[i] = info.s
+                recorder.sdot[i] = info.sdot
+                recorder.f_ar[i] = info.f_ar
+                recorder.u_ar[i] = info.u_ar
+                recorder.e[i] = info.e
+                recorder.edot[i] = info.edot
+                recorder.phi[i] = info.phi
+                recorder.sigma[i] = info.sigma
+                recorder.active[i] = info.active
+                recorder.aborted[i] = info.aborted
+                recorder.size = i + 1
+            acc = info.qddot if dist is None else info.qddot + dist(t, q, qdot)
+            q, qdot = integrate(q, qdot, acc, ts)
+            done += 1
+            phi, sigma, e, edot = info.phi, info.sigma, info.e, info.edot
+            f_min = min(f_min, info.f_ar)
+            regulated |= info.u_ar < 0
+            active_any |= info.active
+            active_last = info.active
+            n_int += bool(np.any(info.active & ~eq))
+            max_excess = max(max_excess, self.excess(phi))
+            if np.any(~eq):
+                max_sig_in = max(max_sig_in, float(np.max(sigma[~eq])))
+            if np.any(eq):
+                max_sig_eq = max(max_sig_eq, float(np.max(np.abs(sigma[eq]))))
+            e_sq += float(self.weights @ (e * e))
+            max_qd = max(max_qd, float(np.max(np.abs(qdot))) if np.all(np.isfinite(qdot)) else np.inf)
+            finished = info.s >= self.s_end
+            if info.aborted:
+                finite = bool(np.all(np.isfinite(qdot)))
+                stopped = (not finite) or float(np.max(np.abs(qdot))) < self.stop_speed
+                if not until_stopped and not was_aborted:
+                    break
+        self._q, self._qdot, self._phi = q, qdot, phi
+        return StepSummary(
+            ticks=done,
+            t=float(st.t),
+            s=float(st.s),
+            ds=float(st.s - s0),
+            f_ar=float(st.f_ar),
+            f_ar_min=float(f_min),
+            regulated=bool(regulated),
+            phi=np.array(phi, dtype=float),
+            sigma=np.array(sigma, dtype=float),
+            active=active_any,
+            active_last=np.array(active_last, dtype=bool),
+            intervention=n_int / done if done else 0.0,
+            max_excess=float(max_excess),
+            max_sigma_ineq=float(max_sig_in) if done else float("nan"),
+            max_abs_sigma_eq=float(max_sig_eq),
+            e=np.array(e, dtype=float),
+            edot=np.array(edot, dtype=float),
+            e_sq_sum=float(e_sq),
+            max_abs_qdot=float(max_qd),
+            aborted=bool(st.aborted),
+            reason=st.reason,
+            finished=bool(finished),
+            stopped=bool(stopped),
+        )

@@ -1,0 +1,43 @@
+"""Exceptions raised by tpsm-envs.
+
+Every error the package raises on purpose derives from :class:`TpsmError`. Errors
+about user input also derive from :class:`ValueError`, so code written against
+the Python conventions (``except ValueError``) keeps working.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ActionError",
+    "ConfigurationError",
+    "InfeasibleStartError",
+    "TpsmError",
+]
+
+
+class TpsmError(Exception):
+    """Base class of every error raised on purpose by tpsm-envs."""
+
+
+class ConfigurationError(TpsmError, ValueError):
+    """A parameter is invalid.
+
+    Attributes:
+        parameter: Name of the offending parameter (as the user spells it).
+    """
+
+    def __init__(self, parameter: str, message: str) -> None:
+        self.parameter = parameter
+        super().__init__(f"{parameter}: {message}")
+
+
+class InfeasibleStartError(ConfigurationError):
+    """The start state violates a mandatory (level-1) constraint.
+
+    The method assumes the start state lies in the feasible set Phi_1
+    (paper, Section 3.1, after eq. 11).
+    """
+
+
+class ActionError(TpsmError, ValueError):
+    """An action passed to an environment is malformed (shape, dtype, NaN, inf)."""

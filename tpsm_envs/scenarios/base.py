@@ -1,0 +1,240 @@
+"""What every scenario provides, and shared parameter validation."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.supervisor import Supervisor, SupervisorConfig
+
+__all__ = ["Scenario", "SupervisorParams", "check_nonnegative", "check_positive", "check_vector"]
+
+
+def check_positive(name: str, value: Any) -> float:
+    """``value`` as a float, or :class:`ConfigurationError` unless finite and > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ConfigurationError(name, f"must be finite and > 0, got {value!r}")
+    return v
+
+
+def check_nonnegative(name: str, value: Any) -> float:
+    """``value`` as a float, or :class:`ConfigurationError` unless finite and >= 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+    if not (np.isfinite(v) and v >= 0):
+        raise ConfigurationError(name, f"must be finite and >= 0, got {value!r}")
+    return v
+
+
+def check_vector(
+    name: str, value: Any, size: int, positive: bool = False, nonnegative: bool = False
+) -> tuple[float, ...]:
+    """``value`` as a tuple of ``size`` finite floats (optionally > 0 or >= 0)."""
+    try:
+        arr = np.asarray(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ConfigurationError(name, f"must be {size} numbers, got {value!r}") from None
+    if arr.size != size:
+        raise ConfigurationError(name, f"must have {size} entries, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigurationError(name, f"must be finite, got {value!r}")
+    if positive and np.any(arr <= 0):
+        raise ConfigurationError(name, f"entries must be > 0, got {value!r}")
+    if nonnegative and np.any(arr < 0):
+        raise ConfigurationError(name, f"entries must be >= 0, got {value!r}")
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class SupervisorParams:
+    """Supervisor parameters shared by both of the paper's scenarios (Section 7.3).
+
+    Attributes:
+        Ts: Sampling period of the supervisor [s] (7.3 vii: 0.5 ms; 8.3 iv: 0.2 ms).
+        u1_plus: Switching amplitude of level 1, ``u_1+`` (7.3 iii: 10).
+        K1: Constraint approaching parameter ``K_1,i`` of eq. (24) [s] (7.3 iii: 0.1).
+        K2p: Position gain of eq. (39) [1/s^2] (7.3 iv: 400).
+        K2v: Velocity gain of eq. (39) [1/s] (7.3 iv: 40).
+        K3: Joint-speed reduction gain of eq. (40) [1/s] (7.3 v: 50).
+        sdot_max: Maximum path speed, eq. (44) [1/s] (7.3 vi: 1).
+        tau_ar: Integration time constant of eq. (43) [s] (7.3 vi: 0.05).
+        damping: Damping factor lambda of eq. (14), one value for all levels
+            or one per level (level 1, level 2, level 3; a shorter tuple repeats
+            its last value). The paper uses 0.01 for every level (7.3 vii); the
+            default (0.001, 0.1) keeps the mandatory level sharp and damps the
+            soft levels so the damped-least-squares gain stays below
+            1 / (2 lambda) = 5 near singularities (Section 4.1.1;
+            docs/reproduction.md, "Deviations").
+        switching: Level-1 switching rule: ``"predictive"`` (default) or
+            ``"current"`` (the literal eqs. 18-19); see
+            :class:`~tpsm_envs.supervisor.SupervisorConfig` and docs/reproduction.md.
+        projector_rtol: Rank tolerance of the exact pseudoinverse of the
+            null-space projectors (NOTES, Detail 1).
+        autoregulation: Enable the speed auto-regulation of Section 5.7.
+        f_ar0: Speed factor f_AR at t = 0. The robots start at rest, so the
+            path starts at rest too and speeds up through eq. (43); 1 starts
+            the path at full speed (a velocity step of the reference).
+        count_equalities: Count equality rows in eq. (42) (NOTES, Detail 2).
+        level2_mode: ``"kinematic"`` (eq. 39, the paper's runs) or ``"switching"`` (eq. 35).
+        u2_plus: ``u_2+`` of eq. (35), switching mode only.
+        K21: ``K_2,1`` of eq. (30) [s], switching mode only.
+        level1_tolerance: Safe-stop threshold on unmet level-1 rows, fraction of ``u_1+``.
+        band_tolerance: Relative slack on the chattering band when excursions
+            beyond it are counted: a row is "beyond the band" when its phi
+            exceeds ``(1 + band_tolerance) * Ts * u1_plus`` (the one-step
+            prediction leaves a second-order error of about 1 % of the band).
+        max_excursion: Safe-stop threshold on a level-1 phi (unit of phi), or None
+            for ``10 * Ts * u1_plus`` (ten chattering bands, eq. 41).
+        brake_gain: Decay rate of the brake manoeuvre after a safe stop [1/s].
+    """
+
+    Ts: float
+    u1_plus: float = 10.0
+    K1: float = 0.1
+    K2p: float = 400.0
+    K2v: float = 40.0
+    K3: float = 50.0
+    sdot_max: float = 1.0
+    tau_ar: float = 0.05
+    damping: float | tuple[float, ...] = (1e-3, 0.1)
+    projector_rtol: float = 1e-8
+    autoregulation: bool = True
+    f_ar0: float = 0.0
+    count_equalities: bool = False
+    switching: str = "predictive"
+    level2_mode: str = "kinematic"
+    u2_plus: float = 10.0
+    K21: float = 0.1
+    level1_tolerance: float = 0.5
+    band_tolerance: float = 0.05
+    max_excursion: float | None = None
+    brake_gain: float = 50.0
+
+    def _validate_supervisor(self) -> None:
+        for name in ("Ts", "u1_plus", "K1", "sdot_max", "tau_ar", "brake_gain", "u2_plus", "K21"):
+            check_positive(name, getattr(self, name))
+        for name in ("K2p", "K2v", "K3", "projector_rtol", "band_tolerance"):
+            check_nonnegative(name, getattr(self, name))
+        lams = np.atleast_1d(np.asarray(self.damping, dtype=float)) if np.ndim(self.damping) else [self.damping]
+        if len(lams) not in (1, 2, 3):
+            raise ConfigurationError("damping", f"needs 1 value or one per level (up to 3), got {self.damping!r}")
+        for lam in lams:
+            check_nonnegative("damping", lam)
+        if self.switching not in ("current", "predictive"):
+            raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
+        if self.level2_mode not in ("kinematic", "switching"):
+            raise ConfigurationError("level2_mode", f"must be 'kinematic' or 'switching', got {self.level2_mode!r}")
+        if not 0 <= self.f_ar0 <= 1:
+            raise ConfigurationError("f_ar0", f"must be in [0, 1], got {self.f_ar0!r}")
+        if not 0 < self.level1_tolerance < 1:
+            raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {self.level1_tolerance!r}")
+        if self.max_excursion is not None:
+            check_positive("max_excursion", self.max_excursion)
+
+    @property
+    def band(self) -> float:
+        """Chattering band of level 1, ``Ts * u1_plus`` (eq. 41)."""
+        return self.Ts * self.u1_plus
+
+    @classmethod
+    def literal(cls, **changes: Any):
+        """The Appendix as written: lambda = 0.01 on every level, the literal
+        switching rule on phi(k), and the path starting at full speed (f_AR = 1).
+
+        This is the variant docs/reproduction.md shows beside the default.
+        """
+        base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0}
+        base.update(changes)
+        return cls(**base)
+
+    @property
+    def band_limit(self) -> float:
+        """Largest |phi| counted as inside the band: ``(1 + band_tolerance) Ts u1_plus``."""
+        return (1.0 + self.band_tolerance) * self.band
+
+    @property
+    def excursion_limit(self) -> float:
+        """The level-1 excursion beyond which the supervisor stops safely."""
+        return 10.0 * self.band if self.max_excursion is None else float(self.max_excursion)
+
+    def supervisor_config(self) -> SupervisorConfig:
+        """The :class:`~tpsm_envs.supervisor.SupervisorConfig` these parameters describe."""
+        return SupervisorConfig(
+            sample_time=self.Ts,
+            damping=self.damping,
+            projector_rtol=self.projector_rtol,
+            autoregulation=self.autoregulation,
+            sdot_max=self.sdot_max,
+            tau_ar=self.tau_ar,
+            count_equalities=self.count_equalities,
+            switching=self.switching,
+            level1_tolerance=self.level1_tolerance,
+            max_excursion=self.excursion_limit,
+            brake_gain=self.brake_gain,
+        )
+
+    def replace(self, **changes: Any):
+        """A copy with some fields changed (validated again)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ConfigurationError(unknown[0], f"unknown parameter of {type(self).__name__}; known: {sorted(names)}")
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class Scenario:
+    """A built scenario: its parameters, its supervisor and its start state.
+
+    Attributes:
+        name: ``"planar"`` or ``"puma"``.
+        params: The validated parameter dataclass.
+        supervisor: The reference (NumPy) supervisor.
+        q0, qdot0: Start state, shape (n,).
+        robots: Number of robots; ``joints[i]`` the slice of robot i in q.
+        group_names: Level-1 constraint groups (for reports and plots).
+        disturbance: ``d_c(t, q, qdot) -> (n,)`` of eq. (5), or None.
+        geometry: Callable giving the drawable geometry at a configuration.
+    """
+
+    name: str
+    params: Any
+    supervisor: Supervisor
+    q0: NDArray[np.float64]
+    qdot0: NDArray[np.float64]
+    joints: tuple[slice, ...]
+    group_names: tuple[str, ...]
+    disturbance: Callable[[float, NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]] | None = None
+    geometry: Callable[..., Any] | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of joints of the whole system."""
+        return int(self.q0.size)
+
+    @property
+    def s_end(self) -> float:
+        """End of the path parameter."""
+        return float(self.supervisor.tracking.path.s_end)
+
+    @property
+    def sample_time(self) -> float:
+        """Supervisor period Ts [s]."""
+        return float(self.supervisor.config.sample_time)
+
+    @property
+    def band(self) -> float:
+        """Chattering band ``Ts u_1+`` of eq. (41)."""
+        return self.supervisor.band

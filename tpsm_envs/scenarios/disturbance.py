@@ -1,0 +1,62 @@
+"""Bounded disturbances ``d_c`` of the plant, eq. (5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tpsm_envs.errors import ConfigurationError
+
+__all__ = ["SinusoidalDisturbance"]
+
+
+@dataclass(frozen=True)
+class SinusoidalDisturbance:
+    """``d_c,j(t) = amplitude_j * sin(2 pi frequency_j t + phase_j)``.
+
+    A bounded, smooth joint-acceleration disturbance (``|d_c,j| <= amplitude_j``),
+    the kind that eq. (20) asks ``u_1+`` to dominate.
+
+    Attributes:
+        amplitude: Shape (n,), [rad/s^2].
+        frequency: Shape (n,), [Hz].
+        phase: Shape (n,), [rad].
+    """
+
+    amplitude: tuple[float, ...]
+    frequency: tuple[float, ...]
+    phase: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.amplitude)
+        for name in ("amplitude", "frequency", "phase"):
+            arr = np.asarray(getattr(self, name), dtype=float).ravel()
+            if arr.size != n or not np.all(np.isfinite(arr)):
+                raise ConfigurationError(f"disturbance.{name}", f"must be {n} finite numbers")
+            if name != "phase" and np.any(arr < 0):
+                raise ConfigurationError(f"disturbance.{name}", "must be >= 0")
+            object.__setattr__(self, name, tuple(float(x) for x in arr))
+
+    @classmethod
+    def random(
+        cls, n: int, amplitude: float, rng: np.random.Generator, max_frequency: float = 2.0
+    ) -> SinusoidalDisturbance:
+        """Random frequencies in [0.2, max_frequency] Hz and phases, common amplitude [rad/s^2]."""
+        if not (np.isfinite(amplitude) and amplitude >= 0):
+            raise ConfigurationError("disturbance_amplitude", f"must be finite and >= 0, got {amplitude}")
+        return cls(
+            amplitude=(float(amplitude),) * n,
+            frequency=tuple(rng.uniform(0.2, max_frequency, n)),
+            phase=tuple(rng.uniform(0.0, 2 * np.pi, n)),
+        )
+
+    @property
+    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(amplitude, 2 pi frequency, phase)`` as arrays."""
+        return np.asarray(self.amplitude), 2 * np.pi * np.asarray(self.frequency), np.asarray(self.phase)
+
+    def __call__(self, t: float, q: ArrayLike | None = None, qdot: ArrayLike | None = None) -> NDArray[np.float64]:
+        amp, omega, phase = self.arrays
+        return amp * np.sin(omega * t + phase)

@@ -1,0 +1,194 @@
+"""Closed-loop rollouts of a scenario: :func:`simulate` and the :class:`Trajectory` it returns.
+
+The plant is the double integrator of eqs. (5), (21), integrated exactly under
+the zero-order hold of the supervisor's command (:func:`tpsm_envs.engine.integrate`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tpsm_envs.engine import Engine, Recorder, integrate
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.scenarios.base import Scenario
+from tpsm_envs.supervisor import Command
+
+__all__ = ["Trajectory", "integrate", "simulate"]
+
+
+@dataclass
+class Trajectory:
+    """Time series of a closed-loop run, one row per supervisor tick.
+
+    Row k holds the state at the start of tick k (``t[k]``, ``q[k]``,
+    ``qdot[k]``), what the tick computed from it (``phi[k]``, ``e[k]``,
+    ``active[k]``, ``qddot[k]``) and the path state after its update (``s[k]``,
+    ``f_ar[k]``).
+
+    Attributes:
+        scenario: Scenario name.
+        t: Shape (T,), [s].
+        q, qdot, qddot: Shape (T, n), [rad], [rad/s], [rad/s^2].
+        s, sdot, f_ar, u_ar: Shape (T,).
+        e, edot: Tracking error and rate, shape (T, k).
+        phi, sigma: Level-1 rows, shape (T, m1).
+        active: Level-1 active set, shape (T, m1).
+        aborted: Safe-stop flag after each tick, shape (T,).
+        reason: Safe-stop reason ('' when none).
+        row_names: Level-1 row labels, length m1.
+        groups: Group name to row slice.
+        equality: Equality mask of the level-1 rows, shape (m1,).
+        band: Chattering band ``Ts u_1+`` (eq. 41).
+        s_end: End of the path parameter.
+        sample_time: Ts [s].
+        joints: Slice of each robot's joints in q.
+        backend: Engine that produced it ("reference" or "fast").
+        wall_time_s: Wall-clock time of the run [s].
+    """
+
+    scenario: str
+    t: NDArray[np.float64]
+    q: NDArray[np.float64]
+    qdot: NDArray[np.float64]
+    qddot: NDArray[np.float64]
+    s: NDArray[np.float64]
+    sdot: NDArray[np.float64]
+    f_ar: NDArray[np.float64]
+    u_ar: NDArray[np.float64]
+    e: NDArray[np.float64]
+    edot: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+    active: NDArray[np.bool_]
+    aborted: NDArray[np.bool_]
+    reason: str
+    row_names: list[str]
+    groups: dict[str, slice]
+    equality: NDArray[np.bool_]
+    band: float
+    s_end: float
+    sample_time: float
+    joints: tuple[slice, ...]
+    backend: str = "reference"
+    wall_time_s: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def ticks(self) -> int:
+        """Number of supervisor ticks run."""
+        return len(self)
+
+    @property
+    def t_end(self) -> float | None:
+        """Time at which s reached its end (None if it never did) [s]."""
+        done = np.flatnonzero(self.s >= self.s_end)
+        return float(self.t[done[0]] + self.sample_time) if done.size else None
+
+    @property
+    def us_per_tick(self) -> float:
+        """Wall-clock microseconds per tick, supervisor plus plant."""
+        return 1e6 * self.wall_time_s / max(len(self), 1)
+
+    def group_active(self, name: str) -> NDArray[np.bool_]:
+        """Whether any row of a group is in the active set, shape (T,)."""
+        return np.any(self.active[:, self.groups[name]], axis=1)
+
+    def active_intervals(self, name: str, min_gap: float = 0.05) -> list[list[float]]:
+        """Intervals [t_start, t_end] [s] in which the group has an active row.
+
+        Gaps shorter than ``min_gap`` (the chattering of the sliding regime)
+        are bridged, so an interval is one contact, not one sample.
+        """
+        act = self.group_active(name)
+        idx = np.flatnonzero(act)
+        if idx.size == 0:
+            return []
+        gap = max(1, round(min_gap / self.sample_time))
+        breaks = np.flatnonzero(np.diff(idx) > gap)
+        starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+        ends = np.concatenate([idx[breaks], [idx[-1]]])
+        return [[float(self.t[a]), float(self.t[b])] for a, b in zip(starts, ends, strict=False)]
+
+
+def simulate(
+    scenario: Scenario,
+    duration: float | None = None,
+    *,
+    command: Command | None = None,
+    engine: Engine | str = "auto",
+    progress: bool = False,
+) -> Trajectory:
+    """Run the scenario's supervisor in closed loop with the plant of eq. (5).
+
+    Args:
+        scenario: A built scenario (:func:`tpsm_envs.scenarios.make`).
+        duration: Simulated time limit [s]; default twice the time the path
+            takes at full speed (``s_end / sdot_max``).
+        command: A fixed :class:`~tpsm_envs.supervisor.Command` (default: full
+            speed, no offset).
+        engine: ``"auto"`` (the compiled engine when available), ``"fast"``,
+            ``"reference"``, or an :class:`~tpsm_envs.engine.Engine` built on
+            this scenario (it is reset first).
+        progress: Show a progress bar.
+
+    Returns:
+        The :class:`Trajectory`. The run ends on the tick at which s reaches its
+        end, or, after a safe stop, once the brake has brought the joints to rest.
+    """
+    import time
+
+    from tpsm_envs.backends import make_engine
+
+    eng = make_engine(scenario, engine) if isinstance(engine, str) else engine
+    eng.reset()
+    ts = scenario.sample_time
+    if duration is None:
+        duration = 2.0 * scenario.s_end / scenario.supervisor.config.sdot_max
+    try:
+        duration = float(duration)
+    except (TypeError, ValueError):
+        raise ConfigurationError("duration", f"must be a number, got {duration!r}") from None
+    if not (np.isfinite(duration) and duration > 0):
+        raise ConfigurationError("duration", f"must be finite and > 0, got {duration!r}")
+    n_max = int(np.ceil(duration / ts - 1e-9))
+    rec = Recorder(n_max, eng.n, eng.k, eng.m)
+    cmd = command or Command()
+    chunk = n_max if not progress else max(1, n_max // 200)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_max, desc=f"simulate {scenario.name} ({eng.backend})", unit="tick", mininterval=0.5)
+    start = time.perf_counter()
+    left = n_max
+    while left > 0:
+        summary = eng.run(min(chunk, left), cmd, recorder=rec, until_stopped=True)
+        left -= summary.ticks
+        if bar is not None:
+            bar.update(summary.ticks)
+        if summary.finished or summary.stopped or summary.ticks == 0:
+            break
+    wall = time.perf_counter() - start
+    if bar is not None:
+        bar.close()
+    sup = scenario.supervisor
+    return Trajectory(
+        scenario=scenario.name,
+        reason=eng.reason,
+        row_names=list(sup.level1.row_names),
+        groups=dict(sup.level1.groups),
+        equality=sup.level1.equality.copy(),
+        band=sup.band,
+        s_end=scenario.s_end,
+        sample_time=ts,
+        joints=scenario.joints,
+        backend=eng.backend,
+        wall_time_s=wall,
+        **rec.arrays(),
+    )

@@ -1,0 +1,242 @@
+"""Constraints of the sliding-mode levels (paper, Sections 4.2, 5.3, 6.4).
+
+Sign convention (DESIGN): an inequality is ``phi <= 0``, an equality ``phi = 0``.
+
+* :class:`PositionConstraint` is a constraint ``sigma(q, t) <= 0`` (or ``= 0``) on
+  the configuration. It is raised to relative degree one in the joint
+  acceleration by eq. (24), ``phi = sigma + K * d(sigma)/dt``, where
+  ``d(sigma)/dt = grad(sigma) . qdot + d(sigma)/dt|_explicit`` (Section 6.4 for
+  moving constraints), and has ``L_g phi = K grad(sigma)`` (eqs. 22, 26, 28).
+* :class:`SpeedConstraint` depends on the joint speed directly, ``phi(q, qdot)``,
+  with ``L_g phi = d(phi)/d(qdot)`` (eq. 22 and the remark after eq. 26).
+
+A constraint object is a *group* of rows (for example the six workspace rows of
+eq. 51); groups are what the active-set reports and plots name.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tpsm_envs.errors import ConfigurationError
+
+__all__ = [
+    "Constraint",
+    "ConstraintRows",
+    "Context",
+    "FunctionConstraint",
+    "JointPositionLimits",
+    "JointSpeedLimits",
+    "PositionConstraint",
+    "SpeedConstraint",
+]
+
+
+class Context(Protocol):
+    """What constraints and tasks read at one tick.
+
+    A scenario's context caches the kinematics for one ``(q, qdot, t)``; it
+    must at least carry these three attributes.
+    """
+
+    q: NDArray[np.float64]
+    qdot: NDArray[np.float64]
+    t: float
+
+
+@dataclass(frozen=True)
+class ConstraintRows:
+    """Evaluated rows of one constraint group.
+
+    Attributes:
+        phi: Sliding functions, shape (m,).
+        lg: ``L_g phi = d(phi)/d(qdot)``, shape (m, n).
+        sigma: The original constraint functions (``phi`` itself for speed
+            constraints), shape (m,).
+    """
+
+    phi: NDArray[np.float64]
+    lg: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+
+
+def _positive_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0.0):
+        raise ConfigurationError(name, f"must be finite and > 0, got {value}")
+    return arr
+
+
+class Constraint(ABC):
+    """A group of level-1 (or any sliding-mode level) constraint rows.
+
+    Args:
+        name: Group name used in reports, e.g. ``"x_max"``.
+        size: Number of rows m.
+        equality: True for ``phi = 0`` rows (two-sided sliding), False for
+            ``phi <= 0``.
+        row_names: Optional label per row; default ``name[i]``.
+    """
+
+    def __init__(self, name: str, size: int, equality: bool = False, row_names: list[str] | None = None) -> None:
+        if size < 1:
+            raise ConfigurationError(f"{name}.size", f"must be >= 1, got {size}")
+        self.name = name
+        self.size = int(size)
+        self.equality = bool(equality)
+        if row_names is None:
+            row_names = [name] if size == 1 else [f"{name}[{i}]" for i in range(size)]
+        if len(row_names) != size:
+            raise ConfigurationError(f"{name}.row_names", f"needs {size} labels, got {len(row_names)}")
+        self.row_names = list(row_names)
+
+    @abstractmethod
+    def evaluate(self, ctx: Context) -> ConstraintRows:
+        """Rows ``phi``, ``L_g phi`` and ``sigma`` at the context's state."""
+
+    def __repr__(self) -> str:
+        kind = "equality" if self.equality else "inequality"
+        return f"{type(self).__name__}(name={self.name!r}, size={self.size}, {kind})"
+
+
+class PositionConstraint(Constraint):
+    """``sigma(q, t) <= 0`` (or ``= 0``), conditioned by eq. (24).
+
+    Subclasses implement :meth:`compute`.
+
+    Args:
+        name, size, equality, row_names: See :class:`Constraint`.
+        approach_time: ``K_1,i`` of eq. (24), scalar or shape (m,), [s]. The
+            time constant of the approach to ``sigma = 0`` (Section 6.2).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        size: int,
+        approach_time: ArrayLike,
+        equality: bool = False,
+        row_names: list[str] | None = None,
+    ) -> None:
+        super().__init__(name, size, equality, row_names)
+        self.approach_time = _positive_vector(approach_time, self.size, f"{name}.approach_time")
+
+    @abstractmethod
+    def compute(self, ctx: Context) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+        """``(sigma (m,), grad sigma (m, n), explicit d(sigma)/dt (m,) or None)``."""
+
+    def evaluate(self, ctx: Context) -> ConstraintRows:
+        sigma, grad, dsdt = self.compute(ctx)
+        rate = grad @ ctx.qdot
+        if dsdt is not None:
+            rate = rate + dsdt
+        k = self.approach_time
+        return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma)
+
+
+class SpeedConstraint(Constraint):
+    """A constraint ``phi(q, qdot, t) <= 0`` on the joint speed (relative degree one).
+
+    Subclasses implement :meth:`compute` returning ``(phi, d(phi)/d(qdot))``.
+    """
+
+    @abstractmethod
+    def compute(self, ctx: Context) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(phi (m,), d(phi)/d(qdot) (m, n))``."""
+
+    def evaluate(self, ctx: Context) -> ConstraintRows:
+        phi, lg = self.compute(ctx)
+        return ConstraintRows(phi=phi, lg=lg, sigma=phi)
+
+
+class FunctionConstraint(PositionConstraint):
+    """A position constraint from plain functions, for robots without a scenario class.
+
+    Args:
+        name: Group name.
+        sigma: ``sigma(q, t) -> (m,)``.
+        gradient: ``gradient(q, t) -> (m, n)``.
+        size: Number of rows m.
+        approach_time: ``K`` of eq. (24), [s].
+        equality: Equality rows if True.
+        time_derivative: Optional ``d(sigma)/dt|_explicit (q, t) -> (m,)`` for
+            moving constraints (Section 6.4).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        sigma: Callable[[NDArray[np.float64], float], ArrayLike],
+        gradient: Callable[[NDArray[np.float64], float], ArrayLike],
+        size: int,
+        approach_time: ArrayLike,
+        equality: bool = False,
+        time_derivative: Callable[[NDArray[np.float64], float], ArrayLike] | None = None,
+    ) -> None:
+        super().__init__(name, size, approach_time, equality)
+        self._sigma, self._gradient, self._dt = sigma, gradient, time_derivative
+
+    def compute(self, ctx: Context):
+        sigma = np.asarray(self._sigma(ctx.q, ctx.t), dtype=float).reshape(self.size)
+        grad = np.asarray(self._gradient(ctx.q, ctx.t), dtype=float).reshape(self.size, ctx.q.size)
+        dsdt = None if self._dt is None else np.asarray(self._dt(ctx.q, ctx.t), dtype=float).reshape(self.size)
+        return sigma, grad, dsdt
+
+
+class JointPositionLimits(PositionConstraint):
+    """``lower <= q <= upper`` on selected joints, as ``2k`` inequality rows.
+
+    Args:
+        joints: Indices of the limited joints (k of them).
+        lower, upper: Limits, shape (k,), [rad].
+        approach_time: ``K`` of eq. (24), [s].
+        name: Group name.
+    """
+
+    def __init__(self, joints, lower, upper, approach_time: ArrayLike = 0.1, name: str = "joint_limits") -> None:
+        self.joints = np.asarray(joints, dtype=int)
+        k = self.joints.size
+        self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (k,)).copy()
+        self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (k,)).copy()
+        if np.any(~(self.lower < self.upper)):
+            raise ConfigurationError(f"{name}.lower", "every lower limit must be below its upper limit")
+        rows = [f"{name}.max[{j}]" for j in self.joints] + [f"{name}.min[{j}]" for j in self.joints]
+        super().__init__(name, 2 * k, approach_time, False, rows)
+
+    def compute(self, ctx: Context):
+        qj = ctx.q[self.joints]
+        sigma = np.concatenate([qj - self.upper, self.lower - qj])
+        grad = np.zeros((self.size, ctx.q.size))
+        k = self.joints.size
+        grad[np.arange(k), self.joints] = 1.0
+        grad[k + np.arange(k), self.joints] = -1.0
+        return sigma, grad, None
+
+
+class JointSpeedLimits(SpeedConstraint):
+    """``|qdot_j| <= limit_j`` as ``2n`` rows ``phi = +-qdot_j - limit_j`` (Section 2).
+
+    Args:
+        limits: Speed limit per joint, shape (n,), [rad/s].
+        name: Group name.
+    """
+
+    def __init__(self, limits: ArrayLike, name: str = "joint_speed") -> None:
+        self.limits = np.asarray(limits, dtype=float).ravel()
+        if not np.all(np.isfinite(self.limits)) or np.any(self.limits <= 0):
+            raise ConfigurationError(f"{name}.limits", "must be finite and > 0")
+        n = self.limits.size
+        rows = [f"{name}.max[{j}]" for j in range(n)] + [f"{name}.min[{j}]" for j in range(n)]
+        super().__init__(name, 2 * n, False, rows)
+
+    def compute(self, ctx: Context):
+        n = self.limits.size
+        phi = np.concatenate([ctx.qdot - self.limits, -ctx.qdot - self.limits])
+        lg = np.vstack([np.eye(n), -np.eye(n)])
+        return phi, lg

@@ -1,0 +1,453 @@
+"""The coordination supervisor: one tick of the paper's Appendix, generalised.
+
+The reference implementation. Readable NumPy, one tick per call; it is the
+specification any compiled fast path must reproduce (DESIGN, contracts).
+
+One tick (Appendix, with the equations it implements):
+
+1. evaluate the mandatory constraints ``phi_1``, ``L_g phi_1`` (eqs. 22-28);
+2. speed auto-regulation ``u_AR``, ``f_AR``, ``sdot`` (eqs. 42-44), advance s;
+3. the reference and its discrete-time derivatives, ``Jdot_pq`` by differences;
+4. level 1: active rows ``A_1 = K_1 grad(sigma_1)``, ``b_1 = -u_1+`` (eqs. 27-28),
+   two-sided (``-sign(phi) u_1+``) for equalities;
+5. level 2: the kinematic controller (eq. 39) or the switching law (eq. 35);
+6. lower levels (level 3: eq. 40);
+7. the priority solve (eq. 13) with damped solutions (eq. 14);
+8. the safe-stop check of Section 5.3.1: if the solution does not meet the
+   level-1 rows, or a level-1 row is beyond the allowed excursion, the
+   supervisor latches an abort, stops the path and brakes.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
+from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
+from tpsm_envs.supervisor.constraints import Context
+from tpsm_envs.supervisor.linalg import DEFAULT_RTOL, priority_solve
+from tpsm_envs.supervisor.tasks import ReferenceSample, SlidingModeTask, Task, TrackingTask
+
+__all__ = [
+    "AbortReason",
+    "Command",
+    "Supervisor",
+    "SupervisorConfig",
+    "SupervisorState",
+    "TickInfo",
+]
+
+
+class AbortReason:
+    """Reasons of a safe stop (Section 5.3.1), as reported in ``TickInfo.reason``."""
+
+    NONE = ""
+    #: The priority solve could not meet the level-1 rows (L_g phi_1 rank-deficient).
+    LEVEL1_INFEASIBLE = "level1_infeasible"
+    #: A level-1 row went beyond the allowed excursion (u_1+ too small, eq. 20).
+    EXCURSION = "excursion"
+    #: A non-finite number appeared in the state or the constraints.
+    NONFINITE = "nonfinite"
+
+    ALL = (LEVEL1_INFEASIBLE, EXCURSION, NONFINITE)
+
+
+def _positive(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value > 0):
+        raise ConfigurationError(name, f"must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _nonnegative(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value >= 0):
+        raise ConfigurationError(name, f"must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Settings of the supervisor that are not part of a constraint or task.
+
+    Attributes:
+        sample_time: ``T_s``, the supervisor's sampling period [s].
+        damping: ``lambda`` of eq. (14): one value for every level's solution
+            (the paper), or one per level (level 1, level 2, lower levels) [-].
+        projector_rtol: Relative rank tolerance of the exact pseudoinverse in
+            the null-space projectors of eq. (13) [-].
+        autoregulation: Enable eqs. (42)-(44); off means ``f_AR = 1``.
+        sdot_max: ``sdot_max`` of eq. (44) [1/s].
+        tau_ar: ``tau_AR`` of eq. (43) [s].
+        count_equalities: Whether eq. (42) also counts equality rows as
+            repeated violations (NOTES, Detail 2: off reproduces the paper).
+        switching: How level 1 picks its active rows and equality signs.
+            ``"current"``: the literal rule, on ``phi(k)`` (eqs. 18, 19, 27).
+            ``"predictive"``: on the one-step linear extrapolation of phi
+            (Section 6.1), ``phi(k+1) ~ phi(k) + [phi(k) - phi(k-1) - T_s L_g phi
+            qddot_c(k-1)] + T_s L_g phi qddot_c``: an inequality joins the active
+            set as soon as the tentative command would carry it past zero, and
+            an equality switches on the sign the drift alone would give it.
+            See docs/reproduction.md for why and for the two side by side.
+        level1_tolerance: The safe stop triggers when an active level-1 row is
+            met worse than this fraction of ``u_1+`` (``|A_1 x - b_1| > tol u_1+``).
+        max_excursion: The safe stop triggers when a level-1 ``phi`` exceeds
+            this value (inequalities) or its magnitude does (equalities), in
+            the unit of phi; ``None`` disables this check.
+        brake_gain: Joint-speed decay rate of the brake manoeuvre after a
+            safe stop [1/s].
+        stop_speed: Joint speed below which a braking system counts as
+            stopped [rad/s].
+    """
+
+    sample_time: float
+    damping: float | tuple[float, ...] = 0.01
+    projector_rtol: float = DEFAULT_RTOL
+    autoregulation: bool = True
+    sdot_max: float = 1.0
+    tau_ar: float = 0.05
+    count_equalities: bool = False
+    switching: str = "predictive"
+    level1_tolerance: float = 0.5
+    max_excursion: float | None = None
+    brake_gain: float = 50.0
+    stop_speed: float = 1e-3
+
+    def __post_init__(self) -> None:
+        _positive("Ts", self.sample_time)
+        for lam in np.atleast_1d(self.damping):
+            _nonnegative("damping", float(lam))
+        _nonnegative("projector_rtol", self.projector_rtol)
+        _positive("sdot_max", self.sdot_max)
+        _positive("tau_ar", self.tau_ar)
+        tol = _positive("level1_tolerance", self.level1_tolerance)
+        if tol >= 1.0:
+            raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {tol}")
+        if self.switching not in ("current", "predictive"):
+            raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
+        if self.max_excursion is not None:
+            _positive("max_excursion", self.max_excursion)
+        _positive("brake_gain", self.brake_gain)
+        _positive("stop_speed", self.stop_speed)
+
+
+@dataclass
+class SupervisorState:
+    """Everything the supervisor remembers between ticks.
+
+    Attributes:
+        t: Time of the next tick [s].
+        s: Path parameter.
+        f_ar: Speed factor of eq. (43), in [0, 1].
+        phi_prev: Level-1 phi at the previous tick, shape (m1,).
+        v_ref_prev: ``v_ref(s)`` at the previous tick, shape (k,).
+        vdot_ref_prev: Its discrete derivative at the previous tick, shape (k,).
+        jac_prev: ``J_pq`` at the previous tick, shape (k, n).
+        qddot_prev: The command sent at the previous tick, shape (n,).
+        lgx_prev: ``L_g phi_1 qddot_c`` of every level-1 row at the previous
+            tick, shape (m1,): the part of ``phi(k) - phi(k-1)`` due to the
+            command, which the predictive switching removes to estimate the drift.
+        aborted: A safe stop has been latched.
+        reason: Why (one of :class:`AbortReason`).
+        ticks: Ticks run so far.
+    """
+
+    t: float
+    s: float
+    f_ar: float
+    phi_prev: NDArray[np.float64]
+    v_ref_prev: NDArray[np.float64]
+    vdot_ref_prev: NDArray[np.float64]
+    jac_prev: NDArray[np.float64]
+    qddot_prev: NDArray[np.float64]
+    lgx_prev: NDArray[np.float64]
+    aborted: bool = False
+    reason: str = AbortReason.NONE
+    ticks: int = 0
+
+    def copy(self) -> SupervisorState:
+        """A deep copy."""
+        return copy.deepcopy(self)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a higher layer (an RL agent, a user) may set at a tick.
+
+    Attributes:
+        speed: Commanded fraction of ``sdot_max`` in [0, 1]; the auto-regulation
+            scales it further (``sdot = f_AR * speed * sdot_max``), so it can
+            slow the path but never speed it up.
+        offset: Offset added to ``v_ref(s)`` in the position error of eq. (39),
+            shape (k,) or None. It moves the set point of the level-2
+            controller; the feed-forward terms still come from the path.
+    """
+
+    speed: float = 1.0
+    offset: NDArray[np.float64] | None = None
+
+
+@dataclass(frozen=True)
+class TickInfo:
+    """What happened in one tick.
+
+    Attributes:
+        qddot: The commanded joint acceleration ``qddot_c``, shape (n,), [rad/s^2].
+        phi, sigma: Level-1 rows at this tick, shape (m1,).
+        active: Level-1 active set, shape (m1,).
+        e, edot: Tracking error and its rate, shape (k,).
+        s, sdot, f_ar, u_ar: Path state after this tick's update.
+        aborted, reason: Safe-stop state after this tick.
+        level1_residual: ``max |A_1 x - b_1|`` over the active rows.
+    """
+
+    qddot: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+    active: NDArray[np.bool_]
+    e: NDArray[np.float64]
+    edot: NDArray[np.float64]
+    s: float
+    sdot: float
+    f_ar: float
+    u_ar: float
+    aborted: bool
+    reason: str
+    level1_residual: float
+
+
+@dataclass
+class Supervisor:
+    """The coordination supervisor of the paper (Fig. 2), robot-agnostic.
+
+    Args:
+        context: ``(q, qdot, t) -> ctx``: builds the per-tick context (the
+            scenario's cached kinematics) that constraints and tasks read.
+        level1: The mandatory constraints with their sliding-mode amplitude.
+        tracking: The level-2 reference tracking task.
+        lower: Tasks of levels 3, 4, ... (each its own level), e.g.
+            ``[JointDamping(K3)]``.
+        config: The :class:`SupervisorConfig`.
+    """
+
+    context: Callable[[NDArray[np.float64], NDArray[np.float64], float], Context]
+    level1: SlidingModeTask
+    tracking: TrackingTask
+    lower: Sequence[Task] = field(default_factory=list)
+    config: SupervisorConfig = field(default_factory=lambda: SupervisorConfig(sample_time=1e-3))
+
+    def __post_init__(self) -> None:
+        self.lower = list(self.lower)
+        lams = np.atleast_1d(np.asarray(self.config.damping, dtype=float))
+        n_levels = 2 + len(self.lower)
+        #: lambda per level (a shorter list repeats its last value).
+        self.damping = np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)])
+        self._counted = np.ones(self.level1.size, dtype=bool) if self.config.count_equalities else ~self.level1.equality
+
+    @property
+    def band(self) -> float:
+        """Chattering band of level 1, ``T_s u_1+`` (eq. 41)."""
+        return self.config.sample_time * self.level1.u_plus
+
+    # ------------------------------------------------------------------ start
+    def initial_state(
+        self,
+        q: ArrayLike,
+        qdot: ArrayLike | None = None,
+        s: float = 0.0,
+        t: float = 0.0,
+        f_ar: float = 1.0,
+        check: bool = True,
+        sigma_tolerance: float = 1e-3,
+    ) -> SupervisorState:
+        """The supervisor state before the first tick.
+
+        The Appendix's memories start as: ``phi_prev = phi(q0, qdot0)``,
+        ``v_ref,prev = v_ref(s0)``, ``vdot_ref,prev = 0``, ``J_pq,prev = J_pq(q0)``,
+        and the previous command is zero.
+
+        Args:
+            q: Start configuration, shape (n,), [rad].
+            qdot: Start joint speed (default zero), shape (n,), [rad/s].
+            s: Start path parameter.
+            t: Start time [s].
+            f_ar: Start speed factor.
+            check: Refuse a start outside level 1 (Section 3.1: "it is assumed
+                that the starting state of the MRS belongs to Phi_1").
+            sigma_tolerance: Allowed ``|sigma|`` of equality rows at the start.
+
+        Raises:
+            InfeasibleStartError: The start violates a level-1 constraint.
+        """
+        q = np.asarray(q, dtype=float).copy()
+        qdot = np.zeros_like(q) if qdot is None else np.asarray(qdot, dtype=float).copy()
+        if q.ndim != 1 or qdot.shape != q.shape:
+            raise ConfigurationError("q0", f"q0 and qdot0 must be vectors of one length, got {q.shape}, {qdot.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+            raise ConfigurationError("q0", "start state must be finite")
+        ctx = self.context(q, qdot, t)
+        rows = self.level1.rows(ctx)
+        if check:
+            eq = self.level1.equality
+            bad_eq = eq & (np.abs(rows.sigma) > sigma_tolerance)
+            bad_in = ~eq & ((rows.sigma > 0.0) | (rows.phi > 0.0))
+            bad = bad_eq | bad_in
+            if np.any(bad):
+                names = [
+                    f"{self.level1.row_names[i]} (sigma={rows.sigma[i]:.4g}, phi={rows.phi[i]:.4g})"
+                    for i in np.flatnonzero(bad)
+                ]
+                raise InfeasibleStartError("q0", "start state is outside level 1: " + ", ".join(names))
+        v_ref = self.tracking.path(s)
+        _, jac = self.tracking.coordination(ctx)
+        return SupervisorState(
+            t=float(t),
+            s=float(s),
+            f_ar=float(f_ar),
+            phi_prev=rows.phi.copy(),
+            v_ref_prev=np.asarray(v_ref, dtype=float).copy(),
+            vdot_ref_prev=np.zeros_like(v_ref, dtype=float),
+            jac_prev=jac.copy(),
+            qddot_prev=np.zeros_like(q),
+            lgx_prev=np.zeros_like(rows.phi),
+        )
+
+    # ------------------------------------------------------------------- tick
+    def tick(
+        self,
+        state: SupervisorState,
+        q: NDArray[np.float64],
+        qdot: NDArray[np.float64],
+        command: Command = Command(),
+    ) -> TickInfo:
+        """Run one tick: read ``(q, qdot)``, update ``state`` in place, return the command.
+
+        Args:
+            state: The supervisor memory (updated in place).
+            q, qdot: Measured joint position [rad] and speed [rad/s], shape (n,).
+            command: Path speed and set-point offset from a higher layer.
+
+        Returns:
+            The :class:`TickInfo` with ``qddot`` to send to the joint controllers.
+        """
+        cfg = self.config
+        ts = cfg.sample_time
+        ctx = self.context(q, qdot, state.t)
+        rows = self.level1.rows(ctx)
+        finite = bool(np.all(np.isfinite(rows.phi)) and np.all(np.isfinite(rows.lg)) and np.all(np.isfinite(qdot)))
+
+        # Eqs. (42)-(44): speed auto-regulation, then the path parameter.
+        u_ar = -1.0 if repeated_violation(rows.phi, state.phi_prev, self._counted) else 1.0
+        if cfg.autoregulation:
+            state.f_ar = update_speed_factor(state.f_ar, u_ar, ts, cfg.tau_ar)
+        else:
+            state.f_ar = 1.0
+        if state.aborted or not finite:
+            state.f_ar = 0.0
+        sdot = state.f_ar * float(command.speed) * cfg.sdot_max
+        path = self.tracking.path
+        state.s = min(state.s + ts * sdot, path.s_end)
+
+        # Reference and its discrete-time derivatives (Appendix).
+        v_path = np.asarray(path(state.s), dtype=float)
+        vdot_ref = (v_path - state.v_ref_prev) / ts
+        vddot_ref = (vdot_ref - state.vdot_ref_prev) / ts
+        v_set = v_path if command.offset is None else v_path + command.offset
+        ref = ReferenceSample(v_set, vdot_ref, vddot_ref)
+        v, jac = self.tracking.coordination(ctx)
+        jac_dot = (jac - state.jac_prev) / ts
+        a2, b2, e, edot = self.tracking.equations(ctx, v, jac, jac_dot, ref)
+
+        if not finite:
+            qddot = -cfg.brake_gain * np.nan_to_num(qdot)
+            active = rows.equality | (np.nan_to_num(rows.phi) > 0.0)
+            residual = np.inf
+        else:
+            drift = rows.phi - state.phi_prev - ts * state.lgx_prev
+            if state.aborted:
+                lower = self._brake_levels(ctx)
+            else:
+                lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower]
+            qddot, active, residual = self._solve(rows, drift, lower)
+
+        # Section 5.3.1: safe stop when level 1 is not met.
+        if not state.aborted:
+            reason = self._abort_reason(finite, residual, rows)
+            if reason:
+                state.aborted, state.reason = True, reason
+                state.f_ar = 0.0
+                if finite:
+                    qddot, active, residual = self._solve(rows, drift, self._brake_levels(ctx))
+
+        state.phi_prev = rows.phi
+        state.v_ref_prev = v_path
+        state.vdot_ref_prev = vdot_ref
+        state.jac_prev = jac
+        state.qddot_prev = qddot
+        state.lgx_prev = rows.lg @ qddot if finite else np.zeros_like(rows.phi)
+        state.t += ts
+        state.ticks += 1
+        return TickInfo(
+            qddot=qddot,
+            phi=rows.phi,
+            sigma=rows.sigma,
+            active=active,
+            e=e,
+            edot=edot,
+            s=state.s,
+            sdot=sdot if not state.aborted else 0.0,
+            f_ar=state.f_ar,
+            u_ar=u_ar,
+            aborted=state.aborted,
+            reason=state.reason,
+            level1_residual=residual,
+        )
+
+    def _abort_reason(self, finite: bool, residual: float, rows) -> str:
+        cfg = self.config
+        if not finite:
+            return AbortReason.NONFINITE
+        if residual > cfg.level1_tolerance * self.level1.u_plus:
+            return AbortReason.LEVEL1_INFEASIBLE
+        if cfg.max_excursion is not None:
+            excess = np.where(rows.equality, np.abs(rows.phi), rows.phi)
+            if np.any(excess > cfg.max_excursion):
+                return AbortReason.EXCURSION
+        return AbortReason.NONE
+
+    def _brake_levels(self, ctx: Context) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        """Levels below 1 during the brake manoeuvre: ``qddot = -k qdot``."""
+        return [(np.eye(ctx.q.size), -self.config.brake_gain * ctx.qdot)]
+
+    def _solve(self, rows, drift, lower) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
+        """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13).
+
+        Returns:
+            ``(qddot_c, active rows, max |A_1 x - b_1|)``.
+        """
+        cfg = self.config
+        eq = rows.equality
+        u_plus = self.level1.u_plus
+        active = eq | (rows.phi > 0.0)
+        if cfg.switching == "predictive":
+            psi = rows.phi + drift  # phi(k+1) predicted with no command along the row
+            sign = np.where(eq, np.sign(psi), 1.0)
+        else:
+            sign = np.where(eq, np.sign(rows.phi), 1.0)
+        lams = (
+            self.damping[: 1 + len(lower)] if len(lower) < self.damping.size else self.damping[[0] + [-1] * len(lower)]
+        )
+        while True:
+            a1, b1 = rows.equations(active, sign, u_plus)
+            sol = priority_solve([(a1, b1), *list(lower)], lams, cfg.projector_rtol)
+            if cfg.switching != "predictive":
+                break
+            entering = ~active & (psi + cfg.sample_time * (rows.lg @ sol.x) > 0.0)
+            if not np.any(entering):
+                break
+            active = active | entering
+        residual = float(np.max(np.abs(sol.residuals[0]))) if b1.size else 0.0
+        return sol.x, active, residual

@@ -1,0 +1,250 @@
+"""Tasks of the priority levels below the mandatory one.
+
+Each task contributes one acceleration equality ``A qddot_c = b`` (eq. 12):
+
+* :class:`TrackingTask`: level 2, reference tracking of the coordination
+  vector, either the kinematic controller of eq. (39) (default, as in the
+  paper's simulations) or the switching law of eq. (35);
+* :class:`JointDamping`: level 3, ``qddot_c = -K_3,red qdot`` (eq. 40);
+* :class:`SlidingModeTask`: sliding-mode conditioned constraints at any level
+  (the mandatory level 1 is one of these; Section 3 allows soft constraints at
+  lower levels too).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.kinematics.rotations import wrap_angle
+from tpsm_envs.supervisor.constraints import Constraint, Context
+
+__all__ = [
+    "JointDamping",
+    "LevelRows",
+    "Path",
+    "ReferenceSample",
+    "SlidingModeTask",
+    "Task",
+    "TrackingTask",
+]
+
+
+class Task(ABC):
+    """One priority level ``A qddot_c = b`` below the mandatory level."""
+
+    name: str = "task"
+
+    @abstractmethod
+    def equations(self, ctx: Context) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(A (m, n), b (m,))`` at the context's state."""
+
+
+class JointDamping(Task):
+    """Level 3 of the paper: stop unnecessary joint motion, eq. (40).
+
+    Args:
+        gain: ``K_3,red`` [1/s].
+    """
+
+    name = "joint_damping"
+
+    def __init__(self, gain: float) -> None:
+        if not (np.isfinite(gain) and gain >= 0):
+            raise ConfigurationError("K3", f"must be finite and >= 0, got {gain}")
+        self.gain = float(gain)
+
+    def equations(self, ctx: Context):
+        n = ctx.q.size
+        return np.eye(n), -self.gain * ctx.qdot
+
+
+@dataclass(frozen=True)
+class LevelRows:
+    """The rows of a sliding-mode level evaluated at one tick.
+
+    Attributes:
+        phi: All rows' sliding functions, shape (m,).
+        sigma: All rows' constraint functions, shape (m,).
+        lg: ``L_g phi`` of all rows, shape (m, n).
+        equality: Equality mask, shape (m,).
+    """
+
+    phi: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+    lg: NDArray[np.float64]
+    equality: NDArray[np.bool_]
+
+    def equations(
+        self, active: NDArray[np.bool_], sign: NDArray[np.float64], u_plus: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``A = L_g phi`` and ``b = -u+ * sign`` of the active rows, eqs. (19), (27)."""
+        return self.lg[active], -u_plus * sign[active]
+
+
+class SlidingModeTask(Task):
+    """Sliding-mode conditioning of a set of constraints, eqs. (18)-(19), (27)-(28).
+
+    Active rows are the inequalities with ``phi > 0`` plus every equality; each
+    active row asks ``L_g phi_i qddot_c = -u+`` (inequality) or
+    ``-sign(phi_i) u+`` (equality, the two-sided sliding regime of Section 4.2).
+    The mandatory level of :class:`~tpsm_envs.supervisor.Supervisor` refines the
+    choice of active rows and signs with a one-step prediction; used as a lower
+    level, this class applies the rule above as written.
+
+    Args:
+        constraints: The constraint groups of this level.
+        u_plus: The switching amplitude ``u+`` (unit of phi per second).
+        name: Level name.
+    """
+
+    def __init__(self, constraints: Sequence[Constraint], u_plus: float, name: str = "level1") -> None:
+        if len(constraints) == 0:
+            raise ConfigurationError("constraints", "a sliding-mode level needs at least one constraint")
+        if not (np.isfinite(u_plus) and u_plus > 0):
+            raise ConfigurationError("u1_plus", f"must be finite and > 0, got {u_plus}")
+        names = [c.name for c in constraints]
+        if len(set(names)) != len(names):
+            raise ConfigurationError("constraints", f"group names must be unique, got {names}")
+        self.constraints = list(constraints)
+        self.u_plus = float(u_plus)
+        self.name = name
+        self.equality = np.concatenate([np.full(c.size, c.equality) for c in self.constraints])
+        self.row_names = [r for c in self.constraints for r in c.row_names]
+        self.groups = {}
+        start = 0
+        for c in self.constraints:
+            self.groups[c.name] = slice(start, start + c.size)
+            start += c.size
+        self.size = start
+
+    def rows(self, ctx: Context) -> LevelRows:
+        """Evaluate all rows at the context's state."""
+        evals = [c.evaluate(ctx) for c in self.constraints]
+        return LevelRows(
+            phi=np.concatenate([e.phi for e in evals]),
+            sigma=np.concatenate([e.sigma for e in evals]),
+            lg=np.vstack([e.lg for e in evals]),
+            equality=self.equality,
+        )
+
+    def equations(self, ctx: Context):
+        r = self.rows(ctx)
+        active = r.equality | (r.phi > 0.0)
+        return r.equations(active, np.where(r.equality, np.sign(r.phi), 1.0), self.u_plus)
+
+
+class Path(Protocol):
+    """A reference path ``v_ref(s)`` for ``s`` in ``[0, s_end]``."""
+
+    s_end: float
+
+    def __call__(self, s: float) -> NDArray[np.float64]: ...
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """The reference at one tick (the Appendix's discrete-time derivatives).
+
+    Attributes:
+        v_ref: ``v_ref(s)`` plus any set-point offset, shape (k,).
+        vdot_ref: First difference of ``v_ref(s)``, shape (k,).
+        vddot_ref: Second difference, shape (k,).
+    """
+
+    v_ref: NDArray[np.float64]
+    vdot_ref: NDArray[np.float64]
+    vddot_ref: NDArray[np.float64]
+
+
+class TrackingTask:
+    """Level 2: tracking of the coordination vector ``v(p(q))`` (Section 5.4).
+
+    Args:
+        coordination: ``ctx -> (v (k,), J_pq (k, n))``, eqs. (6)-(7).
+        path: The reference path ``v_ref(s)``.
+        weights: Diagonal of ``W_2``, shape (k,).
+        kp: ``K_2,p`` [1/s^2]; kv: ``K_2,v`` [1/s] (eq. 37).
+        angular: Mask of the entries of v that are angles; their error is
+            wrapped into [-pi, pi), shape (k,).
+        mode: ``"kinematic"`` for eq. (39) (the paper's simulations) or
+            ``"switching"`` for the sliding-mode law of eq. (35).
+        u_plus: ``u_2+`` of eq. (35) (switching mode only).
+        approach_time: ``K_2,1`` of eq. (30) [s] (switching mode only).
+    """
+
+    name = "tracking"
+
+    def __init__(
+        self,
+        coordination: Callable[[Context], tuple[NDArray[np.float64], NDArray[np.float64]]],
+        path: Path,
+        weights: ArrayLike,
+        kp: float,
+        kv: float,
+        angular: ArrayLike | None = None,
+        mode: str = "kinematic",
+        u_plus: float = 10.0,
+        approach_time: float = 0.1,
+    ) -> None:
+        self.coordination = coordination
+        self.path = path
+        self.weights = np.asarray(weights, dtype=float).ravel()
+        k = self.weights.size
+        if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
+            raise ConfigurationError("W2", f"weights must be finite and >= 0, got {weights}")
+        for name, val in (("K2p", kp), ("K2v", kv)):
+            if not (np.isfinite(val) and val >= 0):
+                raise ConfigurationError(name, f"must be finite and >= 0, got {val}")
+        if mode not in ("kinematic", "switching"):
+            raise ConfigurationError(
+                "level2_mode", f"must be 'kinematic' (eq. 39) or 'switching' (eq. 35), got {mode!r}"
+            )
+        if mode == "switching":
+            if not (np.isfinite(u_plus) and u_plus > 0):
+                raise ConfigurationError("u2_plus", f"must be finite and > 0, got {u_plus}")
+            if not (np.isfinite(approach_time) and approach_time > 0):
+                raise ConfigurationError("K21", f"must be finite and > 0, got {approach_time}")
+        self.kp, self.kv = float(kp), float(kv)
+        self.angular = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular, dtype=bool).ravel()
+        if self.angular.size != k:
+            raise ConfigurationError("angular", f"needs {k} entries, got {self.angular.size}")
+        self.mode = mode
+        self.u_plus = float(u_plus)
+        self.approach_time = float(approach_time)
+        self.size = k
+
+    def error(self, v_ref: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Tracking error ``e = v_ref - v`` (eq. 29), angles wrapped."""
+        e = v_ref - v
+        return np.where(self.angular, wrap_angle(e), e)
+
+    def equations(
+        self,
+        ctx: Context,
+        v: NDArray[np.float64],
+        jac: NDArray[np.float64],
+        jac_dot: NDArray[np.float64],
+        ref: ReferenceSample,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Level-2 rows.
+
+        Returns:
+            ``(A_2, b_2, e, e_dot)``: for eq. (39),
+            ``A_2 = W_2 J_pq``, ``b_2 = W_2 (vddot_ref + K_2,v e_dot + K_2,p e - Jdot_pq qdot)``;
+            for eq. (35), ``A_2 = -K_2,1 W_2 J_pq``, ``b_2 = -W_2 sign(e + K_2,1 e_dot) u_2+``.
+        """
+        e = self.error(ref.v_ref, v)
+        edot = ref.vdot_ref - jac @ ctx.qdot
+        w = self.weights[:, None]
+        if self.mode == "kinematic":
+            vddot_c = ref.vddot_ref + self.kv * edot + self.kp * e
+            return w * jac, self.weights * (vddot_c - jac_dot @ ctx.qdot), e, edot
+        phi2 = e + self.approach_time * edot
+        return -self.approach_time * w * jac, -self.weights * np.sign(phi2) * self.u_plus, e, edot
