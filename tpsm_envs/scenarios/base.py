@@ -86,7 +86,9 @@ class SupervisorParams:
         f_ar0: Speed factor f_AR at t = 0. The robots start at rest, so the
             path starts at rest too and speeds up through eq. (43); 1 starts
             the path at full speed (a velocity step of the reference).
-        count_equalities: Count equality rows in eq. (42) (NOTES, Detail 2).
+        count_equalities: Count equality rows in eq. (42), as violated when
+            ``|phi|`` leaves the band on two samples in a row (the literal
+            ``phi > 0`` test stalls the path: NOTES, Detail 2).
         level2_mode: ``"kinematic"`` (eq. 39, the paper's runs) or ``"switching"`` (eq. 35).
         u2_plus: ``u_2+`` of eq. (35), switching mode only.
         K21: ``K_2,1`` of eq. (30) [s], switching mode only.
@@ -112,7 +114,7 @@ class SupervisorParams:
     projector_rtol: float = 1e-8
     autoregulation: bool = True
     f_ar0: float = 0.0
-    count_equalities: bool = False
+    count_equalities: bool = True
     switching: str = "predictive"
     level2_mode: str = "kinematic"
     u2_plus: float = 10.0
@@ -155,7 +157,7 @@ class SupervisorParams:
 
         This is the variant docs/reproduction.md shows beside the default.
         """
-        base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0}
+        base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0, "count_equalities": False}
         base.update(changes)
         return cls(**base)
 
@@ -179,6 +181,7 @@ class SupervisorParams:
             sdot_max=self.sdot_max,
             tau_ar=self.tau_ar,
             count_equalities=self.count_equalities,
+            band_tolerance=self.band_tolerance,
             switching=self.switching,
             level1_tolerance=self.level1_tolerance,
             max_excursion=self.excursion_limit,

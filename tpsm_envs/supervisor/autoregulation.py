@@ -10,9 +10,34 @@ from tpsm_envs.errors import ConfigurationError
 __all__ = ["repeated_violation", "update_speed_factor"]
 
 
-def repeated_violation(phi: NDArray[np.float64], phi_prev: NDArray[np.float64], counted: NDArray[np.bool_]) -> bool:
-    """The condition of eq. (42): some counted row is positive now and at the previous sample."""
-    return bool(np.any(counted & (phi > 0.0) & (phi_prev > 0.0)))
+def repeated_violation(
+    phi: NDArray[np.float64],
+    phi_prev: NDArray[np.float64],
+    inequality: NDArray[np.bool_],
+    equality: NDArray[np.bool_] | None = None,
+    band: float = np.inf,
+) -> bool:
+    """The condition of eq. (42): some row is violated now and at the previous sample.
+
+    An inequality row is violated when ``phi > 0`` (eq. 42 as written). An
+    equality row (only those in ``equality``) is violated when ``|phi|`` is
+    beyond the chattering band: a two-sided sliding regime keeps ``|phi| <=
+    T_s u_1+`` (eq. 41), so leaving the band on two samples in a row means
+    ``u_1+`` is too small for the current speed, the same diagnosis eq. (42)
+    makes for inequalities. (``phi > 0`` is no test for an equality: a
+    chattering equality is positive every other sample; NOTES, Detail 2.)
+
+    Args:
+        phi, phi_prev: Level-1 rows now and at the previous tick, shape (m,).
+        inequality: Inequality rows counted, shape (m,).
+        equality: Equality rows counted, shape (m,), or None.
+        band: The band ``|phi|`` must leave for an equality to count.
+    """
+    if bool(np.any(inequality & (phi > 0.0) & (phi_prev > 0.0))):
+        return True
+    if equality is None:
+        return False
+    return bool(np.any(equality & (np.abs(phi) > band) & (np.abs(phi_prev) > band)))
 
 
 def update_speed_factor(f_ar: float, u_ar: float, sample_time: float, tau_ar: float) -> float:

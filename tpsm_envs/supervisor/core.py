@@ -82,8 +82,11 @@ class SupervisorConfig:
         autoregulation: Enable eqs. (42)-(44); off means ``f_AR = 1``.
         sdot_max: ``sdot_max`` of eq. (44) [1/s].
         tau_ar: ``tau_AR`` of eq. (43) [s].
-        count_equalities: Whether eq. (42) also counts equality rows as
-            repeated violations (NOTES, Detail 2: off reproduces the paper).
+        count_equalities: Whether eq. (42) also counts equality rows, as
+            violated when ``|phi|`` leaves the band on two samples in a row (see
+            :func:`~tpsm_envs.supervisor.autoregulation.repeated_violation`).
+        band_tolerance: Relative slack on the chattering band ``T_s u_1+``
+            (eq. 41) wherever the band is tested.
         switching: How level 1 picks its active rows and equality signs.
             ``"current"``: the literal rule, on ``phi(k)`` (eqs. 18, 19, 27).
             ``"predictive"``: on the one-step linear extrapolation of phi
@@ -109,7 +112,8 @@ class SupervisorConfig:
     autoregulation: bool = True
     sdot_max: float = 1.0
     tau_ar: float = 0.05
-    count_equalities: bool = False
+    count_equalities: bool = True
+    band_tolerance: float = 0.05
     switching: str = "predictive"
     level1_tolerance: float = 0.5
     max_excursion: float | None = None
@@ -121,6 +125,7 @@ class SupervisorConfig:
         for lam in np.atleast_1d(self.damping):
             _nonnegative("damping", float(lam))
         _nonnegative("projector_rtol", self.projector_rtol)
+        _nonnegative("band_tolerance", self.band_tolerance)
         _positive("sdot_max", self.sdot_max)
         _positive("tau_ar", self.tau_ar)
         tol = _positive("level1_tolerance", self.level1_tolerance)
@@ -245,12 +250,19 @@ class Supervisor:
         n_levels = 2 + len(self.lower)
         #: lambda per level (a shorter list repeats its last value).
         self.damping = np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)])
-        self._counted = np.ones(self.level1.size, dtype=bool) if self.config.count_equalities else ~self.level1.equality
+        eq = self.level1.equality
+        self._counted_ineq = ~eq
+        self._counted_eq = eq if self.config.count_equalities else None
 
     @property
     def band(self) -> float:
         """Chattering band of level 1, ``T_s u_1+`` (eq. 41)."""
         return self.config.sample_time * self.level1.u_plus
+
+    @property
+    def band_limit(self) -> float:
+        """The band with its tolerance, ``(1 + band_tolerance) T_s u_1+``."""
+        return (1.0 + self.config.band_tolerance) * self.band
 
     # ------------------------------------------------------------------ start
     def initial_state(
@@ -340,7 +352,8 @@ class Supervisor:
         finite = bool(np.all(np.isfinite(rows.phi)) and np.all(np.isfinite(rows.lg)) and np.all(np.isfinite(qdot)))
 
         # Eqs. (42)-(44): speed auto-regulation, then the path parameter.
-        u_ar = -1.0 if repeated_violation(rows.phi, state.phi_prev, self._counted) else 1.0
+        violated = repeated_violation(rows.phi, state.phi_prev, self._counted_ineq, self._counted_eq, self.band_limit)
+        u_ar = -1.0 if violated else 1.0
         if cfg.autoregulation:
             state.f_ar = update_speed_factor(state.f_ar, u_ar, ts, cfg.tau_ar)
         else:
