@@ -103,7 +103,9 @@ class SupervisorConfig:
         brake_gain: Joint-speed decay rate of the brake manoeuvre after a
             safe stop [1/s].
         stop_speed: Joint speed below which a braking system counts as
-            stopped [rad/s].
+            stopped [rad/s]. It must exceed the joint-speed chatter that the
+            sliding regime itself causes, about ``T_s u_1+ / |L_g phi_1|``
+            (0.01-0.02 rad/s in the paper's scenarios).
     """
 
     sample_time: float
@@ -118,7 +120,7 @@ class SupervisorConfig:
     level1_tolerance: float = 0.5
     max_excursion: float | None = None
     brake_gain: float = 50.0
-    stop_speed: float = 1e-3
+    stop_speed: float = 0.05
 
     def __post_init__(self) -> None:
         _positive("Ts", self.sample_time)

@@ -1,0 +1,179 @@
+"""The paper's time-series figures (Figs. 4, 5, 8, 9) from a :class:`~tpsm_envs.sim.Trajectory`.
+
+Headless: uses matplotlib's Agg backend. Each function writes one PNG and
+returns its path.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tpsm_envs.sim import Trajectory
+
+__all__ = ["figure_errors", "figure_planar_supervisor", "figure_puma_supervisor", "figure_compare", "frame_times"]
+
+_ERR_STYLE = (("solid", "tab:blue"), ("dashed", "tab:pink"), ("dotted", "tab:red"))
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def frame_times(tr: Trajectory, count: int = 12) -> np.ndarray:
+    """``count`` frame instants spread evenly over the run [s] (the paper's Figs. 6, 10)."""
+    end = tr.t[-1] + tr.sample_time
+    return np.linspace(0.0, end, count)
+
+
+def _frame_lines(ax, times) -> None:
+    for t in times:
+        ax.axvline(t, color="0.6", lw=0.6, ls="--", zorder=0)
+
+
+def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
+    """Tracking error e = v_ref - v (Fig. 4 for 3R; Fig. 8 for PUMA, two panels)."""
+    plt = _plt()
+    k = tr.e.shape[1]
+    if k == 3:
+        labels = (r"$e_x$ [m]", r"$e_y$ [m]", r"$e_\theta$ [rad]")
+        fig, axes = plt.subplots(1, 1, figsize=(8, 3.2))
+        groups = [(axes, range(3))]
+    else:
+        labels = (r"$e_x$", r"$e_y$", r"$e_z$", r"$e_\alpha$", r"$e_\beta$", r"$e_\gamma$")
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+        groups = [(axes[0], range(3)), (axes[1], range(3, 6))]
+        axes[0].set_ylabel("position [m]")
+        axes[1].set_ylabel("angle [rad]")
+    for ax, idx in groups:
+        for j, (ls, color) in zip(idx, _ERR_STYLE):
+            ax.plot(tr.t, tr.e[:, j], ls=ls, color=color, lw=1.2, label=labels[j])
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
+        ax.grid(alpha=0.3)
+    (axes if k == 3 else axes[-1]).set_xlabel("t [s]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _active_panel(ax, tr: Trajectory, groups: list[str], frames) -> None:
+    """Horizontal lines where each constraint group is active (bottom plot of Figs. 5, 9).
+
+    Chattering gaps shorter than 0.05 s are bridged (:meth:`Trajectory.active_intervals`);
+    circles mark the groups active at the frame instants.
+    """
+    colors = plt_colors()
+    for i, name in enumerate(groups):
+        color = colors[i % len(colors)]
+        for a, b in tr.active_intervals(name):
+            ax.hlines(i + 1, a, max(b, a + tr.sample_time), lw=6, color=color)
+        act = tr.group_active(name)
+        window = max(1, int(round(0.05 / tr.sample_time)))
+        for t in frames:
+            j = min(np.searchsorted(tr.t, t), len(tr) - 1)
+            if act[max(0, j - window) : j + window].any():
+                ax.plot(tr.t[j], i + 1, "o", mfc="none", mec="k", ms=8)
+    ax.set_yticks(range(1, len(groups) + 1), groups)
+    ax.set_ylim(0.4, len(groups) + 0.6)
+    _frame_lines(ax, frames)
+    ax.set_xlabel("t [s]")
+
+
+def plt_colors() -> list[str]:
+    """The default matplotlib colour cycle."""
+    return [f"C{i}" for i in range(10)]
+
+
+def figure_planar_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
+    """Fig. 5: f_AR, s, joint speeds of robot 1, max inequality phi, active constraints."""
+    plt = _plt()
+    frames = frame_times(tr)
+    fig, ax = plt.subplots(5, 1, figsize=(8, 10), sharex=True, gridspec_kw={"height_ratios": [1, 1, 1.3, 1.3, 1.4]})
+    ax[0].plot(tr.t, tr.f_ar, color="tab:blue")
+    ax[0].set_ylabel(r"$f_{AR}$")
+    ax[0].set_ylim(-0.05, 1.05)
+    ax[1].plot(tr.t, tr.s, color="tab:blue")
+    idx = np.minimum(np.searchsorted(tr.t, frames), len(tr) - 1)
+    ax[1].plot(tr.t[idx], tr.s[idx], "o", mfc="none", mec="k")
+    ax[1].set_ylabel("s")
+    for j in range(3):
+        ax[2].plot(tr.t, tr.qdot[:, j], lw=1, label=rf"$\dot q_{j + 1}$")
+    ax[2].set_ylabel("[rad/s]")
+    ax[2].legend(fontsize=8, ncol=3, loc="upper right")
+    ineq = ~tr.equality
+    ax[3].plot(tr.t, tr.phi[:, ineq].max(axis=1), color="tab:red", lw=1)
+    ax[3].axhline(0.0, color="k", lw=0.6)
+    ax[3].set_ylabel(r"max $\phi_{1,i}$ (ineq.)")
+    _active_panel(ax[4], tr, [g for g in tr.groups if not np.all(tr.equality[tr.groups[g]])], frames)
+    for a in ax[:4]:
+        a.grid(alpha=0.3)
+        _frame_lines(a, frames)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def figure_puma_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
+    """Fig. 9: joint speeds of A and B, max |phi_eq| and |sigma_eq|, max inequality phi, active constraints."""
+    plt = _plt()
+    frames = frame_times(tr)
+    fig, ax = plt.subplots(
+        5, 1, figsize=(8, 10.5), sharex=True, gridspec_kw={"height_ratios": [1.2, 1.2, 1.2, 1.2, 1.0]}
+    )
+    for r, (sl, name) in enumerate(zip(tr.joints, ("A", "B"))):
+        for j in range(sl.start, sl.stop):
+            ax[r].plot(tr.t, tr.qdot[:, j], lw=0.9)
+        ax[r].set_ylabel(rf"$\dot q_{name}$ [rad/s]")
+    eq = tr.equality
+    ax[2].plot(tr.t, np.abs(tr.phi[:, eq]).max(axis=1), color="c", lw=0.6, label=r"max $|\phi_{1,eq,i}|$")
+    ax[2].plot(tr.t, np.abs(tr.sigma[:, eq]).max(axis=1), color="navy", lw=1.0, label=r"max $|\sigma_{1,eq,i}|$")
+    ax[2].axhline(tr.band, color="k", lw=0.6, ls="--", label=r"$T_s u_1^+$")
+    ax[2].legend(fontsize=8, loc="upper right")
+    ax[3].plot(tr.t, tr.phi[:, ~eq].max(axis=1), color="tab:red", lw=1)
+    ax[3].axhline(0.0, color="k", lw=0.6)
+    ax[3].set_ylabel(r"max $\phi_{1,in,i}$")
+    _active_panel(ax[4], tr, [g for g in tr.groups if not np.all(eq[tr.groups[g]])], frames)
+    for a in ax[:4]:
+        a.grid(alpha=0.3)
+        _frame_lines(a, frames)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def figure_compare(trajs: dict[str, Trajectory], path: Path, title: str) -> Path:
+    """Variants side by side: path parameter s, f_AR, worst level-1 excursion and tracking error."""
+    plt = _plt()
+    fig, ax = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    for label, tr in trajs.items():
+        ax[0].plot(tr.t, tr.s, label=label)
+        ax[1].plot(tr.t, tr.f_ar, label=label)
+        mag = np.where(tr.equality, np.abs(tr.phi), tr.phi).max(axis=1)
+        ax[2].semilogy(tr.t, np.maximum(mag, 1e-6) / tr.band, lw=0.8, label=label)
+        ax[3].plot(tr.t, np.linalg.norm(tr.e[:, :3] if tr.e.shape[1] > 3 else tr.e[:, :2], axis=1), label=label)
+    ax[0].set_ylabel("s")
+    ax[1].set_ylabel(r"$f_{AR}$")
+    ax[2].set_ylabel(r"worst $\phi$ / band")
+    ax[2].axhline(1.0, color="k", lw=0.6, ls="--")
+    ax[3].set_ylabel("|position error| [m]")
+    ax[3].set_xlabel("t [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,462 @@
+"""Reproduce the paper's experiments: figures, ``metrics.json`` and ``report.md``.
+
+``tpsm reproduce planar --out DIR`` runs Section 7 (two planar 3R robots),
+``tpsm reproduce puma --out DIR`` runs Section 8 (two PUMA-762 robots and a
+sphere), each with the package's default supervisor, and, for comparison, the
+Appendix read literally (:meth:`~tpsm_envs.scenarios.SupervisorParams.literal`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from tpsm_envs import plots
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.scenarios import make
+from tpsm_envs.sim import Trajectory, simulate
+
+__all__ = ["metrics", "checks", "reproduce", "Check", "VARIANTS"]
+
+#: Variants run beside the default: label -> (literal?, overrides).
+VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
+    "planar": {
+        "Appendix as written": (True, {}),
+        "Appendix + damping (0.001, 0.1)": (True, {"damping": (1e-3, 0.1)}),
+        "default (predictive switching)": (False, {}),
+    },
+    "puma": {
+        "Appendix as written": (True, {}),
+        "default (predictive switching)": (False, {}),
+    },
+}
+
+DEFAULT_DURATION = {"planar": 16.0, "puma": 13.0}
+
+
+def _first(tr: Trajectory, mask: np.ndarray) -> float | None:
+    idx = np.flatnonzero(mask)
+    return float(tr.t[idx[0]]) if idx.size else None
+
+
+def _at(tr: Trajectory, t: float) -> int:
+    return int(min(np.searchsorted(tr.t, t), len(tr) - 1))
+
+
+def metrics(tr: Trajectory) -> dict[str, Any]:
+    """Headline numbers of a run (the fields of ``metrics.json``).
+
+    Returns:
+        A JSON-serialisable dict: ``t_end`` [s] (or None), ``e0``,
+        ``max_phi_ineq``, ``max_abs_phi_eq``, ``max_abs_sigma_eq``,
+        ``max_sigma_ineq``, ``frac_f_ar_below_1``, ``max_abs_qdot`` (per robot,
+        [rad/s]), ``max_active_level1`` (rows, equalities included),
+        ``max_active_inequalities``, ``active_intervals`` (group -> list of
+        [t_start, t_end]), ``band``, ``ticks``, ``wall_time_s``, ``us_per_tick``,
+        ``aborted`` / ``reason``, ``backend``.
+    """
+    eq = tr.equality
+    ineq = ~eq
+    out: dict[str, Any] = {
+        "scenario": tr.scenario,
+        "t_end": tr.t_end,
+        "e0": [float(x) for x in tr.e[0]],
+        "max_phi_ineq": float(tr.phi[:, ineq].max()),
+        "max_abs_phi_eq": float(np.abs(tr.phi[:, eq]).max()),
+        "max_abs_sigma_eq": float(np.abs(tr.sigma[:, eq]).max()),
+        "max_sigma_ineq": float(tr.sigma[:, ineq].max()),
+        "frac_f_ar_below_1": float(np.mean(tr.f_ar < 1.0)),
+        "min_f_ar_after_start": float(tr.f_ar[_at(tr, 0.1) :].min())
+        if len(tr) > _at(tr, 0.1)
+        else float(tr.f_ar.min()),
+        "max_abs_qdot": [float(np.abs(tr.qdot[:, sl]).max()) for sl in tr.joints],
+        "max_active_level1": int(tr.active.sum(axis=1).max()),
+        "max_active_inequalities": int(tr.active[:, ineq].sum(axis=1).max()),
+        "active_intervals": {g: tr.active_intervals(g) for g in tr.groups if not np.all(eq[tr.groups[g]])},
+        "max_abs_e": [float(x) for x in np.abs(tr.e).max(axis=0)],
+        "band": float(tr.band),
+        "s_final": float(tr.s[-1]),
+        "ticks": int(tr.ticks),
+        "wall_time_s": float(tr.wall_time_s),
+        "us_per_tick": float(tr.us_per_tick),
+        "aborted": bool(tr.aborted[-1]),
+        "reason": tr.reason,
+        "backend": tr.backend,
+    }
+    if tr.scenario == "planar":
+        ex = np.linalg.norm(tr.e[:, :2], axis=1)
+        ymin = tr.groups["y_min"]
+        both_y = tr.active[:, ymin.start + 2] & tr.active[:, ymin.start + 5]
+        out["events"] = {
+            "error_at_0.35": float(ex[_at(tr, 0.35)]),
+            "error_at_1.0": float(ex[_at(tr, 1.0)]),
+            "error_at_2.5": float(ex[_at(tr, 2.5)]),
+            "error_at_3.7": float(ex[_at(tr, 3.7)]),
+            "y_limit_both_end_effectors": _first(tr, both_y),
+            "x_limit": _first(tr, tr.group_active("x_max")),
+            "x_limit_and_bar_angle": _first(tr, tr.group_active("x_max") & tr.group_active("bar_angle")),
+            "s_at_y_limit_both": None if _first(tr, both_y) is None else float(tr.s[np.flatnonzero(both_y)[0]]),
+        }
+    else:
+        out["max_abs_e_gamma"] = float(np.abs(tr.e[:, 5]).max())
+    return out
+
+
+@dataclass(frozen=True)
+class Check:
+    """One headline claim of the paper compared with a run."""
+
+    quantity: str
+    paper: str
+    ours: str
+    ok: bool
+    note: str = ""
+
+
+def _fmt(x: Any, digits: int = 3) -> str:
+    if x is None:
+        return "none"
+    if isinstance(x, (list, tuple)):
+        return "(" + ", ".join(_fmt(v, digits) for v in x) + ")"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}" if (abs(x) < 1e-2 and x != 0) else f"{x:.{digits}f}".rstrip("0").rstrip(".") or "0"
+    return str(x)
+
+
+def _interval_check(m: dict, group: str, paper: tuple[float, float], tol: float) -> Check:
+    iv = m["active_intervals"].get(group, [])
+    ours = [iv[0][0], iv[-1][1]] if iv else None
+    ok = ours is not None and abs(ours[0] - paper[0]) <= tol and abs(ours[1] - paper[1]) <= tol
+    return Check(
+        f"{group} constraints active",
+        f"{paper[0]}-{paper[1]} s",
+        "none" if ours is None else f"{ours[0]:.2f}-{ours[1]:.2f} s",
+        ok,
+        f"+-{tol} s",
+    )
+
+
+def checks(m: dict, band_limit: float) -> list[Check]:
+    """The paper's headline results (NOTES, "Headline results") against the metrics ``m``."""
+    band = m["band"]
+    out: list[Check] = []
+    common = [
+        Check(
+            "max phi_1 (inequalities)",
+            "<= 0 (within the chattering band)",
+            _fmt(m["max_phi_ineq"]),
+            m["max_phi_ineq"] <= band_limit,
+            f"band Ts*u1+ = {band:g}",
+        ),
+        Check("max sigma_1 (inequalities)", "<= 0", _fmt(m["max_sigma_ineq"]), m["max_sigma_ineq"] <= 1e-9),
+        Check("safe stop", "none", m["reason"] or "none", not m["aborted"]),
+    ]
+    if m["scenario"] == "puma":
+        qa, qb = m["max_abs_qdot"]
+        out += [
+            Check(
+                "e(0)", "0", _fmt(max(abs(x) for x in m["e0"])), max(abs(x) for x in m["e0"]) < 1e-4, "max abs e_i(0)"
+            ),
+            Check(
+                "max abs phi_1,eq",
+                f"<= Ts*u1+ = {band:g}",
+                _fmt(m["max_abs_phi_eq"], 4),
+                m["max_abs_phi_eq"] <= band_limit,
+                f"within {band_limit / band - 1:.0%} of the band",
+            ),
+            Check("max abs sigma_1,eq", "~1e-3", _fmt(m["max_abs_sigma_eq"]), m["max_abs_sigma_eq"] <= 1.5e-3),
+            *common,
+            _interval_check(m, "collision", (1.8, 8.2), 0.15),
+            _interval_check(m, "bar_tilt", (4.4, 5.8), 0.15),
+            Check(
+                "yaw error stops growing at",
+                "0.5 rad",
+                _fmt(m["max_abs_e_gamma"]),
+                abs(m["max_abs_e_gamma"] - 0.5) <= 0.03,
+            ),
+            Check(
+                "path end (full speed)",
+                "t = 10 s",
+                _fmt(m["t_end"]),
+                m["t_end"] is not None and abs(m["t_end"] - 10.0) <= 0.15,
+            ),
+            Check(
+                "f_AR",
+                "~1 throughout",
+                f"< 1 on {m['frac_f_ar_below_1']:.1%} of ticks",
+                m["frac_f_ar_below_1"] <= 0.05,
+                "the start ramp is 0.05 s",
+            ),
+            Check("max abs qdot_A", "< 4 rad/s", _fmt(qa), qa < 4.0),
+            Check("max abs qdot_B", "< 2 rad/s", _fmt(qb), qb < 2.0),
+            Check(
+                "active inequalities at once",
+                "up to 3",
+                str(m["max_active_inequalities"]),
+                m["max_active_inequalities"] == 3,
+            ),
+            Check("active level-1 rows at once", "up to 9", str(m["max_active_level1"]), m["max_active_level1"] == 9),
+        ]
+    else:
+        ev = m["events"]
+        e0 = m["e0"]
+        out += [
+            Check("e(0)", "(-0.1, -0.2, 0)", _fmt(e0), np.allclose(e0, (-0.1, -0.2, 0.0), atol=1e-3)),
+            Check(
+                "initial error removed by",
+                "t ~ 0.35 s",
+                f"norm e_xy(0.35)| = {_fmt(ev['error_at_0.35'])} m",
+                ev["error_at_0.35"] <= 0.01,
+            ),
+            Check(
+                "tracking error, arms stretched",
+                "t ~ 0.7-1.7 s",
+                f"norm e_xy(1.0)| = {_fmt(ev['error_at_1.0'])} m",
+                ev["error_at_1.0"] >= 0.1,
+            ),
+            Check(
+                "error zero again",
+                "t ~ 2.3-3 s",
+                f"norm e_xy(2.5)| = {_fmt(ev['error_at_2.5'])} m",
+                ev["error_at_2.5"] <= 0.01,
+            ),
+            Check(
+                "tracking error, arms stretched again",
+                "t ~ 3.7 s",
+                f"norm e_xy(3.7)| = {_fmt(ev['error_at_3.7'])} m",
+                ev["error_at_3.7"] >= 0.1,
+            ),
+            Check(
+                "y-limit, both end-effectors",
+                "t ~ 5.45 s",
+                _fmt(ev["y_limit_both_end_effectors"]),
+                _near(ev["y_limit_both_end_effectors"], 5.45, 0.5),
+            ),
+            Check("x-limit", "t ~ 6.9 s", _fmt(ev["x_limit"]), _near(ev["x_limit"], 6.9, 0.5)),
+            Check(
+                "x-limit and bar angle together",
+                "t ~ 8.7 s",
+                _fmt(ev["x_limit_and_bar_angle"]),
+                _near(ev["x_limit_and_bar_angle"], 8.7, 0.5),
+            ),
+            Check("path end", "t ~ 9.7 s", _fmt(m["t_end"]), _near(m["t_end"], 9.7, 0.5)),
+            Check(
+                "f_AR < 1", "most of the time", f"{m['frac_f_ar_below_1']:.1%} of ticks", m["frac_f_ar_below_1"] > 0.5
+            ),
+            Check("event order y -> x -> x+angle -> end", "as listed", _order(ev, m), _order(ev, m) == "as listed"),
+            *common,
+            Check(
+                "bar-length error, abs sigma_1,R",
+                f"<= Ts*u1+ = {band:g}",
+                _fmt(m["max_abs_sigma_eq"]),
+                m["max_abs_sigma_eq"] <= band,
+            ),
+            Check(
+                "max abs phi_1,R",
+                f"<= Ts*u1+ = {band:g}",
+                _fmt(m["max_abs_phi_eq"], 4),
+                m["max_abs_phi_eq"] <= band_limit,
+                f"within {band_limit / band - 1:.0%} of the band",
+            ),
+            Check(
+                "active inequalities at once",
+                "up to 3",
+                str(m["max_active_inequalities"]),
+                m["max_active_inequalities"] == 3,
+            ),
+            Check(
+                "joint speeds bounded",
+                "bounded",
+                _fmt(max(m["max_abs_qdot"])) + " rad/s",
+                max(m["max_abs_qdot"]) < 30.0,
+            ),
+        ]
+    return out
+
+
+def _near(x: float | None, target: float, tol: float) -> bool:
+    return x is not None and abs(x - target) <= tol
+
+
+def _order(ev: dict, m: dict) -> str:
+    seq = [ev["y_limit_both_end_effectors"], ev["x_limit"], ev["x_limit_and_bar_angle"], m["t_end"]]
+    if any(x is None for x in seq):
+        return "incomplete"
+    return "as listed" if all(a < b for a, b in zip(seq, seq[1:])) else "different"
+
+
+def _run(name: str, literal: bool, overrides: dict, engine: str, progress: bool) -> tuple[Trajectory, float]:
+    sc = make(name, literal=literal, **overrides)
+    tr = simulate(sc, duration=DEFAULT_DURATION[name], engine=engine, progress=progress)
+    return tr, float(sc.params.band_limit)
+
+
+def reproduce(
+    name: str,
+    out: str | Path,
+    *,
+    engine: str = "auto",
+    compare: bool = True,
+    progress: bool = True,
+    frames: Callable[..., Any] | None = None,
+) -> dict[str, Any]:
+    """Run one of the paper's experiments and write figures, metrics and a report.
+
+    Args:
+        name: ``"planar"`` (Section 7) or ``"puma"`` (Section 8).
+        out: Output directory (created).
+        engine: ``"auto"``, ``"fast"`` or ``"reference"``.
+        compare: Also run the variants of :data:`VARIANTS` (the Appendix as
+            written) and compare them in the report.
+        progress: Show progress bars.
+        frames: Optional ``frames(trajectory, scenario, path) -> Path`` that draws
+            the frame sequence (Fig. 6 / Fig. 10); default: :mod:`tpsm_envs.render`.
+
+    Returns:
+        The metrics dict written to ``DIR/metrics.json``.
+    """
+    if name not in VARIANTS:
+        raise ConfigurationError("scenario", f"unknown scenario {name!r}; known: {sorted(VARIANTS)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = make(name)
+    tr, band_limit = _run(name, False, {}, engine, progress)
+    m = metrics(tr)
+    results = checks(m, band_limit)
+    m["checks"] = [c.__dict__ for c in results]
+    figs = []
+    if name == "planar":
+        figs.append(
+            plots.figure_errors(tr, out / "fig4_tracking_error.png", "Fig. 4: tracking error e = v_ref - v (3R)")
+        )
+        figs.append(
+            plots.figure_planar_supervisor(
+                tr, out / "fig5_supervisor.png", "Fig. 5: f_AR, s, joint speeds of robot 1, max phi, active constraints"
+            )
+        )
+        frame_path = out / "fig6_frames.png"
+    else:
+        figs.append(
+            plots.figure_errors(tr, out / "fig8_tracking_error.png", "Fig. 8: tracking error e = v_ref - v (PUMA)")
+        )
+        figs.append(
+            plots.figure_puma_supervisor(
+                tr, out / "fig9_supervisor.png", "Fig. 9: joint speeds, rigid-body errors, max phi, active constraints"
+            )
+        )
+        frame_path = out / "fig10_frames.png"
+    draw = frames
+    if draw is None:
+        try:
+            from tpsm_envs.render import draw_frame_sequence as draw
+        except ImportError:  # rendering not available
+            draw = None
+    if draw is not None:
+        figs.append(draw(tr, sc, frame_path, plots.frame_times(tr)))
+    variants: dict[str, Any] = {}
+    if compare:
+        trajs = {}
+        for label, (literal, overrides) in VARIANTS[name].items():
+            if not literal and not overrides:
+                vt, vb = tr, band_limit
+            else:
+                vt, vb = _run(name, literal, overrides, engine, progress)
+            vm = metrics(vt)
+            variants[label] = {
+                "metrics": vm,
+                "checks": [c.__dict__ for c in checks(vm, vb)],
+                "overrides": {"literal": literal, **overrides},
+            }
+            trajs[label] = vt
+        figs.append(
+            plots.figure_compare(trajs, out / "variants.png", f"{name}: the Appendix as written vs the default")
+        )
+    m["variants"] = {
+        k: {
+            "t_end": v["metrics"]["t_end"],
+            "reason": v["metrics"]["reason"],
+            "passed": sum(c["ok"] for c in v["checks"]),
+            "of": len(v["checks"]),
+        }
+        for k, v in variants.items()
+    }
+    m["figures"] = [p.name for p in figs]
+    (out / "metrics.json").write_text(json.dumps(_jsonable(m), indent=2))
+    (out / "report.md").write_text(_report(name, m, results, variants))
+    return m
+
+
+def _md(text: str) -> str:
+    """Escape a table cell for Markdown."""
+    return str(text).replace("|", "\\|")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
+    title = {
+        "planar": "Section 7: two planar 3R robots carrying a bar",
+        "puma": "Section 8: two PUMA-762 robots carrying a bar past a sphere",
+    }[name]
+    lines = [
+        f"# Reproduction: {title}",
+        "",
+        f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s ({m['us_per_tick']:.2f} us per tick, supervisor and plant).",
+        "Deviations from the literal text of the paper and their reasons: docs/reproduction.md.",
+        "",
+        "## Headline results (default supervisor)",
+        "",
+        "| quantity | paper | ours | matches | note |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {_md(c.quantity)} | {_md(c.paper)} | {_md(c.ours)} | {'yes' if c.ok else 'NO'} | {_md(c.note)} |"
+        for c in results
+    ]
+    lines += ["", f"{sum(c.ok for c in results)} of {len(results)} match.", ""]
+    lines += ["## Active intervals (gaps below 0.05 s bridged)", ""]
+    for g, iv in m["active_intervals"].items():
+        lines.append(f"- {g}: " + (", ".join(f"{a:.2f}-{b:.2f} s" for a, b in iv) if iv else "never"))
+    if variants:
+        labels = list(variants)
+        lines += [
+            "",
+            "## The Appendix as written, beside the default",
+            "",
+            "| quantity | paper | " + " | ".join(labels) + " |",
+            "| --- | --- |" + " --- |" * len(labels),
+        ]
+        rows = [c["quantity"] for c in variants[labels[0]]["checks"]]
+        for i, q in enumerate(rows):
+            paper = variants[labels[0]]["checks"][i]["paper"]
+            cells = []
+            for lab in labels:
+                c = variants[lab]["checks"][i]
+                cells.append(_md(f"{c['ours']}{'' if c['ok'] else ' (no)'}"))
+            lines.append(f"| {_md(q)} | {_md(paper)} | " + " | ".join(cells) + " |")
+        lines += ["", "| run | path end | safe stop | checks passed |", "| --- | --- | --- | --- |"]
+        for lab in labels:
+            vm = variants[lab]["metrics"]
+            passed = sum(c["ok"] for c in variants[lab]["checks"])
+            lines.append(
+                f"| {lab} | {_fmt(vm['t_end'])} | {vm['reason'] or 'none'} | {passed} of {len(variants[lab]['checks'])} |"
+            )
+    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in m["figures"]]
+    return "\n".join(lines) + "\n"
