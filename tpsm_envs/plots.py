@@ -12,7 +12,7 @@ import numpy as np
 
 from tpsm_envs.sim import Trajectory
 
-__all__ = ["figure_errors", "figure_planar_supervisor", "figure_puma_supervisor", "figure_compare", "frame_times"]
+__all__ = ["figure_compare", "figure_errors", "figure_planar_supervisor", "figure_puma_supervisor", "frame_times"]
 
 _ERR_STYLE = (("solid", "tab:blue"), ("dashed", "tab:pink"), ("dotted", "tab:red"))
 
@@ -52,7 +52,7 @@ def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
         axes[0].set_ylabel("position [m]")
         axes[1].set_ylabel("angle [rad]")
     for ax, idx in groups:
-        for j, (ls, color) in zip(idx, _ERR_STYLE):
+        for j, (ls, color) in zip(idx, _ERR_STYLE, strict=False):
             ax.plot(tr.t, tr.e[:, j], ls=ls, color=color, lw=1.2, label=labels[j])
         ax.legend(loc="upper right", fontsize=8, ncol=3)
         ax.grid(alpha=0.3)
@@ -76,7 +76,7 @@ def _active_panel(ax, tr: Trajectory, groups: list[str], frames) -> None:
         for a, b in tr.active_intervals(name):
             ax.hlines(i + 1, a, max(b, a + tr.sample_time), lw=6, color=color)
         act = tr.group_active(name)
-        window = max(1, int(round(0.05 / tr.sample_time)))
+        window = max(1, round(0.05 / tr.sample_time))
         for t in frames:
             j = min(np.searchsorted(tr.t, t), len(tr) - 1)
             if act[max(0, j - window) : j + window].any():
@@ -130,7 +130,7 @@ def figure_puma_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
     fig, ax = plt.subplots(
         5, 1, figsize=(8, 10.5), sharex=True, gridspec_kw={"height_ratios": [1.2, 1.2, 1.2, 1.2, 1.0]}
     )
-    for r, (sl, name) in enumerate(zip(tr.joints, ("A", "B"))):
+    for r, (sl, name) in enumerate(zip(tr.joints, ("A", "B"), strict=False)):
         for j in range(sl.start, sl.stop):
             ax[r].plot(tr.t, tr.qdot[:, j], lw=0.9)
         ax[r].set_ylabel(rf"$\dot q_{name}$ [rad/s]")

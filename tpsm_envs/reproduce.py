@@ -8,11 +8,13 @@ Appendix read literally (:meth:`~tpsm_envs.scenarios.SupervisorParams.literal`).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +23,7 @@ from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
 from tpsm_envs.sim import Trajectory, simulate
 
-__all__ = ["metrics", "checks", "reproduce", "Check", "VARIANTS"]
+__all__ = ["VARIANTS", "Check", "checks", "metrics", "reproduce"]
 
 #: Variants run beside the default: label -> (literal?, overrides).
 VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
@@ -287,7 +289,7 @@ def _order(ev: dict, m: dict) -> str:
     seq = [ev["y_limit_both_end_effectors"], ev["x_limit"], ev["x_limit_and_bar_angle"], m["t_end"]]
     if any(x is None for x in seq):
         return "incomplete"
-    return "as listed" if all(a < b for a, b in zip(seq, seq[1:])) else "different"
+    return "as listed" if all(a < b for a, b in itertools.pairwise(seq)) else "different"
 
 
 def _run(name: str, literal: bool, overrides: dict, engine: str, progress: bool) -> tuple[Trajectory, float]:
@@ -418,7 +420,8 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
     lines = [
         f"# Reproduction: {title}",
         "",
-        f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s ({m['us_per_tick']:.2f} us per tick, supervisor and plant).",
+        f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s "
+        f"({m['us_per_tick']:.2f} us per tick, supervisor and plant).",
         "Deviations from the literal text of the paper and their reasons: docs/reproduction.md.",
         "",
         "## Headline results (default supervisor)",
@@ -455,8 +458,7 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
         for lab in labels:
             vm = variants[lab]["metrics"]
             passed = sum(c["ok"] for c in variants[lab]["checks"])
-            lines.append(
-                f"| {lab} | {_fmt(vm['t_end'])} | {vm['reason'] or 'none'} | {passed} of {len(variants[lab]['checks'])} |"
-            )
+            total = len(variants[lab]["checks"])
+            lines.append(f"| {lab} | {_fmt(vm['t_end'])} | {vm['reason'] or 'none'} | {passed} of {total} |")
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in m["figures"]]
     return "\n".join(lines) + "\n"
