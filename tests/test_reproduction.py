@@ -1,0 +1,199 @@
+"""The paper's headline results (NOTES, "Headline results to reproduce") and the CLI.
+
+Every expected value comes from the paper (Sections 7.4 and 8.4) or from NOTES;
+the tolerances are tight enough that a drift of the behaviour fails the test.
+Where our default supervisor deliberately differs from the paper, the test pins
+our measured value and says so (docs/reproduction.md, "Deviations").
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tpsm_envs import scenarios, simulate
+from tpsm_envs.reproduce import metrics
+
+
+@pytest.fixture(scope="module")
+def puma():
+    sc = scenarios.make("puma")
+    tr = simulate(sc, duration=12.0)
+    return sc, tr, metrics(tr)
+
+
+@pytest.fixture(scope="module")
+def planar():
+    sc = scenarios.make("planar")
+    tr = simulate(sc, duration=12.0)
+    return sc, tr, metrics(tr)
+
+
+# --------------------------------------------------------------------- PUMA
+def test_puma_initial_error_is_zero(puma):
+    _, _, m = puma
+    assert max(abs(x) for x in m["e0"]) < 1e-4  # 8.3 v: e(0) = 0
+
+
+def test_puma_rigid_body_within_chattering_band(puma):
+    sc, _, m = puma
+    band = sc.params.band
+    assert band == pytest.approx(2e-3)  # Ts u1+ = 2e-4 * 10 (eq. 41)
+    # Paper: max |phi_1,eq| <= 2e-3. Ours: 2.010e-3, the one-step prediction's
+    # second-order error (0.5 % of the band); a drift beyond 1 % fails.
+    assert m["max_abs_phi_eq"] <= 1.01 * band
+    # Paper: max |sigma_1,eq| "around 1e-3".
+    assert 0.5e-3 <= m["max_abs_sigma_eq"] <= 1.2e-3
+
+
+def test_puma_inequalities_hold(puma):
+    sc, _, m = puma
+    assert m["max_phi_ineq"] <= 0.01 * sc.params.band  # "all inequality constraints fulfilled"
+    assert m["max_sigma_ineq"] < 0.0
+
+
+def test_puma_active_intervals(puma):
+    _, _, m = puma
+    (coll,) = m["active_intervals"]["collision"]
+    (tilt,) = m["active_intervals"]["bar_tilt"]
+    assert coll[0] == pytest.approx(1.8, abs=0.15) and coll[1] == pytest.approx(8.2, abs=0.15)
+    assert tilt[0] == pytest.approx(4.4, abs=0.15) and tilt[1] == pytest.approx(5.8, abs=0.15)
+
+
+def test_puma_yaw_error_stops_at_bar_tilt_limit(puma):
+    _, _, m = puma
+    assert m["max_abs_e_gamma"] == pytest.approx(0.5, abs=0.02)
+
+
+def test_puma_full_speed_to_the_end(puma):
+    _, tr, m = puma
+    assert m["t_end"] == pytest.approx(10.0, abs=0.05)
+    # f_AR ~ 1 throughout: below 1 only during the 0.05 s start ramp (f_AR(0) = 0).
+    assert m["frac_f_ar_below_1"] < 0.01
+    assert np.all(tr.f_ar[tr.t > 0.06] == 1.0)
+    assert not m["aborted"]
+
+
+def test_puma_joint_speeds(puma):
+    _, _, m = puma
+    qa, qb = m["max_abs_qdot"]
+    assert qa < 4.0  # paper: |qdot_A| < 4 rad/s
+    # Paper: |qdot_B| < 2 rad/s; ours peaks at 2.12 rad/s at the first contact
+    # (t ~ 2.5 s). A documented difference; pinned so drift is seen.
+    assert 1.9 < qb < 2.2
+
+
+def test_puma_active_counts(puma):
+    _, _, m = puma
+    assert m["max_active_inequalities"] == 3  # "up to three active inequality constraints"
+    assert m["max_active_level1"] == 9  # "up to nine constraints of level 1"
+
+
+# ----------------------------------------------------------------------- 3R
+def test_planar_initial_error(planar):
+    _, _, m = planar
+    np.testing.assert_allclose(m["e0"], (-0.1, -0.2, 0.0), atol=1e-3)  # 7.3 viii
+
+
+def test_planar_sequence_of_tracking_errors(planar):
+    _, _, m = planar
+    ev = m["events"]
+    assert ev["error_at_0.35"] < 0.01  # frame 2: initial error removed
+    assert 0.3 < ev["error_at_1.0"] < 0.6  # frames 3-4: arms stretched, tracking error
+    assert ev["error_at_2.5"] < 0.01  # frames 5-6: error zero again
+    assert 0.3 < ev["error_at_3.7"] < 0.6  # frame 7: stretched again
+
+
+def test_planar_level1_within_band(planar):
+    sc, tr, m = planar
+    band = sc.params.band
+    assert band == pytest.approx(5e-3)
+    assert m["max_phi_ineq"] <= 0.05 * band  # max(phi_1,i) <= 0 within the band
+    assert m["max_sigma_ineq"] < 0.0
+    assert m["max_abs_phi_eq"] <= 1.02 * band  # bar length, two-sided
+    assert m["max_abs_sigma_eq"] <= band  # bar length error within Ts u1+
+    assert not m["aborted"]
+
+
+def test_planar_constraint_events(planar):
+    """The paper's order of events: y-limit (both end-effectors), x-limit, x-limit with
+    bar angle, end of path; up to three active constraints at once.
+
+    Deviation (docs/reproduction.md): our level 1 never needs the auto-regulation,
+    so the path runs at full speed and the events come earlier in time than the
+    paper's (5.45, 6.9, 8.7, 9.7 s); they occur at the same path positions.
+    """
+    _, tr, m = planar
+    ev = m["events"]
+    seq = [ev["y_limit_both_end_effectors"], ev["x_limit"], ev["x_limit_and_bar_angle"], m["t_end"]]
+    assert all(x is not None for x in seq)
+    assert seq == sorted(seq)
+    # Where on the path (s) the events happen: y_ref goes below y_min for
+    # 2.6 sin(s + pi/4) < -2.2, i.e. s in (3.36, 4.50).
+    assert 3.36 < ev["s_at_y_limit_both"] < 4.5
+    assert m["t_end"] == pytest.approx(6.21, abs=0.05)
+    assert m["max_active_inequalities"] == 3
+
+
+def test_planar_joint_speeds_bounded(planar):
+    _, _, m = planar
+    assert max(m["max_abs_qdot"]) < 20.0
+
+
+def test_planar_literal_appendix_breaks_at_full_stretch():
+    """NOTES: the Appendix as written diverges at t ~ 0.6 s when both arms approach
+    full stretch; our safe stop catches it (excursion) and brakes to rest."""
+    sc = scenarios.make("planar", literal=True)
+    tr = simulate(sc, duration=3.0)
+    assert tr.reason == "excursion"
+    t_abort = tr.t[np.argmax(tr.aborted)]
+    assert 0.5 < t_abort < 0.8
+    # The run ends once the brake has the joints at rest, long before the 3 s limit.
+    assert tr.t[-1] < t_abort + 1.0
+    assert np.max(np.abs(tr.qdot[-1])) < 2 * sc.supervisor.config.stop_speed
+
+
+def test_metrics_json_fields(planar):
+    _, _, m = planar
+    for key in (
+        "t_end",
+        "e0",
+        "max_phi_ineq",
+        "max_abs_phi_eq",
+        "max_abs_sigma_eq",
+        "max_sigma_ineq",
+        "frac_f_ar_below_1",
+        "max_abs_qdot",
+        "max_active_level1",
+        "active_intervals",
+        "ticks",
+        "wall_time_s",
+        "us_per_tick",
+    ):
+        assert key in m
+    json.dumps(m)
+
+
+def test_cli_reproduce_writes_figures_metrics_report(tmp_path):
+    from tpsm_envs.cli import main
+
+    out = tmp_path / "planar"
+    assert main(["reproduce", "planar", "--out", str(out), "--quiet", "--no-compare"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scenario"] == "planar" and m["ticks"] > 10000
+    report = (out / "report.md").read_text()
+    assert "| quantity | paper | ours |" in report
+    for name in ("fig4_tracking_error.png", "fig5_supervisor.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_cli_unknown_scenario_is_a_clear_error(capsys):
+    from tpsm_envs.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "mars", "--out", "x"])
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
