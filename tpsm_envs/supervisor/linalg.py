@@ -114,7 +114,8 @@ def priority_solve(
         levels: ``(A_i, b_i)`` from highest to lowest priority; ``A_i`` has shape
             (m_i, n) (m_i may be 0) and ``b_i`` shape (m_i,).
         damping: lambda of eq. (14), one value for all levels or one per level.
-        rtol: Relative rank tolerance of the exact pseudoinverse in ``N_i``.
+        rtol: Relative rank tolerance: singular values of ``A_i N_{i-1}`` at or
+            below ``rtol * |A_i|_F`` count as zero, in ``N_i`` and in the solution.
 
     Returns:
         The :class:`PrioritySolution`.
@@ -137,10 +138,17 @@ def priority_solve(
         if a.shape[0] > 0:
             m = a @ proj
             u, s, vt = np.linalg.svd(m, full_matrices=False)
+            # The tolerance is relative to A_i itself, not to A_i N_{i-1}: when
+            # N_{i-1} leaves nothing of A_i, every singular value of the product
+            # is round-off (~1e-16 |A_i|), and measured against the largest of
+            # them they would all count as rank. Those directions are outside
+            # the null space of the levels above, so they get no gain either
+            # (with lambda = 0 their gain 1/s would reach 1e16).
+            keep = s > rtol * float(np.sqrt(np.sum(a * a)))
             lam2 = lams[i] * lams[i]
-            gain = np.divide(s, s * s + lam2, out=np.zeros_like(s), where=(s * s + lam2) > 0)
+            gain = np.zeros_like(s)
+            gain[keep] = s[keep] / (s[keep] * s[keep] + lam2)
             x = x + vt.T @ (gain * (u.T @ (b - a @ x)))
-            keep = s > rtol * s[0] if s[0] > 0 else np.zeros_like(s, dtype=bool)
             ranks[i] = int(keep.sum())
             vr = vt[keep]
             proj = proj - proj @ vr.T @ vr
