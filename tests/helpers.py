@@ -1,0 +1,169 @@
+"""Shared test helpers: central finite differences and a tiny closed loop.
+
+Every expected value in the tests comes from the paper, from NOTES, from an
+independent formula or from these finite differences, never from the code
+under test.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: Step of the central differences.
+FD_STEP = 1e-6
+#: Relative tolerance of an analytic derivative against its central difference.
+FD_RTOL = 1e-6
+
+
+def wrap(a):
+    """Angles into [-pi, pi), written independently of the library."""
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def fd_jacobian(
+    f: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x: NDArray[np.float64],
+    h: float = FD_STEP,
+    angular: NDArray[np.bool_] | None = None,
+) -> NDArray[np.float64]:
+    """Central-difference Jacobian ``d f / d x``, shape ``f(x).shape + (x.size,)``.
+
+    Args:
+        f: The function; its output may have any shape.
+        x: The point, shape (n,).
+        h: Step.
+        angular: Mask over the flattened output of entries that are angles:
+            their differences are wrapped, so a jump of 2 pi between
+            ``f(x + h)`` and ``f(x - h)`` does not count as a derivative.
+    """
+    x = np.asarray(x, dtype=float)
+    f0 = np.asarray(f(x), dtype=float)
+    cols = []
+    for j in range(x.size):
+        dx = np.zeros_like(x)
+        dx[j] = h
+        diff = (np.asarray(f(x + dx), dtype=float) - np.asarray(f(x - dx), dtype=float)).ravel()
+        if angular is not None:
+            mask = np.asarray(angular, dtype=bool).ravel()
+            diff = np.where(mask, wrap(diff), diff)
+        cols.append(diff.reshape(f0.shape) / (2.0 * h))
+    return np.stack(cols, axis=-1)
+
+
+def fd_derivative(f: Callable[[float], NDArray[np.float64]], t: float, h: float = FD_STEP, angular=None):
+    """Central difference of ``f`` over a scalar, shape ``f(t).shape``."""
+    diff = np.asarray(f(t + h), dtype=float) - np.asarray(f(t - h), dtype=float)
+    if angular is not None:
+        diff = np.where(np.asarray(angular, dtype=bool), wrap(diff), diff)
+    return diff / (2.0 * h)
+
+
+def assert_derivative_close(analytic, numeric, rtol: float = FD_RTOL, what: str = "") -> None:
+    """``|analytic - numeric| <= rtol * max(1, |numeric|)`` entrywise.
+
+    The floor of 1 makes the tolerance absolute for small entries (a relative
+    test on an entry that is zero would only measure round-off).
+    """
+    analytic = np.asarray(analytic, dtype=float)
+    numeric = np.asarray(numeric, dtype=float)
+    assert analytic.shape == numeric.shape, f"{what}: shape {analytic.shape} != {numeric.shape}"
+    scale = max(1.0, float(np.max(np.abs(numeric))))
+    err = float(np.max(np.abs(analytic - numeric)))
+    assert err <= rtol * scale, f"{what}: max error {err:.3e} > {rtol:.1e} * {scale:.3g}"
+
+
+@dataclass
+class SimpleContext:
+    """The minimal context of :class:`tpsm_envs.supervisor.Context`."""
+
+    q: NDArray[np.float64]
+    qdot: NDArray[np.float64]
+    t: float
+
+
+def simple_context(q, qdot, t) -> SimpleContext:
+    return SimpleContext(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), float(t))
+
+
+@dataclass(frozen=True)
+class ConstantPath:
+    """``v_ref(s) = target`` for every s (a set point)."""
+
+    target: tuple[float, ...]
+    s_end: float = 1e9
+
+    def __call__(self, s: float) -> NDArray[np.float64]:
+        return np.asarray(self.target, dtype=float)
+
+
+@dataclass(frozen=True)
+class RampPath:
+    """``v_ref(s) = s * direction`` for s in [0, s_end]."""
+
+    direction: tuple[float, ...]
+    s_end: float
+
+    def __call__(self, s: float) -> NDArray[np.float64]:
+        if not 0.0 <= s <= self.s_end:
+            raise AssertionError(f"path evaluated outside [0, s_end]: s = {s}")
+        return s * np.asarray(self.direction, dtype=float)
+
+
+def identity_coordination(ctx):
+    """``v = q``, ``J_pq = I``: level 2 drives every joint to its set point."""
+    return ctx.q.copy(), np.eye(ctx.q.size)
+
+
+def double_integrator_step(q, qdot, qddot, ts):
+    """Exact zero-order-hold step of ``qddot = u`` (written here, not imported)."""
+    return q + ts * qdot + 0.5 * ts * ts * qddot, qdot + ts * qddot
+
+
+def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, command=None, **state_kwargs):
+    """Run ``ticks`` supervisor ticks on the double integrator.
+
+    Returns:
+        A dict of arrays: ``t`` (T,), ``q``, ``qdot``, ``qddot`` (T, n), ``phi``,
+        ``sigma``, ``active`` (T, m), ``f_ar``, ``u_ar``, ``s``, ``sdot`` (T,),
+        ``reason`` (list of str), ``aborted`` (T,), and ``state`` (the final
+        supervisor state). Row k is the state at the start of tick k and what
+        tick k computed from it.
+    """
+    from tpsm_envs.supervisor import Command
+
+    command = Command() if command is None else command
+    q = np.asarray(q0, dtype=float).copy()
+    qdot = np.asarray(qdot0, dtype=float).copy()
+    ts = supervisor.config.sample_time
+    state = supervisor.initial_state(q, qdot, check=check, **state_kwargs)
+    rec = {k: [] for k in ("t", "q", "qdot", "qddot", "phi", "sigma", "active", "f_ar", "u_ar", "s", "sdot")}
+    rec["reason"], rec["aborted"] = [], []
+    for _ in range(ticks):
+        t = state.t
+        info = supervisor.tick(state, q, qdot, command)
+        for key, val in (
+            ("t", t),
+            ("q", q),
+            ("qdot", qdot),
+            ("qddot", info.qddot),
+            ("phi", info.phi),
+            ("sigma", info.sigma),
+            ("active", info.active),
+            ("f_ar", info.f_ar),
+            ("u_ar", info.u_ar),
+            ("s", info.s),
+            ("sdot", info.sdot),
+        ):
+            rec[key].append(np.array(val, copy=True))
+        rec["reason"].append(info.reason)
+        rec["aborted"].append(info.aborted)
+        q, qdot = double_integrator_step(q, qdot, info.qddot, ts)
+    out = {k: np.array(v) for k, v in rec.items() if k != "reason"}
+    out["reason"] = rec["reason"]
+    out["state"] = state
+    out["q_final"], out["qdot_final"] = q, qdot
+    return out
