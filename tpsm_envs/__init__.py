@@ -6,7 +6,9 @@ robot models (:mod:`tpsm_envs.kinematics`), the paper's two scenarios
 (:mod:`tpsm_envs.scenarios`), and Gymnasium / PettingZoo environments in which
 the supervisor is a safety shield.
 
-Heavy modules are imported lazily, so ``import tpsm_envs`` stays cheap.
+Heavy modules are imported lazily, so ``import tpsm_envs`` stays cheap; it
+registers the Gymnasium environments (``tpsm_envs/PlanarBarCarry-v0``,
+``tpsm_envs/PumaBarCarry-v0``; see :mod:`tpsm_envs.envs`).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-__all__ = ["Trajectory", "__version__", "errors", "make_engine", "scenarios", "simulate"]
+__all__ = ["Trajectory", "__version__", "envs", "errors", "make_engine", "scenarios", "simulate"]
 
 _LAZY = {
     "simulate": ("tpsm_envs.sim", "simulate"),
@@ -27,6 +29,9 @@ _LAZY = {
     "supervisor": ("tpsm_envs.supervisor", None),
     "kinematics": ("tpsm_envs.kinematics", None),
 }
+
+# Registers the environments with Gymnasium (string entry points: nothing heavy is imported).
+from tpsm_envs import envs  # noqa: E402
 
 if TYPE_CHECKING:  # pragma: no cover
     from tpsm_envs import errors, scenarios

@@ -1,0 +1,628 @@
+"""What the bar-carrying environments share: the coordination supervisor as a safety shield.
+
+An environment step holds one :class:`~tpsm_envs.supervisor.Command` (path speed
+and level-2 set-point offset) for a whole number of supervisor ticks and lets the
+:class:`~tpsm_envs.engine.Engine` run them: level 1 (the mandatory constraints)
+is enforced at every tick whatever the agent does, the agent never commands the
+joints. The concrete environments (:mod:`.planar_bar_carry_v0`,
+:mod:`.puma_bar_carry_v0`) document the spaces, reward and cost in their class
+docstrings; this module holds the mechanism once.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from tpsm_envs import scenarios
+from tpsm_envs.backends import BACKENDS, make_engine
+from tpsm_envs.engine import Engine, StepSummary
+from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
+from tpsm_envs.kinematics.rotations import wrap_angle
+from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegative, check_positive, check_vector
+from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
+from tpsm_envs.supervisor import Command
+
+__all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration", "start_error"]
+
+#: The action modes of every bar-carrying environment.
+ACTION_MODES = ("speed", "reference", "speed+reference")
+
+#: Largest |e(0) - initial_error| accepted for a start configuration [m] / [rad].
+START_TOLERANCE = 1e-9
+_START_ITERATIONS = 100
+_START_MAX_STEP = 0.2  # largest joint change per Gauss-Newton step [rad]
+
+
+def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A start configuration at rest whose tracking error is ``initial_error``.
+
+    Gauss-Newton from the scenario's start ``q0`` with minimum-norm steps on the
+    stacked equations ``v(q) = v_ref(0) - initial_error`` (eq. 29) and
+    ``sigma_eq(q) = 0`` (the level-1 equalities: the rigid bar), so the result
+    is the nearby configuration (in the joint-space sense of the minimum-norm
+    steps) with exactly that error and an exact rigid bar. It is then checked
+    against every level-1 row (Section 3.1).
+
+    Args:
+        scenario: The scenario (its start, kinematics and level 1).
+        initial_error: ``e(0) = v_ref(0) - v(q(0))``, shape (k,), [m] / [rad].
+
+    Returns:
+        ``q(0)``, shape (n,), [rad].
+
+    Raises:
+        ConfigurationError: No such configuration near the start, or it lies
+            outside level 1.
+    """
+    sup = scenario.supervisor
+    tracking = sup.tracking
+    e0 = np.asarray(initial_error, dtype=float)
+    target = np.asarray(tracking.path(0.0), dtype=float) - e0
+    equalities = [c for c in sup.level1.constraints if c.equality]
+    q = scenario.q0.astype(float).copy()
+    zero = np.zeros_like(q)
+    name = "initial_error"
+    for _ in range(_START_ITERATIONS):
+        ctx = sup.context(q, zero, 0.0)
+        v, jac = tracking.coordination(ctx)
+        rows = [(tracking.error(target, v), jac)]
+        for c in equalities:
+            sigma, grad, _ = c.compute(ctx)
+            rows.append((-sigma, grad))
+        residual = np.concatenate([r for r, _ in rows])
+        if np.max(np.abs(residual)) < START_TOLERANCE:
+            break
+        step = np.linalg.lstsq(np.vstack([g for _, g in rows]), residual, rcond=None)[0]
+        q = q + step * min(1.0, _START_MAX_STEP / max(float(np.max(np.abs(step))), 1e-300))
+    else:
+        raise ConfigurationError(name, f"{e0.tolist()} is not reachable near the start configuration")
+    try:
+        sup.initial_state(q, zero, check=True)
+    except InfeasibleStartError as exc:
+        raise ConfigurationError(name, f"{e0.tolist()} puts the start outside level 1 ({exc})") from None
+    return q
+
+
+def start_error(scenario: Scenario, q: NDArray[np.float64], qdot: NDArray[np.float64], s: float = 0.0):
+    """Tracking error ``e = v_ref(s) - v(q)`` (eq. 29) by the reference supervisor, shape (k,)."""
+    sup = scenario.supervisor
+    v, _ = sup.tracking.coordination(sup.context(q, qdot, 0.0))
+    return sup.tracking.error(np.asarray(sup.tracking.path(s), dtype=float), v)
+
+
+class _Trace:
+    """A growing array of points (the path followed by the tracking point)."""
+
+    def __init__(self, dim: int) -> None:
+        self.data = np.empty((256, dim))
+        self.size = 0
+
+    def clear(self) -> None:
+        self.size = 0
+
+    def append(self, point: NDArray[np.float64]) -> None:
+        if self.size == len(self.data):
+            self.data = np.concatenate([self.data, np.empty_like(self.data)])
+        self.data[self.size] = point
+        self.size += 1
+
+    def view(self) -> NDArray[np.float64]:
+        return self.data[: self.size]
+
+
+class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """Base of the bar-carrying environments (see the subclasses for the manual).
+
+    Subclasses set the class attributes below and may add variation
+    parameters (:meth:`_scenario_changes`) and observation entries
+    (:meth:`_extra_observation`).
+
+    Args:
+        action_mode: ``"speed"``, ``"reference"`` or ``"speed+reference"``.
+        control_dt: Agent period [s]; a whole multiple of the supervisor period.
+        autoregulation: The speed auto-regulation of Section 5.7.
+        max_offset_position: Offset of a position entry at action 1 [m].
+        max_offset_angle: Offset of an angle entry at action 1 [rad].
+        initial_error: ``e(0)`` (k,) to start with, or None for the paper's start.
+        disturbance_amplitude: Amplitude of a random sinusoidal ``d_c`` [rad/s^2].
+        progress_weight, tracking_weight, intervention_weight, time_weight:
+            Reward weights (see the subclass docstring).
+        backend: Engine: ``"auto"``, ``"fast"`` or ``"reference"``.
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        width, height: Frame size [pixel].
+        scenario_overrides: Further fields of the scenario's parameter dataclass.
+        **variation: The subclass's own variation parameters (defaults per episode).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    #: ``"planar"`` or ``"puma"`` (:func:`tpsm_envs.scenarios.make`).
+    scenario_name: ClassVar[str] = ""
+    #: Bound of the joint-speed observations [rad/s].
+    qdot_limit: ClassVar[float] = 10.0
+    #: Bound of the tracking-error observations, position and angle entries [m], [rad].
+    error_limit: ClassVar[tuple[float, float]] = (1.0, np.pi)
+    #: Bound of the tracking-error-rate observations [m/s], [rad/s].
+    error_rate_limit: ClassVar[float] = 5.0
+    #: Bound of the level-1 margin observations phi (unit of each row).
+    phi_limit: ClassVar[float] = 1.0
+    #: Names of the coordination-vector entries (k,).
+    coordinate_names: ClassVar[tuple[str, ...]] = ()
+    #: Variation parameters of the subclass (constructor arguments and reset options) and their defaults.
+    variation_defaults: ClassVar[dict[str, Any]] = {}
+    #: Scenario fields the subclass's variation parameters set (they may not be overridden twice).
+    variation_fields: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(
+        self,
+        *,
+        action_mode: str = "speed+reference",
+        control_dt: float = 0.02,
+        autoregulation: bool = True,
+        max_offset_position: float = 0.1,
+        max_offset_angle: float = 0.1,
+        initial_error=None,
+        disturbance_amplitude: float = 0.0,
+        progress_weight: float = 100.0,
+        tracking_weight: float = 10.0,
+        intervention_weight: float = 1.0,
+        time_weight: float = 1.0,
+        backend: str = "auto",
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        scenario_overrides: dict[str, Any] | None = None,
+        **variation: Any,
+    ) -> None:
+        self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "variation", "__class__")}
+        self._init_kwargs.update(variation)
+        if action_mode not in ACTION_MODES:
+            raise ConfigurationError("action_mode", f"must be one of {ACTION_MODES}, got {action_mode!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigurationError(
+                "render_mode", f"must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        if backend not in BACKENDS:
+            raise ConfigurationError("backend", f"must be one of {BACKENDS}, got {backend!r}")
+        if not isinstance(autoregulation, (bool, np.bool_)):
+            raise ConfigurationError("autoregulation", f"must be True or False, got {autoregulation!r}")
+        for name, value in (("width", width), ("height", height)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 16:
+                raise ConfigurationError(name, f"must be an integer >= 16 [pixel], got {value!r}")
+        unknown = sorted(set(variation) - set(self.variation_defaults))
+        if unknown:
+            raise ConfigurationError(unknown[0], f"unknown argument of {type(self).__name__}")
+        overrides = dict(scenario_overrides or {})
+        taken = sorted(set(overrides) & {"autoregulation", "disturbance", *self.variation_fields})
+        if taken:
+            raise ConfigurationError(
+                "scenario_overrides", f"{taken[0]!r} has its own argument; pass it directly, not as an override"
+            )
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+        self._backend = backend
+        self._width, self._height = int(width), int(height)
+        self._weights = {
+            "progress": check_nonnegative("progress_weight", progress_weight),
+            "tracking": check_nonnegative("tracking_weight", tracking_weight),
+            "intervention": check_nonnegative("intervention_weight", intervention_weight),
+            "time": check_nonnegative("time_weight", time_weight),
+        }
+        self._base_params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
+        self._ts = float(self._base_params.Ts)
+        dt = check_positive("control_dt", control_dt)
+        ticks = round(dt / self._ts)
+        if ticks < 1 or abs(ticks * self._ts - dt) > 1e-9 * max(dt, 1.0):
+            raise ConfigurationError(
+                "control_dt", f"must be a whole multiple of the supervisor period Ts = {self._ts} s, got {control_dt!r}"
+            )
+        self._ticks = int(ticks)
+        #: Agent period [s], ``ticks_per_step * Ts``.
+        self.dt = self._ticks * self._ts
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.dt}
+        self._defaults = self._validate_variation(
+            {"initial_error": initial_error, "disturbance_amplitude": disturbance_amplitude, **variation},
+            defaults={**self.variation_defaults},
+        )
+        # The scenario of the default episode (no disturbance yet): sizes, names, start checked.
+        self._scenario: Scenario | None = None
+        self._engine: Engine | None = None
+        self._params: SupervisorParams | None = None
+        self._use(self._episode_params(self._defaults, randomize=False))
+        eng = self._engine
+        sup = self._scenario.supervisor
+        self.n, self.k, self.m = eng.n, eng.k, eng.m
+        self.row_names: tuple[str, ...] = tuple(sup.level1.row_names)
+        self._equality = sup.level1.equality.copy()
+        self._names = np.array(self.row_names, dtype=object)
+        self._angular = np.asarray(sup.tracking.angular, dtype=bool).copy()
+        self._any_angular = bool(np.any(self._angular))
+        self._w2 = sup.tracking.weights.copy()
+        self._s_end = float(self._scenario.s_end)
+        self._sdot_max = float(sup.config.sdot_max)
+        self._build_spaces(max_offset_position, max_offset_angle)
+        self._needs_reset = True
+        self._was_aborted = False
+        self._active_last: tuple[str, ...] = ()
+        self._trace = _Trace(self._trace_dim())
+        self._renderer = None
+
+    # ----------------------------------------------------------- variation
+    def _validate_variation(self, values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+        """Validated episode variation: ``defaults`` updated by ``values``."""
+        out = dict(defaults)
+        for name, value in values.items():
+            if name == "initial_error":
+                out[name] = None if value is None else np.array(check_vector(name, value, self._k_expected()))
+            elif name == "disturbance_amplitude":
+                out[name] = check_nonnegative(name, value)
+            else:
+                out[name] = self._validate_extra(name, value)
+        return out
+
+    def _k_expected(self) -> int:
+        return len(self.coordinate_names)
+
+    def _validate_extra(self, name: str, value: Any) -> Any:
+        """Validate one of the subclass's variation parameters (override with them)."""
+        raise ConfigurationError(name, "unknown variation parameter")
+
+    def _scenario_changes(self, variation: dict[str, Any]) -> dict[str, Any]:
+        """Scenario fields set by the subclass's variation parameters."""
+        return {}
+
+    def _episode_params(self, variation: dict[str, Any], randomize: bool = True) -> SupervisorParams:
+        amp = variation["disturbance_amplitude"]
+        dist = None
+        if randomize and amp > 0:
+            dist = SinusoidalDisturbance.random(len(self._base_params.q0), amp, self.np_random)
+        return self._base_params.replace(disturbance=dist, **self._scenario_changes(variation))
+
+    def _use(self, params: SupervisorParams) -> None:
+        """Build the scenario and engine of these parameters (kept when unchanged)."""
+        if (
+            self._params is not None
+            and params == self._params
+            and params.disturbance == self._params.disturbance
+            and self._engine is not None
+        ):
+            return
+        self._scenario = scenarios.make(params)
+        self._engine = make_engine(self._scenario, self._backend)
+        self._params = params
+
+    # --------------------------------------------------------------- spaces
+    def _build_spaces(self, max_offset_position: float, max_offset_angle: float) -> None:
+        pos = check_positive("max_offset_position", max_offset_position)
+        ang = check_positive("max_offset_angle", max_offset_angle)
+        self._offset_scale = np.where(self._angular, ang, pos)
+        self._speed_dim = 0 if self.action_mode == "reference" else 1
+        self._ref = self.action_mode != "speed"
+        dim = self._speed_dim + (self.k if self._ref else 0)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
+        n, k, m = self.n, self.k, self.m
+        err = np.where(self._angular, self.error_limit[1], self.error_limit[0])
+        low = [-np.ones(2 * n), np.full(n, -self.qdot_limit), np.zeros(3), -err]
+        high = [np.ones(2 * n), np.full(n, self.qdot_limit), np.ones(3), err]
+        low += [np.full(k, -self.error_rate_limit), np.full(m, -self.phi_limit)]
+        high += [np.full(k, self.error_rate_limit), np.full(m, self.phi_limit)]
+        extra_low, extra_high, extra_names = self._extra_bounds()
+        low.append(extra_low)
+        high.append(extra_high)
+        self._obs_low = np.concatenate(low)
+        self._obs_high = np.concatenate(high)
+        self.observation_space = spaces.Box(
+            self._obs_low.astype(np.float32), self._obs_high.astype(np.float32), dtype=np.float32
+        )
+        joints = [str(j + 1) for j in range(n)]
+        c = self.coordinate_names
+        #: Name of every observation entry.
+        self.observation_names: tuple[str, ...] = (
+            *(f"sin(q{j})" for j in joints),
+            *(f"cos(q{j})" for j in joints),
+            *(f"qdot{j}" for j in joints),
+            "s/s_end",
+            "sdot/sdot_max",
+            "f_ar",
+            *(f"e_{x}" for x in c),
+            *(f"edot_{x}" for x in c),
+            *(f"phi[{r}]" for r in self.row_names),
+            *extra_names,
+        )
+        i = 3 * n
+        self._sl_q = slice(0, n)
+        self._sl_c = slice(n, 2 * n)
+        self._sl_qd = slice(2 * n, i)
+        self._i_path = i
+        self._sl_e = slice(i + 3, i + 3 + k)
+        self._sl_ed = slice(i + 3 + k, i + 3 + 2 * k)
+        self._sl_phi = slice(i + 3 + 2 * k, i + 3 + 2 * k + m)
+        self._sl_extra = slice(self._sl_phi.stop, len(self._obs_low))
+        self._err_limit = err
+        self._ineq = ~self._equality
+
+    def _extra_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+        """Bounds and names of the subclass's extra observation entries."""
+        return np.zeros(0), np.zeros(0), ()
+
+    def _extra_observation(self, out: NDArray[np.float32], t: float) -> None:
+        """Fill the subclass's extra observation entries."""
+
+    def _trace_dim(self) -> int:
+        """Position entries of the coordination vector (drawn as the followed path)."""
+        return int(np.count_nonzero(~self._angular))
+
+    # ---------------------------------------------------------------- action
+    def _command(self, action: Any) -> tuple[Command, NDArray[np.float64] | None]:
+        """Validate and map an action to a supervisor :class:`Command` (state untouched on error)."""
+        dim = self.action_space.shape[0]
+        try:
+            a = np.asarray(action)
+        except Exception as exc:
+            raise ActionError(f"action must be an array of {dim} numbers, got {action!r} ({exc})") from None
+        if a.dtype.kind not in "fiu":
+            raise ActionError(f"action must be numeric (float or int), got dtype {a.dtype} in {action!r}")
+        if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
+            raise ActionError(f"action must have shape ({dim},) in action_mode {self.action_mode!r}, got {a.shape}")
+        a = a.astype(np.float64).reshape(dim)
+        if not np.all(np.isfinite(a)):
+            raise ActionError(f"action must be finite, got {a.tolist()}")
+        np.clip(a, -1.0, 1.0, out=a)
+        speed = 0.5 * (a[0] + 1.0) if self._speed_dim else 1.0
+        offset = a[self._speed_dim :] * self._offset_scale if self._ref else None
+        return Command(speed=float(speed), offset=offset), offset
+
+    # ----------------------------------------------------------- observation
+    def _observe(self, q, qdot, s, speed, f_ar, e, edot, phi, t) -> NDArray[np.float32]:
+        obs = np.empty(self._obs_low.size, dtype=np.float32)
+        np.sin(q, out=obs[self._sl_q])
+        np.cos(q, out=obs[self._sl_c])
+        np.clip(qdot, -self.qdot_limit, self.qdot_limit, out=obs[self._sl_qd])
+        i = self._i_path
+        obs[i] = s / self._s_end
+        obs[i + 1] = min(max(speed, 0.0), 1.0)
+        obs[i + 2] = f_ar
+        np.clip(e, -self._err_limit, self._err_limit, out=obs[self._sl_e])
+        np.clip(edot, -self.error_rate_limit, self.error_rate_limit, out=obs[self._sl_ed])
+        np.clip(phi, -self.phi_limit, self.phi_limit, out=obs[self._sl_phi])
+        self._extra_observation(obs[self._sl_extra], t)
+        if self._was_aborted:  # a 'nonfinite' safe stop may leave NaN in the state
+            np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        return obs
+
+    def _path_error(self, e: NDArray[np.float64], offset: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        """Error to the path ``v_ref(s) - v`` from the engine's error to the set point ``v_ref + offset - v``."""
+        if offset is None:
+            return np.array(e, dtype=float)
+        out = e - offset
+        if self._any_angular:
+            out[self._angular] = wrap_angle(out[self._angular])
+        return out
+
+    # ------------------------------------------------------------------ info
+    def _shield_info(self, active, active_last, phi, summary: StepSummary | None, sigma=None) -> dict[str, Any]:
+        """``info["shield"]``, from a step's summary or (at reset) from the start rows ``phi``, ``sigma``."""
+        idx = np.flatnonzero(active & self._ineq)
+        names = tuple(self._names[idx])
+        eng = self._engine
+        if summary is None:
+            excess, f_ar = eng.excess(phi), eng.f_ar
+            eq = self._equality
+            sig_in = float(np.max(sigma[~eq])) if np.any(~eq) else float("nan")
+            sig_eq = float(np.max(np.abs(sigma[eq]))) if np.any(eq) else 0.0
+            values = (0.0, False, f_ar, sig_in, sig_eq)
+            aborted, reason = eng.aborted, eng.reason
+        else:
+            excess, f_ar = summary.max_excess, summary.f_ar
+            values = (summary.intervention, summary.regulated, summary.f_ar_min, summary.max_sigma_ineq)
+            values = (*values, summary.max_abs_sigma_eq)
+            aborted, reason = summary.aborted, summary.reason
+        return {
+            "active": names,
+            "margins": {self.row_names[i]: float(phi[i]) for i in idx},
+            "active_last": tuple(self._names[np.flatnonzero(active_last & self._ineq)]),
+            "phi": np.array(phi, dtype=float),
+            "max_excess": float(excess),
+            "intervention": float(values[0]),
+            "regulated": bool(values[1]),
+            "f_ar": float(f_ar),
+            "f_ar_min": float(values[2]),
+            "max_sigma_ineq": float(values[3]),
+            "max_abs_sigma_eq": float(values[4]),
+            "abort": bool(aborted),
+            "reason": str(reason),
+        }
+
+    # ------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode.
+
+        Args:
+            seed: Seed of ``self.np_random`` (used by the random disturbance).
+            options: Variation of this episode only (see the class docstring);
+                unknown keys raise :class:`~tpsm_envs.errors.ConfigurationError`.
+
+        Returns:
+            ``(observation, info)``.
+        """
+        super().reset(seed=seed)
+        options = {} if options is None else options
+        if not isinstance(options, dict):
+            raise ConfigurationError("options", f"must be a dict or None, got {type(options).__name__}")
+        known = set(self._defaults)
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ConfigurationError("options", f"unknown reset option {unknown[0]!r}; known: {sorted(known)}")
+        variation = self._validate_variation(options, self._defaults)
+        params = self._episode_params(variation)
+        self._use(params)
+        e0 = variation["initial_error"]
+        q0 = None if e0 is None else start_configuration(self._scenario, e0)
+        eng = self._engine
+        eng.reset(q0=q0)
+        self._needs_reset = False
+        self._was_aborted = False
+        sc = self._scenario
+        sup = sc.supervisor
+        q, qdot = eng.q, eng.qdot
+        ctx = sup.context(q, qdot, eng.t)
+        rows = sup.level1.rows(ctx)
+        v, jac = sup.tracking.coordination(ctx)
+        e = sup.tracking.error(np.asarray(sup.tracking.path(eng.s), dtype=float), v)
+        edot = -(jac @ qdot)
+        obs = self._observe(q, qdot, eng.s, 0.0, eng.f_ar, e, edot, rows.phi, eng.t)
+        active = rows.phi > 0.0
+        shield = self._shield_info(active, active, rows.phi, None, rows.sigma)
+        self._active_last = shield["active_last"]
+        self._trace.clear()
+        if self.render_mode is not None:
+            self._trace.append(v[~self._angular])
+        info = {
+            "t": float(eng.t),
+            "s": float(eng.s),
+            "progress": float(eng.s / self._s_end),
+            "tracking_error": np.array(e, dtype=float),
+            "shield": shield,
+            "is_success": False,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def step(self, action: Any):
+        """Run the supervisor for ``control_dt`` with the command the action sets.
+
+        Raises:
+            ActionError: Malformed action (NaN, inf, wrong shape, non-numeric).
+            gymnasium.error.ResetNeeded: Called before :meth:`reset`.
+        """
+        command, offset = self._command(action)
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        eng = self._engine
+        summary = eng.run(self._ticks, command, until_stopped=True)
+        dt = summary.ticks * self._ts
+        e = self._path_error(summary.e, offset)
+        speed = summary.ds / (dt * self._sdot_max) if dt > 0 else 0.0
+        newly_aborted = summary.aborted and not self._was_aborted
+        self._was_aborted = summary.aborted
+        obs = self._observe(eng.q, eng.qdot, summary.s, speed, summary.f_ar, e, summary.edot, summary.phi, summary.t)
+        w = self._weights
+        terms = {
+            "progress": w["progress"] * summary.ds / self._s_end,
+            "tracking": -w["tracking"] * float(self._w2 @ (e * e)) * dt,
+            "intervention": -w["intervention"] * summary.intervention * dt,
+            "time": -w["time"] * dt,
+        }
+        reward = sum(terms.values())
+        cost_terms = {
+            "intervention": float(summary.intervention),
+            "violation": 1.0 if (summary.max_excess > 0.0 or newly_aborted) else 0.0,
+        }
+        shield = self._shield_info(summary.active, summary.active_last, summary.phi, summary)
+        self._active_last = shield["active_last"]
+        if self.render_mode is not None:
+            point = np.asarray(self._scenario.supervisor.tracking.path(summary.s), dtype=float) - summary.e
+            if offset is not None:
+                point = point + offset
+            self._trace.append(point[~self._angular])
+        info = {
+            "t": float(summary.t),
+            "s": float(summary.s),
+            "progress": float(summary.s / self._s_end),
+            "tracking_error": e,
+            "reward_terms": terms,
+            "cost": sum(cost_terms.values()),
+            "cost_terms": cost_terms,
+            "shield": shield,
+            "ticks": int(summary.ticks),
+            "is_success": bool(summary.finished),
+        }
+        terminated = bool(summary.finished or summary.aborted)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), terminated, False, info
+
+    # -------------------------------------------------------------- render
+    def _geometry(self) -> dict:
+        """Drawable geometry at the engine's configuration."""
+        return self._scenario.geometry(self._engine.q)
+
+    def render(self):
+        """The scene (Fig. 6 / Fig. 10): uint8 (height, width, 3) in ``"rgb_array"`` mode, None in ``"human"``."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode; "
+                'pass render_mode="rgb_array" or "human" at initialization.'
+            )
+            return None
+        from tpsm_envs.render import SceneRenderer
+
+        if self._renderer is None:
+            self._renderer = SceneRenderer(
+                self.scenario_name,
+                self._params,
+                self._width,
+                self._height,
+                human=self.render_mode == "human",
+                fps=self.metadata["render_fps"],
+            )
+        return self._renderer.frame(
+            self._geometry(), followed=self._trace.view(), active=self._active_last, t=self._engine.t
+        )
+
+    def close(self) -> None:
+        """Release the figure (the environment can still be used)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -------------------------------------------------------------- copies
+    def __getstate__(self) -> dict[str, Any]:
+        """Constructor arguments plus the episode state (engine, RNG, trace); no figure."""
+        return {
+            "init": dict(self._init_kwargs),
+            "spec": self.spec,
+            "np_random": self._np_random,
+            "np_random_seed": getattr(self, "_np_random_seed", None),
+            "params": self._params,
+            "engine": None if self._needs_reset else self._engine.get_state(),
+            "was_aborted": self._was_aborted,
+            "active_last": self._active_last,
+            "trace": self._trace.view().copy(),
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        type(self).__init__(self, **state["init"])
+        self.spec = state["spec"]
+        self._np_random = state["np_random"]
+        self._np_random_seed = state["np_random_seed"]
+        self._use(state["params"])
+        if state["engine"] is not None:
+            self._engine.set_state(state["engine"])
+            self._needs_reset = False
+        self._was_aborted = state["was_aborted"]
+        self._active_last = state["active_last"]
+        for point in state["trace"]:
+            self._trace.append(point)
+
+    # ------------------------------------------------------------ access
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario of the current episode."""
+        return self._scenario
+
+    @property
+    def engine(self) -> Engine:
+        """The engine of the current episode."""
+        return self._engine
+
+    @property
+    def ticks_per_step(self) -> int:
+        """Supervisor ticks per environment step."""
+        return self._ticks

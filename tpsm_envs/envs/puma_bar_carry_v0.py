@@ -1,0 +1,231 @@
+"""``tpsm_envs/PumaBarCarry-v0``: two PUMA-762 robots carrying a bar past a sphere (paper, Section 8)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tpsm_envs.envs.base import BarCarryEnv
+from tpsm_envs.scenarios.base import check_positive, check_vector
+from tpsm_envs.scenarios.puma_bar import PumaBarParams
+
+__all__ = ["PumaBarCarryEnv"]
+
+_FIELDS = {f.name: f for f in dataclasses.fields(PumaBarParams)}
+#: The paper's sphere (Section 8.3 ii) [m].
+PAPER_OBSTACLE_CENTER: tuple[float, float, float] = _FIELDS["obstacle_center"].default
+PAPER_OBSTACLE_RADIUS: float = _FIELDS["R_so"].default
+
+#: Bounds of the obstacle observations [m].
+OBSTACLE_POSITION_LIMIT = 3.0
+OBSTACLE_RADIUS_LIMIT = 2.0
+
+
+class PumaBarCarryEnv(BarCarryEnv):
+    r"""
+    ## Description
+
+    Two 6R PUMA-762 robots, their bases 2 m apart and facing each other, carry
+    a rigid bar (0.6 x 0.08 x 0.04 m) whose midpoint and orientation must
+    follow the straight line of eq. (70) while a sphere obstacle (radius
+    0.25 m at (0, 0.95, 0.2) m) lies in the way (Section 8 of Gracia, Garelli
+    and Sala, "Robot Coordination Using Task-Priority and Sliding-Mode
+    Techniques").
+
+    The paper's coordination supervisor is a **safety shield** here: every
+    environment step runs it for ``control_dt / Ts`` ticks (Ts = 0.2 ms; 100
+    ticks at the default ``control_dt = 0.02`` s). Its level 1 (the six
+    rigid-body equalities of the bar, eqs. 58-63; collision avoidance of seven
+    characteristic points on the bar axis with the sphere plus a 0.1 m margin,
+    eq. 67; the bar tilt ``<= 0.5 rad``, eq. 68) is enforced by sliding mode at
+    every tick whatever the agent does; the agent never commands the joints.
+    It only sets the speed of the path parameter and/or an offset of the
+    level-2 set point ``v_ref(s)``; level 2 tracks that set point with eq. (39)
+    and level 3 damps the remaining joint motion (eq. 40). The speed
+    auto-regulation of Section 5.7 may slow the path down further (never speed
+    it up).
+
+    The all-neutral action (full speed, zero offset) reproduces the paper's
+    controller: the episode is then the run of :func:`tpsm_envs.simulate` on the
+    ``"puma"`` scenario, step by step.
+
+    ## Action Space
+
+    ``Box(-1, 1, (dim,), float32)``; out-of-range values are clipped to
+    [-1, 1]; NaN, inf, a wrong shape or a non-numeric dtype raise
+    :class:`~tpsm_envs.errors.ActionError` (a ``ValueError``) and leave the
+    state untouched. float64 (or integer) input is accepted. The layout depends
+    on ``action_mode`` (the speed first, then the offsets; ``j = 1`` with the
+    speed entry, ``j = 0`` without):
+
+    | Num      | Action                                    | Min | Max | Maps to                     | Unit |
+    |----------|-------------------------------------------|-----|-----|-----------------------------|------|
+    | 0        | path speed (modes with speed)             | -1  | 1   | ``sdot = (a+1)/2 sdot_max`` | 1/s  |
+    | j..j+2   | offsets of the midpoint reference x, y, z | -1  | 1   | ``a * max_offset_position`` | m    |
+    | j+3..j+5 | offsets of the RPY reference              | -1  | 1   | ``a * max_offset_angle``    | rad  |
+
+    ``"speed"`` has 1 entry, ``"reference"`` 6 (the path speed then stays at
+    ``sdot_max``, left to the auto-regulation) and ``"speed+reference"`` 7. The
+    neutral action is speed ``+1`` and zero offsets. Whatever the command,
+    ``sdot = f_AR * speed * sdot_max`` with ``f_AR`` in [0, 1] (eqs. 43-44).
+
+    ## Observation Space
+
+    ``Box(low, high, (69,), float32)``, every entry bounded (values are clipped
+    to the bounds). Entries are sampled at the end of the step; the tracking
+    error, its rate and phi are those the last supervisor tick computed.
+    ``env.unwrapped.observation_names`` names them.
+
+    | Num   | Observation                                                 | Min | Max | Unit  |
+    |-------|-------------------------------------------------------------|-----|-----|-------|
+    | 0-11  | ``sin(q_j)``, joints 1-6 of robot A then robot B            | -1  | 1   | -     |
+    | 12-23 | ``cos(q_j)``                                                | -1  | 1   | -     |
+    | 24-35 | joint speeds ``qdot_j`` (clipped)                           | -10 | 10  | rad/s |
+    | 36    | path progress ``s / s_end``                                 | 0   | 1   | -     |
+    | 37    | path speed over the step ``sdot / sdot_max``                | 0   | 1   | -     |
+    | 38    | auto-regulation factor ``f_AR`` (eq. 43)                    | 0   | 1   | -     |
+    | 39-41 | tracking error ``e = v_ref(s) - v``, bar midpoint x, y, z   | -1  | 1   | m     |
+    | 42-44 | tracking error of the bar RPY angles alpha, beta, gamma     | -pi | pi  | rad   |
+    | 45-47 | error rate ``edot`` of x, y, z                              | -5  | 5   | m/s   |
+    | 48-50 | error rate of alpha, beta, gamma                            | -5  | 5   | rad/s |
+    | 51    | level-1 margin ``phi`` of the bar length (equality, eq. 58) | -1  | 1   | m^2   |
+    | 52-53 | ``phi`` of the bar-axis rows u, v (equalities, eqs. 59-60)  | -1  | 1   | m     |
+    | 54-56 | ``phi`` of the orientation rows (equalities, eqs. 61-63)    | -1  | 1   | rad   |
+    | 57-63 | ``phi`` of the collision rows of points P1-P7 (eq. 67)      | -1  | 1   | m     |
+    | 64    | ``phi`` of the bar-tilt limit (eq. 68)                      | -1  | 1   | rad   |
+    | 65-67 | obstacle centre x, y, z (clipped)                           | -3  | 3   | m     |
+    | 68    | obstacle radius ``R_so`` (clipped)                          | 0   | 2   | m     |
+
+    ``phi = sigma + K_1 dsigma/dt`` (eq. 24): an inequality row is safe while
+    ``phi <= 0`` and the shield acts when it reaches 0; equality rows stay
+    within the chattering band ``|phi| <= Ts u_1+ = 0.002``. The error is to
+    the path itself, not to the offset set point.
+
+    ## Rewards
+
+    With ``dt`` the simulated time of the step (``control_dt``, less on the
+    last step), ``ds`` the path advance, ``e`` the tracking error to the path at
+    the end of the step, ``W_2 = diag(1, 1, 1, 0.1, 0.1, 0.1)`` and ``f_int``
+    the fraction of the step's ticks in which a level-1 inequality was active:
+
+    ``reward = progress + tracking + intervention + time``
+
+    * ``progress = progress_weight * ds / s_end`` (100 for the whole path),
+    * ``tracking = -tracking_weight * (e^T W_2 e) * dt``,
+    * ``intervention = -intervention_weight * f_int * dt``,
+    * ``time = -time_weight * dt``.
+
+    ``info["reward_terms"]`` holds the four terms; they add up to the reward.
+
+    ## Cost
+
+    ``info["cost"] = intervention + violation`` (in [0, 2]), terms in
+    ``info["cost_terms"]``: ``intervention`` is ``f_int`` above (how much the
+    step relied on the shield); ``violation`` is 1 when a level-1 row went
+    beyond the toleranced chattering band during the step
+    (``info["shield"]["max_excess"] > 0``) or a safe stop latched, else 0. With
+    the shield working, ``violation`` is always 0.
+
+    ``info["shield"]`` reports what the shield did: ``active`` (names of the
+    level-1 inequality rows active at some tick; the six rigid-body rows are
+    always active), ``margins`` (their ``phi`` at the end), ``active_last``,
+    ``phi`` (all rows, aligned with ``env.unwrapped.row_names``),
+    ``max_excess``, ``intervention``, ``regulated`` (eq. 42 asked to slow
+    down), ``f_ar``, ``f_ar_min``, ``max_sigma_ineq``, ``max_abs_sigma_eq``,
+    ``abort`` and ``reason``. ``info`` also has ``t``, ``s``, ``progress``,
+    ``tracking_error`` (unclipped), ``ticks`` and ``is_success``.
+
+    ## Starting State
+
+    The paper's (Section 8.3 v): ``q_A(0) = (0.6226, -1.2196, 0.0976, -1.2689,
+    -1.0176, 2.6065)`` rad and ``q_B(0) = (2.1998, -1.4427, 0.3852, 0.9771,
+    -0.7893, -2.3775)`` rad at rest, ``e(0) = 0``, ``s = 0`` and ``f_AR = 0``
+    (the path starts at rest); it is deterministic. With ``initial_error`` the
+    robots start at rest at the configuration near the paper's start
+    (Gauss-Newton with minimum-norm steps from it) where ``e(0) =
+    initial_error`` and the six rigid-body equalities hold exactly; it is
+    checked against every level-1 row (an unreachable error raises a
+    ``ValueError``). ``obstacle_center`` and ``obstacle_radius`` move or resize
+    the sphere (the start must stay clear of it, else a ``ValueError``). With
+    ``disturbance_amplitude > 0`` a bounded sinusoidal joint-acceleration
+    disturbance ``d_c`` (eq. 5) with random frequencies (0.2-2 Hz) and phases,
+    drawn from ``self.np_random``, acts in every episode.
+
+    ## Episode End
+
+    ### Termination
+    1. Success: the path parameter reaches ``s_end = 10``
+       (``info["is_success"]``).
+    2. Safe stop: the supervisor could not meet level 1 and braked
+       (Section 5.3.1; ``info["shield"]["abort"]``, with ``reason``).
+
+    ### Truncation
+    By the ``TimeLimit`` wrapper that ``gymnasium.make`` adds: 1000 steps (20 s
+    of simulated time at the default ``control_dt``; pass
+    ``max_episode_steps`` to ``gymnasium.make`` to change it).
+
+    ## Arguments
+
+    ``gymnasium.make("tpsm_envs/PumaBarCarry-v0", **kwargs)``; the variation
+    arguments marked * may also be given per episode as
+    ``reset(options={...})`` (unknown options raise a ``ValueError``).
+
+    | Parameter                 | Default             | Description                                               |
+    |---------------------------|---------------------|-----------------------------------------------------------|
+    | `action_mode`             | `"speed+reference"` | `"speed"`, `"reference"` or `"speed+reference"`           |
+    | `control_dt`              | `0.02`              | agent period [s], a multiple of Ts = 0.2 ms               |
+    | `autoregulation`          | `True`              | the speed auto-regulation of Section 5.7                  |
+    | `max_offset_position`     | `0.1`               | offset of x, y, z at action 1 [m]                         |
+    | `max_offset_angle`        | `0.1`               | offset of alpha, beta, gamma at action 1 [rad]            |
+    | `initial_error` *         | `None`              | ``e(0)``, (6,) [m, m, m, rad, rad, rad]; None: paper's    |
+    | `obstacle_center` *       | `(0.0, 0.95, 0.2)`  | sphere centre [m]                                         |
+    | `obstacle_radius` *       | `0.25`              | sphere radius ``R_so`` [m]                                |
+    | `disturbance_amplitude` * | `0.0`               | random ``d_c`` amplitude [rad/s^2]; 0: none (the paper)   |
+    | `progress_weight`         | `100.0`             | reward for the whole path                                 |
+    | `tracking_weight`         | `10.0`              | weight of ``e^T W_2 e`` [1/(m^2 s)]                       |
+    | `intervention_weight`     | `1.0`               | weight of the shield's intervention [1/s]                 |
+    | `time_weight`             | `1.0`               | cost of time [1/s]                                        |
+    | `backend`                 | `"auto"`            | `"auto"` (compiled if available), `"fast"`, `"reference"` |
+    | `render_mode`             | `None`              | `"rgb_array"` or `"human"`                                |
+    | `width`, `height`         | `640`, `480`        | frame size [pixel]                                        |
+    | `scenario_overrides`      | `None`              | other ``PumaBarParams`` fields (``obstacle_velocity``...) |
+
+    ## Version History
+
+    * v0: Initial version.
+    """
+
+    scenario_name = "puma"
+    qdot_limit = 10.0
+    error_limit = (1.0, np.pi)
+    coordinate_names = ("x", "y", "z", "alpha", "beta", "gamma")
+    variation_defaults = {"obstacle_center": PAPER_OBSTACLE_CENTER, "obstacle_radius": PAPER_OBSTACLE_RADIUS}
+    variation_fields = ("obstacle_center", "R_so")
+
+    def _validate_extra(self, name: str, value: Any) -> Any:
+        if name == "obstacle_center":
+            return check_vector(name, value, 3)
+        if name == "obstacle_radius":
+            return check_positive(name, value)
+        return super()._validate_extra(name, value)
+
+    def _scenario_changes(self, variation: dict[str, Any]) -> dict[str, Any]:
+        return {"obstacle_center": variation["obstacle_center"], "R_so": variation["obstacle_radius"]}
+
+    def _extra_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+        lim = OBSTACLE_POSITION_LIMIT
+        low = np.array([-lim, -lim, -lim, 0.0])
+        high = np.array([lim, lim, lim, OBSTACLE_RADIUS_LIMIT])
+        return low, high, ("obstacle_x", "obstacle_y", "obstacle_z", "obstacle_radius")
+
+    def _extra_observation(self, out: NDArray[np.float32], t: float) -> None:
+        p = self._params
+        lim = OBSTACLE_POSITION_LIMIT
+        np.clip(p.obstacle_at(t), -lim, lim, out=out[:3])
+        out[3] = min(p.R_so, OBSTACLE_RADIUS_LIMIT)
+
+    def _geometry(self) -> dict:
+        return self._scenario.geometry(self._engine.q, self._engine.t)
