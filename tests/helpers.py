@@ -128,7 +128,8 @@ def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, comma
 
     Returns:
         A dict of arrays: ``t`` (T,), ``q``, ``qdot``, ``qddot`` (T, n), ``phi``,
-        ``sigma``, ``active`` (T, m), ``f_ar``, ``u_ar``, ``s``, ``sdot`` (T,),
+        ``sigma``, ``active`` (T, m), ``e``, ``edot`` (T, k), ``f_ar``, ``u_ar``,
+        ``s``, ``sdot``, ``level1_residual`` (T,),
         ``reason`` (list of str), ``aborted`` (T,), and ``state`` (the final
         supervisor state). Row k is the state at the start of tick k and what
         tick k computed from it.
@@ -140,7 +141,8 @@ def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, comma
     qdot = np.asarray(qdot0, dtype=float).copy()
     ts = supervisor.config.sample_time
     state = supervisor.initial_state(q, qdot, check=check, **state_kwargs)
-    rec = {k: [] for k in ("t", "q", "qdot", "qddot", "phi", "sigma", "active", "f_ar", "u_ar", "s", "sdot")}
+    keys = ("t", "q", "qdot", "qddot", "phi", "sigma", "active", "e", "edot", "f_ar", "u_ar", "s", "sdot")
+    rec = {k: [] for k in (*keys, "level1_residual")}
     rec["reason"], rec["aborted"] = [], []
     for _ in range(ticks):
         t = state.t
@@ -153,6 +155,9 @@ def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, comma
             ("phi", info.phi),
             ("sigma", info.sigma),
             ("active", info.active),
+            ("e", info.e),
+            ("edot", info.edot),
+            ("level1_residual", info.level1_residual),
             ("f_ar", info.f_ar),
             ("u_ar", info.u_ar),
             ("s", info.s),
@@ -167,3 +172,31 @@ def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, comma
     out["state"] = state
     out["q_final"], out["qdot_final"] = q, qdot
     return out
+
+
+def small_supervisor(
+    constraints,
+    path,
+    n: int,
+    u_plus: float = 10.0,
+    sample_time: float = 5e-4,
+    kp: float = 25.0,
+    kv: float = 10.0,
+    k3: float = 1.0,
+    weights=None,
+    tracking_kwargs: dict | None = None,
+    **config,
+):
+    """A supervisor on ``n`` free joints (double integrators) with ``v = q``.
+
+    Level 1: the given constraints with ``u_plus``; level 2: tracking of
+    ``path`` by ``v = q``; level 3: joint damping ``k3``.
+    """
+    from tpsm_envs.supervisor import JointDamping, SlidingModeTask, Supervisor, SupervisorConfig, TrackingTask
+
+    level1 = SlidingModeTask(constraints, u_plus)
+    tracking = TrackingTask(
+        identity_coordination, path, np.ones(n) if weights is None else weights, kp, kv, **(tracking_kwargs or {})
+    )
+    cfg = SupervisorConfig(sample_time=sample_time, **config)
+    return Supervisor(simple_context, level1, tracking, [JointDamping(k3)], cfg)

@@ -1,0 +1,449 @@
+"""The supervisor (tpsm_envs.supervisor.core, autoregulation).
+
+* Sliding-mode invariance on small problems with known answers (Sections
+  4.2, 4.2.1, 5.3, 5.6): a point mass pushed into a position limit, a phi-infeasible
+  start that reaches phi = 0 in finite time, a two-sided equality. Both switching
+  rules.
+* Priority in a tick: level 2 never changes what level 1 gets.
+* The safe stop of Section 5.3.1: reasons, the brake.
+* Speed auto-regulation, eqs. (42)-(44), and the path parameter.
+* The start-state check and the configuration checks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import ConstantPath, RampPath, run_closed_loop, small_supervisor
+
+from tpsm_envs import scenarios
+from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
+from tpsm_envs.supervisor import (
+    AbortReason,
+    Command,
+    FunctionConstraint,
+    JointPositionLimits,
+    SupervisorConfig,
+)
+from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
+
+SWITCHING = ["current", "predictive"]
+
+# The small problems: Ts = 0.5 ms, u+ = 10, K = 0.1 s, so the band Ts u+ = 5e-3.
+TS, U_PLUS, K = 5e-4, 10.0, 0.1
+BAND = TS * U_PLUS
+#: Relative slack on the band: the predictive rule leaves a second-order error.
+BAND_SLACK = 1.05
+
+
+def limit_problem(switching, **config):
+    """One joint, ``sigma = q - 0.5 <= 0`` (eq. 24 with K), level 2 drives q to 1.5."""
+    limit = JointPositionLimits([0], lower=[-10.0], upper=[0.5], approach_time=K)
+    config.setdefault("damping", (0.0, 0.01))
+    return small_supervisor(
+        [limit], ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, switching=switching, **config
+    )
+
+
+_RUNS: dict = {}
+
+
+def cached_run(key, build):
+    if key not in _RUNS:
+        _RUNS[key] = build()
+    return _RUNS[key]
+
+
+def pushed_into_limit(switching):
+    """From rest at q = 0: level 2 (K2p = 25) pushes into the limit for 0.6 s."""
+    return cached_run(("limit", switching), lambda: run_closed_loop(limit_problem(switching), [0.0], [0.0], 1200))
+
+
+# ------------------------------------------------------------------ sliding mode
+@pytest.mark.parametrize("switching", SWITCHING)
+def test_inequality_stays_within_the_chattering_band(switching):
+    """Eq. (41): ``phi <= Ts u+``, and the original constraint ``sigma <= 0`` holds."""
+    run = pushed_into_limit(switching)
+    phi, sigma = run["phi"][:, 0], run["sigma"][:, 0]
+    assert np.max(phi) <= BAND * BAND_SLACK
+    assert np.max(sigma) <= 0.0
+    # Level 2 really pushes: without level 1 q would pass 0.5 (set point 1.5).
+    assert np.max(phi) > -BAND and run["q"][-1, 0] > 0.49
+    assert np.any(run["active"][:, 0])
+    assert all(r == "" for r in run["reason"])
+
+
+@pytest.mark.parametrize("switching", SWITCHING)
+def test_on_the_sliding_surface_sigma_decays_with_time_constant_k(switching):
+    """Section 4.2.1: on ``phi = sigma + K sigma' = 0``, ``sigma(t) = sigma0 exp(-t / K)``.
+
+    Exactly, ``sigma(t) - sigma0 exp(-t/K) = int exp(-(t - tau)/K) phi(tau) / K dtau``, so
+    the deviation is bounded by ``max |phi|`` over the interval (the band)."""
+    run = pushed_into_limit(switching)
+    t, phi, sigma = run["t"], run["phi"][:, 0], run["sigma"][:, 0]
+    k0 = int(np.argmax(phi > -BAND))  # contact: phi enters the band
+    sigma0 = sigma[k0]
+    assert sigma0 < -20 * BAND  # the decay is measured far from the band
+    pred = sigma0 * np.exp(-(t[k0:] - t[k0]) / K)
+    bound = np.max(np.abs(phi[k0:])) * BAND_SLACK
+    assert bound <= 1.5 * BAND
+    assert np.max(np.abs(sigma[k0:] - pred)) <= bound
+    # One time constant after contact sigma has fallen by e (to within the band, 2 % of sigma0).
+    k1 = k0 + round(K / TS)
+    assert sigma[k1] / sigma0 == pytest.approx(np.exp(-1.0), rel=0.03)
+
+
+@pytest.mark.parametrize("switching", SWITCHING)
+def test_phi_reaches_zero_in_finite_time_from_a_phi_infeasible_start(switching):
+    """Start inside the limit (sigma = -0.5) but moving at 8 rad/s towards it, so
+    phi(0) = -0.5 + 0.1 * 8 = 0.3 > 0. While active, ``K qddot = -u+``, so
+    ``phi(t) = 0.3 + (8 - u+) t - u+ t^2 / (2 K)``, zero at t = 0.06 s, and
+    ``sigma(t) = -0.5 + 8 t - u+ t^2 / (2 K)`` is still -0.2 there; then phi stays
+    in the band and sigma never becomes positive."""
+    sup = limit_problem(switching)
+    run = run_closed_loop(sup, [0.0], [8.0], 400, check=False)
+    t, phi, sigma = run["t"], run["phi"][:, 0], run["sigma"][:, 0]
+    assert phi[0] == pytest.approx(0.3)
+    k_reach = int(np.argmax(phi <= 0.0))
+    assert t[k_reach] == pytest.approx(0.06, abs=1.5 * TS)
+    expected = 0.3 + (8 - U_PLUS) * t[:k_reach] - U_PLUS * t[:k_reach] ** 2 / (2 * K)
+    np.testing.assert_allclose(phi[:k_reach], expected, atol=1e-9)
+    np.testing.assert_allclose(sigma[:k_reach], -0.5 + 8 * t[:k_reach] - 50 * t[:k_reach] ** 2, atol=1e-9)
+    assert np.all(np.diff(phi[: k_reach + 1]) < 0)
+    assert sigma[k_reach] == pytest.approx(-0.2, abs=2e-3)
+    assert np.max(sigma) <= 0.0
+    assert np.max(phi[k_reach:]) <= BAND * BAND_SLACK
+
+
+def equality_problem(switching, direction):
+    """Two joints, the equality ``sigma = q1 + q2 - 0.2 = 0`` (a rigid link), started
+    off the surface (sigma = -0.1, at rest); level 2 pulls ``direction * (1, 0.3)``
+    away from the start, i.e. across the surface and along it."""
+    con = FunctionConstraint("link", lambda q, t: [q[0] + q[1] - 0.2], lambda q, t: [[1.0, 1.0]], 1, K, equality=True)
+    target = (0.1 + direction * 1.0, 0.0 + direction * 0.3)
+    sup = small_supervisor(
+        [con],
+        ConstantPath(target),
+        n=2,
+        u_plus=U_PLUS,
+        sample_time=TS,
+        kp=100.0,
+        kv=20.0,
+        switching=switching,
+        damping=(0.0, 0.01),
+    )
+    return run_closed_loop(sup, [0.1, 0.0], [0.0, 0.0], 1200, check=False)
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+@pytest.mark.parametrize("switching", SWITCHING)
+def test_equality_is_reached_and_held_two_sided(switching, direction):
+    """From phi(0) = -0.1 < 0 the equality pulls phi *up* (two-sided sliding):
+    with ``K grad(sigma) qddot = +u+`` from rest, ``phi(t) = -0.1 + u+ t + u+ t^2 / (2K)``,
+    zero at t = 9.54 ms. Then phi stays in the two-sided band whichever way level 2
+    pulls, sigma decays with time constant K, and level 2 still moves q along the
+    surface.
+
+    The band: a sample moves phi by ``Ts (L_f phi -+ u+)``, with the drift
+    ``L_f phi = sigma'`` (eq. 23), so ``|phi| <= Ts (u+ + |sigma'|)``, eq. (41) plus
+    the drift; the predictive rule cancels the drift and keeps ``|phi| <= Ts u+``."""
+    run = cached_run(("eq", switching, direction), lambda: equality_problem(switching, direction))
+    t, phi, sigma = run["t"], run["phi"][:, 0], run["sigma"][:, 0]
+    k_reach = int(np.argmax(phi >= 0.0))
+    t_reach = (-U_PLUS + np.sqrt(U_PLUS**2 + 2 * U_PLUS / K * 0.1)) / (U_PLUS / K)
+    assert t_reach == pytest.approx(9.54e-3, abs=1e-5)
+    assert t[k_reach] == pytest.approx(t_reach, abs=1.5 * TS)
+    held = phi[k_reach:]
+    drift = np.max(np.abs((phi - sigma) / K))  # |sigma'| = |phi - sigma| / K
+    assert np.max(np.abs(held)) <= TS * (U_PLUS + drift) * 1.01
+    if switching == "predictive":
+        assert np.max(np.abs(held)) <= BAND * BAND_SLACK
+    assert np.min(held) < 0.0 < np.max(held)
+    pred = sigma[k_reach] * np.exp(-(t[k_reach:] - t[k_reach]) / K)
+    assert np.max(np.abs(sigma[k_reach:] - pred)) <= np.max(np.abs(held)) * BAND_SLACK
+    assert abs(sigma[-1]) < 1e-3
+    # Along the surface (q1 - q2) level 2 is free: its set point is 0.1 + 0.7 * direction.
+    diff = run["q_final"][0] - run["q_final"][1]
+    assert diff == pytest.approx(0.1 + 0.7 * direction, abs=0.03)
+
+
+# ------------------------------------------------------- priority within a tick
+def planar_state_with_active_rows(sup, q0):
+    """A joint speed at the paper's q(0) that makes the bar-length equality
+    phi = +0.003 and the x-limit row of point 6 phi = +0.02 (active), with the
+    bar angle inside (phi = -0.02)."""
+    rows = sup.level1.rows(sup.context(q0, np.zeros(6), 0.0))
+    idx = [0, 6, 13]  # bar_length, x_max[6], bar_angle
+    want = np.array([0.003, 0.02, -0.02])
+    g = rows.lg[idx] / 0.1
+    qd = np.linalg.lstsq(g, (want - rows.sigma[idx]) / 0.1, rcond=None)[0]
+    rows = sup.level1.rows(sup.context(q0, qd, 0.0))
+    np.testing.assert_allclose(rows.phi[idx], want, atol=1e-12)
+    return qd, rows
+
+
+@pytest.mark.parametrize("switching", SWITCHING)
+@pytest.mark.parametrize("damping", [(0.0, 0.1), (1e-3, 0.1)])
+def test_level_2_never_disturbs_level_1_in_a_tick(switching, damping):
+    """The realised ``L_g phi_1 qddot`` of the active rows is ``b_1 = -u1+`` (eq. 27)
+    whatever level 2 asks (set-point offsets up to 5 m), while qddot itself changes."""
+    sc = scenarios.make("planar", switching=switching, damping=damping)
+    sup = sc.supervisor
+    qd, rows = planar_state_with_active_rows(sup, sc.q0)
+    expected_active = rows.phi > 0.0
+    assert expected_active.sum() == 2
+    state = sup.initial_state(sc.q0, qd, check=False)
+    realised, commands = [], []
+    rng = np.random.default_rng(5)
+    for offset in (None, np.array([0.3, -0.2, 0.05]), 5.0 * rng.standard_normal(3)):
+        info = sup.tick(state.copy(), sc.q0, qd, Command(offset=offset))
+        assert info.reason == ""
+        np.testing.assert_array_equal(info.active, expected_active)
+        realised.append(rows.lg[expected_active] @ info.qddot)
+        commands.append(info.qddot)
+    # Both active rows have phi > 0, so b_1 = -u1+ for each (eq. 27; two-sided sign + for the equality).
+    tol = 1e-9 if damping[0] == 0.0 else 1e-3
+    for r in realised:
+        np.testing.assert_allclose(r, [-10.0, -10.0], rtol=tol)
+        np.testing.assert_allclose(r, realised[0], rtol=1e-9)
+    assert np.linalg.norm(commands[2] - commands[0]) > 1.0
+
+
+# ----------------------------------------------------------------- safe stop
+def contradictory_problem():
+    """Two joints; two *equalities* on joint 0 that cannot both hold
+    (q0 = 0 and q0 = 0.5), so level 1 is infeasible at any state."""
+    rows = [
+        FunctionConstraint("at_0", lambda q, t: [q[0]], lambda q, t: [[1.0, 0.0]], 1, K, equality=True),
+        FunctionConstraint("at_half", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0, 0.0]], 1, K, equality=True),
+    ]
+    return small_supervisor(rows, ConstantPath((0.0, 0.0)), n=2, u_plus=U_PLUS, sample_time=TS)
+
+
+def test_infeasible_level_1_aborts_with_a_reason_and_freezes_the_path():
+    sup = contradictory_problem()
+    with pytest.raises(InfeasibleStartError):
+        sup.initial_state([0.25, 0.0], [1.0, 2.0])
+    run = run_closed_loop(sup, [0.25, 0.0], [1.0, 2.0], 200, check=False)
+    assert run["reason"][0] == AbortReason.LEVEL1_INFEASIBLE == "level1_infeasible"
+    assert np.all(run["aborted"]) and set(run["reason"]) == {"level1_infeasible"}
+    assert np.all(run["level1_residual"] > 0.5 * U_PLUS)
+    assert np.all(run["f_ar"] == 0.0) and np.all(run["sdot"] == 0.0)
+    assert np.all(np.isfinite(run["qddot"]))
+
+
+def test_after_a_safe_stop_the_brake_decelerates_the_joints_it_is_free_to_move():
+    """Joint 1 is outside the (infeasible) level-1 rows: the brake ``qddot = -k qdot``
+    (k = brake_gain = 50 1/s) stops it exponentially."""
+    sup = contradictory_problem()
+    run = run_closed_loop(sup, [0.25, 0.0], [1.0, 2.0], 200, check=False)
+    k = sup.config.brake_gain
+    np.testing.assert_allclose(run["qddot"][:, 1], -k * run["qdot"][:, 1], rtol=1e-3)
+    # Sampled: qdot_1(k) = 2 (1 - Ts k)^k, about 2 exp(-k t).
+    assert run["qdot_final"][1] == pytest.approx(2.0 * (1 - TS * k) ** 200, rel=0.01)
+    assert run["qdot_final"][1] < 0.02 * 2.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Bug: during the brake manoeuvre level 1 keeps the top priority even when it is the "
+    "infeasible level that caused the stop, so joints in the row space of the contradictory "
+    "rows get the least-squares compromise (here qddot_0 = 0) and never brake; Section 5.3.1 "
+    "asks for the robots to be stopped.",
+)
+def test_after_an_infeasible_level_1_the_brake_stops_every_joint():
+    sup = contradictory_problem()
+    run = run_closed_loop(sup, [0.25, 0.0], [1.0, 2.0], 200, check=False)
+    assert np.max(np.abs(run["qdot_final"])) < 0.1 * 1.0
+
+
+@pytest.mark.parametrize("where", ["q", "qdot"])
+def test_nonfinite_state_gives_reason_nonfinite_and_a_finite_brake_command(where):
+    sc = scenarios.make("planar")
+    sup = sc.supervisor
+    qd = np.array([0.5, -0.2, 0.1, 0.3, 0.0, -0.4])
+    state = sup.initial_state(sc.q0, qd)
+    q, qdot = sc.q0.copy(), qd.copy()
+    (q if where == "q" else qdot)[1] = np.nan
+    info = sup.tick(state, q, qdot)
+    assert info.aborted and info.reason == AbortReason.NONFINITE == "nonfinite"
+    assert np.all(np.isfinite(info.qddot))
+    # The command brakes every finite joint speed: qddot = -k qdot.
+    finite = np.isfinite(qdot)
+    np.testing.assert_allclose(info.qddot[finite], -sup.config.brake_gain * qdot[finite])
+    # The stop stays latched on later, finite ticks, and s stays frozen.
+    s = state.s
+    info = sup.tick(state, sc.q0, qd)
+    assert info.aborted and info.reason == "nonfinite" and info.sdot == 0.0 and state.s == s
+
+
+def test_excursion_beyond_max_excursion_aborts():
+    """A level-1 phi beyond 10 bands (0.05 for the planar case) with a feasible level 1."""
+    sc = scenarios.make("planar")
+    sup = sc.supervisor
+    assert sup.config.max_excursion == pytest.approx(10 * 5e-4 * 10.0)
+    rows = sup.level1.rows(sup.context(sc.q0, np.zeros(6), 0.0))
+    g = rows.lg[0] / 0.1  # bar length
+    qd = g * (0.2 / 0.1) / (g @ g)  # phi_bar = 0.2 (sigma = 0)
+    state = sup.initial_state(sc.q0, qd, check=False)
+    info = sup.tick(state, sc.q0, qd)
+    assert info.phi[0] == pytest.approx(0.2, abs=1e-9)
+    assert info.aborted and info.reason == AbortReason.EXCURSION == "excursion"
+    assert info.level1_residual < 1e-3 * 10.0  # level 1 itself was met
+    # Without the excursion check the same tick runs normally.
+    relaxed = scenarios.make("planar", max_excursion=1.0).supervisor
+    info = relaxed.tick(relaxed.initial_state(sc.q0, qd, check=False), sc.q0, qd)
+    assert not info.aborted and info.reason == ""
+
+
+# ---------------------------------------------------------- auto-regulation
+def test_repeated_violation_is_eq_42():
+    ineq = np.array([True, True, False])
+    eq = ~ineq
+    assert repeated_violation(np.array([0.1, -1, 0]), np.array([0.2, -1, 0]), ineq)
+    assert not repeated_violation(np.array([0.1, -1, 0]), np.array([-0.2, -1, 0]), ineq)
+    assert not repeated_violation(np.array([-0.1, 0.3, 0]), np.array([0.2, -1, 0]), ineq)  # different rows
+    # Equality rows count only beyond the band, on both samples, either sign.
+    assert not repeated_violation(np.array([-1, -1, 0.5]), np.array([-1, -1, 0.5]), ineq)
+    assert not repeated_violation(np.array([-1, -1, 0.5]), np.array([-1, -1, 0.5]), ineq, eq, band=1.0)
+    assert repeated_violation(np.array([-1, -1, -1.5]), np.array([-1, -1, 1.2]), ineq, eq, band=1.0)
+    assert not repeated_violation(np.array([-1, -1, -1.5]), np.array([-1, -1, 0.9]), ineq, eq, band=1.0)
+
+
+def test_update_speed_factor_is_the_saturated_integrator_of_eq_43():
+    assert update_speed_factor(0.5, -1.0, 1e-3, 0.05) == pytest.approx(0.5 - 0.02)
+    assert update_speed_factor(0.5, 1.0, 1e-3, 0.05) == pytest.approx(0.52)
+    assert update_speed_factor(0.99, 1.0, 1e-3, 0.05) == 1.0
+    assert update_speed_factor(0.01, -1.0, 1e-3, 0.05) == 0.0
+    with pytest.raises(ConfigurationError) as err:
+        update_speed_factor(0.5, 1.0, 1e-3, 0.0)
+    assert err.value.parameter == "tau_ar"
+
+
+def test_f_ar_falls_on_repeated_violations_and_recovers():
+    """The phi-infeasible start keeps phi > 0 for 0.06 s (120 samples): eq. (42)
+    gives u_AR = -1 on each, f_AR falls by Ts / tau_AR = 0.01 per sample to 0
+    (saturated), then rises back to 1 (saturated) once the sliding regime flips the
+    sign of phi every sample. The recorded f_AR follows eqs. (42)-(43) recomputed
+    from the recorded phi."""
+    sup = limit_problem("current")
+    run = run_closed_loop(sup, [0.0], [8.0], 400, check=False, f_ar=1.0)
+    phi, f_ar, u_ar = run["phi"][:, 0], run["f_ar"], run["u_ar"]
+    phi_prev = np.concatenate([[phi[0]], phi[:-1]])  # initial_state remembers phi(q0, qdot0)
+    u_expected = np.where((phi > 0) & (phi_prev > 0), -1.0, 1.0)
+    np.testing.assert_array_equal(u_ar, u_expected)
+    f, f_expected = 1.0, []
+    for u in u_expected:
+        f = min(1.0, max(0.0, f + TS / sup.config.tau_ar * u))
+        f_expected.append(f)
+    np.testing.assert_allclose(f_ar, f_expected, atol=1e-12)
+    assert np.min(f_ar) == 0.0 and f_ar[-1] == 1.0
+    assert np.all((f_ar >= 0.0) & (f_ar <= 1.0))
+    k_min = int(np.argmax(f_ar == 0.0))
+    assert np.all(np.diff(f_ar[:k_min]) < 0)
+
+
+def test_s_never_exceeds_s_end():
+    sup = small_supervisor(
+        [JointPositionLimits([0], [-10.0], [10.0])], RampPath((1.0,), s_end=0.05), n=1, sample_time=TS
+    )
+    run = run_closed_loop(sup, [0.0], [0.0], 300, f_ar=1.0)
+    s = run["s"]
+    assert np.all(s <= 0.05) and s[-1] == 0.05
+    assert np.all(np.diff(s) >= 0)
+    # At full speed s advances by Ts sdot_max per sample until it saturates.
+    np.testing.assert_allclose(s[:50], TS * np.arange(1, 51), atol=1e-12)
+
+
+@pytest.mark.parametrize("speed", [0.0, 0.25, 1.0])
+def test_command_speed_scales_sdot(speed):
+    """Eq. (44) with the command: ``sdot = f_AR * speed * sdot_max`` (f_AR = 1 here)."""
+    sup = small_supervisor(
+        [JointPositionLimits([0], [-10.0], [10.0])],
+        RampPath((1.0,), s_end=10.0),
+        n=1,
+        sample_time=TS,
+        autoregulation=False,
+        sdot_max=2.0,
+    )
+    run = run_closed_loop(sup, [0.0], [0.0], 100, command=Command(speed=speed))
+    np.testing.assert_allclose(run["sdot"], 2.0 * speed)
+    np.testing.assert_allclose(run["s"], TS * 2.0 * speed * np.arange(1, 101), atol=1e-12)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Command.speed is documented as a fraction of sdot_max in [0, 1] that 'can slow the path "
+    "but never speed it up', but it is neither validated nor clipped: speed = 2 doubles sdot past "
+    "sdot_max and speed = -1 runs s backwards below 0.",
+)
+@pytest.mark.parametrize("speed", [2.0, -1.0])
+def test_command_speed_outside_0_1_cannot_speed_up_or_reverse_the_path(speed):
+    sup = small_supervisor(
+        [JointPositionLimits([0], [-10.0], [10.0])],
+        ConstantPath((0.0,)),
+        n=1,
+        sample_time=TS,
+        autoregulation=False,
+    )
+    try:
+        run = run_closed_loop(sup, [0.0], [0.0], 20, command=Command(speed=speed))
+    except ValueError:
+        return  # rejecting the command is a valid answer too
+    assert np.all(run["sdot"] <= sup.config.sdot_max) and np.all(run["s"] >= 0.0)
+
+
+def test_command_offset_moves_the_level_2_set_point():
+    sup = small_supervisor([JointPositionLimits([0], [-10.0], [10.0])], ConstantPath((1.0,)), n=1, sample_time=TS)
+    state = sup.initial_state([0.2], [0.0])
+    info = sup.tick(state, np.array([0.2]), np.array([0.0]), Command(offset=np.array([0.5])))
+    assert info.e[0] == pytest.approx(1.0 + 0.5 - 0.2)
+
+
+# --------------------------------------------------------- start state, config
+def test_initial_state_refuses_a_start_outside_level_1():
+    sup = limit_problem("current")
+    with pytest.raises(InfeasibleStartError) as err:
+        sup.initial_state([0.6], [0.0])  # sigma > 0
+    assert err.value.parameter == "q0" and "joint_limits.max[0]" in str(err.value)
+    with pytest.raises(InfeasibleStartError) as err:
+        sup.initial_state([0.0], [8.0])  # sigma < 0 but phi > 0
+    assert err.value.parameter == "q0"
+    assert isinstance(err.value, ConfigurationError) and isinstance(err.value, ValueError)
+    state = sup.initial_state([0.0], [1.0])  # inside: phi = -0.4
+    np.testing.assert_allclose(state.phi_prev, [-0.5 + 0.1, -10.0 - 0.1])
+    with pytest.raises(ConfigurationError) as err:
+        sup.initial_state([np.nan], [0.0])
+    assert err.value.parameter == "q0"
+
+
+def test_initial_state_allows_equalities_within_the_start_tolerance():
+    con = FunctionConstraint("link", lambda q, t: [q[0] + q[1]], lambda q, t: [[1.0, 1.0]], 1, K, equality=True)
+    sup = small_supervisor([con], ConstantPath((0.0, 0.0)), n=2, sample_time=TS)
+    sup.initial_state([0.0005, 0.0], [0.0, 0.0])
+    with pytest.raises(InfeasibleStartError):
+        sup.initial_state([0.01, 0.0], [0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "kwargs, parameter",
+    [
+        ({"sample_time": 0.0}, "Ts"),
+        ({"sample_time": -1e-3}, "Ts"),
+        ({"sample_time": np.nan}, "Ts"),
+        ({"damping": -0.01}, "damping"),
+        ({"damping": (0.01, -0.1)}, "damping"),
+        ({"level1_tolerance": 1.0}, "level1_tolerance"),
+        ({"switching": "future"}, "switching"),
+        ({"tau_ar": 0.0}, "tau_ar"),
+        ({"sdot_max": -1.0}, "sdot_max"),
+        ({"brake_gain": 0.0}, "brake_gain"),
+        ({"max_excursion": -1.0}, "max_excursion"),
+        ({"projector_rtol": -1e-8}, "projector_rtol"),
+    ],
+)
+def test_supervisor_config_validation(kwargs, parameter):
+    args = {"sample_time": 1e-3} | kwargs
+    with pytest.raises(ConfigurationError) as err:
+        SupervisorConfig(**args)
+    assert err.value.parameter == parameter
