@@ -244,13 +244,6 @@ def test_after_a_safe_stop_the_brake_decelerates_the_joints_it_is_free_to_move()
     assert run["qdot_final"][1] < 0.02 * 2.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Bug: during the brake manoeuvre level 1 keeps the top priority even when it is the "
-    "infeasible level that caused the stop, so joints in the row space of the contradictory "
-    "rows get the least-squares compromise (here qddot_0 = 0) and never brake; Section 5.3.1 "
-    "asks for the robots to be stopped.",
-)
 def test_after_an_infeasible_level_1_the_brake_stops_every_joint():
     sup = contradictory_problem()
     run = run_closed_loop(sup, [0.25, 0.0], [1.0, 2.0], 200, check=False)
@@ -371,26 +364,24 @@ def test_command_speed_scales_sdot(speed):
     np.testing.assert_allclose(run["s"], TS * 2.0 * speed * np.arange(1, 101), atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Command.speed is documented as a fraction of sdot_max in [0, 1] that 'can slow the path "
-    "but never speed it up', but it is neither validated nor clipped: speed = 2 doubles sdot past "
-    "sdot_max and speed = -1 runs s backwards below 0.",
-)
-@pytest.mark.parametrize("speed", [2.0, -1.0])
-def test_command_speed_outside_0_1_cannot_speed_up_or_reverse_the_path(speed):
-    sup = small_supervisor(
-        [JointPositionLimits([0], [-10.0], [10.0])],
-        ConstantPath((0.0,)),
-        n=1,
-        sample_time=TS,
-        autoregulation=False,
-    )
-    try:
-        run = run_closed_loop(sup, [0.0], [0.0], 20, command=Command(speed=speed))
-    except ValueError:
-        return  # rejecting the command is a valid answer too
-    assert np.all(run["sdot"] <= sup.config.sdot_max) and np.all(run["s"] >= 0.0)
+@pytest.mark.parametrize("speed", [2.0, -1.0, float("nan"), "fast"])
+def test_command_speed_outside_0_1_is_rejected(speed):
+    """Command.speed is a fraction of sdot_max in [0, 1]: it may slow the path, never
+    speed it up or reverse it, so anything else is refused with the parameter named."""
+    with pytest.raises(ConfigurationError) as err:
+        Command(speed=speed)
+    assert err.value.parameter == "speed"
+
+
+def test_command_offset_must_be_finite_and_of_the_right_size():
+    with pytest.raises(ConfigurationError) as err:
+        Command(offset=np.array([np.nan]))
+    assert err.value.parameter == "offset"
+    sup = small_supervisor([JointPositionLimits([0], [-10.0], [10.0])], ConstantPath((1.0,)), n=1, sample_time=TS)
+    state = sup.initial_state([0.2], [0.0])
+    with pytest.raises(ConfigurationError) as err:
+        sup.tick(state, np.array([0.2]), np.array([0.0]), Command(offset=np.array([0.5, 0.5])))
+    assert err.value.parameter == "offset"
 
 
 def test_command_offset_moves_the_level_2_set_point():

@@ -81,5 +81,5 @@ def make(name: str | SupervisorParams, literal: bool = False, **overrides: Any) 
         kind = name
     scenario = SCENARIOS[kind][1](params)
     # Section 3.1: the start state must belong to Phi_1.
-    scenario.supervisor.initial_state(scenario.q0, scenario.qdot0, check=True)
+    scenario.supervisor.initial_state(scenario.q0, scenario.qdot0, check=True, parameter=scenario.start_parameter)
     return scenario

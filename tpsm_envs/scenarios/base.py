@@ -210,6 +210,7 @@ class Scenario:
         group_names: Level-1 constraint groups (for reports and plots).
         disturbance: ``d_c(t, q, qdot) -> (n,)`` of eq. (5), or None.
         geometry: Callable giving the drawable geometry at a configuration.
+        start_parameter: Name(s) of the start-configuration parameter(s), for errors.
     """
 
     name: str
@@ -221,6 +222,7 @@ class Scenario:
     group_names: tuple[str, ...]
     disturbance: Callable[[float, NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]] | None = None
     geometry: Callable[..., Any] | None = None
+    start_parameter: str = "q0"
 
     @property
     def n(self) -> int:

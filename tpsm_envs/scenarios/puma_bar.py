@@ -314,4 +314,5 @@ def build_puma(params: PumaBarParams) -> Scenario:
         group_names=tuple(c.name for c in level1.constraints),
         disturbance=p.disturbance,
         geometry=lambda q, t=0.0: puma_geometry(p, q, t),
+        start_parameter="qA0/qB0",
     )

@@ -101,7 +101,8 @@ class SupervisorConfig:
             this value (inequalities) or its magnitude does (equalities), in
             the unit of phi; ``None`` disables this check.
         brake_gain: Joint-speed decay rate of the brake manoeuvre after a
-            safe stop [1/s].
+            safe stop [1/s]; faster than ``1 / K_1`` keeps the inequalities
+            inside while braking (see ``Supervisor._brake``).
         stop_speed: Joint speed below which a braking system counts as
             stopped [rad/s]. It must exceed the joint-speed chatter that the
             sliding regime itself causes, about ``T_s u_1+ / |L_g phi_1|``
@@ -196,6 +197,20 @@ class Command:
     speed: float = 1.0
     offset: NDArray[np.float64] | None = None
 
+    def __post_init__(self) -> None:
+        try:
+            speed = float(self.speed)
+        except (TypeError, ValueError):
+            raise ConfigurationError("speed", f"must be a number in [0, 1], got {self.speed!r}") from None
+        if not (0.0 <= speed <= 1.0):  # also rejects NaN
+            raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {self.speed!r}")
+        object.__setattr__(self, "speed", speed)
+        if self.offset is not None:
+            off = np.asarray(self.offset, dtype=float)
+            if off.ndim != 1 or not np.all(np.isfinite(off)):
+                raise ConfigurationError("offset", f"must be a finite vector, got {self.offset!r}")
+            object.__setattr__(self, "offset", off)
+
 
 @dataclass(frozen=True)
 class TickInfo:
@@ -276,6 +291,7 @@ class Supervisor:
         f_ar: float = 1.0,
         check: bool = True,
         sigma_tolerance: float = 1e-3,
+        parameter: str = "q0",
     ) -> SupervisorState:
         """The supervisor state before the first tick.
 
@@ -292,6 +308,7 @@ class Supervisor:
             check: Refuse a start outside level 1 (Section 3.1: "it is assumed
                 that the starting state of the MRS belongs to Phi_1").
             sigma_tolerance: Allowed ``|sigma|`` of equality rows at the start.
+            parameter: Name of the start parameter the error should name.
 
         Raises:
             InfeasibleStartError: The start violates a level-1 constraint.
@@ -314,7 +331,7 @@ class Supervisor:
                     f"{self.level1.row_names[i]} (sigma={rows.sigma[i]:.4g}, phi={rows.phi[i]:.4g})"
                     for i in np.flatnonzero(bad)
                 ]
-                raise InfeasibleStartError("q0", "start state is outside level 1: " + ", ".join(names))
+                raise InfeasibleStartError(parameter, "start state is outside level 1: " + ", ".join(names))
         v_ref = self.tracking.path(s)
         _, jac = self.tracking.coordination(ctx)
         return SupervisorState(
@@ -370,6 +387,8 @@ class Supervisor:
         v_path = np.asarray(path(state.s), dtype=float)
         vdot_ref = (v_path - state.v_ref_prev) / ts
         vddot_ref = (vdot_ref - state.vdot_ref_prev) / ts
+        if command.offset is not None and command.offset.shape != v_path.shape:
+            raise ConfigurationError("offset", f"must have shape {v_path.shape}, got {command.offset.shape}")
         v_set = v_path if command.offset is None else v_path + command.offset
         ref = ReferenceSample(v_set, vdot_ref, vddot_ref)
         v, jac = self.tracking.coordination(ctx)
@@ -383,10 +402,10 @@ class Supervisor:
         else:
             drift = rows.phi - state.phi_prev - ts * state.lgx_prev
             if state.aborted:
-                lower = self._brake_levels(ctx)
+                qddot, active, residual = self._brake(ctx, rows, drift)
             else:
                 lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower]
-            qddot, active, residual = self._solve(rows, drift, lower)
+                qddot, active, residual = self._solve(rows, drift, lower)
 
         # Section 5.3.1: safe stop when level 1 is not met.
         if not state.aborted:
@@ -395,7 +414,7 @@ class Supervisor:
                 state.aborted, state.reason = True, reason
                 state.f_ar = 0.0
                 if finite:
-                    qddot, active, residual = self._solve(rows, drift, self._brake_levels(ctx))
+                    qddot, active, residual = self._brake(ctx, rows, drift)
 
         state.phi_prev = rows.phi
         state.v_ref_prev = v_path
@@ -433,12 +452,36 @@ class Supervisor:
                 return AbortReason.EXCURSION
         return AbortReason.NONE
 
-    def _brake_levels(self, ctx: Context) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
-        """Levels below 1 during the brake manoeuvre: ``qddot = -k qdot``."""
-        return [(np.eye(ctx.q.size), -self.config.brake_gain * ctx.qdot)]
+    def _brake(self, ctx: Context, rows, drift) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
+        """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
 
-    def _solve(self, rows, drift, lower) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
+        Keeps as much of level 1 as can still be met: all of it; else its
+        equalities only; else none (a pure joint-space brake). Dropping the
+        inequalities is safe while braking: with ``phi = sigma + K sigma_dot <= 0``
+        at the stop, a brake of rate k > 1/K ends, to first order, at
+        ``sigma <= sigma(0) (1 - 1/(k K))``, still inside (Section 5.3.1: "we have
+        some time to carry out a brake manoeuvre before reaching the position
+        limits").
+
+        Returns:
+            ``(qddot_c, active rows, max |A_1 x - b_1| of the level-1 rows kept)``.
+        """
+        brake = [(np.eye(ctx.q.size), -self.config.brake_gain * ctx.qdot)]
+        tol = self.config.level1_tolerance * self.level1.u_plus
+        for keep in (None, rows.equality):
+            qddot, active, residual = self._solve(rows, drift, brake, keep)
+            if residual <= tol:
+                return qddot, active, residual
+        return -self.config.brake_gain * ctx.qdot, rows.equality | (rows.phi > 0.0), residual
+
+    def _solve(self, rows, drift, lower, keep=None) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
         """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13).
+
+        Args:
+            rows: The evaluated level-1 rows.
+            drift: Their drift over the last sample (predictive switching).
+            lower: ``(A_i, b_i)`` of the levels below 1.
+            keep: Rows allowed into the active set (default: all).
 
         Returns:
             ``(qddot_c, active rows, max |A_1 x - b_1|)``.
@@ -446,7 +489,8 @@ class Supervisor:
         cfg = self.config
         eq = rows.equality
         u_plus = self.level1.u_plus
-        active = eq | (rows.phi > 0.0)
+        allowed = np.ones_like(eq) if keep is None else keep
+        active = allowed & (eq | (rows.phi > 0.0))
         if cfg.switching == "predictive":
             psi = rows.phi + drift  # phi(k+1) predicted with no command along the row
             sign = np.where(eq, np.sign(psi), 1.0)
@@ -460,7 +504,7 @@ class Supervisor:
             sol = priority_solve([(a1, b1), *list(lower)], lams, cfg.projector_rtol)
             if cfg.switching != "predictive":
                 break
-            entering = ~active & (psi + cfg.sample_time * (rows.lg @ sol.x) > 0.0)
+            entering = allowed & ~active & (psi + cfg.sample_time * (rows.lg @ sol.x) > 0.0)
             if not np.any(entering):
                 break
             active = active | entering
