@@ -377,7 +377,7 @@ def test_start_outside_level_1_is_refused(name, overrides):
     with pytest.raises(InfeasibleStartError) as err:
         scenarios.make(name, **overrides)
     assert isinstance(err.value, ConfigurationError)
-    assert err.value.parameter == "q0" and "outside level 1" in str(err.value)
+    assert err.value.parameter == {"planar": "q0", "puma": "qA0/qB0"}[name] and "outside level 1" in str(err.value)
 
 
 # ------------------------------------------------------------ disturbance
