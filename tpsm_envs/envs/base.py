@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from tpsm_envs import scenarios
 from tpsm_envs.backends import BACKENDS, make_engine
-from tpsm_envs.engine import Engine, StepSummary
+from tpsm_envs.engine import Engine
 from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
 from tpsm_envs.kinematics.rotations import wrap_angle
 from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegative, check_positive, check_vector
@@ -241,7 +241,6 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._equality = sup.level1.equality.copy()
         self._names = np.array(self.row_names, dtype=object)
         self._angular = np.asarray(sup.tracking.angular, dtype=bool).copy()
-        self._any_angular = bool(np.any(self._angular))
         self._w2 = sup.tracking.weights.copy()
         self._s_end = float(self._scenario.s_end)
         self._sdot_max = float(sup.config.sdot_max)
@@ -343,15 +342,18 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._sl_ed = slice(i + 3 + k, i + 3 + 2 * k)
         self._sl_phi = slice(i + 3 + 2 * k, i + 3 + 2 * k + m)
         self._sl_extra = slice(self._sl_phi.stop, len(self._obs_low))
-        self._err_limit = err
         self._ineq = ~self._equality
+        self._work = np.zeros(self._obs_low.size)
+        idx = np.flatnonzero(self._angular)
+        #: The angle entries of the coordination vector (contiguous in both scenarios), or None.
+        self._ang = None if idx.size == 0 else (slice(idx[0], idx[-1] + 1) if np.all(np.diff(idx) == 1) else idx)
 
     def _extra_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
         """Bounds and names of the subclass's extra observation entries."""
         return np.zeros(0), np.zeros(0), ()
 
-    def _extra_observation(self, out: NDArray[np.float32], t: float) -> None:
-        """Fill the subclass's extra observation entries."""
+    def _extra_observation(self, out: NDArray[np.float64], t: float) -> None:
+        """Fill the subclass's extra observation entries (raw values; clipped afterwards)."""
 
     def _trace_dim(self) -> int:
         """Position entries of the coordination vector (drawn as the followed path)."""
@@ -370,27 +372,30 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
             raise ActionError(f"action must have shape ({dim},) in action_mode {self.action_mode!r}, got {a.shape}")
         a = a.astype(np.float64).reshape(dim)
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ActionError(f"action must be finite, got {a.tolist()}")
-        np.clip(a, -1.0, 1.0, out=a)
-        speed = 0.5 * (a[0] + 1.0) if self._speed_dim else 1.0
+        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # documented clipping to [-1, 1]
+        speed = 0.5 * (float(a[0]) + 1.0) if self._speed_dim else 1.0
         offset = a[self._speed_dim :] * self._offset_scale if self._ref else None
-        return Command(speed=float(speed), offset=offset), offset
+        return Command(speed=speed, offset=offset), offset
 
     # ----------------------------------------------------------- observation
     def _observe(self, q, qdot, s, speed, f_ar, e, edot, phi, t) -> NDArray[np.float32]:
-        obs = np.empty(self._obs_low.size, dtype=np.float32)
-        np.sin(q, out=obs[self._sl_q])
-        np.cos(q, out=obs[self._sl_c])
-        np.clip(qdot, -self.qdot_limit, self.qdot_limit, out=obs[self._sl_qd])
+        """The observation: raw values in a float64 work buffer, clipped to the bounds into a new float32 array."""
+        w = self._work
+        np.sin(q, out=w[self._sl_q])
+        np.cos(q, out=w[self._sl_c])
+        w[self._sl_qd] = qdot
         i = self._i_path
-        obs[i] = s / self._s_end
-        obs[i + 1] = min(max(speed, 0.0), 1.0)
-        obs[i + 2] = f_ar
-        np.clip(e, -self._err_limit, self._err_limit, out=obs[self._sl_e])
-        np.clip(edot, -self.error_rate_limit, self.error_rate_limit, out=obs[self._sl_ed])
-        np.clip(phi, -self.phi_limit, self.phi_limit, out=obs[self._sl_phi])
-        self._extra_observation(obs[self._sl_extra], t)
+        w[i] = s / self._s_end
+        w[i + 1] = speed
+        w[i + 2] = f_ar
+        w[self._sl_e] = e
+        w[self._sl_ed] = edot
+        w[self._sl_phi] = phi
+        self._extra_observation(w[self._sl_extra], t)
+        obs = np.empty(w.size, dtype=np.float32)
+        np.minimum(np.maximum(w, self._obs_low, out=w), self._obs_high, out=obs)
         if self._was_aborted:  # a 'nonfinite' safe stop may leave NaN in the state
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         return obs
@@ -400,41 +405,31 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if offset is None:
             return np.array(e, dtype=float)
         out = e - offset
-        if self._any_angular:
-            out[self._angular] = wrap_angle(out[self._angular])
+        ang = self._ang
+        if ang is not None:
+            out[ang] = wrap_angle(out[ang])
         return out
 
     # ------------------------------------------------------------------ info
-    def _shield_info(self, active, active_last, phi, summary: StepSummary | None, sigma=None) -> dict[str, Any]:
-        """``info["shield"]``, from a step's summary or (at reset) from the start rows ``phi``, ``sigma``."""
-        idx = np.flatnonzero(active & self._ineq)
-        names = tuple(self._names[idx])
-        eng = self._engine
-        if summary is None:
-            excess, f_ar = eng.excess(phi), eng.f_ar
-            eq = self._equality
-            sig_in = float(np.max(sigma[~eq])) if np.any(~eq) else float("nan")
-            sig_eq = float(np.max(np.abs(sigma[eq]))) if np.any(eq) else 0.0
-            values = (0.0, False, f_ar, sig_in, sig_eq)
-            aborted, reason = eng.aborted, eng.reason
-        else:
-            excess, f_ar = summary.max_excess, summary.f_ar
-            values = (summary.intervention, summary.regulated, summary.f_ar_min, summary.max_sigma_ineq)
-            values = (*values, summary.max_abs_sigma_eq)
-            aborted, reason = summary.aborted, summary.reason
+    def _shield_info(
+        self, active, active_last, phi, excess, intervention, regulated, f_ar, f_ar_min, sigma_ineq, sigma_eq, reason
+    ) -> dict[str, Any]:
+        """``info["shield"]``: what level 1 did (see the class docstring)."""
+        mask = active & self._ineq
+        names = tuple(self._names[mask])
         return {
             "active": names,
-            "margins": {self.row_names[i]: float(phi[i]) for i in idx},
-            "active_last": tuple(self._names[np.flatnonzero(active_last & self._ineq)]),
+            "margins": dict(zip(names, phi[mask].tolist(), strict=True)),
+            "active_last": tuple(self._names[active_last & self._ineq]),
             "phi": np.array(phi, dtype=float),
             "max_excess": float(excess),
-            "intervention": float(values[0]),
-            "regulated": bool(values[1]),
+            "intervention": float(intervention),
+            "regulated": bool(regulated),
             "f_ar": float(f_ar),
-            "f_ar_min": float(values[2]),
-            "max_sigma_ineq": float(values[3]),
-            "max_abs_sigma_eq": float(values[4]),
-            "abort": bool(aborted),
+            "f_ar_min": float(f_ar_min),
+            "max_sigma_ineq": float(sigma_ineq),
+            "max_abs_sigma_eq": float(sigma_eq),
+            "abort": bool(reason),
             "reason": str(reason),
         }
 
@@ -477,7 +472,20 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         edot = -(jac @ qdot)
         obs = self._observe(q, qdot, eng.s, 0.0, eng.f_ar, e, edot, rows.phi, eng.t)
         active = rows.phi > 0.0
-        shield = self._shield_info(active, active, rows.phi, None, rows.sigma)
+        eq = self._equality
+        shield = self._shield_info(
+            active,
+            active,
+            rows.phi,
+            eng.excess(rows.phi),
+            0.0,
+            False,
+            eng.f_ar,
+            eng.f_ar,
+            np.max(rows.sigma[~eq]) if np.any(~eq) else np.nan,
+            np.max(np.abs(rows.sigma[eq])) if np.any(eq) else 0.0,
+            eng.reason,
+        )
         self._active_last = shield["active_last"]
         self._trace.clear()
         if self.render_mode is not None:
@@ -524,7 +532,19 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "intervention": float(summary.intervention),
             "violation": 1.0 if (summary.max_excess > 0.0 or newly_aborted) else 0.0,
         }
-        shield = self._shield_info(summary.active, summary.active_last, summary.phi, summary)
+        shield = self._shield_info(
+            summary.active,
+            summary.active_last,
+            summary.phi,
+            summary.max_excess,
+            summary.intervention,
+            summary.regulated,
+            summary.f_ar,
+            summary.f_ar_min,
+            summary.max_sigma_ineq,
+            summary.max_abs_sigma_eq,
+            summary.reason if summary.aborted else "",
+        )
         self._active_last = shield["active_last"]
         if self.render_mode is not None:
             point = np.asarray(self._scenario.supervisor.tracking.path(summary.s), dtype=float) - summary.e

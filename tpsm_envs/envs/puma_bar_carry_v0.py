@@ -221,11 +221,10 @@ class PumaBarCarryEnv(BarCarryEnv):
         high = np.array([lim, lim, lim, OBSTACLE_RADIUS_LIMIT])
         return low, high, ("obstacle_x", "obstacle_y", "obstacle_z", "obstacle_radius")
 
-    def _extra_observation(self, out: NDArray[np.float32], t: float) -> None:
+    def _extra_observation(self, out: NDArray[np.float64], t: float) -> None:
         p = self._params
-        lim = OBSTACLE_POSITION_LIMIT
-        np.clip(p.obstacle_at(t), -lim, lim, out=out[:3])
-        out[3] = min(p.R_so, OBSTACLE_RADIUS_LIMIT)
+        out[:3] = p.obstacle_at(t)
+        out[3] = p.R_so
 
     def _geometry(self) -> dict:
         return self._scenario.geometry(self._engine.q, self._engine.t)

@@ -1,0 +1,506 @@
+"""The Gymnasium environments: API, spaces, actions, options, seeding, copies, vector envs (issue 4).
+
+The reference engine is slow (0.5-0.8 ms per supervisor tick), so most tests use
+a short agent period (``control_dt = 0.002`` s: 4 ticks for the planar task, 10
+for PUMA) and few steps; the environment is the same at any ``control_dt``.
+Physics at the default period is in ``test_envs_shield.py``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import inspect
+import pickle
+import re
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import tpsm_envs
+from tpsm_envs.engine import Recorder
+from tpsm_envs.envs import ENV_IDS, SafetyGymnasiumWrapper
+from tpsm_envs.envs.planar_bar_carry_v0 import PlanarBarCarryEnv
+from tpsm_envs.envs.puma_bar_carry_v0 import PumaBarCarryEnv
+from tpsm_envs.errors import ActionError, ConfigurationError
+
+PLANAR, PUMA = ENV_IDS
+BACKEND = "reference"
+FAST_DT = 0.002
+MODES = ("speed", "reference", "speed+reference")
+ACTION_DIM = {(PLANAR, "speed"): 1, (PLANAR, "reference"): 3, (PLANAR, "speed+reference"): 4}
+ACTION_DIM |= {(PUMA, "speed"): 1, (PUMA, "reference"): 6, (PUMA, "speed+reference"): 7}
+
+
+def make(env_id: str, **kwargs):
+    kwargs.setdefault("backend", BACKEND)
+    kwargs.setdefault("control_dt", FAST_DT)
+    return gym.make(env_id, **kwargs)
+
+
+def neutral(env) -> np.ndarray:
+    u = env.unwrapped
+    a = np.zeros(u.action_space.shape, dtype=np.float32)
+    if u.action_mode != "reference":
+        a[0] = 1.0
+    return a
+
+
+def same_state(a, b) -> bool:
+    """Exact equality of engine states (dicts, dataclasses, arrays)."""
+    if dataclasses.is_dataclass(a):
+        return type(a) is type(b) and same_state(dataclasses.asdict(a), dataclasses.asdict(b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same_state(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b, equal_nan=True)
+    return a == b
+
+
+def rollout(env, actions, seed=None, options=None):
+    """(obs, reward, terminated, truncated, info) of a reset and a sequence of actions."""
+    out = [env.reset(seed=seed, options=options)]
+    for a in actions:
+        out.append(env.step(a))
+    return out
+
+
+# ------------------------------------------------------------ registration
+def test_ids_registered_by_import_and_module_form():
+    assert ENV_IDS == ("tpsm_envs/PlanarBarCarry-v0", "tpsm_envs/PumaBarCarry-v0")
+    for env_id in ENV_IDS:
+        assert env_id in gym.registry
+        spec = gym.spec(env_id)
+        assert spec.max_episode_steps == 1000
+        assert isinstance(spec.entry_point, str)
+    env = gym.make("tpsm_envs:PlanarBarCarry-v0", backend=BACKEND)
+    assert isinstance(env.unwrapped, PlanarBarCarryEnv)
+    env = gym.make("tpsm_envs:PumaBarCarry-v0", backend=BACKEND)
+    assert isinstance(env.unwrapped, PumaBarCarryEnv)
+
+
+def test_import_is_cheap_and_lazy():
+    code = (
+        "import sys, time; t = time.perf_counter(); import tpsm_envs; dt = time.perf_counter() - t; "
+        "import gymnasium as gym; assert 'tpsm_envs/PumaBarCarry-v0' in gym.registry; "
+        "heavy = [m for m in ('tpsm_envs.envs.base', 'tpsm_envs.engine', 'matplotlib') if m in sys.modules]; "
+        "print(dt, heavy)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split(" ", 1)
+    assert float(out[0]) < 0.5
+    assert out[1].strip() == "[]"
+
+
+# --------------------------------------------------------------- checkers
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("mode", MODES)
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, mode):
+    env = gym.make(env_id, action_mode=mode, backend=BACKEND)  # the default agent period
+    check_env(env.unwrapped)  # also makes and renders every render mode through the spec
+    sb3_check_env(env.unwrapped, warn=True)
+    assert env.action_space.shape == (ACTION_DIM[(env_id, mode)],)
+    assert env.action_space.dtype == np.float32
+    assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_observation_space_float32_finite_and_named(env_id):
+    env = make(env_id)
+    space = env.observation_space
+    assert space.dtype == np.float32
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    names = env.unwrapped.observation_names
+    assert len(names) == space.shape[0] == (41 if env_id == PLANAR else 69)
+    assert len(set(names)) == len(names)
+    obs, _ = env.reset()
+    assert obs.dtype == np.float32 and obs in space
+
+
+def _table(doc: str, section: str) -> list[list[str]]:
+    body = re.split(r"\n\s*## ", doc.split(f"## {section}", 1)[1], maxsplit=1)[0]
+    rows = [line.strip() for line in body.splitlines() if line.strip().startswith("|")]
+    return [[c.strip() for c in row.strip("|").split("|")] for row in rows[2:]]
+
+
+def _number(text: str) -> float:
+    text = text.strip("`")
+    return {"pi": np.pi, "-pi": -np.pi}.get(text, None) or float(text)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_docstring_is_the_manual_and_matches_the_spaces(env_id):
+    env = make(env_id)
+    cls = type(env.unwrapped)
+    doc = cls.__doc__
+    for section in (
+        "## Description",
+        "## Action Space",
+        "## Observation Space",
+        "## Rewards",
+        "## Cost",
+        "## Starting State",
+        "## Episode End",
+        "### Termination",
+        "### Truncation",
+        "## Arguments",
+        "## Version History",
+    ):
+        assert section in doc, section
+    low, high = env.observation_space.low, env.observation_space.high
+    covered = []
+    for num, _, lo, hi, _unit in _table(doc, "Observation Space"):
+        a, _, b = num.partition("-")
+        idx = list(range(int(a), int(b or a) + 1))
+        covered += idx
+        np.testing.assert_allclose(low[idx], _number(lo), rtol=1e-6)
+        np.testing.assert_allclose(high[idx], _number(hi), rtol=1e-6)
+    assert covered == list(range(env.observation_space.shape[0]))
+    args = {re.sub(r"[`*\s]", "", r[0]) for r in _table(doc, "Arguments")}
+    params = set(inspect.signature(cls.__init__).parameters) - {"self", "variation"}
+    params |= set(cls.variation_defaults)
+    assert params == {a for arg in args for a in arg.split(",")}
+
+
+# ---------------------------------------------------------------- actions
+@pytest.mark.parametrize(
+    "bad",
+    [
+        [np.nan, 0, 0, 0],
+        [1.0, np.inf, 0, 0],
+        [1.0, 0, -np.inf, 0],
+        [1.0, 0, 0],
+        [[1.0, 0, 0, 0]],
+        1.0,
+        "1.0",
+        ["1", "0", "0", "0"],
+        [True, False, True, False],
+        [1 + 0j, 0, 0, 0],
+        None,
+        {"speed": 1.0},
+        [object(), 0, 0, 0],
+    ],
+)
+def test_bad_actions_raise_value_error_and_leave_state(bad):
+    env = make(PLANAR).unwrapped
+    env.reset(seed=0)
+    env.step(neutral(env))
+    before = env.engine.get_state()
+    with pytest.raises(ValueError) as info:
+        env.step(bad)
+    assert isinstance(info.value, ActionError)
+    assert "action" in str(info.value)
+    assert same_state(before, env.engine.get_state())
+    # The environment carries on as if the bad call never happened.
+    ref = make(PLANAR).unwrapped
+    ref.reset(seed=0)
+    ref.step(neutral(ref))
+    assert data_equivalence(env.step(neutral(env))[0], ref.step(neutral(ref))[0], exact=True)
+
+
+def test_float64_int_and_out_of_range_actions():
+    envs = [make(PLANAR).unwrapped for _ in range(2)]
+    for e in envs:
+        e.reset(seed=0)
+    a = np.array([0.2, -0.5, 0.3, 1.0], dtype=np.float32)
+    o1 = envs[0].step(a)[0]
+    o2 = envs[1].step(a.astype(np.float64))[0]
+    assert data_equivalence(o1, o2, exact=True)
+    # Clipped to [-1, 1] as documented: 7 acts as 1 and -3 as -1.
+    o1 = envs[0].step(np.array([7.0, -3.0, 0.0, 1.0]))[0]
+    o2 = envs[1].step(np.array([1, -1, 0, 1]))[0]  # integers are numbers too
+    assert data_equivalence(o1, o2, exact=True)
+    # A scalar is accepted where the action has one entry.
+    speed = make(PLANAR, action_mode="speed").unwrapped
+    speed.reset()
+    speed.step(0.5)
+    speed.step([0.5])
+
+
+def test_speed_action_maps_to_path_speed():
+    env = make(PLANAR, action_mode="speed").unwrapped
+    env.reset()
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.array([-1.0]))  # speed 0: the path stays put
+        assert info["s"] == 0.0
+    env = make(PLANAR, action_mode="speed", autoregulation=False).unwrapped
+    env.reset()
+    _, _, _, _, info = env.step(np.array([0.0]))  # half of sdot_max = 1, f_AR = 1
+    assert info["s"] == pytest.approx(0.5 * FAST_DT, rel=1e-9)
+    assert info["shield"]["f_ar"] == 1.0
+
+
+def test_reference_offsets_have_documented_bounds():
+    env = make(PUMA, action_mode="reference", max_offset_position=0.05, max_offset_angle=0.02).unwrapped
+    env.reset()
+    command, offset = env._command(np.array([1, -1, 0.5, 1, -1, 0.5]))
+    assert command.speed == 1.0
+    np.testing.assert_allclose(offset, [0.05, -0.05, 0.025, 0.02, -0.02, 0.01])
+    env = make(PLANAR).unwrapped
+    command, offset = env._command(np.array([0.0, 2.0, -1.0, 1.0]))
+    assert command.speed == 0.5
+    np.testing.assert_allclose(offset, [0.1, -0.1, 0.1])
+
+
+# ------------------------------------------------------- options, arguments
+def test_unknown_reset_option_and_bad_arguments_raise():
+    env = make(PLANAR)
+    env.reset()
+    with pytest.raises(ValueError, match="unknown reset option 'obstacle_center'"):
+        env.reset(options={"obstacle_center": (0, 0, 0)})  # a PUMA option
+    with pytest.raises(ValueError, match="initial_error"):
+        env.reset(options={"initial_error": [0.0, 0.0]})
+    with pytest.raises(ValueError, match="disturbance_amplitude"):
+        env.reset(options={"disturbance_amplitude": -1.0})
+    with pytest.raises(ValueError, match="control_dt"):
+        make(PLANAR, control_dt=0.0203)
+    with pytest.raises(ValueError, match="action_mode"):
+        make(PLANAR, action_mode="joints")
+    with pytest.raises(ValueError, match="obstacle_radius"):
+        make(PLANAR, obstacle_radius=0.3)
+    with pytest.raises(ValueError, match="scenario_overrides"):
+        make(PUMA, scenario_overrides={"R_so": 0.3})
+    with pytest.raises(ValueError, match="render_mode"):
+        PlanarBarCarryEnv(render_mode="ansi")
+    with pytest.raises(ValueError, match="outside level 1"):
+        make(PUMA, obstacle_center=(0.51, 1.11, 0.35))  # the sphere swallows the start
+
+
+def test_puma_obstacle_variation_by_argument_and_option():
+    env = make(PUMA, obstacle_radius=0.2).unwrapped
+    names = env.observation_names
+    i = names.index("obstacle_x")
+    obs, _ = env.reset()
+    np.testing.assert_allclose(obs[i : i + 4], [0.0, 0.95, 0.2, 0.2], rtol=1e-6)
+    obs, _ = env.reset(options={"obstacle_center": (0.1, 1.0, 0.1), "obstacle_radius": 0.15})
+    np.testing.assert_allclose(obs[i : i + 4], [0.1, 1.0, 0.1, 0.15], rtol=1e-6)
+    assert env.scenario.params.obstacle_center == (0.1, 1.0, 0.1) and env.scenario.params.R_so == 0.15
+    obs, _ = env.reset()  # options hold for one episode
+    np.testing.assert_allclose(obs[i : i + 4], [0.0, 0.95, 0.2, 0.2], rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "e0"), [(PLANAR, (0.0, 0.0, 0.0)), (PLANAR, (0.1, -0.1, 0.05)), (PUMA, (0.05, 0, -0.03, 0, 0, 0.1))]
+)
+def test_initial_error_start_inside_level1(env_id, e0):
+    env = make(env_id, initial_error=e0).unwrapped
+    obs, info = env.reset()
+    np.testing.assert_allclose(info["tracking_error"], e0, atol=1e-8)
+    shield = info["shield"]
+    assert shield["active"] == () and shield["max_excess"] == 0.0
+    assert shield["max_sigma_ineq"] < 0 and shield["max_abs_sigma_eq"] < 1e-8  # rigid bar exact
+    np.testing.assert_array_equal(env.engine.qdot, 0.0)  # at rest
+    i = env.observation_names.index(f"e_{env.coordinate_names[0]}")
+    np.testing.assert_allclose(obs[i : i + env.k], e0, atol=1e-6)
+    _, _, _, _, info = env.step(neutral(env))
+    assert info["shield"]["max_excess"] == 0.0
+
+
+def test_initial_error_by_option_and_unreachable():
+    env = make(PLANAR)
+    _, info = env.reset()
+    np.testing.assert_allclose(info["tracking_error"], [-0.1, -0.2, 0.0], atol=1e-4)  # the paper's e(0)
+    _, info = env.reset(options={"initial_error": [0.05, 0.05, 0.0]})
+    np.testing.assert_allclose(info["tracking_error"], [0.05, 0.05, 0.0], atol=1e-8)
+    with pytest.raises(ValueError, match="initial_error"):
+        env.reset(options={"initial_error": [0.0, 0.0, 0.3]})  # the bar angle limit is 0.1 rad
+
+
+def test_disturbance_amplitude_drawn_from_np_random():
+    env = make(PLANAR, disturbance_amplitude=2.0).unwrapped
+    env.reset(seed=3)
+    d1 = env.scenario.params.disturbance
+    assert d1.amplitude == (2.0,) * 6
+    assert all(0.2 <= f <= 2.0 for f in d1.frequency)
+    env.reset(seed=3)
+    assert env.scenario.params.disturbance == d1
+    env.reset(seed=4)
+    assert env.scenario.params.disturbance != d1
+    env.reset(options={"disturbance_amplitude": 0.0})
+    assert env.scenario.params.disturbance is None
+
+
+# ------------------------------------------------------------- determinism
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_multistep_determinism_under_seeds(env_id):
+    steps = 12
+    space = make(env_id).action_space
+    space.seed(7)
+    actions = [space.sample() for _ in range(steps)]
+    runs = []
+    for seed in (11, 11, 12):
+        env = make(env_id, disturbance_amplitude=5.0)
+        first = rollout(env, actions, seed=seed)
+        second = rollout(env, actions[:4])  # a reset without a seed continues the generator
+        runs.append(first + second)
+    assert data_equivalence(runs[0], runs[1], exact=True)
+    assert not data_equivalence([r[0] for r in runs[0]], [r[0] for r in runs[2]])
+    # Without randomness in use, the seed does not matter.
+    a = rollout(make(env_id), actions[:4], seed=1)
+    b = rollout(make(env_id), actions[:4], seed=2)
+    assert data_equivalence(a, b, exact=True)
+
+
+# ------------------------------------------------------------------ copies
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
+def test_pickle_and_deepcopy_round_trip_continue_identically(env_id, how):
+    env = make(env_id, disturbance_amplitude=3.0, render_mode="rgb_array")
+    space = env.action_space
+    space.seed(0)
+    actions = [space.sample() for _ in range(8)]
+    env.reset(seed=5)
+    for a in actions[:3]:
+        env.step(a)
+    env.render()  # a live figure must not get in the way
+    clone = pickle.loads(pickle.dumps(env)) if how == "pickle" else copy.deepcopy(env)
+    assert clone.unwrapped is not env.unwrapped
+    assert clone.spec == env.spec
+    a_out = [env.step(a) for a in actions[3:]] + [env.reset()]
+    b_out = [clone.step(a) for a in actions[3:]] + [clone.reset()]
+    assert data_equivalence(a_out, b_out, exact=True)
+    frame = clone.render()
+    assert frame.dtype == np.uint8
+    # A fresh (never reset) environment copies too.
+    fresh = make(env_id)
+    copied = copy.deepcopy(fresh)
+    assert data_equivalence(fresh.reset(seed=1), copied.reset(seed=1), exact=True)
+
+
+# ------------------------------------------------------------ reward, cost
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reward_terms_sum_and_follow_the_formula(env_id):
+    env = make(env_id, progress_weight=50.0, tracking_weight=3.0, intervention_weight=2.0, time_weight=0.5)
+    u = env.unwrapped
+    env.action_space.seed(1)
+    _, info = env.reset(seed=0)
+    s_prev = info["s"]
+    for _ in range(6):
+        _, reward, _, _, info = env.step(env.action_space.sample())
+        terms = info["reward_terms"]
+        assert set(terms) == {"progress", "tracking", "intervention", "time"}
+        assert reward == sum(terms.values())
+        dt = info["ticks"] * u.engine.sample_time
+        e = info["tracking_error"]
+        w2 = np.asarray(u.scenario.params.W2)
+        assert terms["progress"] == pytest.approx(50.0 * (info["s"] - s_prev) / u.scenario.s_end, rel=1e-9, abs=1e-15)
+        assert terms["tracking"] == pytest.approx(-3.0 * float(np.sum(w2 * e * e)) * dt, rel=1e-12)
+        assert terms["intervention"] == pytest.approx(-2.0 * info["cost_terms"]["intervention"] * dt, rel=1e-12)
+        assert terms["time"] == pytest.approx(-0.5 * dt, rel=1e-12)
+        assert info["cost"] == sum(info["cost_terms"].values())
+        s_prev = info["s"]
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_info_reports_the_shield(env_id):
+    env = make(env_id)
+    _, info = env.reset()
+    step_info = env.step(neutral(env))[4]
+    keys = {
+        "active",
+        "margins",
+        "active_last",
+        "phi",
+        "max_excess",
+        "intervention",
+        "regulated",
+        "f_ar",
+        "f_ar_min",
+        "max_sigma_ineq",
+        "max_abs_sigma_eq",
+        "abort",
+        "reason",
+    }
+    for i in (info, step_info):
+        assert set(i["shield"]) == keys
+        assert i["shield"]["phi"].shape == (len(env.unwrapped.row_names),)
+        assert i["shield"]["abort"] is False and i["shield"]["reason"] == ""
+    assert {"t", "s", "progress", "tracking_error", "reward_terms", "cost", "cost_terms", "ticks", "is_success"} <= set(
+        step_info
+    )
+
+
+def test_tracking_error_is_to_the_path_not_to_the_offset_set_point():
+    env = make(PLANAR, action_mode="reference").unwrapped
+    env.reset()
+    action = np.array([1.0, -1.0, 0.5])
+    command, _offset = env._command(action)
+    # Record the step's ticks on a snapshot of the engine, then take the step itself.
+    state = env.engine.get_state()
+    rec = Recorder(env.ticks_per_step, env.n, env.k, env.m)
+    env.engine.run(env.ticks_per_step, command, recorder=rec, until_stopped=True)
+    env.engine.set_state(state)
+    _, _, _, _, info = env.step(action)
+    i = rec.size - 1
+    sup = env.scenario.supervisor
+    v, _ = sup.tracking.coordination(sup.context(rec.q[i], rec.qdot[i], rec.t[i]))
+    expected = sup.tracking.error(np.asarray(sup.tracking.path(rec.s[i])), v)  # v_ref(s) - v, no offset
+    np.testing.assert_allclose(info["tracking_error"], expected, atol=1e-12)
+    assert np.max(np.abs(rec.e[i] - expected)) > 0.04  # the engine's own error is to the offset set point
+
+
+# --------------------------------------------------------- episode end
+def test_termination_on_path_end():
+    env = make(PLANAR, scenario_overrides={"s_end": 0.02})
+    env.reset()
+    for _ in range(100):
+        _, _, terminated, truncated, info = env.step(neutral(env))
+        if terminated:
+            break
+    assert terminated and not truncated
+    assert info["is_success"] and info["s"] == 0.02 and not info["shield"]["abort"]
+
+
+def test_termination_on_safe_stop():
+    env = make(PLANAR, scenario_overrides={"u1_plus": 0.05})  # far too weak to hold level 1 (eq. 20)
+    obs, _ = env.reset()
+    for _ in range(200):
+        obs, _, terminated, _, info = env.step(neutral(env))
+        if terminated:
+            break
+    assert terminated and not info["is_success"]
+    assert info["shield"]["abort"] and info["shield"]["reason"] == "excursion"
+    assert info["cost_terms"]["violation"] == 1.0
+    assert obs in env.observation_space
+
+
+def test_truncation_by_time_limit():
+    env = make(PLANAR, max_episode_steps=3)
+    env.reset()
+    flags = [env.step(neutral(env))[2:4] for _ in range(3)]
+    assert flags == [(False, False), (False, False), (False, True)]
+
+
+# ------------------------------------------------------------ vector, safety
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_make_vec(env_id):
+    venv = gym.make_vec(env_id, num_envs=2, vectorization_mode="sync", backend=BACKEND, control_dt=FAST_DT)
+    obs, infos = venv.reset(seed=0)
+    assert obs.shape == (2, venv.single_observation_space.shape[0]) and obs.dtype == np.float32
+    for _ in range(2):
+        obs, rewards, _terminated, _truncated, infos = venv.step(venv.action_space.sample())
+    assert rewards.shape == (2,) and infos["cost"].shape == (2,)
+    assert obs in venv.observation_space
+    venv.close()
+
+
+def test_safety_gymnasium_six_tuple():
+    env = SafetyGymnasiumWrapper(make(PUMA))
+    env.reset(seed=0)
+    out = env.step(env.action_space.sample())
+    assert len(out) == 6
+    _obs, reward, cost, terminated, truncated, info = out
+    assert isinstance(cost, float) and cost == info["cost"]
+    assert isinstance(reward, float) and isinstance(terminated, bool) and truncated is False
+
+
+def test_package_exports():
+    assert tpsm_envs.envs.PlanarBarCarryEnv is PlanarBarCarryEnv
+    assert tpsm_envs.envs.PumaBarCarryEnv is PumaBarCarryEnv
+    with pytest.raises(ConfigurationError, match="backend"):
+        PlanarBarCarryEnv(backend="gpu")

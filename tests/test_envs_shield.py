@@ -1,0 +1,224 @@
+"""The shield at the default agent period: the neutral action is the paper's controller,
+and no action pushes level 1 beyond the chattering band (issue 4).
+
+Quick versions run a few short episodes with the reference engine; the ``slow``
+versions run whole episodes and many more of them.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tpsm_envs  # noqa: F401
+from tpsm_envs import scenarios, simulate
+from tpsm_envs.envs import ENV_IDS
+
+PLANAR, PUMA = ENV_IDS
+BACKEND = "reference"
+SCENARIO = {PLANAR: "planar", PUMA: "puma"}
+MODES = ("speed", "reference", "speed+reference")
+
+
+def neutral(env) -> np.ndarray:
+    u = env.unwrapped
+    a = np.zeros(u.action_space.shape, dtype=np.float32)
+    if u.action_mode != "reference":
+        a[0] = 1.0
+    return a
+
+
+def intervention_fraction(tr, rows: slice) -> float:
+    return float(np.mean(np.any(tr.active[rows][:, ~tr.equality], axis=1)))
+
+
+# ------------------------------------------------ neutral = paper controller
+@pytest.mark.parametrize(("env_id", "steps"), [(PLANAR, 25), (PUMA, 8)])
+def test_neutral_action_reproduces_simulate_in_every_mode(env_id, steps):
+    sc = scenarios.make(SCENARIO[env_id])
+    ticks = gym.spec(env_id).make(backend=BACKEND).unwrapped.ticks_per_step
+    assert ticks * sc.sample_time == pytest.approx(0.02, rel=1e-12)  # control_dt divides into whole ticks
+    tr = simulate(sc, duration=(steps * ticks + 1) * sc.sample_time, engine=BACKEND)
+    assert len(tr) == steps * ticks + 1
+    for mode in MODES:
+        env = gym.make(env_id, action_mode=mode, backend=BACKEND)
+        u = env.unwrapped
+        _, info = env.reset(seed=0)
+        np.testing.assert_array_equal(u.engine.q, tr.q[0])
+        for i in range(steps):
+            _, _reward, terminated, truncated, info = env.step(neutral(env))
+            last = (i + 1) * ticks - 1  # the step's last tick
+            assert info["ticks"] == ticks and not terminated and not truncated
+            assert info["s"] == tr.s[last] and info["shield"]["f_ar"] == tr.f_ar[last]
+            np.testing.assert_array_equal(info["shield"]["phi"], tr.phi[last])
+            np.testing.assert_array_equal(info["tracking_error"], tr.e[last])
+            rows = slice(i * ticks, (i + 1) * ticks)
+            assert info["cost_terms"]["intervention"] == pytest.approx(intervention_fraction(tr, rows), abs=1e-15)
+            assert info["shield"]["max_excess"] == 0.0 and info["cost_terms"]["violation"] == 0.0
+        # Same state as the run of simulate() after the same ticks: bit for bit.
+        np.testing.assert_array_equal(u.engine.q, tr.q[steps * ticks])
+        np.testing.assert_array_equal(u.engine.qdot, tr.qdot[steps * ticks])
+
+
+def test_neutral_planar_metrics_of_the_paper_short_horizon():
+    """Section 7.4: e(0) = (-0.1, -0.2, 0) is removed by t ~ 0.35 s; level 1 holds."""
+    env = gym.make(PLANAR, backend=BACKEND)
+    _, info = env.reset()
+    np.testing.assert_allclose(info["tracking_error"], [-0.1, -0.2, 0.0], atol=1e-4)
+    for _ in range(20):
+        _, _, _, _, info = env.step(neutral(env))
+        assert info["shield"]["max_excess"] == 0.0
+        assert info["shield"]["max_abs_sigma_eq"] <= 0.005  # the bar length, within Ts u1+ (eq. 41)
+    assert info["t"] == pytest.approx(0.4)
+    assert np.max(np.abs(info["tracking_error"][:2])) < 0.01
+    assert info["shield"]["f_ar"] == 1.0
+
+
+def test_neutral_puma_metrics_of_the_paper_short_horizon():
+    """Section 8.4: no tracking error at first, f_AR ~ 1, |phi_eq| <= Ts u1+ = 2e-3, |sigma_eq| ~ 1e-3."""
+    env = gym.make(PUMA, backend=BACKEND)
+    _, info = env.reset()
+    np.testing.assert_allclose(info["tracking_error"], 0.0, atol=1e-3)
+    band_limit = env.unwrapped.engine.band_limit
+    for _ in range(8):
+        _, _, _, _, info = env.step(neutral(env))
+        sh = info["shield"]
+        assert sh["max_excess"] == 0.0 and np.max(np.abs(sh["phi"][:6])) <= band_limit
+        assert sh["max_abs_sigma_eq"] < 1e-3 and sh["active"] == ()
+        assert np.max(np.abs(info["tracking_error"])) < 0.01
+    assert info["shield"]["f_ar"] == 1.0 and info["progress"] > 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_neutral_full_episode_is_the_paper_run(env_id):
+    sc = scenarios.make(SCENARIO[env_id])
+    tr = simulate(sc, engine=BACKEND)
+    env = gym.make(env_id, action_mode="speed+reference", backend=BACKEND)
+    env.reset()
+    total_cost = 0.0
+    while True:
+        _, _, terminated, truncated, info = env.step(neutral(env))
+        assert info["shield"]["max_excess"] == 0.0
+        total_cost += info["cost"]
+        if terminated or truncated:
+            break
+    assert terminated and info["is_success"] and not info["shield"]["abort"]
+    assert info["t"] == pytest.approx(tr.t_end, abs=1e-9)
+    assert total_cost > 0  # the path pushes into level 1 (Figs. 5, 9): the shield intervenes
+
+
+# ---------------------------------------------- random and bang-bang actions
+def _run_episodes(env, policy, episodes: int, steps: int, seed: int) -> list[dict]:
+    """The infos of every step of ``episodes`` episodes of at most ``steps`` steps."""
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    infos = []
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        for _ in range(steps):
+            obs, reward, terminated, truncated, info = env.step(policy(env, rng))
+            assert obs in env.observation_space and np.isfinite(reward)
+            infos.append(info)
+            if terminated or truncated:
+                break
+    return infos
+
+
+def random_policy(env, rng):
+    return env.action_space.sample()
+
+
+def bang_bang_policy(env, rng):
+    return rng.choice([-1.0, 1.0], size=env.action_space.shape).astype(np.float32)
+
+
+def _assert_within_band(infos: list[dict]) -> None:
+    for info in infos:
+        sh = info["shield"]
+        assert sh["max_excess"] == 0.0, sh
+        assert not sh["abort"], sh["reason"]
+        assert info["cost_terms"]["violation"] == 0.0
+        assert info["cost"] == info["cost_terms"]["intervention"] == sh["intervention"]
+        assert 0.0 <= info["cost"] <= 1.0
+    assert any(i["cost"] > 0 for i in infos)  # the shield was exercised, not idle
+
+
+#: Settings that bring level 1 into play within a few steps: the PUMA sphere sits right under the bar.
+NEAR_PUMA = {"obstacle_center": (0.51, 1.11, 0.03), "obstacle_radius": 0.2, "control_dt": 0.01}
+
+#: Why the planar task cannot keep level 1 inside the band under agent actions (yet).
+BAR_ANGLE_DEFECT = (
+    "eq. 53 as written, sigma = |theta| - theta_max (tpsm_envs/scenarios/planar_bar.py, BarAngle), is not "
+    "differentiable at theta = 0 (paper, Section 6.3): when the bar angle crosses zero faster than "
+    "theta_max / K1 = 1 rad/s, phi jumps by 2 K1 |theta_dot| in one tick (e.g. -0.22 to +0.02), beyond the band "
+    "and often past the excursion limit (a safe stop). Random and bang-bang set points make the bar swing that "
+    "fast once the arms are stretched. Needs a differentiable bar-angle row (the pair +-theta - theta_max, or "
+    "the branch picked by the sign of theta + K1 theta_dot)."
+)
+
+
+@pytest.fixture(scope="module")
+def planar_mid_path():
+    """The planar task after 1.5 s of the paper's controller: arms stretched, the bar-angle row in play."""
+    env = gym.make(PLANAR, backend=BACKEND)
+    env.reset()
+    for _ in range(75):
+        env.step(neutral(env))
+    return pickle.dumps(env)
+
+
+def _continue(snapshot: bytes, policy, steps: int, seed: int) -> list[dict]:
+    env = pickle.loads(snapshot)
+    env.action_space.seed(seed)
+    rng = np.random.default_rng(seed)
+    infos = []
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(policy(env, rng))
+        infos.append(info)
+        if terminated or truncated:
+            break
+    return infos
+
+
+def test_random_actions_never_leave_the_band_puma():
+    env = gym.make(PUMA, backend=BACKEND, **NEAR_PUMA)
+    _assert_within_band(_run_episodes(env, random_policy, episodes=2, steps=12, seed=1))
+
+
+def test_bang_bang_actions_never_leave_the_band_puma():
+    env = gym.make(PUMA, backend=BACKEND, max_offset_position=0.3, max_offset_angle=0.3, **NEAR_PUMA)
+    _assert_within_band(_run_episodes(env, bang_bang_policy, episodes=2, steps=12, seed=1))
+
+
+@pytest.mark.xfail(strict=True, reason=BAR_ANGLE_DEFECT)
+def test_random_actions_never_leave_the_band_planar(planar_mid_path):
+    _assert_within_band(_continue(planar_mid_path, random_policy, steps=40, seed=2))
+
+
+@pytest.mark.xfail(strict=True, reason=BAR_ANGLE_DEFECT)
+def test_bang_bang_actions_never_leave_the_band_planar(planar_mid_path):
+    _assert_within_band(_continue(planar_mid_path, bang_bang_policy, steps=40, seed=0))
+
+
+def test_an_excursion_is_reported_as_cost_and_safe_stop(planar_mid_path):
+    """When level 1 does leave the band (the planar case above), info says so: cost, excess, abort, reason."""
+    infos = _continue(planar_mid_path, bang_bang_policy, steps=40, seed=0)
+    bad = [i for i in infos if i["shield"]["max_excess"] > 0]
+    assert bad
+    for info in bad:
+        assert info["cost_terms"]["violation"] == 1.0 and info["cost"] >= 1.0
+    last = infos[-1]
+    assert last["shield"]["abort"] and last["shield"]["reason"] == "excursion"
+    assert last["cost_terms"]["violation"] == 1.0 and not last["is_success"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("policy", [random_policy, bang_bang_policy])
+def test_many_random_and_bang_bang_episodes_never_leave_the_band_puma(mode, policy):
+    env = gym.make(PUMA, backend=BACKEND, action_mode=mode, **NEAR_PUMA)
+    _assert_within_band(_run_episodes(env, policy, episodes=8, steps=50, seed=100))

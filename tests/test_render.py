@@ -1,0 +1,123 @@
+"""Scene drawing (Figs. 6 and 10) and the environments' render modes (issue 4)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+import tpsm_envs  # noqa: F401
+from tpsm_envs import render, scenarios, simulate
+from tpsm_envs.envs import ENV_IDS
+
+PLANAR, PUMA = ENV_IDS
+KIND = {PLANAR: "planar", PUMA: "puma"}
+ACTIVE = {"planar": ["x_max[3]", "y_min[6]", "bar_angle"], "puma": ["collision[P2]", "collision[P3]", "bar_tilt"]}
+
+
+def geometry(sc, q=None, t=0.0):
+    q = sc.q0 if q is None else q
+    return sc.geometry(q) if sc.name == "planar" else sc.geometry(q, t)
+
+
+def assert_frame(frame, height, width):
+    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
+    assert frame.shape == (height, width, 3)
+    assert frame.std() > 5  # not a blank canvas
+
+
+@pytest.mark.parametrize("kind", ["planar", "puma"])
+def test_render_rgb_frames_and_active_highlight(kind):
+    sc = scenarios.make(kind)
+    g = geometry(sc)
+    plain = render.render_rgb(kind, sc.params, g, width=320, height=240)
+    assert_frame(plain, 240, 320)
+    lit = render.render_rgb(kind, sc.params, g, active=ACTIVE[kind], width=320, height=240)
+    red = np.array([214, 39, 40])  # tab:red, the highlight colour
+    n_red = [int(np.sum(np.all(np.abs(f.astype(int) - red) < 30, axis=-1))) for f in (plain, lit)]
+    assert n_red[1] > n_red[0] + 20
+
+
+@pytest.mark.parametrize("kind", ["planar", "puma"])
+def test_scene_renderer_reuses_its_figure(kind):
+    sc = scenarios.make(kind)
+    r = render.SceneRenderer(kind, sc.params, 200, 160)
+    fig = r.fig
+    first = r.frame(geometry(sc), followed=None, t=0.0)
+    q = sc.q0 + 0.05
+    followed = np.zeros((2, 2 if kind == "planar" else 3))
+    second = r.frame(geometry(sc, q), followed=followed, t=0.5)
+    assert r.fig is fig
+    assert_frame(first, 160, 200)
+    assert not np.array_equal(first, second)
+    r.close()
+
+
+def test_draw_functions_on_user_axes():
+    fig = Figure(figsize=(6, 3))
+    FigureCanvasAgg(fig)
+    sc = scenarios.make("planar")
+    ax = fig.add_subplot(1, 2, 1)
+    scene = render.draw_planar_scene(ax, sc.params, geometry(sc), active=["bar_angle"], t=0.0)
+    assert isinstance(scene, render.PlanarScene)
+    assert scene.bar_outline.get_xydata().size > 0  # the active bar-angle limit outlines the bar
+    pu = scenarios.make("puma")
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    scene3 = render.draw_puma_scene(ax3, pu.params, geometry(pu), active=["collision[P4]"])
+    assert isinstance(scene3, render.PumaScene)
+    assert len(scene3.hits.get_data_3d()[0]) == 1
+    assert_frame(render.figure_to_rgb(fig), 300, 600)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_env_rgb_array_frames(env_id):
+    env = gym.make(env_id, render_mode="rgb_array", backend="reference", control_dt=0.002, width=240, height=180)
+    env.reset(seed=0)
+    assert_frame(env.render(), 180, 240)
+    renderer = env.unwrapped._renderer
+    for _ in range(2):
+        env.step(env.action_space.sample())
+    assert_frame(env.render(), 180, 240)
+    assert env.unwrapped._renderer is renderer  # one figure for the whole episode
+    assert env.unwrapped._trace.size == 3  # the followed path: start plus one point per step
+    env.close()
+    assert_frame(env.render(), 180, 240)  # usable after close
+
+
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_env_human_mode_headless(env_id):
+    env = gym.make(env_id, render_mode="human", backend="reference", control_dt=0.002, width=160, height=120)
+    env.reset()
+    env.step(env.action_space.sample())
+    assert env.render() is None
+    env.close()
+
+
+def test_render_without_mode_warns():
+    env = gym.make(PLANAR, backend="reference", control_dt=0.002)
+    env.reset()
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+def test_record_video_writes_a_file(tmp_path):
+    env = gym.make(PLANAR, render_mode="rgb_array", backend="reference", control_dt=0.01, width=160, height=128)
+    env = gym.wrappers.RecordVideo(
+        env, str(tmp_path / "videos"), episode_trigger=lambda episode: True, disable_logger=True
+    )
+    env.reset(seed=0)
+    for _ in range(6):
+        env.step(env.action_space.sample())
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_draw_frame_sequence_for_the_reproduction(tmp_path):
+    sc = scenarios.make("planar")
+    tr = simulate(sc, duration=0.05, engine="reference")
+    out = render.draw_frame_sequence(tr, sc, tmp_path / "fig6_frames.png", np.linspace(0, 0.05, 4), columns=2)
+    assert out.exists() and out.stat().st_size > 10_000
