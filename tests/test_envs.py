@@ -499,6 +499,19 @@ def test_safety_gymnasium_six_tuple():
     assert isinstance(reward, float) and isinstance(terminated, bool) and truncated is False
 
 
+def test_docs_example_runs():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    code = code.replace("range(150)", "range(3)").replace(
+        'render_mode="rgb_array")', f'render_mode="rgb_array", backend="{BACKEND}", control_dt={FAST_DT})'
+    )
+    scope: dict = {}
+    exec(compile(code, "docs/envs.md", "exec"), scope)
+    assert scope["frame"].shape == (480, 640, 3) and scope["frame"].dtype == np.uint8
+
+
 def test_package_exports():
     assert tpsm_envs.envs.PlanarBarCarryEnv is PlanarBarCarryEnv
     assert tpsm_envs.envs.PumaBarCarryEnv is PumaBarCarryEnv

@@ -266,7 +266,7 @@ def _prism_faces(bar: NDArray[np.float64], rotation: NDArray[np.float64], width:
 class PumaScene:
     """The Fig. 10 scene of the PUMA task on a 3D axes.
 
-    Both robots as polylines through their joint origins, the bar as a grey
+    Both robots as polylines through their joint origins (bases as triangles), the bar as a grey
     rectangular prism, the sphere obstacle, its characteristic points, the
     reference path (thick, green) and the path followed by the bar midpoint
     (thin, blue). Active collision rows mark their characteristic point in red;
@@ -302,6 +302,7 @@ class PumaScene:
         ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], color=c["reference"], lw=3.0, alpha=0.8)
         (self.followed,) = ax.plot([], [], [], color=c["followed"], lw=1.2)
         self.robots = [ax.plot([], [], [], "-o", color=col, lw=2.5, ms=3)[0] for col in (c["robot_a"], c["robot_b"])]
+        (self.bases,) = ax.plot([], [], [], "^", color=c["base"], ms=9)
         (self.points,) = ax.plot([], [], [], "o", color=c["point"], ms=2.5)
         (self.hits,) = ax.plot([], [], [], "o", color=c["active"], ms=6)
         self.bar = Poly3DCollection([], facecolor=c["bar3d"], edgecolor="0.2", linewidths=0.5, alpha=0.9)
@@ -341,9 +342,13 @@ class PumaScene:
         """
         active = list(active)
         p = self.params
+        bases = []
         for line, key in zip(self.robots, ("robot_0", "robot_1"), strict=True):
             pts = np.asarray(geometry[key])
             line.set_data_3d(pts[:, 0], pts[:, 1], pts[:, 2])
+            bases.append(pts[0])
+        bases = np.array(bases)
+        self.bases.set_data_3d(bases[:, 0], bases[:, 1], bases[:, 2])
         bar = np.asarray(geometry["bar"])
         self.bar.set_verts(_prism_faces(bar, np.asarray(geometry["bar_rotation"]), p.bar_width, p.bar_height))
         self.bar.set_facecolor(COLORS["active"] if "bar_tilt" in active else COLORS["bar3d"])

@@ -247,7 +247,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._build_spaces(max_offset_position, max_offset_angle)
         self._needs_reset = True
         self._was_aborted = False
-        self._active_last: tuple[str, ...] = ()
+        self._drawn_active: tuple[str, ...] = ()  # rows active during the last step, highlighted by render()
         self._trace = _Trace(self._trace_dim())
         self._renderer = None
 
@@ -486,7 +486,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             np.max(np.abs(rows.sigma[eq])) if np.any(eq) else 0.0,
             eng.reason,
         )
-        self._active_last = shield["active_last"]
+        self._drawn_active = shield["active"]
         self._trace.clear()
         if self.render_mode is not None:
             self._trace.append(v[~self._angular])
@@ -545,7 +545,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             summary.max_abs_sigma_eq,
             summary.reason if summary.aborted else "",
         )
-        self._active_last = shield["active_last"]
+        self._drawn_active = shield["active"]
         if self.render_mode is not None:
             point = np.asarray(self._scenario.supervisor.tracking.path(summary.s), dtype=float) - summary.e
             if offset is not None:
@@ -593,7 +593,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 fps=self.metadata["render_fps"],
             )
         return self._renderer.frame(
-            self._geometry(), followed=self._trace.view(), active=self._active_last, t=self._engine.t
+            self._geometry(), followed=self._trace.view(), active=self._drawn_active, t=self._engine.t
         )
 
     def close(self) -> None:
@@ -613,7 +613,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "params": self._params,
             "engine": None if self._needs_reset else self._engine.get_state(),
             "was_aborted": self._was_aborted,
-            "active_last": self._active_last,
+            "drawn_active": self._drawn_active,
             "trace": self._trace.view().copy(),
         }
 
@@ -627,7 +627,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._engine.set_state(state["engine"])
             self._needs_reset = False
         self._was_aborted = state["was_aborted"]
-        self._active_last = state["active_last"]
+        self._drawn_active = state["drawn_active"]
         for point in state["trace"]:
             self._trace.append(point)
 
