@@ -1,0 +1,201 @@
+"""From a built :class:`~tpsm_envs.scenarios.base.Scenario` to the arrays the kernels read.
+
+The scenario data is defined once (DESIGN, contracts): gains, limits and
+constraint geometry are read from the reference supervisor's own objects,
+the robot models from the scenario module's chain builders. Imports no Numba.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.fast import layout as L
+from tpsm_envs.scenarios import planar_bar, puma_bar
+from tpsm_envs.scenarios.base import Scenario
+from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
+from tpsm_envs.supervisor import JointDamping
+
+__all__ = ["disturbance_arrays", "pack_params", "supports"]
+
+#: Level-1 constraint classes of each scenario, in row order.
+_LEVEL1 = {
+    "planar": (planar_bar.BarLength, planar_bar.WorkspaceX, planar_bar.WorkspaceY, planar_bar.BarAngle),
+    "puma": (puma_bar.RigidBody, puma_bar.SphereAvoidance, puma_bar.BarTilt),
+}
+_PARAMS = {"planar": planar_bar.PlanarBarParams, "puma": puma_bar.PumaBarParams}
+_PATHS = {"planar": planar_bar.PlanarPath, "puma": puma_bar.PumaPath}
+
+
+def _coordination_ok(name: str, fn) -> bool:
+    if name == "planar":
+        return fn is planar_bar.planar_coordination
+    return getattr(fn, "__module__", "") == puma_bar.__name__ and getattr(fn, "__qualname__", "").startswith(
+        "puma_coordination."
+    )
+
+
+def supports(scenario: Scenario) -> bool:
+    """Whether the compiled engine implements this scenario exactly.
+
+    True for the paper's two scenarios as built by
+    :func:`tpsm_envs.scenarios.make` (any parameters, either switching rule,
+    either level-2 mode, with or without a sinusoidal disturbance); False for
+    a scenario whose supervisor was assembled differently (other constraints,
+    tasks, path or disturbance model), which only the reference runs.
+    """
+    name = getattr(scenario, "name", None)
+    if name not in _LEVEL1 or not isinstance(scenario.params, _PARAMS[name]):
+        return False
+    sup = scenario.supervisor
+    kinds = tuple(type(c) for c in sup.level1.constraints)
+    if kinds != _LEVEL1[name]:
+        return False
+    if len(sup.lower) != 1 or type(sup.lower[0]) is not JointDamping:
+        return False
+    tracking = sup.tracking
+    if type(tracking.path) is not _PATHS[name] or not _coordination_ok(name, tracking.coordination):
+        return False
+    dist = scenario.disturbance
+    return dist is None or type(dist) is SinusoidalDisturbance
+
+
+def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
+    bar, wx, wy, angle = scenario.supervisor.level1.constraints
+    geo = np.zeros(L.N_PLANAR)
+    for c, chain in enumerate(planar_bar._chains(scenario.params)):
+        if chain.dof != 3:
+            raise ConfigurationError("links", f"the fast path needs 3R chains, got {chain.dof} links")
+        geo[L.PL_BASE + 3 * c : L.PL_BASE + 3 * c + 3] = (*chain.base, chain.base_angle)
+        geo[L.PL_LINKS + 3 * c : L.PL_LINKS + 3 * c + 3] = chain.link_lengths
+    geo[L.PL_LBAR] = bar.length
+    geo[L.PL_XMAX] = wx.x_max
+    geo[L.PL_YMIN] = wy.y_min
+    geo[L.PL_THMAX] = angle.theta_max
+    return geo
+
+
+def _puma_geometry(scenario: Scenario) -> NDArray[np.float64]:
+    rigid, sphere, tilt = scenario.supervisor.level1.constraints
+    fractions = np.asarray(sphere.fractions, dtype=float)
+    geo = np.zeros(L.PU_FRAC + fractions.size)
+    for c, chain in enumerate(puma_bar._chains(scenario.params)):
+        if chain.dof != 6:
+            raise ConfigurationError("links", f"the fast path needs 6-joint chains, got {chain.dof}")
+        dh = [(link.alpha, link.a, link.d, link.theta_offset) for link in chain.links]
+        geo[L.PU_DH + 24 * c : L.PU_DH + 24 * c + 24] = np.ravel(dh)
+        geo[L.PU_BASE + 12 * c : L.PU_BASE + 12 * c + 12] = chain.base[:3].ravel()
+        geo[L.PU_TOOL + 12 * c : L.PU_TOOL + 12 * c + 12] = chain.tool[:3].ravel()
+    p = sphere.params
+    geo[L.PU_LBAR] = rigid.length
+    geo[L.PU_CENTER : L.PU_CENTER + 3] = p.obstacle_center
+    geo[L.PU_VEL : L.PU_VEL + 3] = p.obstacle_velocity
+    geo[L.PU_RSO] = p.R_so
+    geo[L.PU_DSM] = p.d_sm
+    geo[L.PU_THMAX] = tilt.theta_max
+    geo[L.PU_FRAC :] = fractions
+    return geo
+
+
+def _supervisor_row(scenario: Scenario) -> NDArray[np.float64]:
+    sup = scenario.supervisor
+    cfg = sup.config
+    tr = sup.tracking
+    sp = np.zeros(L.N_SUPERVISOR)
+    sp[L.TS] = cfg.sample_time
+    sp[L.U1P] = sup.level1.u_plus
+    sp[L.SDOT_MAX] = cfg.sdot_max
+    sp[L.TAU_AR] = cfg.tau_ar
+    sp[L.BAND_AR] = sup.band_limit
+    sp[L.BAND_SUMMARY] = float(getattr(scenario.params, "band_limit", scenario.band))
+    sp[L.L1_TOL] = cfg.level1_tolerance
+    sp[L.MAX_EXC] = np.inf if cfg.max_excursion is None else cfg.max_excursion
+    sp[L.BRAKE] = cfg.brake_gain
+    sp[L.STOP_SPEED] = cfg.stop_speed
+    sp[L.K3] = sup.lower[0].gain
+    sp[L.K2P] = tr.kp
+    sp[L.K2V] = tr.kv
+    sp[L.U2P] = tr.u_plus
+    sp[L.K21] = tr.approach_time
+    sp[L.RTOL] = cfg.projector_rtol
+    sp[L.LAM1 : L.LAM3 + 1] = sup.damping[:3]
+    sp[L.S_END] = tr.path.s_end
+    return sp
+
+
+def _flags(scenario: Scenario) -> NDArray[np.int64]:
+    sup = scenario.supervisor
+    cfg = sup.config
+    flags = np.zeros(L.N_FLAGS, dtype=np.int64)
+    flags[L.KIND] = L.PLANAR if scenario.name == "planar" else L.PUMA
+    flags[L.PREDICTIVE] = cfg.switching == "predictive"
+    flags[L.L2_SWITCHING] = sup.tracking.mode == "switching"
+    flags[L.AUTOREG] = bool(cfg.autoregulation)
+    flags[L.COUNT_EQ] = bool(cfg.count_equalities)
+    return flags
+
+
+def disturbance_arrays(disturbance: SinusoidalDisturbance | None, n: int) -> NDArray[np.float64]:
+    """``(amplitude, 2 pi frequency, phase)`` of ``d_c``, shape (3, n) (zeros for None)."""
+    out = np.zeros((3, n))
+    if disturbance is not None:
+        if type(disturbance) is not SinusoidalDisturbance:
+            raise ConfigurationError("disturbance", f"the fast path models SinusoidalDisturbance, got {disturbance!r}")
+        arrays = disturbance.arrays
+        if arrays[0].size != n:
+            raise ConfigurationError("disturbance", f"needs {n} joint entries, got {arrays[0].size}")
+        out[:] = arrays
+    return out
+
+
+def pack_params(
+    scenarios: Sequence[Scenario], disturbances: Sequence[SinusoidalDisturbance | None] | None = None
+) -> L.Params:
+    """The kernels' :class:`~tpsm_envs.fast.layout.Params` for one scenario per copy.
+
+    Args:
+        scenarios: One built scenario per copy; all of one kind, one switching
+            rule and level-2 mode, and one number of level-1 rows.
+        disturbances: ``d_c`` per copy; default each scenario's own.
+
+    Raises:
+        ConfigurationError: A scenario the fast path does not support, or
+            copies that differ in structure.
+    """
+    first = scenarios[0]
+    for sc in scenarios:
+        if not supports(sc):
+            raise ConfigurationError("scenario", f"the fast path does not support scenario {sc.name!r} as built")
+    flags = _flags(first)
+    eq = first.supervisor.level1.equality.copy()
+    ang = first.supervisor.tracking.angular.copy()
+    for sc in scenarios[1:]:
+        same = (
+            np.array_equal(_flags(sc), flags)
+            and np.array_equal(sc.supervisor.level1.equality, eq)
+            and np.array_equal(sc.supervisor.tracking.angular, ang)
+        )
+        if not same:
+            raise ConfigurationError("scenarios", "batched copies must share kind, rows, switching and level-2 mode")
+    geometry = _planar_geometry if first.name == "planar" else _puma_geometry
+    if disturbances is None:
+        disturbances = [sc.disturbance for sc in scenarios]
+    if len(disturbances) != len(scenarios):
+        raise ConfigurationError(
+            "disturbances", f"needs one entry per copy ({len(scenarios)}), got {len(disturbances)}"
+        )
+    n = first.n
+    return L.Params(
+        sp=np.stack([_supervisor_row(sc) for sc in scenarios]),
+        flags=flags,
+        k1=np.stack([np.concatenate([c.approach_time for c in sc.supervisor.level1.constraints]) for sc in scenarios]),
+        equality=eq,
+        w2=np.stack([sc.supervisor.tracking.weights.astype(float) for sc in scenarios]),
+        angular=ang,
+        geo=np.stack([geometry(sc) for sc in scenarios]),
+        dist=np.stack([disturbance_arrays(d, n) for d in disturbances]),
+        has_dist=np.array([d is not None for d in disturbances], dtype=bool),
+    )

@@ -1,0 +1,205 @@
+"""Compiled scenario functions: level-1 rows, coordination vector and path.
+
+For each of the paper's scenarios, the same quantities as the reference
+classes of :mod:`tpsm_envs.scenarios.planar_bar` and
+:mod:`tpsm_envs.scenarios.puma_bar`: the level-1 constraint functions
+``sigma``, their gradients and explicit time derivatives (the kernel then
+conditions them by eq. 24), the coordination vector ``v`` with ``J_pq``, and
+the reference path ``v_ref(s)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from tpsm_envs.fast._jit import inline_kernel
+from tpsm_envs.fast.kinematics import dh_chain, planar_chain, tool_axis_jacobian
+from tpsm_envs.fast.layout import (
+    PL_LBAR,
+    PL_THMAX,
+    PL_XMAX,
+    PL_YMIN,
+    PLANAR,
+    PU_CENTER,
+    PU_DSM,
+    PU_FRAC,
+    PU_LBAR,
+    PU_RSO,
+    PU_THMAX,
+    PU_VEL,
+)
+
+__all__ = ["evaluate", "path"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+@inline_kernel
+def wrap_angle(a):
+    """Wrap an angle [rad] into [-pi, pi) (as :func:`tpsm_envs.kinematics.rotations.wrap_angle`)."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+@inline_kernel
+def _planar(geo, q, w):
+    """Two planar 3R robots (Section 7): rows of eqs. (50)-(53), v of eq. (49)."""
+    kin = w.kin
+    pts, pj = kin.pts, kin.pjac
+    planar_chain(geo, 0, q, 0, pts, pj)
+    planar_chain(geo, 1, q, 3, pts, pj)
+    sigma, grad, v, jac = w.sigma, w.grad, w.v, w.jac
+    n = q.shape[0]
+    d0 = pts[5, 0] - pts[2, 0]
+    d1 = pts[5, 1] - pts[2, 1]
+    r2 = d0 * d0 + d1 * d1
+    theta = math.atan2(d1, d0)
+    sg = 1.0 if theta >= 0 else -1.0
+    length = geo[PL_LBAR]
+    sigma[0] = length * length - r2  # (50)
+    for i in range(6):
+        sigma[1 + i] = pts[i, 0] - geo[PL_XMAX]  # (51)
+        sigma[7 + i] = geo[PL_YMIN] - pts[i, 1]  # (52)
+    sigma[13] = abs(theta) - geo[PL_THMAX]  # (53)
+    for j in range(n):
+        jd0 = pj[5, 0, j] - pj[2, 0, j]
+        jd1 = pj[5, 1, j] - pj[2, 1, j]
+        grad[0, j] = (-2.0 * d0) * jd0 + (-2.0 * d1) * jd1
+        for i in range(6):
+            grad[1 + i, j] = pj[i, 0, j]
+            grad[7 + i, j] = -pj[i, 1, j]
+        gth = (d0 * jd1 - d1 * jd0) / r2
+        grad[13, j] = sg * gth
+        jac[0, j] = (pj[2, 0, j] + pj[5, 0, j]) / 2
+        jac[1, j] = (pj[2, 1, j] + pj[5, 1, j]) / 2
+        jac[2, j] = gth
+    for i in range(14):
+        w.dsdt[i] = 0.0
+    v[0] = (pts[2, 0] + pts[5, 0]) / 2
+    v[1] = (pts[2, 1] + pts[5, 1]) / 2
+    v[2] = theta
+
+
+@inline_kernel
+def _puma(geo, q, t, w):
+    """Two PUMA-762 robots (Section 8): rows of eqs. (58)-(63), (67), (68); v of eq. (57)."""
+    kin = w.kin
+    fr, tl, rpy, jp, jr, jx = kin.frames, kin.tool, kin.rpy, kin.jpos, kin.jrpy, kin.jaxes
+    dh_chain(geo, 0, q, 0, fr, tl, rpy, jp, jr)
+    dh_chain(geo, 1, q, 6, fr, tl, rpy, jp, jr)
+    for k in range(3):
+        tool_axis_jacobian(fr, tl, 0, k, 0, jx[k])
+    sigma, grad, dsdt, v, jac = w.sigma, w.grad, w.dsdt, w.v, w.jac
+    n = q.shape[0]
+    d0 = tl[1, 0, 3] - tl[0, 0, 3]
+    d1 = tl[1, 1, 3] - tl[0, 1, 3]
+    d2 = tl[1, 2, 3] - tl[0, 2, 3]
+    u0, u1, u2 = tl[0, 0, 0], tl[0, 1, 0], tl[0, 2, 0]
+    v0, v1, v2 = tl[0, 0, 1], tl[0, 1, 1], tl[0, 2, 1]
+    w0, w1, w2 = tl[0, 0, 2], tl[0, 1, 2], tl[0, 2, 2]
+    length = geo[PU_LBAR]
+    sigma[0] = length * length - (d0 * d0 + d1 * d1 + d2 * d2)  # (58)
+    sigma[1] = d0 * u0 + d1 * u1 + d2 * u2  # (59)
+    sigma[2] = d0 * v0 + d1 * v1 + d2 * v2  # (60)
+    sigma[3] = wrap_angle(rpy[1, 0] - rpy[0, 0])  # (61)
+    sigma[4] = wrap_angle(rpy[1, 1] - rpy[0, 1])  # (62)
+    sigma[5] = wrap_angle(rpy[1, 2] + math.pi - rpy[0, 2])  # (63), wrapped (NOTES)
+    for j in range(n):
+        # d(p_B - p_A)/dq: -J_A on robot A's joints, +J_B on robot B's.
+        a_side = j < 6
+        jj = j if a_side else j - 6
+        sgn = -1.0 if a_side else 1.0
+        cb = 0 if a_side else 1
+        jd0 = sgn * jp[cb, 0, jj]
+        jd1 = sgn * jp[cb, 1, jj]
+        jd2 = sgn * jp[cb, 2, jj]
+        grad[0, j] = (-2.0 * d0) * jd0 + (-2.0 * d1) * jd1 + (-2.0 * d2) * jd2
+        grad[1, j] = (u0 * jd0 + u1 * jd1 + u2 * jd2) + (d0 * jx[0, 0, j] + d1 * jx[0, 1, j] + d2 * jx[0, 2, j])
+        grad[2, j] = (v0 * jd0 + v1 * jd1 + v2 * jd2) + (d0 * jx[1, 0, j] + d1 * jx[1, 1, j] + d2 * jx[1, 2, j])
+        for r in range(3):
+            grad[3 + r, j] = sgn * jr[cb, r, jj]
+    for i in range(6):
+        dsdt[i] = 0.0
+    # (67): characteristic points p_A + f_i w_A and the sphere at c(t) = c0 + t c_dot.
+    ncp = sigma.shape[0] - 7
+    cx = geo[PU_CENTER] + t * geo[PU_VEL]
+    cy = geo[PU_CENTER + 1] + t * geo[PU_VEL + 1]
+    cz = geo[PU_CENTER + 2] + t * geo[PU_VEL + 2]
+    clear = geo[PU_DSM] + geo[PU_RSO]
+    for i in range(ncp):
+        f = geo[PU_FRAC + i]
+        r0 = tl[0, 0, 3] + f * w0 - cx
+        r1 = tl[0, 1, 3] + f * w1 - cy
+        r2 = tl[0, 2, 3] + f * w2 - cz
+        dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        e0, e1, e2 = r0 / dist, r1 / dist, r2 / dist
+        row = 6 + i
+        sigma[row] = clear - dist
+        dsdt[row] = e0 * geo[PU_VEL] + e1 * geo[PU_VEL + 1] + e2 * geo[PU_VEL + 2]
+        for j in range(n):
+            pa = j < 6
+            g0 = (jp[0, 0, j] if pa else 0.0) + f * jx[2, 0, j]
+            g1 = (jp[0, 1, j] if pa else 0.0) + f * jx[2, 1, j]
+            g2 = (jp[0, 2, j] if pa else 0.0) + f * jx[2, 2, j]
+            grad[row, j] = -(e0 * g0 + e1 * g1 + e2 * g2)
+    # (68): bar tilt from w_A.
+    rho2 = w0 * w0 + w1 * w1
+    rho = math.sqrt(rho2)
+    theta = math.atan2(w2, rho)
+    rr = rho2 + w2 * w2
+    t0 = -w2 * w0 / (rho * rr)
+    t1 = -w2 * w1 / (rho * rr)
+    t2 = rho / rr
+    sg = 1.0 if theta >= 0 else -1.0
+    last = 6 + ncp
+    sigma[last] = abs(theta) - geo[PU_THMAX]
+    dsdt[last] = 0.0
+    for j in range(n):
+        grad[last, j] = (sg * t0) * jx[2, 0, j] + (sg * t1) * jx[2, 1, j] + (sg * t2) * jx[2, 2, j]
+    # (57): bar midpoint and robot A's RPY angles.
+    half = 0.5 * length
+    v[0] = tl[0, 0, 3] + half * w0
+    v[1] = tl[0, 1, 3] + half * w1
+    v[2] = tl[0, 2, 3] + half * w2
+    for r in range(3):
+        v[3 + r] = rpy[0, r]
+    for j in range(n):
+        pa = j < 6
+        for r in range(3):
+            jac[r, j] = (jp[0, r, j] if pa else 0.0) + half * jx[2, r, j]
+            jac[3 + r, j] = jr[0, r, j] if pa else 0.0
+
+
+@inline_kernel
+def evaluate(kind, geo, q, t, w):
+    """Kinematics, level-1 ``sigma`` / gradient / ``d(sigma)/dt`` and ``(v, J_pq)`` at one state.
+
+    Args:
+        kind: Scenario kind (:data:`~tpsm_envs.fast.layout.PLANAR` or ``PUMA``).
+        geo: The scenario's geometry array, shape (G,).
+        q: Joint angles, shape (n,), [rad].
+        t: Time [s] (moving obstacle, Section 6.4).
+        w: :class:`~tpsm_envs.fast.layout.Work`; fills ``sigma`` (m,),
+            ``grad`` (m, n), ``dsdt`` (m,), ``v`` (k,) and ``jac`` (k, n).
+    """
+    if kind == PLANAR:
+        _planar(geo, q, w)
+    else:
+        _puma(geo, q, t, w)
+
+
+@inline_kernel
+def path(kind, s, out):
+    """Reference path ``v_ref(s)``: eq. (54) (planar) or eq. (70) (PUMA), into ``out`` (k,)."""
+    if kind == PLANAR:
+        a = s + math.pi / 4
+        sa = math.sin(a)
+        out[0] = 2.0 * math.cos(a) - 2.0 * sa**2
+        out[1] = 2.6 * sa
+        out[2] = 0.0
+    else:
+        out[0] = 0.51 - s / 10.0
+        out[1] = 1.111
+        out[2] = 0.35
+        out[3] = 0.0
+        out[4] = 0.0
+        out[5] = -math.pi / 2
