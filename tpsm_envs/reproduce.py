@@ -212,25 +212,25 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             Check(
                 "initial error removed by",
                 "t ~ 0.35 s",
-                f"norm e_xy(0.35)| = {_fmt(ev['error_at_0.35'])} m",
+                f"norm e_xy(0.35) = {_fmt(ev['error_at_0.35'])} m",
                 ev["error_at_0.35"] <= 0.01,
             ),
             Check(
                 "tracking error, arms stretched",
                 "t ~ 0.7-1.7 s",
-                f"norm e_xy(1.0)| = {_fmt(ev['error_at_1.0'])} m",
+                f"norm e_xy(1.0) = {_fmt(ev['error_at_1.0'])} m",
                 ev["error_at_1.0"] >= 0.1,
             ),
             Check(
                 "error zero again",
                 "t ~ 2.3-3 s",
-                f"norm e_xy(2.5)| = {_fmt(ev['error_at_2.5'])} m",
+                f"norm e_xy(2.5) = {_fmt(ev['error_at_2.5'])} m",
                 ev["error_at_2.5"] <= 0.01,
             ),
             Check(
                 "tracking error, arms stretched again",
                 "t ~ 3.7 s",
-                f"norm e_xy(3.7)| = {_fmt(ev['error_at_3.7'])} m",
+                f"norm e_xy(3.7) = {_fmt(ev['error_at_3.7'])} m",
                 ev["error_at_3.7"] >= 0.1,
             ),
             Check(
