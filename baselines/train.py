@@ -1,0 +1,639 @@
+"""``tpsm-train``: train a stable-baselines3 agent (PPO, SAC, TD3) on a bar-carrying environment.
+
+::
+
+    tpsm-train --algo ppo --env planar --action-mode speed --seed 0
+    tpsm-train --algo sac --env puma --set learning_rate=3e-4 batch_size=128 --timesteps 50000
+    tpsm-train --resume runs/ppo-planar-speed-s0/checkpoints/model_20000_steps.zip
+
+Hyper-parameters come from ``configs/ALGO.yaml`` (:func:`load_config`; keys
+in :data:`RUN_KEYS`, the algorithm's constructor arguments under
+``hyperparams``, per-environment sections ``planar:`` / ``puma:``), with
+``--set KEY=VALUE`` overrides. A run folder (``--out``, default
+``runs/ALGO-ENV-MODE-sSEED``) receives:
+
+* ``model.zip`` (and ``model_replay_buffer.pkl`` for SAC / TD3), the final model;
+* ``run.json``, the sidecar that :func:`baselines.policies.load_policy` and
+  ``tpsm-eval`` read (algorithm, environment, action mode, budget, wall time);
+* ``config.yaml``, the resolved configuration;
+* ``checkpoints/model_N_steps.zip`` (+ replay buffer), to ``--resume`` from;
+* ``monitor/*.monitor.csv``: return, length, ``episode_cost``,
+  ``episode_violations``, ``is_success`` of every training episode;
+* ``tb/``: TensorBoard logs (``rollout/ep_cost_mean``, ``eval/*``, ``analytic/*``);
+* ``eval/evaluations.json`` and ``best_model.zip``: the periodic evaluation,
+  each against the analytic controller on the same episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime as _dt
+import inspect
+import json
+import re
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.common import (
+    ACTION_MODES,
+    ENV_IDS,
+    BaselinesError,
+    EpisodeCost,
+    cli_guard,
+    load_yaml,
+    make_env,
+    parse_assignments,
+    resolve_env_id,
+    short_name,
+)
+from baselines.evaluate import aggregate, evaluate_policy
+from baselines.policies import ALGORITHMS, AnalyticPolicy, algorithm_class, detect_algorithm, read_sidecar
+
+__all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "train"]
+
+#: The folder of the YAML hyper-parameter files (``configs/`` of the repository).
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+#: The keys of a training configuration besides the per-environment sections, with their defaults.
+RUN_KEYS: dict[str, Any] = {
+    "algo": None,  # informational; must match --algo when given
+    "policy": "MlpPolicy",
+    "total_timesteps": 100_000,
+    "n_envs": 1,
+    "seed": 0,
+    "action_mode": "speed",
+    "backend": "auto",
+    "max_episode_steps": None,  # None: the registered 1000
+    "env_kwargs": {},
+    "eval_freq": 10_000,  # timesteps; 0: evaluate only at the end
+    "eval_episodes": 3,
+    "eval_seed": 10_000,
+    "checkpoint_freq": 10_000,  # timesteps; 0: no checkpoints
+    "device": "cpu",
+    "torch_threads": 1,
+    "log_interval": 1,
+    "policy_kwargs": {},
+    "hyperparams": {},
+}
+
+_MODEL_ARGS_SET_BY_RUN = {"self", "policy", "env", "tensorboard_log", "policy_kwargs", "verbose", "seed", "device"}
+_ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU", "gelu": "GELU"}
+
+
+def _hyperparam_names(algo: str) -> set[str]:
+    """The constructor arguments of the algorithm a configuration may set under ``hyperparams``."""
+    params = inspect.signature(algorithm_class(algo).__init__).parameters
+    return {p for p in params if p not in _MODEL_ARGS_SET_BY_RUN and not p.startswith("_")}
+
+
+def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dictionary update (a copy)."""
+    out = copy.deepcopy(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _check_keys(config: dict[str, Any], algo: str, where: str) -> None:
+    """Reject a key that is neither a run key nor (under ``hyperparams``) an argument of the algorithm."""
+    unknown = sorted(set(config) - set(RUN_KEYS))
+    if unknown:
+        raise BaselinesError(f"{where}: unknown key {unknown[0]!r}; known: {', '.join(RUN_KEYS)}")
+    for name in ("env_kwargs", "policy_kwargs", "hyperparams"):
+        if not isinstance(config.get(name, {}), dict):
+            raise BaselinesError(f"{where}: {name} must be a mapping, got {config[name]!r}")
+    allowed = _hyperparam_names(algo)
+    bad = sorted(set(config.get("hyperparams", {})) - allowed)
+    if bad:
+        raise BaselinesError(
+            f"{where}: unknown hyperparameter {bad[0]!r} of {algo.upper()}; known: {', '.join(sorted(allowed))}"
+        )
+
+
+def _apply_override(config: dict[str, Any], key: str, value: Any, algo: str) -> None:
+    """Set ``key`` (a run key, a hyperparameter, or a dotted path such as ``policy_kwargs.net_arch``)."""
+    parts = key.split(".")
+    if parts[0] not in RUN_KEYS and len(parts) == 1 and key in _hyperparam_names(algo):
+        parts = ["hyperparams", key]
+    if parts[0] not in RUN_KEYS:
+        raise BaselinesError(
+            f"--set: unknown key {key!r}; use a run key ({', '.join(RUN_KEYS)}) or a {algo.upper()} hyperparameter"
+        )
+    node = config
+    for p in parts[:-1]:
+        if not isinstance(node.get(p), dict):
+            node[p] = {}
+        node = node[p]
+    node[parts[-1]] = value
+
+
+def _positive_int(config: dict[str, Any], key: str, minimum: int = 1) -> None:
+    value = config[key]
+    if isinstance(value, float) and value.is_integer():
+        value = config[key] = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise BaselinesError(f"{key} must be an integer >= {minimum}, got {value!r}")
+
+
+def load_config(
+    algo: str,
+    env: str,
+    path: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    base: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The resolved training configuration of an algorithm on an environment.
+
+    The file's top level (keys :data:`RUN_KEYS`), then its section for the
+    environment (``planar:`` or ``puma:``, same keys), then the overrides.
+
+    Args:
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        env: Short name or id of the environment.
+        path: The YAML file; None: ``configs/ALGO.yaml`` (unless ``base`` is given).
+        overrides: ``{key: value}`` as from ``--set`` (:func:`_apply_override`).
+        base: An already resolved configuration to start from instead of a file
+            (a resumed run's ``config.yaml``).
+
+    Returns:
+        Every key of :data:`RUN_KEYS`, ``algo`` and ``env`` filled in.
+
+    Raises:
+        BaselinesError: Unknown algorithm, environment or key; a missing file;
+            an invalid value.
+    """
+    algo = str(algo).lower()
+    algorithm_class(algo)  # unknown algorithm -> clear error
+    name = short_name(env)
+    config = copy.deepcopy(RUN_KEYS)
+    if base is None:
+        path = Path(path) if path is not None else CONFIG_DIR / f"{algo}.yaml"
+        if not path.is_file():
+            raise BaselinesError(f"config file not found: {path}")
+        raw = load_yaml(path.read_text()) or {}
+        if not isinstance(raw, dict):
+            raise BaselinesError(f"{path}: must be a mapping of keys, got {type(raw).__name__}")
+        sections = {k: raw.pop(k) for k in list(raw) if k in ENV_IDS}
+        _check_keys(raw, algo, str(path))
+        for env_name, section in sections.items():
+            if not isinstance(section, dict):
+                raise BaselinesError(f"{path}: section {env_name!r} must be a mapping")
+            _check_keys(section, algo, f"{path} [{env_name}]")
+        config = _merge(_merge(config, raw), sections.get(name, {}) or {})
+        if config["algo"] is not None and str(config["algo"]).lower() != algo:
+            raise BaselinesError(f"{path} is a config for {config['algo']!r}, not {algo!r}")
+    else:
+        config = _merge(config, {k: v for k, v in base.items() if k != "env"})
+    for key, value in (overrides or {}).items():
+        _apply_override(config, key, value, algo)
+    _check_keys(config, algo, "configuration")
+    config["algo"] = algo
+    config["env"] = resolve_env_id(env)
+    for key in ("total_timesteps", "n_envs", "eval_episodes", "torch_threads", "log_interval"):
+        _positive_int(config, key)
+    for key in ("eval_freq", "checkpoint_freq", "seed", "eval_seed"):
+        _positive_int(config, key, minimum=0)
+    if config["action_mode"] not in ACTION_MODES:
+        raise BaselinesError(f"action_mode must be one of {', '.join(ACTION_MODES)}, got {config['action_mode']!r}")
+    return config
+
+
+def _policy_kwargs(raw: dict[str, Any]) -> dict[str, Any]:
+    """``policy_kwargs`` with ``activation_fn`` given by name (``tanh``, ``relu``, ...)."""
+    out = dict(raw)
+    act = out.get("activation_fn")
+    if isinstance(act, str):
+        import torch.nn
+
+        name = _ACTIVATIONS.get(act.lower())
+        if name is None:
+            raise BaselinesError(
+                f"policy_kwargs.activation_fn: unknown {act!r}; choose one of {', '.join(_ACTIVATIONS)}"
+            )
+        out["activation_fn"] = getattr(torch.nn, name)
+    return out
+
+
+def _hyperparams(raw: dict[str, Any], action_dim: int) -> dict[str, Any]:
+    """Constructor arguments, with ``action_noise: {type: normal | ornstein_uhlenbeck, sigma: S}``."""
+    out = dict(raw)
+    noise = out.get("action_noise")
+    if isinstance(noise, dict):
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        kinds = {"normal": NormalActionNoise, "ornstein_uhlenbeck": OrnsteinUhlenbeckActionNoise}
+        extra = sorted(set(noise) - {"type", "sigma"})
+        kind = kinds.get(str(noise.get("type", "normal")))
+        if kind is None or extra:
+            raise BaselinesError(
+                f"hyperparams.action_noise must be {{type: normal|ornstein_uhlenbeck, sigma: S}}, got {noise}"
+            )
+        sigma = float(noise.get("sigma", 0.1))
+        out["action_noise"] = kind(mean=np.zeros(action_dim), sigma=sigma * np.ones(action_dim))
+    if isinstance(out.get("train_freq"), list):
+        out["train_freq"] = tuple(out["train_freq"])
+    return out
+
+
+def _make_vec_env(config: dict[str, Any], monitor_dir: Path, append: bool):
+    """``n_envs`` copies of ``Monitor(EpisodeCost(env))`` in a ``DummyVecEnv``."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    monitor_dir.mkdir(parents=True, exist_ok=True)
+
+    def factory(i: int) -> Callable[[], Any]:
+        def make():
+            env = make_env(
+                config["env"],
+                action_mode=config["action_mode"],
+                backend=config["backend"],
+                max_episode_steps=config["max_episode_steps"],
+                env_kwargs=config["env_kwargs"],
+            )
+            return Monitor(
+                EpisodeCost(env),
+                filename=str(monitor_dir / str(i)),
+                info_keywords=EpisodeCost.keys,
+                override_existing=not append,
+            )
+
+        return make
+
+    make_env(  # fail here, with a clear message, on a bad environment argument
+        config["env"],
+        action_mode=config["action_mode"],
+        backend=config["backend"],
+        max_episode_steps=config["max_episode_steps"],
+        env_kwargs=config["env_kwargs"],
+    ).close()
+    return DummyVecEnv([factory(i) for i in range(config["n_envs"])])
+
+
+def _callbacks(config: dict[str, Any], run_dir: Path):
+    """Checkpoints, cost logging and the evaluation against the analytic controller."""
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+    class CostLogger(BaseCallback):
+        """Logs ``rollout/ep_cost_mean`` and ``rollout/ep_violations_mean`` from the Monitor's episodes.
+
+        (stable-baselines3 itself logs ``rollout/success_rate`` from ``info["is_success"]``.)
+        """
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            buf = [ep for ep in self.model.ep_info_buffer if "episode_cost" in ep]
+            if buf:
+                self.logger.record("rollout/ep_cost_mean", float(np.mean([ep["episode_cost"] for ep in buf])))
+                self.logger.record(
+                    "rollout/ep_violations_mean", float(np.mean([ep["episode_violations"] for ep in buf]))
+                )
+
+    class AnalyticEvalCallback(BaseCallback):
+        """Evaluates the model every ``eval_freq`` timesteps beside the analytic controller.
+
+        The analytic controller is evaluated once, at the start, on the same
+        episodes (same reset seeds) the model is evaluated on; both are logged
+        (``eval/*`` and ``analytic/*``, and ``eval/return_minus_analytic``),
+        appended to ``eval/evaluations.json``, and the best model (highest mean
+        return) is saved to ``best_model.zip``.
+        """
+
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.freq = config["eval_freq"]
+            self.n = config["eval_episodes"]
+            self.seed = config["eval_seed"]
+            self.path = run_dir / "eval" / "evaluations.json"
+            self.history: list[dict[str, Any]] = []
+            self.best = -np.inf
+            self.analytic: dict[str, Any] = {}
+            self.last = 0
+            self.env = None
+
+        def _on_training_start(self) -> None:
+            self.env = make_env(
+                config["env"],
+                action_mode=config["action_mode"],
+                backend=config["backend"],
+                max_episode_steps=config["max_episode_steps"],
+                env_kwargs=config["env_kwargs"],
+            )
+            if self.path.is_file():  # a resumed run continues its history
+                old = json.loads(self.path.read_text())
+                self.history = [h for h in old.get("history", []) if h["timesteps"] <= self.num_timesteps]
+                self.best = max((h["model"]["return"]["mean"] for h in self.history), default=-np.inf)
+            policy = AnalyticPolicy.from_env(self.env)
+            self.analytic = aggregate(evaluate_policy(policy, self.env, self.n, seed=self.seed))
+            self.last = self.num_timesteps
+
+        def _on_step(self) -> bool:
+            if self.freq > 0 and self.num_timesteps - self.last >= self.freq:
+                self.evaluate()
+            return True
+
+        def _on_training_end(self) -> None:
+            if not self.history or self.history[-1]["timesteps"] != self.num_timesteps:
+                self.evaluate()
+            self.env.close()
+
+        def evaluate(self) -> None:
+            self.last = self.num_timesteps
+            agg = aggregate(evaluate_policy(self.model, self.env, self.n, seed=self.seed, deterministic=True))
+            for key in ("return", "cost", "success_rate", "violations", "time_to_finish", "rms_tracking_error"):
+                for prefix, src in (("eval", agg), ("analytic", self.analytic)):
+                    if src[key]["mean"] is not None:
+                        self.logger.record(f"{prefix}/{key}", src[key]["mean"])
+            gap = agg["return"]["mean"] - self.analytic["return"]["mean"]
+            self.logger.record("eval/return_minus_analytic", gap)
+            self.logger.dump(self.num_timesteps)
+            self.history.append({"timesteps": int(self.num_timesteps), "model": agg})
+            if agg["return"]["mean"] > self.best:
+                self.best = agg["return"]["mean"]
+                self.model.save(run_dir / "best_model.zip")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            data = {"episodes": self.n, "seed": self.seed, "analytic": self.analytic, "history": self.history}
+            from baselines.evaluate import _json_safe
+
+            self.path.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False) + "\n")
+
+    callbacks: list[BaseCallback] = [CostLogger()]
+    if config["checkpoint_freq"] > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(config["checkpoint_freq"] // config["n_envs"], 1),
+                save_path=str(run_dir / "checkpoints"),
+                name_prefix="model",
+                save_replay_buffer=config["algo"] != "ppo",
+            )
+        )
+    evaluator = AnalyticEvalCallback()
+    callbacks.append(evaluator)
+    return callbacks, evaluator
+
+
+def _replay_buffer_of(path: Path) -> Path | None:
+    """The replay buffer saved beside a model: ``model_replay_buffer[_N_steps].pkl``."""
+    m = re.fullmatch(r"(.*)_(\d+)_steps", path.stem)
+    name = f"{m.group(1)}_replay_buffer_{m.group(2)}_steps.pkl" if m else f"{path.stem}_replay_buffer.pkl"
+    candidate = path.with_name(name)
+    return candidate if candidate.is_file() else None
+
+
+def _run_dir_of(path: Path) -> Path:
+    """The run folder of a model file (its folder, or the parent of ``checkpoints/``)."""
+    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
+
+
+def train(
+    algo: str | None,
+    env: str | None,
+    *,
+    config_path: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    out: str | Path | None = None,
+    resume: str | Path | None = None,
+    progress: bool = True,
+    verbose: int = 0,
+    command: str = "",
+) -> dict[str, Any]:
+    """Train (or resume) an agent and save it; see the module docstring for the run folder.
+
+    Args:
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"``; None with ``resume`` (read from the model).
+        env: Short name or id; None with ``resume`` (read from ``run.json``).
+        config_path: YAML file; None: ``configs/ALGO.yaml`` (a resumed run: its ``config.yaml``).
+        overrides: ``--set`` values (also ``total_timesteps``, ``seed``, ``action_mode``...).
+        out: Run folder; None: ``runs/ALGO-ENV-MODE-sSEED`` (resumed: the checkpoint's run).
+        resume: A model ``.zip`` to continue from: its weights, optimiser state,
+            timestep count and (SB3 off-policy) replay buffer; training goes on
+            until ``total_timesteps`` in all.
+        progress: Show the progress bar.
+        verbose: stable-baselines3 verbosity.
+        command: The command line, recorded in ``run.json``.
+
+    Returns:
+        The ``run.json`` content.
+
+    Raises:
+        BaselinesError: Unknown algorithm / environment / key, a missing file,
+            a resume that disagrees with ``algo`` or ``env``, or nothing left to train.
+    """
+    import torch
+
+    overrides = dict(overrides or {})
+    base = None
+    resume_path = None
+    if resume is not None:
+        resume_path = Path(resume)
+        if resume_path.is_dir():
+            resume_path = resume_path / "model.zip"
+        if not resume_path.is_file():
+            raise BaselinesError(f"model file not found: {resume_path}")
+        found = detect_algorithm(resume_path)
+        if algo is not None and str(algo).lower() != found:
+            raise BaselinesError(f"--algo {algo} but {resume_path} is a {found.upper()} model")
+        algo = found
+        sidecar = read_sidecar(resume_path)
+        if env is None:
+            env = sidecar.get("env")
+            if env is None:
+                raise BaselinesError(f"no run.json beside {resume_path}: pass --env")
+        elif sidecar.get("env") and resolve_env_id(env) != sidecar["env"]:
+            raise BaselinesError(f"--env {env} but {resume_path} was trained on {sidecar['env']}")
+        config_file = _run_dir_of(resume_path) / "config.yaml"
+        if config_path is None and config_file.is_file():
+            base = load_yaml(config_file.read_text())
+    if algo is None or env is None:
+        raise BaselinesError("give --algo and --env (or --resume a model)")
+    config = load_config(algo, env, config_path, overrides, base=base)
+    name = short_name(config["env"])
+    if out is None:
+        out = (
+            _run_dir_of(resume_path)
+            if resume_path is not None
+            else Path("runs") / f"{config['algo']}-{name}-{config['action_mode'].replace('+', '-')}-s{config['seed']}"
+        )
+    run_dir = Path(out)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config["torch_threads"])
+    cls = algorithm_class(config["algo"])
+    vec_env = _make_vec_env(config, run_dir / "monitor", append=resume_path is not None)
+    action_dim = int(vec_env.action_space.shape[0])
+    tb = str(run_dir / "tb")
+    if resume_path is not None:
+        # Only the hyperparameters given with --set change a resumed model (the rest are saved in it).
+        names = _hyperparam_names(config["algo"])
+        changed = {k.removeprefix("hyperparams.") for k in overrides}
+        changed = {k for k in changed if k in names and k in config["hyperparams"]}
+        extra = _hyperparams({k: config["hyperparams"][k] for k in changed}, action_dim)
+        try:
+            model = cls.load(resume_path, env=vec_env, device=config["device"], tensorboard_log=tb, **extra)
+        except (ValueError, KeyError) as exc:
+            raise BaselinesError(f"cannot resume from {resume_path}: {exc}") from None
+        buffer = _replay_buffer_of(resume_path)
+        if hasattr(model, "replay_buffer") and buffer is not None:
+            model.load_replay_buffer(buffer)
+        replay_loaded = int(model.replay_buffer.size()) if hasattr(model, "replay_buffer") else None
+        start_steps = int(model.num_timesteps)
+    else:
+        model = cls(
+            config["policy"],
+            vec_env,
+            tensorboard_log=tb,
+            policy_kwargs=_policy_kwargs(config["policy_kwargs"]),
+            verbose=verbose,
+            seed=config["seed"],
+            device=config["device"],
+            **_hyperparams(config["hyperparams"], action_dim),
+        )
+        start_steps = 0
+        replay_loaded = None
+    remaining = config["total_timesteps"] - start_steps
+    if remaining <= 0:
+        raise BaselinesError(
+            f"{resume_path} has already {start_steps} timesteps >= total_timesteps {config['total_timesteps']}; "
+            "raise it with --timesteps"
+        )
+    (run_dir / "config.yaml").write_text(_dump_yaml(config))
+    callbacks, evaluator = _callbacks(config, run_dir)
+    started = time.perf_counter()
+    model.learn(
+        total_timesteps=remaining,
+        callback=callbacks,
+        log_interval=config["log_interval"],
+        tb_log_name=config["algo"].upper(),
+        reset_num_timesteps=resume_path is None,
+        progress_bar=progress,
+    )
+    wall = time.perf_counter() - started
+    model.save(run_dir / "model.zip")
+    if hasattr(model, "replay_buffer"):
+        model.save_replay_buffer(run_dir / "model_replay_buffer.pkl")
+    vec_env.close()
+    previous = read_sidecar(resume_path) if resume_path is not None else {}
+    last = evaluator.history[-1]["model"] if evaluator.history else {}
+    record = {
+        "algo": config["algo"],
+        "env": config["env"],
+        "action_mode": config["action_mode"],
+        "env_kwargs": config["env_kwargs"],
+        "max_episode_steps": config["max_episode_steps"],
+        "seed": config["seed"],
+        "total_timesteps": config["total_timesteps"],
+        "num_timesteps": int(model.num_timesteps),
+        "wall_time_s": wall,  # of this invocation
+        "wall_time_before_s": float(previous.get("wall_time_before_s", 0.0)) + float(previous.get("wall_time_s", 0.0)),
+        "fps": (model.num_timesteps - start_steps) / wall if wall > 0 else None,
+        "resumed_from": str(resume_path) if resume_path is not None else previous.get("resumed_from"),
+        "resumed_at_timesteps": start_steps if resume_path is not None else None,
+        "replay_buffer_loaded": replay_loaded,  # transitions restored on resume (SAC / TD3)
+        "final_eval": {k: last[k]["mean"] for k in ("return", "cost", "success_rate")} if last else None,
+        "analytic_eval": {k: evaluator.analytic[k]["mean"] for k in ("return", "cost", "success_rate")},
+        "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "command": command,
+        "versions": _versions(),
+    }
+    (run_dir / "run.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+    return record
+
+
+def _versions() -> dict[str, str]:
+    import stable_baselines3
+    import torch
+
+    import tpsm_envs
+
+    return {
+        "tpsm_envs": tpsm_envs.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+    }
+
+
+def _dump_yaml(config: dict[str, Any]) -> str:
+    import yaml
+
+    return yaml.safe_dump(json.loads(json.dumps(config, default=str)), sort_keys=False)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tpsm-train`` argument parser."""
+    p = argparse.ArgumentParser(
+        prog="tpsm-train",
+        description="Train a stable-baselines3 agent (PPO, SAC, TD3) on a bar-carrying environment, "
+        "evaluated periodically against the paper's analytic controller.",
+    )
+    p.add_argument("--algo", default=None, help=f"one of {', '.join(ALGORITHMS)} (read from the model with --resume)")
+    p.add_argument("--env", default=None, help="planar, puma, or a full id (read from run.json with --resume)")
+    p.add_argument("--action-mode", choices=ACTION_MODES, default=None, help="default: the config's (speed)")
+    p.add_argument("--config", default=None, help="YAML file (default: configs/ALGO.yaml)")
+    p.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="overrides: run keys (total_timesteps=..., n_envs=...), hyperparameters (learning_rate=3e-4), "
+        "dotted paths (policy_kwargs.net_arch=[64,64], env_kwargs.disturbance_amplitude=2.0)",
+    )
+    p.add_argument("--timesteps", type=int, default=None, help="total_timesteps (with --resume: the total to reach)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the config's, 0)")
+    p.add_argument("--backend", choices=("auto", "fast", "reference"), default=None, help="engine (default: auto)")
+    p.add_argument("--out", default=None, help="run folder (default: runs/ALGO-ENV-MODE-sSEED)")
+    p.add_argument("--resume", default=None, metavar="PATH", help="continue from a model or checkpoint .zip")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--verbose", type=int, default=0, help="stable-baselines3 verbosity (0, 1, 2)")
+    return p
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    overrides = parse_assignments(args.set, "--set")
+    for key, value in (
+        ("total_timesteps", args.timesteps),
+        ("seed", args.seed),
+        ("action_mode", args.action_mode),
+        ("backend", args.backend),
+    ):
+        if value is not None:
+            overrides[key] = value
+    argv_list = list(sys.argv[1:] if argv is None else argv)
+    record = train(
+        args.algo,
+        args.env,
+        config_path=args.config,
+        overrides=overrides,
+        out=args.out,
+        resume=args.resume,
+        progress=not args.no_progress,
+        verbose=args.verbose,
+        command="tpsm-train " + " ".join(argv_list),
+    )
+    ev, an = record["final_eval"] or {}, record["analytic_eval"]
+    print(
+        f"trained {record['algo'].upper()} on {record['env']} ({record['action_mode']}) to "
+        f"{record['num_timesteps']} timesteps in {record['wall_time_s']:.0f} s; "
+        f"eval return {ev.get('return', float('nan')):.2f} (analytic {an['return']:.2f}), "
+        f"cost {ev.get('cost', float('nan')):.2f} (analytic {an['cost']:.2f})"
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``tpsm-train``; returns the exit status (2 on a user error, with one line on stderr)."""
+    return cli_guard("tpsm-train", _main, argv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
