@@ -220,5 +220,10 @@ def test_an_excursion_is_reported_as_cost_and_safe_stop(planar_mid_path):
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("policy", [random_policy, bang_bang_policy])
 def test_many_random_and_bang_bang_episodes_never_leave_the_band_puma(mode, policy):
-    env = gym.make(PUMA, backend=BACKEND, action_mode=mode, **NEAR_PUMA)
-    _assert_within_band(_run_episodes(env, policy, episodes=8, steps=50, seed=100))
+    if mode == "speed":  # only the path speed: the sphere moved 0.15 m towards the bar, reached at s ~ 0.5
+        env = gym.make(PUMA, backend=BACKEND, action_mode=mode, control_dt=0.01, obstacle_center=(0.15, 0.95, 0.2))
+        infos = _run_episodes(env, policy, episodes=3, steps=200, seed=100)
+    else:
+        env = gym.make(PUMA, backend=BACKEND, action_mode=mode, **NEAR_PUMA)
+        infos = _run_episodes(env, policy, episodes=8, steps=50, seed=100)
+    _assert_within_band(infos)

@@ -107,10 +107,16 @@ def figure_to_rgb(fig) -> NDArray[np.uint8]:
 
 
 def _interactive_backend() -> bool:
+    """Whether pyplot's backend can show a window (Agg, the headless default, cannot)."""
     import matplotlib
-    from matplotlib.backends import BackendFilter, backend_registry
 
-    return matplotlib.get_backend().lower() in backend_registry.list_builtin(BackendFilter.INTERACTIVE)
+    try:  # matplotlib >= 3.9
+        from matplotlib.backends import BackendFilter, backend_registry
+
+        interactive = backend_registry.list_builtin(BackendFilter.INTERACTIVE)
+    except ImportError:  # pragma: no cover - older matplotlib
+        from matplotlib.rcsetup import interactive_bk as interactive
+    return matplotlib.get_backend().lower() in [b.lower() for b in interactive]
 
 
 # ------------------------------------------------------------ reference paths

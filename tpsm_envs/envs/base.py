@@ -27,7 +27,7 @@ from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegati
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import Command
 
-__all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration", "start_error"]
+__all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration"]
 
 #: The action modes of every bar-carrying environment.
 ACTION_MODES = ("speed", "reference", "speed+reference")
@@ -86,13 +86,6 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
     except InfeasibleStartError as exc:
         raise ConfigurationError(name, f"{e0.tolist()} puts the start outside level 1 ({exc})") from None
     return q
-
-
-def start_error(scenario: Scenario, q: NDArray[np.float64], qdot: NDArray[np.float64], s: float = 0.0):
-    """Tracking error ``e = v_ref(s) - v(q)`` (eq. 29) by the reference supervisor, shape (k,)."""
-    sup = scenario.supervisor
-    v, _ = sup.tracking.coordination(sup.context(q, qdot, 0.0))
-    return sup.tracking.error(np.asarray(sup.tracking.path(s), dtype=float), v)
 
 
 class _Trace:
@@ -519,6 +512,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         speed = summary.ds / (dt * self._sdot_max) if dt > 0 else 0.0
         newly_aborted = summary.aborted and not self._was_aborted
         self._was_aborted = summary.aborted
+        if summary.aborted:  # a 'nonfinite' safe stop may leave NaN: keep reward and info finite
+            e = np.nan_to_num(e, nan=0.0, posinf=0.0, neginf=0.0)
         obs = self._observe(eng.q, eng.qdot, summary.s, speed, summary.f_ar, e, summary.edot, summary.phi, summary.t)
         w = self._weights
         terms = {
