@@ -499,16 +499,19 @@ def test_safety_gymnasium_six_tuple():
     assert isinstance(reward, float) and isinstance(terminated, bool) and truncated is False
 
 
-def test_docs_example_runs():
+def test_readme_example_runs():
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text().split("## Safe-RL environments", 1)[1]
     code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    for image in ("docs/images/planar_bar_carry_v0.png", "docs/images/puma_bar_carry_v0.png"):
+        assert image in text and (root / image).stat().st_size > 10_000
     code = code.replace("range(150)", "range(3)").replace(
         'render_mode="rgb_array")', f'render_mode="rgb_array", backend="{BACKEND}", control_dt={FAST_DT})'
     )
     scope: dict = {}
-    exec(compile(code, "docs/envs.md", "exec"), scope)
+    exec(compile(code, "README.md", "exec"), scope)
     assert scope["frame"].shape == (480, 640, 3) and scope["frame"].dtype == np.uint8
 
 
