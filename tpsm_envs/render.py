@@ -446,7 +446,9 @@ def render_rgb(
 
 
 # ------------------------------------------------------------ frame sequence
-def draw_frame_sequence(trajectory, scenario, path: str | Path, times: Sequence[float], columns: int = 4) -> Path:
+def draw_frame_sequence(
+    trajectory, scenario, path: str | Path, times: Sequence[float], columns: int = 4, window: float = 0.05
+) -> Path:
     """The paper's frame sequence (Fig. 6a-b, Fig. 10a-b) as one PNG.
 
     Args:
@@ -455,6 +457,9 @@ def draw_frame_sequence(trajectory, scenario, path: str | Path, times: Sequence[
         path: Output PNG.
         times: Frame instants [s] (each drawn at the nearest recorded tick).
         columns: Frames per row.
+        window: A constraint counts as active at a frame when it is in the
+            active set at some tick within +-window [s]: in a sliding regime
+            a row chatters in and out of the active set every few ticks.
 
     Returns:
         The path written.
@@ -471,13 +476,15 @@ def draw_frame_sequence(trajectory, scenario, path: str | Path, times: Sequence[
     idx = np.clip(np.searchsorted(tr.t, np.asarray(times, dtype=float)), 0, len(tr) - 1)
     names = np.asarray(tr.row_names)
     followed = _followed_from_trajectory(tr, scenario)
+    half = max(1, int(round(window / tr.sample_time)))
     for f, i in enumerate(idx):
         ax = fig.add_subplot(rows, columns, f + 1, projection=projection)
         if kind == "planar":
             geom = scenario.geometry(tr.q[i])
         else:
             geom = scenario.geometry(tr.q[i], float(tr.t[i]))
-        active = list(names[tr.active[i] & ~tr.equality])
+        near = np.any(tr.active[max(0, i - half) : i + half + 1], axis=0)
+        active = list(names[near & ~tr.equality])
         scene = scene_cls(ax, scenario.params)
         scene.update(geom, followed=followed[: i + 1], active=active, t=float(tr.t[i]))
         ax.set_title(f"frame {f + 1}", fontsize=9)
