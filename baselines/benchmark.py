@@ -1,0 +1,289 @@
+"""The driver behind ``docs/results.md``: train every agent, evaluate every policy, tabulate.
+
+::
+
+    nice -n 10 python -m baselines.benchmark                 # everything (about 2 h on one core)
+    python -m baselines.benchmark --dry-run                  # print the commands only
+    python -m baselines.benchmark --skip-train --only planar # re-evaluate existing planar models
+
+Every step is a ``tpsm-train`` / ``tpsm-eval`` command (printed, and recorded
+in ``docs/results/benchmark.json``), run one at a time. A training whose run
+folder already holds ``model.zip`` is not repeated, so an interrupted
+benchmark resumes where it stopped.
+
+Training (:data:`TRAIN`): PPO and SAC on both environments in ``"speed"``
+mode, PPO in ``"reference"`` mode, seeds :data:`SEEDS`, with the random
+disturbance of :data:`DISTURBANCE` (so that episodes differ); the budgets are
+in :data:`TRAIN`. Evaluation (:data:`CONDITIONS`): every trained model, the
+analytic controller and the random policy, on the same episodes, under the
+disturbance (``disturbed``) and in the paper's setting (``nominal``: no
+disturbance, the start of the paper; deterministic, so one episode per seed).
+Outputs: ``docs/results/CONDITION/ENV-MODE-POLICY[-sSEED]/results.{json,csv}``,
+``docs/results/train/RUN/{run.json,evaluations.json}``,
+``docs/results/tables.md`` and ``docs/results/summary.json``; models and
+logs stay in ``--runs`` (default ``runs/benchmark``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.evaluate import METRICS
+
+__all__ = ["CONDITIONS", "DISTURBANCE", "SEEDS", "TRAIN", "main", "tabulate"]
+
+#: Training seeds of every agent.
+SEEDS = (0, 1, 2)
+#: Amplitude of the random sinusoidal joint-acceleration disturbance d_c of training and of
+#: the ``disturbed`` evaluation [rad/s^2] (eq. 5; frequencies 0.2-2 Hz, random phases).
+DISTURBANCE = 2.0
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """One trained agent (for each seed)."""
+
+    algo: str
+    env: str
+    mode: str
+    timesteps: int
+
+    def run_name(self, seed: int) -> str:
+        return f"{self.algo}-{self.env}-{self.mode.replace('+', '-')}-s{seed}"
+
+
+#: The agents and their budgets [timesteps], in the order they are trained (about 84 min on one core).
+TRAIN: tuple[TrainSpec, ...] = (
+    TrainSpec("ppo", "planar", "speed", 150_000),
+    TrainSpec("sac", "planar", "speed", 25_000),
+    TrainSpec("ppo", "puma", "speed", 100_000),
+    TrainSpec("sac", "puma", "speed", 25_000),
+    TrainSpec("ppo", "planar", "reference", 150_000),
+    TrainSpec("ppo", "puma", "reference", 100_000),
+    TrainSpec("sac", "planar", "reference", 25_000),
+    TrainSpec("sac", "puma", "reference", 25_000),
+)
+
+#: Evaluation conditions: environment arguments, seeds, episodes per seed.
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "disturbed": {"env_kwargs": {"disturbance_amplitude": DISTURBANCE}, "seeds": (1000, 1001, 1002), "episodes": 5},
+    "nominal": {"env_kwargs": {}, "seeds": (0, 1, 2), "episodes": 1},
+}
+
+#: The metrics in the tables, by name (see :data:`baselines.evaluate.METRICS`).
+TABLE_METRICS = (
+    "return",
+    "cost",
+    "violations",
+    "aborts",
+    "success_rate",
+    "time_to_finish",
+    "intervention_rate",
+    "rms_tracking_error",
+)
+
+
+def _run(cmd: list[str], log: list[dict[str, Any]], dry_run: bool) -> None:
+    """Run one command (or print it), recording it and its wall time."""
+    text = shlex.join(cmd)
+    print(f"$ {text}", flush=True)
+    if dry_run:
+        return
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, check=False)
+    log.append({"command": text, "wall_time_s": round(time.perf_counter() - start, 1), "returncode": proc.returncode})
+    if proc.returncode != 0:
+        raise SystemExit(f"benchmark: command failed ({proc.returncode}): {text}")
+
+
+def _cli(module: str) -> list[str]:
+    return [sys.executable, "-m", module]
+
+
+def _eval_cmd(policy: str, env: str, mode: str, condition: str, out: Path) -> list[str]:
+    cond = CONDITIONS[condition]
+    cmd = [*_cli("baselines.evaluate"), "--env", env, "--policy", policy, "--action-mode", mode]
+    cmd += ["--seeds", *map(str, cond["seeds"]), "--episodes", str(cond["episodes"]), "--out", str(out)]
+    if cond["env_kwargs"]:
+        cmd += ["--env-kwargs", *(f"{k}={v}" for k, v in cond["env_kwargs"].items())]
+    return [*cmd, "--no-progress"]
+
+
+def _copy_results(src: Path, dst: Path) -> None:
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in ("results.json", "results.csv"):
+        shutil.copy2(src / name, dst / name)
+
+
+def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
+    """The markdown tables of every condition and environment from ``results/CONDITION/*/results.json``.
+
+    A row pools the episodes of all its seeds (mean ± std over episodes and
+    seeds); for trained agents the seeds are the training seeds, each model
+    evaluated on the same episodes as the analytic controller.
+
+    Returns:
+        ``(markdown, summary)``; ``summary[condition][env][row]`` has the
+        pooled mean, std and, for agents, the std of the per-seed means.
+    """
+    from baselines.evaluate import aggregate
+
+    labels = {m.name: m for m in METRICS}
+    md: list[str] = []
+    summary: dict[str, Any] = {}
+    for cond in CONDITIONS:
+        folder = results / cond
+        if not folder.is_dir():
+            continue
+        groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+        for path in sorted(folder.glob("*/results.json")):
+            data = json.loads(path.read_text())
+            env = data["env"].rsplit("/", 1)[-1]
+            groups.setdefault((env, data["action_mode"], data["policy_type"]), []).append(data)
+        order = {"analytic": 0, "random": 1, "ppo": 2, "sac": 3, "td3": 4}
+        for env in sorted({k[0] for k in groups}):
+            header = ["policy", "action mode", "seeds x episodes"]
+            header += [labels[m].label + (f" [{labels[m].unit}]" if labels[m].unit else "") for m in TABLE_METRICS]
+            md += [f"### {env}, {cond}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            rows = sorted((k for k in groups if k[0] == env), key=lambda k: (k[1] != "speed", k[1], order.get(k[2], 9)))
+            for key in rows:
+                runs = groups[key]
+                episodes = [
+                    {
+                        **r,
+                        "abort": r["abort"],
+                        "time_to_finish": np.nan if r["time_to_finish"] is None else r["time_to_finish"],
+                    }
+                    for d in runs
+                    for r in d["episodes"]
+                ]
+                agg = aggregate(episodes)
+                n_seeds = len(runs) if key[2] not in ("analytic", "random") else len(runs[0]["seeds"])
+                per = n_seeds if len(runs) > 1 else len(runs[0]["seeds"])
+                cells = [key[2], key[1], f"{per} x {len(episodes) // per}"]
+                for m in TABLE_METRICS:
+                    a = agg[m]
+                    fmt = labels[m].fmt
+                    cells.append("-" if a["mean"] is None else f"{a['mean']:{fmt}} ± {a['std']:{fmt}}")
+                md.append("| " + " | ".join(cells) + " |")
+                seed_means = [d["aggregates"]["return"]["mean"] for d in runs] if len(runs) > 1 else None
+                summary.setdefault(cond, {}).setdefault(env, {})[f"{key[2]}/{key[1]}"] = {
+                    "aggregates": agg,
+                    "seed_return_means": seed_means,
+                    "episodes": len(episodes),
+                }
+            md.append("")
+    return "\n".join(md), summary
+
+
+def _machine() -> dict[str, Any]:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "git_commit": commit}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark (see the module docstring)."""
+    p = argparse.ArgumentParser(prog="python -m baselines.benchmark", description=__doc__.splitlines()[0])
+    p.add_argument("--runs", default="runs/benchmark", help="folder of the models and logs (default: runs/benchmark)")
+    p.add_argument("--out", default="docs/results", help="folder of the committed results (default: docs/results)")
+    p.add_argument("--only", choices=("planar", "puma"), default=None, help="one environment only")
+    p.add_argument("--skip-train", action="store_true", help="evaluate the existing models only")
+    p.add_argument("--tables-only", action="store_true", help="only rebuild tables.md and summary.json")
+    p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    args = p.parse_args(argv)
+    runs, out = Path(args.runs), Path(args.out)
+    log: list[dict[str, Any]] = []
+    envs = [args.only] if args.only else ["planar", "puma"]
+    started = time.perf_counter()
+    if not args.tables_only:
+        specs = [s for s in TRAIN if s.env in envs]
+        if not args.skip_train:
+            for spec in specs:
+                for seed in SEEDS:
+                    run_dir = runs / "train" / spec.run_name(seed)
+                    if (run_dir / "model.zip").is_file():
+                        print(f"# {run_dir} exists, not retrained", flush=True)
+                        continue
+                    cmd = [*_cli("baselines.train"), "--algo", spec.algo, "--env", spec.env]
+                    cmd += ["--action-mode", spec.mode, "--seed", str(seed), "--timesteps", str(spec.timesteps)]
+                    cmd += ["--set", f"env_kwargs.disturbance_amplitude={DISTURBANCE}"]
+                    _run([*cmd, "--out", str(run_dir), "--no-progress"], log, args.dry_run)
+        for cond in CONDITIONS:
+            for env in envs:
+                modes = sorted({s.mode for s in specs if s.env == env} | {"speed"})
+                for mode in modes:
+                    tag = mode.replace("+", "-")
+                    for policy in ("analytic", "random"):
+                        dst = runs / "eval" / cond / f"{env}-{tag}-{policy}"
+                        _run(_eval_cmd(policy, env, mode, cond, dst), log, args.dry_run)
+                        if not args.dry_run:
+                            _copy_results(dst, out / cond / f"{env}-{tag}-{policy}")
+                for spec in (s for s in specs if s.env == env):
+                    for seed in SEEDS:
+                        name = spec.run_name(seed)
+                        model = runs / "train" / name / "model.zip"
+                        dst = runs / "eval" / cond / name
+                        _run(_eval_cmd(str(model), env, spec.mode, cond, dst), log, args.dry_run)
+                        if not args.dry_run:
+                            _copy_results(dst, out / cond / name)
+                            train_dst = out / "train" / name
+                            train_dst.mkdir(parents=True, exist_ok=True)
+                            shutil.copy2(model.parent / "run.json", train_dst / "run.json")
+                            shutil.copy2(model.parent / "eval" / "evaluations.json", train_dst / "evaluations.json")
+    if args.dry_run:
+        return 0
+    markdown, summary = tabulate(out)
+    (out / "tables.md").write_text(markdown + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    record_path = out / "benchmark.json"
+    record = json.loads(record_path.read_text()) if record_path.is_file() else {"invocations": []}
+    record.update(
+        {
+            "seeds": list(SEEDS),
+            "disturbance_amplitude": DISTURBANCE,
+            "train": [s.__dict__ for s in TRAIN],
+            "conditions": {k: {**v, "seeds": list(v["seeds"])} for k, v in CONDITIONS.items()},
+            "machine": _machine(),
+        }
+    )
+    record["invocations"].append(
+        {
+            "argv": list(sys.argv[1:] if argv is None else argv),
+            "wall_time_s": round(time.perf_counter() - started, 1),
+            "commands": log,
+        }
+    )
+    record_path.write_text(json.dumps(record, indent=1) + "\n")
+    print(markdown)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,378 @@
+"""The baselines (issue 6): policies, the evaluation CLI, SB3 training with resume, user errors.
+
+Runs are tiny so the file stays within a few minutes even on the reference
+engine: a short agent period (``control_dt = 0.002`` s: 4 supervisor ticks per
+step for the planar task, 10 for PUMA), short time limits, a few thousand
+training steps at most. The backend is ``"auto"``: the compiled engine when it
+is available.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from baselines.common import BaselinesError, make_env, resolve_env_id
+from baselines.evaluate import METRICS, evaluate_policy
+from baselines.evaluate import main as eval_main
+from baselines.policies import AnalyticPolicy, RandomPolicy, SB3Policy, detect_algorithm, load_policy
+from baselines.train import load_config, train
+
+pytestmark = pytest.mark.rl
+
+ENVS = ("planar", "puma")
+MODES = ("speed", "reference", "speed+reference")
+K = {"planar": 3, "puma": 6}  # size of the coordination vector
+FAST = {"control_dt": 0.002}
+#: The fields issue 6 asks of results.json (aggregates), by name.
+FIELDS = (
+    "return",
+    "cost",
+    "violations",
+    "aborts",
+    "success_rate",
+    "time_to_finish",
+    "intervention_rate",
+    "rms_tracking_error",
+)
+#: A tiny PPO run (planar: 4 ticks a step, 50 steps an episode).
+TINY_PPO = {
+    "n_envs": 2,
+    "n_steps": 256,
+    "batch_size": 128,
+    "n_epochs": 2,
+    "max_episode_steps": 50,
+    "eval_episodes": 1,
+    "env_kwargs": FAST,
+}
+
+
+def small_env(name: str, mode: str = "speed", steps: int = 10):
+    return make_env(name, action_mode=mode, max_episode_steps=steps, env_kwargs=FAST)
+
+
+def run_cli(module: str, *args: str) -> subprocess.CompletedProcess:
+    """Run ``python -m module args`` as a user would."""
+    return subprocess.run(
+        [sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=600, cwd=Path(__file__).parent
+    )
+
+
+# ------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory) -> Path:
+    """PPO on planar for 2048 steps, checkpoints every 512, evaluations every 1024."""
+    out = tmp_path_factory.mktemp("ppo_planar")
+    train(
+        "ppo",
+        "planar",
+        overrides={**TINY_PPO, "total_timesteps": 2048, "checkpoint_freq": 512, "eval_freq": 1024},
+        out=out,
+        progress=False,
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def models(ppo_run, tmp_path_factory) -> dict[str, Path]:
+    """A saved .zip for each environment (PUMA: a 256-step PPO run)."""
+    out = tmp_path_factory.mktemp("ppo_puma")
+    overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 0, "eval_freq": 0}
+    overrides["max_episode_steps"] = 20
+    train("ppo", "puma", overrides=overrides, out=out, progress=False)
+    return {"planar": ppo_run / "model.zip", "puma": out / "model.zip"}
+
+
+# ------------------------------------------------------------------ policies
+@pytest.mark.parametrize("name", ENVS)
+@pytest.mark.parametrize("mode", MODES)
+def test_analytic_policy_is_the_neutral_action(name, mode):
+    """Speed entry +1 (when the mode has one), zero offsets; single and batched observations."""
+    env = small_env(name, mode)
+    policy = AnalyticPolicy.from_env(env)
+    obs, _ = env.reset(seed=0)
+    action, state = policy.predict(obs)
+    expected = np.zeros(env.action_space.shape, dtype=np.float32)
+    if mode != "reference":
+        expected[0] = 1.0
+    assert action.shape == ({"speed": 1, "reference": K[name], "speed+reference": K[name] + 1}[mode],)
+    np.testing.assert_array_equal(action, expected)
+    assert state is None
+    batch, _ = policy.predict(np.stack([obs] * 3), state=None, episode_start=np.ones(3, bool), deterministic=False)
+    np.testing.assert_array_equal(batch, np.tile(expected, (3, 1)))
+    assert env.action_space.contains(action)
+    env.close()
+
+
+def test_analytic_policy_same_run_in_every_action_mode():
+    """The neutral action is the paper's controller whatever the action mode: identical trajectories."""
+    finals = []
+    for mode in MODES:
+        env = small_env("planar", mode, steps=15)
+        records = evaluate_policy(AnalyticPolicy.from_env(env), env, 1, seed=0)
+        finals.append((records[0]["t_end"], records[0]["progress"], records[0]["rms_tracking_error"]))
+        env.close()
+    assert finals[0] == finals[1] == finals[2]
+    assert finals[0][1] > 0  # it moved along the path
+
+
+def test_analytic_policy_rejects_inconsistent_construction():
+    env = small_env("planar", "reference")
+    with pytest.raises(BaselinesError, match="action mode"):
+        AnalyticPolicy(env.action_space, "fast-forward")
+    with pytest.raises(BaselinesError, match="one action entry"):
+        AnalyticPolicy(env.action_space, "speed")
+    with pytest.raises(BaselinesError, match="dimensions"):
+        AnalyticPolicy.from_env(env).predict(np.zeros((2, 2, 41)))
+
+
+def test_random_policy_is_seeded_and_in_bounds():
+    env = small_env("puma", "speed+reference")
+    obs, _ = env.reset(seed=0)
+    a = RandomPolicy.from_env(env, seed=3)
+    b = RandomPolicy.from_env(env, seed=3)
+    acts_a = np.array([a.predict(obs)[0] for _ in range(20)])
+    acts_b = np.array([b.predict(obs)[0] for _ in range(20)])
+    np.testing.assert_array_equal(acts_a, acts_b)
+    assert acts_a.shape == (20, 7) and np.all(np.abs(acts_a) <= 1.0)
+    assert acts_a.std(axis=0).min() > 0.1  # actually random
+    batch, _ = a.predict(np.stack([obs] * 4))
+    assert batch.shape == (4, 7) and batch.dtype == np.float32
+    a.set_seed(3)
+    np.testing.assert_array_equal(a.predict(obs)[0], acts_b[0])
+
+
+def test_load_policy_by_name_and_file(models, tmp_path):
+    env = small_env("planar")
+    assert isinstance(load_policy("analytic", env), AnalyticPolicy)
+    assert isinstance(load_policy("random", env, seed=1), RandomPolicy)
+    model = load_policy(models["planar"], env)
+    assert isinstance(model, SB3Policy) and model.algo == "ppo"
+    assert model.metadata["env"] == resolve_env_id("planar") and model.action_mode("planar") == "speed"
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (1,)
+    assert model.predict(np.stack([obs] * 2))[0].shape == (2, 1)
+    # Detection from the zip alone, without the sidecar.
+    bare = tmp_path / "bare.zip"
+    bare.write_bytes(models["planar"].read_bytes())
+    assert detect_algorithm(bare) == "ppo"
+    with pytest.raises(BaselinesError, match="unknown policy 'greedy'"):
+        load_policy("greedy", env)
+    with pytest.raises(BaselinesError, match="model file not found"):
+        load_policy(tmp_path / "missing.zip", env)
+    (tmp_path / "junk.zip").write_text("not a zip")
+    with pytest.raises(BaselinesError, match="not a stable-baselines3 model"):
+        load_policy(tmp_path / "junk.zip", env)
+    with pytest.raises(BaselinesError, match="action_mode 'reference'"):
+        load_policy(models["planar"], small_env("planar", "reference"))
+
+
+# --------------------------------------------------------------- evaluation
+@pytest.mark.parametrize("name", ENVS)
+@pytest.mark.parametrize("kind", ["analytic", "random", "zip"])
+def test_eval_cli_every_policy_type_both_envs(name, kind, models, tmp_path):
+    """tpsm-eval writes results.json (issue 6 fields, per episode and aggregated), results.csv, results.png."""
+    policy = str(models[name]) if kind == "zip" else kind
+    out = tmp_path / "eval"
+    rc = eval_main(
+        [
+            *["--env", name, "--policy", policy, "--episodes", "2", "--seeds", "0", "1", "--out", str(out)],
+            *["--max-episode-steps", "8", "--env-kwargs", "control_dt=0.002", "--no-progress", "--quiet"],
+        ]
+    )
+    assert rc == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["env"] == resolve_env_id(name) and data["action_mode"] == "speed"
+    assert data["policy_type"] == {"zip": "ppo"}.get(kind, kind)
+    assert data["seeds"] == [0, 1] and data["counts"]["episodes"] == 4 and len(data["episodes"]) == 4
+    for field in FIELDS:
+        agg = data["aggregates"][field]
+        assert set(agg) >= {"mean", "std", "n"}, field
+    episode_keys = {m.episode_key for m in METRICS}
+    for record in data["episodes"]:
+        assert episode_keys <= set(record)
+        assert record["length"] == 8 and record["success"] == 0 and record["time_to_finish"] is None
+    assert data["aggregates"]["time_to_finish"]["n"] == 0  # no episode finished the path in 8 steps
+    assert data["aggregates"]["violations"]["mean"] == 0.0 and data["aggregates"]["aborts"]["mean"] == 0.0
+    assert set(data["per_seed"]) == {"0", "1"}
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == 4 and {"seed", "episode", "return", "cost", "violations"} <= set(rows[0])
+    assert (out / "results.png").stat().st_size > 10_000
+
+
+def test_eval_metrics_of_a_finished_path():
+    """On the paper's run (analytic, planar, full path) the metrics say what the paper says."""
+    env = make_env("planar", action_mode="speed")
+    (rec,) = evaluate_policy(AnalyticPolicy.from_env(env), env, 1, seed=0)
+    assert rec["success"] == 1 and rec["abort"] == 0 and rec["violations"] == 0
+    t_end = rec["time_to_finish"]
+    # s_end = 2 pi - 0.1 at sdot_max = 1 /s, plus the start from rest (f_AR rises from 0).
+    assert 2 * np.pi - 0.1 <= t_end < 2 * np.pi - 0.1 + 0.2
+    assert 0 < rec["intervention_rate"] < 1 and rec["rms_tracking_error"] > 0
+    # The reward (default weights) summed over the episode, from the metrics alone: progress 100
+    # for the whole path, time -t_end, intervention -rate * t_end (tick-weighted), tracking
+    # -10 * mean(e^T W_2 e) * t_end with W_2 = diag(1, 1, 0.1) (step-sampled, hence approx).
+    tracking = 10 * (rec["rms_tracking_error"] ** 2 + 0.1 * rec["rms_angle_error"] ** 2) * t_end
+    expected = 100 - t_end - rec["intervention_rate"] * t_end - tracking
+    assert rec["return"] == pytest.approx(expected, abs=0.02 * tracking)
+    env.close()
+
+
+def test_eval_stochastic_random_is_reproducible(tmp_path):
+    args = ["--env", "planar", "--policy", "random", "--seeds", "5", "--episodes", "2"]
+    args += ["--max-episode-steps", "6", "--env-kwargs", "control_dt=0.002", "--no-progress", "--quiet"]
+    for sub in ("a", "b"):
+        assert eval_main([*args, "--out", str(tmp_path / sub)]) == 0
+    a, b = (json.loads((tmp_path / s / "results.json").read_text())["episodes"] for s in ("a", "b"))
+    assert [r["return"] for r in a] == [r["return"] for r in b]
+
+
+def test_eval_video_and_module_entry(tmp_path):
+    """``python -m baselines.evaluate`` prints the table; --video records the first episode of each seed."""
+    out = tmp_path / "video"
+    proc = run_cli(
+        "baselines.evaluate",
+        *["--env", "tpsm_envs/PlanarBarCarry-v0", "--policy", "analytic", "--episodes", "2", "--seeds", "0"],
+        *["--max-episode-steps", "5", "--env-kwargs", "control_dt=0.02", "--out", str(out), "--video"],
+    )
+    assert proc.returncode == 0, proc.stderr
+    for label in ("return", "cost", "violations beyond band", "aborts", "success rate", "time to finish"):
+        assert label in proc.stdout
+    assert "shield intervention rate" in proc.stdout and "RMS tracking error" in proc.stdout
+    videos = sorted((out / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000  # the first episode only
+
+
+# ----------------------------------------------------------------- training
+def test_training_end_to_end(ppo_run, tmp_path):
+    """train -> checkpoints, Monitor cost, TensorBoard, evaluation vs analytic -> resume -> evaluate the model."""
+    run = json.loads((ppo_run / "run.json").read_text())
+    assert run["algo"] == "ppo" and run["num_timesteps"] == 2048 and run["action_mode"] == "speed"
+    ckpts = sorted(p.name for p in (ppo_run / "checkpoints").glob("*.zip"))
+    assert "model_1024_steps.zip" in ckpts and "model_2048_steps.zip" in ckpts
+    monitor = (ppo_run / "monitor" / "0.monitor.csv").read_text().splitlines()
+    assert monitor[1].split(",") == ["r", "l", "t", "episode_cost", "episode_violations", "is_success"]
+    assert len(monitor) > 2
+    assert list((ppo_run / "tb").glob("PPO_1/events.out.tfevents.*"))
+    evals = json.loads((ppo_run / "eval" / "evaluations.json").read_text())
+    assert evals["analytic"]["return"]["mean"] is not None
+    assert [h["timesteps"] for h in evals["history"]] == [1024, 2048]
+    assert (ppo_run / "best_model.zip").is_file()
+
+    # Resume from the 1024-step checkpoint to 3072 steps in all: the count goes on from 1024.
+    rc = subprocess.run(
+        [
+            *[sys.executable, "-m", "baselines.train"],
+            *["--resume", str(ppo_run / "checkpoints" / "model_1024_steps.zip")],
+            *["--timesteps", "3072", "--no-progress"],
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert rc.returncode == 0, rc.stderr
+    assert "3072 timesteps" in rc.stdout
+    run = json.loads((ppo_run / "run.json").read_text())
+    assert run["resumed_at_timesteps"] == 1024 and run["num_timesteps"] == 3072
+    assert (ppo_run / "checkpoints" / "model_3072_steps.zip").is_file()
+    assert not list((ppo_run / "tb").glob("PPO_2"))  # the same TensorBoard run continues
+    evals = json.loads((ppo_run / "eval" / "evaluations.json").read_text())
+    assert [h["timesteps"] for h in evals["history"]] == [1024, 2048, 3072]
+    from stable_baselines3 import PPO
+
+    assert PPO.load(ppo_run / "model.zip", device="cpu").num_timesteps == 3072
+
+    out = tmp_path / "eval"
+    args = ["--env", "planar", "--policy", str(ppo_run / "model.zip"), "--episodes", "1", "--seeds", "0"]
+    assert eval_main([*args, "--max-episode-steps", "5", "--out", str(out), "--no-progress", "--quiet"]) == 0
+    assert json.loads((out / "results.json").read_text())["policy_type"] == "ppo"
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_off_policy_resume_restores_replay_buffer(algo, tmp_path):
+    overrides = {
+        "total_timesteps": 300,
+        "learning_starts": 100,
+        "batch_size": 32,
+        "checkpoint_freq": 150,
+        "eval_freq": 0,
+        "eval_episodes": 1,
+        "max_episode_steps": 40,
+        "env_kwargs": FAST,
+    }
+    first = train(algo, "planar", overrides=overrides, out=tmp_path, progress=False)
+    assert first["num_timesteps"] == 300
+    assert (tmp_path / "model_replay_buffer.pkl").is_file()
+    ckpt = tmp_path / "checkpoints" / "model_150_steps.zip"
+    assert (tmp_path / "checkpoints" / "model_replay_buffer_150_steps.pkl").is_file()
+    second = train(None, None, overrides={"total_timesteps": 400}, resume=ckpt, progress=False)
+    assert second["algo"] == algo and second["resumed_at_timesteps"] == 150
+    # SB3 calls the checkpoint callback before it stores that step's transition: 149 of 150.
+    assert second["replay_buffer_loaded"] == 149
+    assert 400 <= second["num_timesteps"] < 404  # rollouts of train_freq = 4 steps
+    assert load_policy(tmp_path / "model.zip").algo == algo
+
+
+# ------------------------------------------------------------ configuration
+def test_config_layers_and_overrides(tmp_path):
+    ppo = load_config("ppo", "puma")
+    assert ppo["total_timesteps"] == 100_000  # the puma section of configs/ppo.yaml
+    assert load_config("ppo", "planar")["total_timesteps"] == 200_000
+    cfg = load_config(
+        "ppo",
+        "planar",
+        overrides={"learning_rate": 1e-4, "policy_kwargs.net_arch": [32], "env_kwargs.disturbance_amplitude": 2.0},
+    )
+    assert cfg["hyperparams"]["learning_rate"] == 1e-4 and cfg["hyperparams"]["n_steps"] == 512
+    assert cfg["policy_kwargs"]["net_arch"] == [32] and cfg["env_kwargs"] == {"disturbance_amplitude": 2.0}
+    assert load_config("td3", "planar")["hyperparams"]["action_noise"] == {"type": "normal", "sigma": 0.1}
+    path = tmp_path / "c.yaml"
+    path.write_text("total_timesteps: 1e3\nhyperparams:\n  learning_rate: 3e-4\npuma:\n  n_envs: 2\n")
+    cfg = load_config("sac", "puma", path)
+    assert cfg["total_timesteps"] == 1000 and cfg["hyperparams"]["learning_rate"] == 3e-4 and cfg["n_envs"] == 2
+    for text, match in (
+        ("foo: 1\n", "unknown key 'foo'"),
+        ("puma:\n  bar: 1\n", r"\[puma\]: unknown key 'bar'"),
+        ("hyperparams:\n  n_stepz: 4\n", "unknown hyperparameter 'n_stepz' of PPO"),
+        ("algo: sac\n", "config for 'sac'"),
+    ):
+        path.write_text(text)
+        with pytest.raises(BaselinesError, match=match):
+            load_config("ppo", "puma", path)
+    with pytest.raises(BaselinesError, match="unknown key 'gamma_'"):
+        load_config("ppo", "planar", overrides={"gamma_": 0.9})
+
+
+# ------------------------------------------------------------- user errors
+@pytest.mark.parametrize(
+    ("module", "args", "message"),
+    [
+        ("baselines.evaluate", ["--env", "planar", "--policy", "missing.zip", "--out", "x"], "model file not found"),
+        ("baselines.evaluate", ["--env", "planar", "--policy", "greedy", "--out", "x"], "unknown policy"),
+        ("baselines.evaluate", ["--env", "cartpole", "--out", "x"], "unknown environment 'cartpole'"),
+        ("baselines.train", ["--resume", "missing.zip"], "model file not found"),
+        ("baselines.train", ["--algo", "dqn", "--env", "planar"], "unknown algorithm 'dqn'"),
+        ("baselines.train", ["--algo", "ppo", "--env", "mars"], "unknown environment 'mars'"),
+        ("baselines.train", ["--algo", "ppo", "--env", "planar", "--set", "n_stepz=4"], "unknown key 'n_stepz'"),
+        ("baselines.train", ["--algo", "sac", "--env", "planar", "--config", "CONFIG"], "unknown key 'foo'"),
+        ("baselines.train", ["--algo", "sac", "--env", "planar", "--config", "nope.yaml"], "config file not found"),
+    ],
+)
+def test_user_errors_one_line_nonzero_exit(module, args, message, tmp_path):
+    config = tmp_path / "bad.yaml"
+    config.write_text("foo: 1\n")
+    args = [str(config) if a == "CONFIG" else a for a in args]
+    proc = run_cli(module, *args, "--no-progress")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert message in lines[0] and lines[0].startswith(("tpsm-eval: error:", "tpsm-train: error:"))
