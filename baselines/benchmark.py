@@ -163,18 +163,16 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
             for key in rows:
                 runs = groups[key]
                 episodes = [
-                    {
-                        **r,
-                        "abort": r["abort"],
-                        "time_to_finish": np.nan if r["time_to_finish"] is None else r["time_to_finish"],
-                    }
+                    {**r, "time_to_finish": np.nan if r["time_to_finish"] is None else r["time_to_finish"]}
                     for d in runs
                     for r in d["episodes"]
                 ]
                 agg = aggregate(episodes)
-                n_seeds = len(runs) if key[2] not in ("analytic", "random") else len(runs[0]["seeds"])
-                per = n_seeds if len(runs) > 1 else len(runs[0]["seeds"])
-                cells = [key[2], key[1], f"{per} x {len(episodes) // per}"]
+                if len(runs) > 1:  # a trained agent: one run per training seed, each on the same episodes
+                    size = f"{len(runs)} x {len(episodes) // len(runs)}"
+                else:  # analytic or random: one run over the evaluation seeds
+                    size = f"{len(runs[0]['seeds'])} x {runs[0]['episodes_per_seed']}"
+                cells = [key[2], key[1], size]
                 for m in TABLE_METRICS:
                     a = agg[m]
                     fmt = labels[m].fmt

@@ -29,6 +29,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -261,7 +262,11 @@ def _video_env(env: gym.Env, folder: Path, prefix: str) -> gym.Env:
     from gymnasium.wrappers import RecordVideo
 
     try:
-        return RecordVideo(env, str(folder), episode_trigger=lambda i: i == 0, name_prefix=prefix, disable_logger=True)
+        with warnings.catch_warnings():  # one folder for every seed, each with its own file prefix
+            warnings.filterwarnings("ignore", message=".*Overwriting existing videos.*")
+            return RecordVideo(
+                env, str(folder), episode_trigger=lambda i: i == 0, name_prefix=prefix, disable_logger=True
+            )
     except gym.error.DependencyNotInstalled as exc:
         raise BaselinesError(f"--video needs moviepy (pip install 'tpsm-envs[video]'): {exc}") from None
 
