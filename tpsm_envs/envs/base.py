@@ -27,7 +27,7 @@ from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegati
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import Command
 
-__all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration"]
+__all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration", "validate_action"]
 
 #: The action modes of every bar-carrying environment.
 ACTION_MODES = ("speed", "reference", "speed+reference")
@@ -86,6 +86,36 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
     except InfeasibleStartError as exc:
         raise ConfigurationError(name, f"{e0.tolist()} puts the start outside level 1 ({exc})") from None
     return q
+
+
+def validate_action(action: Any, dim: int, what: str = "action", where: str = "") -> NDArray[np.float64]:
+    """A validated copy of an action in ``Box(-1, 1, (dim,))``, clipped to [-1, 1].
+
+    Args:
+        action: The action: anything ``np.asarray`` turns into ``dim`` numbers
+            (a scalar where ``dim == 1``); float or integer dtype.
+        dim: Number of entries.
+        what: How the messages name the action (e.g. ``"action of agent 'robot_0'"``).
+        where: Appended to the shape message (e.g. ``" in action_mode 'speed'"``).
+
+    Returns:
+        Shape (dim,), float64, each entry clipped to [-1, 1].
+
+    Raises:
+        ActionError: Not numeric, wrong shape, NaN or inf.
+    """
+    try:
+        a = np.asarray(action)
+    except Exception as exc:
+        raise ActionError(f"{what} must be an array of {dim} numbers, got {action!r} ({exc})") from None
+    if a.dtype.kind not in "fiu":
+        raise ActionError(f"{what} must be numeric (float or int), got dtype {a.dtype} in {action!r}")
+    if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
+        raise ActionError(f"{what} must have shape ({dim},){where}, got {a.shape}")
+    a = a.astype(np.float64).reshape(dim)
+    if not np.isfinite(a).all():
+        raise ActionError(f"{what} must be finite, got {a.tolist()}")
+    return np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # documented clipping to [-1, 1]
 
 
 class _Trace:
@@ -355,19 +385,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # ---------------------------------------------------------------- action
     def _command(self, action: Any) -> tuple[Command, NDArray[np.float64] | None]:
         """Validate and map an action to a supervisor :class:`Command` (state untouched on error)."""
-        dim = self.action_space.shape[0]
-        try:
-            a = np.asarray(action)
-        except Exception as exc:
-            raise ActionError(f"action must be an array of {dim} numbers, got {action!r} ({exc})") from None
-        if a.dtype.kind not in "fiu":
-            raise ActionError(f"action must be numeric (float or int), got dtype {a.dtype} in {action!r}")
-        if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
-            raise ActionError(f"action must have shape ({dim},) in action_mode {self.action_mode!r}, got {a.shape}")
-        a = a.astype(np.float64).reshape(dim)
-        if not np.isfinite(a).all():
-            raise ActionError(f"action must be finite, got {a.tolist()}")
-        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # documented clipping to [-1, 1]
+        a = validate_action(action, self.action_space.shape[0], where=f" in action_mode {self.action_mode!r}")
         speed = 0.5 * (float(a[0]) + 1.0) if self._speed_dim else 1.0
         offset = a[self._speed_dim :] * self._offset_scale if self._ref else None
         return Command(speed=speed, offset=offset), offset
