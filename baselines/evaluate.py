@@ -41,6 +41,7 @@ import numpy as np
 from baselines.common import (
     ACTION_MODES,
     BaselinesError,
+    action_mode_from_dim,
     cli_guard,
     make_env,
     parse_assignments,
@@ -295,8 +296,9 @@ def evaluate(
             the policy (:func:`evaluate_policy`).
         episodes: Episodes per seed.
         deterministic: Passed to ``predict``.
-        action_mode: None: the model's (from its sidecar or action size), or
-            ``"speed"`` for ``"analytic"`` / ``"random"``.
+        action_mode: None: a model's own (from its sidecar, else its action
+            size), a policy object's (its action size), or ``"speed"`` for
+            ``"analytic"`` / ``"random"``.
         backend: Engine: ``"auto"``, ``"fast"`` or ``"reference"``.
         env_kwargs: Further environment arguments (e.g. ``disturbance_amplitude``).
         max_episode_steps: Time limit in steps (None: the registered 1000).
@@ -330,7 +332,13 @@ def evaluate(
             if trained_on and trained_on != env_id:
                 raise BaselinesError(f"{spec} was trained on {trained_on}, not {env_id}")
     if action_mode is None:
-        action_mode = loaded.action_mode(env_id) if isinstance(loaded, SB3Policy) else "speed"
+        space = getattr(loaded, "action_space", None)
+        if isinstance(loaded, SB3Policy):
+            action_mode = loaded.action_mode(env_id)
+        elif space is not None:  # a policy object: the mode of its action size
+            action_mode = action_mode_from_dim(env_id, int(space.shape[0]))
+        else:
+            action_mode = "speed"
     if action_mode not in ACTION_MODES:
         raise BaselinesError(f"unknown action mode {action_mode!r}; choose one of {', '.join(ACTION_MODES)}")
     start = time.perf_counter()
