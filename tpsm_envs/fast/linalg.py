@@ -7,26 +7,29 @@ most 12 columns.
 The reference (:func:`tpsm_envs.supervisor.linalg.priority_solve`) keeps the
 null-space projector ``N_i`` (n, n) and takes one SVD of ``A_i N_{i-1}`` per
 level. Here the null space is kept as an orthonormal basis ``Z_i`` (n, r_i),
-``N_i = Z_i Z_i^T``, and the SVD is taken of the smaller ``C_i = A_i Z_{i-1}``
-(m_i, r_{i-1}): its singular values are those of ``A_i N_{i-1}`` (``Z`` has
-orthonormal columns) and its right singular vectors ``W`` give those of
-``A_i N_{i-1}`` as ``Z W``. So the level's damped solution (eq. 14, gain
-``s / (s^2 + lambda^2)``) and the exact projector with the relative rank
-tolerance (singular values ``<= rtol * s_max`` count as zero) are the
-reference's, up to round-off:
+``N_i = Z_i Z_i^T``, and the level is solved through the smaller
+``C_i = A_i Z_{i-1}`` (m_i, r_{i-1}): its singular values are those of
+``A_i N_{i-1}`` (``Z`` has orthonormal columns; the reference's extra
+round-off singular values lie below its tolerance) and its right singular
+vectors ``W`` give those of ``A_i N_{i-1}`` as ``Z W``. So the level's damped
+solution and projector are the reference's, up to round-off:
 
-* ``x_i = x_{i-1} + Z W diag(s / (s^2 + lambda^2)) U^T (b_i - A_i x_{i-1})``;
+* kept singular values are those ``> rtol * |A_i|_F`` (the reference's rank
+  tolerance, relative to ``A_i`` itself);
+* ``x_i = x_{i-1} + Z W diag(g) U^T (b_i - A_i x_{i-1})``, gain
+  ``g = s / (s^2 + lambda^2)`` on the kept singular values and 0 elsewhere
+  (eq. 14);
 * ``Z_i = Z_{i-1} W_perp``, ``W_perp`` an orthonormal basis of the complement
   of the kept right singular vectors.
 
-The one difference beyond round-off: where the reference's ``N_{i-1}`` leaves
-round-off directions (singular values ~1e-16 of ``A_i N_{i-1}``) those get a
-gain ``~1e-16 / lambda^2`` there and none here; with ``lambda > 0`` this is a
-round-off-sized difference (with ``lambda = 0`` the reference inverts them).
-
-The SVD is the one-sided Jacobi (Hestenes) method, applied to whichever of
-``C`` and ``C^T`` has fewer columns; it computes small singular values to high
-relative accuracy, which the rank tolerance needs (NOTES, "Detail 1").
+Two ways to get there. When every pivot of a column-pivoted QR of ``C`` (or
+``C^T``) is far above the tolerance, the level has full rank, the damped
+solution is the damped least-squares problem solved by Givens rotations and
+the projector comes from the QR's reflectors: cheap. Otherwise (a singular
+value that might be near or below the tolerance, or lambda = 0) the level
+takes the SVD, by the one-sided Jacobi (Hestenes) method on whichever of
+``C`` and ``C^T`` has fewer columns, which computes small singular values to
+high relative accuracy, as the rank tolerance needs (NOTES, "Detail 1").
 """
 
 from __future__ import annotations
@@ -44,10 +47,8 @@ __all__ = ["complement_basis", "jacobi_columns", "level_step", "make_solve_work"
 _EPS = 2.220446049250313e-16
 #: Sweeps after which the Jacobi iteration stops (it converges in 4-8).
 _MAX_SWEEPS = 40
-#: ``|R_jj| / |R_00|`` below this is round-off (a zero singular value) for the QR path.
-_QR_ZERO = 1e-13
-#: ``|R_jj| / |R_00|`` above ``rtol`` times this is a kept singular value for the QR path
-#: (pivoted QR underestimates a singular value by a modest factor).
+#: The QR path is taken when every pivot ``|R_jj|`` exceeds the rank tolerance by this
+#: factor (a column-pivoted QR underestimates a singular value by a modest factor).
 _QR_MARGIN = 1e3
 
 
@@ -282,16 +283,15 @@ def _reflect_vector_col(g, bj, j, c, r):
 
 
 @inline_kernel
-def _level_qr(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis):
-    """The level by pivoted QR and Givens-damped solve; ``(-1, r)`` when it cannot decide the rank.
+def _level_qr(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis):
+    """A full-rank level by pivoted QR and a Givens-damped solve; ``(-1, r)`` if not certified.
 
-    Cheaper than the SVD, and the same damped solution (eq. 14 is a damped
-    least-squares problem, solved here in stable form). The rank is decided
-    from ``|R_jj| / |R_00|`` when every ratio is clearly above the tolerance
-    or at round-off level; otherwise (a singular value near the tolerance, a
-    rank-deficient tall level whose basis is needed, or lambda = 0) the
-    caller falls back to the SVD, so the rank decisions are the reference's.
-    It returns before touching ``x``, ``z`` or ``res`` in that case.
+    When every pivot is far above the tolerance ``thresh`` every singular
+    value is kept, so eq. (14) is the damped least-squares problem
+    ``min |C y - res|^2 + lambda^2 |y|^2``, solved here in stable form, and
+    the kept right singular vectors span the QR's first reflectors. Else
+    (or with lambda = 0) it returns before touching ``x``, ``z`` or ``res``
+    and the caller takes the SVD.
     """
     if not lam > 0.0:
         return -1, r
@@ -303,20 +303,9 @@ def _level_qr(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis):
     else:
         glen, p = m, r
     qr_pivoted(g, glen, p, perm, rdiag, beta)
-    r0 = abs(rdiag[0])
-    if r0 == 0.0:
-        return 0, r
-    zero = min(_QR_ZERO, rtol / 100.0) * r0
-    clear = rtol * _QR_MARGIN * r0
-    rank = 0
-    for j in range(p):
-        dj = abs(rdiag[j])
-        if dj > clear:
-            rank += 1
-        elif dj >= zero:
-            return -1, r
-    if not rows and rank < r and basis:
+    if not abs(rdiag[p - 1]) > _QR_MARGIN * thresh:  # |R_jj| is non-increasing
         return -1, r
+    rank = p
     if rows:
         # P^T C = R^T Q^T: u = argmin |R^T u - P^T res|^2 + lam^2 |u|^2, x_z = Q [u; 0];
         # R^T is lower triangular: reverse rows and columns to make it upper.
@@ -346,11 +335,11 @@ def _level_qr(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis):
         for i in range(p):
             y[perm[i]] = u[i]
     _add_basis_times(x, z, n, r, y, ident)
-    if not basis or rank == 0:
+    if not basis:
         return rank, r
     if rank == r:
         return rank, 0
-    # rows: the kept rows span Q[:, :rank]; the null space is Q[:, rank:r].
+    # Only a wide C is left (rank = m < r): its rows span Q[:, :m], the null space Q[:, m:r].
     if ident:
         _identity(z, n)
     _reflect_rows(z, n, g, beta, rank, r)
@@ -392,7 +381,7 @@ def _add_basis_times(x, z, n, r, y, ident):
 
 
 @inline_kernel
-def _level_svd(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis):
+def _level_svd(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis):
     """The level by the one-sided Jacobi SVD of ``C`` (the reference's computation)."""
     g, v, sv, dz = ws.g, ws.v, ws.sv, ws.y
     lam2 = lam * lam
@@ -403,17 +392,15 @@ def _level_svd(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis):
     _load(g, c, m, r, rows)
     glen = r if rows else m
     jacobi_columns(g, glen, p, v)
-    smax = 0.0
     for j in range(p):
         acc = 0.0
         for l in range(glen):
             acc += g[l, j] * g[l, j]
         sv[j] = math.sqrt(acc)
-        smax = max(smax, sv[j])
     for j in range(p):
+        if not sv[j] > thresh:
+            continue  # not kept: no gain
         den = sv[j] * sv[j] + lam2
-        if not den > 0.0:
-            continue
         if rows:
             # C^T U = W S: column j of g is s_j w_j, u_j = v[:, j].
             acc = 0.0
@@ -431,12 +418,10 @@ def _level_svd(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis):
             for l in range(r):
                 dz[l] += coef * v[l, j]
     _add_basis_times(x, z, n, r, dz, ident)
-    thresh = rtol * smax
     rank = 0
-    if smax > 0.0:
-        for j in range(p):
-            if sv[j] > thresh:
-                rank += 1
+    for j in range(p):
+        if sv[j] > thresh:
+            rank += 1
     if not basis or rank == 0:
         return rank, r
     if rank == r:
@@ -481,7 +466,7 @@ def level_step(a, b, m, identity, z, r, ident, lam, rtol, x, ws, basis):
         r: Its dimension.
         ident: ``z`` is the identity (no level above had rows); not read then.
         lam: Damping lambda of eq. (14).
-        rtol: Relative rank tolerance of the projector.
+        rtol: Rank tolerance: kept singular values exceed ``rtol * |A_i|_F``.
         x: Solution so far, shape (n,); updated in place.
         ws: :class:`~tpsm_envs.fast.layout.SolveWork` workspace.
         basis: Update ``z`` (not needed after the last level).
@@ -494,6 +479,14 @@ def level_step(a, b, m, identity, z, r, ident, lam, rtol, x, ws, basis):
     if r == 0:
         return 0, 0
     c, res = ws.c, ws.res
+    if identity:
+        fro2 = float(m)
+    else:
+        fro2 = 0.0
+        for i in range(m):
+            for l in range(n):
+                fro2 += a[i, l] * a[i, l]
+    thresh = rtol * math.sqrt(fro2)
     for i in range(m):
         if identity:
             res[i] = b[i] - x[i]
@@ -513,10 +506,10 @@ def level_step(a, b, m, identity, z, r, ident, lam, rtol, x, ws, basis):
                     acc += a[i, l] * z[l, j]
                 c[i, j] = acc
     if ws.use_qr[0]:
-        rank, r_new = _level_qr(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis)
+        rank, r_new = _level_qr(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis)
         if rank >= 0:
             return rank, r_new
-    return _level_svd(c, res, m, r, z, n, ident, lam, rtol, x, ws, basis)
+    return _level_svd(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis)
 
 
 @inline_kernel
@@ -534,7 +527,7 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last):
             shape (>= nlev, 3), int.
         nlev: Number of levels.
         lams: lambda per level, shape (>= nlev,).
-        rtol: Relative rank tolerance of the projectors.
+        rtol: Rank tolerance: a level keeps its singular values above ``rtol * |A_i|_F``.
         x: Output solution, shape (n,).
         ranks: Output numerical rank of ``A_i N_{i-1}`` per level, shape (>= nlev,), int.
         ws: :class:`~tpsm_envs.fast.layout.SolveWork` workspace.
