@@ -7,11 +7,13 @@ use (``import tpsm_envs`` stays cheap).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -42,6 +44,34 @@ _NOTICE_AFTER_S = 1.0
 _kernel = None
 _kernel_lock = threading.Lock()
 
+#: Modules whose compiled code ends up in the kernel.
+_KERNEL_MODULES = ("_jit", "layout", "linalg", "kinematics", "scenarios", "tick")
+
+
+def _drop_stale_cache(dispatcher) -> None:
+    """Delete Numba's cached kernels if any kernel source changed since they were cached.
+
+    Numba keys a cached function on its own file only: a change in a module
+    it calls (``linalg`` under ``tick.run_batch``) would otherwise keep
+    running the old code. A digest of every kernel module is kept beside the
+    cache; when it differs, the cached files of those modules are removed
+    (before the first call loads them) and the kernels are compiled again.
+    """
+    cache_dir = Path(dispatcher.stats.cache_path)
+    sources = [Path(__file__).with_name(f"{name}.py") for name in _KERNEL_MODULES]
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
+    stamp = cache_dir / "tpsm_kernels.sha256"
+    try:
+        if stamp.is_file() and stamp.read_text().strip() == digest:
+            return
+        for name in _KERNEL_MODULES:
+            for f in cache_dir.glob(f"{name}.*.nb[ic]"):
+                f.unlink()
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest + "\n")
+    except OSError as err:  # a read-only cache only costs a compilation
+        log.debug("tpsm fast path: cannot refresh the kernel cache in %s: %s", cache_dir, err)
+
 
 def _run_kernel(*args) -> None:
     """Call :func:`~tpsm_envs.fast.tick.run_batch`; the first call in the process
@@ -59,6 +89,7 @@ def _run_kernel(*args) -> None:
             try:
                 from tpsm_envs.fast.tick import run_batch
 
+                _drop_stale_cache(run_batch)
                 run_batch(*args)
             finally:
                 timer.cancel()
@@ -352,9 +383,10 @@ class BatchEngine:
             raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
         b, k, m = self.copies, self.k, self.m
         try:
-            spd = np.ascontiguousarray(np.broadcast_to(np.asarray(speed, dtype=float), (b,)))
+            # Writable copies: a read-only array would be another kernel signature.
+            spd = np.array(np.broadcast_to(np.asarray(speed, dtype=float), (b,)))
             off = np.zeros((b, k)) if offset is None else np.asarray(offset, dtype=float)
-            off = np.ascontiguousarray(np.broadcast_to(off, (b, k)))
+            off = np.array(np.broadcast_to(off, (b, k)))
         except ValueError:
             raise ConfigurationError(
                 "command", f"speed must be a scalar or ({b},), offset ({k},) or ({b}, {k})"

@@ -1,0 +1,423 @@
+"""The compiled fast path (tpsm_envs.fast) against the NumPy reference, its specification.
+
+How equivalence is tested, and why so. The reference tick is sensitive to
+round-off: level 1 chatters (two-sided sliding of the equality rows, eq. 41),
+and every tick takes a sign and an active-set decision on phi values of the
+size of the band, so a round-off difference that lands on such a decision
+changes the command by u_1+ and the trajectories separate. Measured: moving
+q0[0] of the 3R experiment by ONE ulp makes the reference itself differ from
+itself by 0.28 rad in q before the end of the run (and by 10 rad/s^2 in qddot
+at the first tick), while s(t) stays identical. No reimplementation can match
+a free-running 3R trajectory tightly everywhere. So:
+
+1. Re-synchronised windows, the tight test: the reference run is cut into
+   windows of ``WINDOW`` ticks; at each window start the fast engine takes
+   the reference's full state (``set_state``; both engines share the state
+   format) and runs the window. Over every tick of both paper experiments
+   the active set must be identical and q, qdot, qddot, phi, f_AR and s
+   within the tolerances below. The deviation measured on this machine is
+   written next to each tolerance; the tolerances leave headroom for other
+   CPUs and NumPy/BLAS builds (different summation orders and FMA use).
+2. Free runs: PUMA follows the reference free-running to ~2e-9 rad over all
+   50,125 ticks with identical active sets; the 3R run to ~1e-7 rad until
+   t ~ 3.7 s and within ~1e-3 rad to the end, with the same number of ticks
+   and identical s and f_AR. Those are asserted with their own (looser,
+   measured) bounds.
+3. A PUMA run with a sinusoidal disturbance and a moved, moving obstacle,
+   windowed as in 1.
+
+The reference runs (~60 s together on the 2-core machine) are made once per
+session by module-scoped fixtures.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tpsm_envs import scenarios
+from tpsm_envs.engine import Recorder, ReferenceEngine
+from tpsm_envs.fast import BatchEngine, FastEngine, supports
+from tpsm_envs.fast.linalg import damped_triangular, jacobi_columns, make_solve_work, priority_solve, qr_pivoted
+from tpsm_envs.scenarios import SinusoidalDisturbance
+from tpsm_envs.supervisor import AbortReason, Command, JointDamping
+from tpsm_envs.supervisor.linalg import priority_solve as reference_priority_solve
+
+#: Ticks per re-synchronised window.
+WINDOW = 500
+
+#: Tolerances of the windowed comparison (max over every tick of a run). Measured on
+#: this machine (worst of the two paper runs and the disturbed run): q 1.4e-13 rad,
+#: qdot 1.2e-12 rad/s, qddot 2.1e-9 rad/s^2 (|qddot| up to ~600), phi 1.8e-13, s and
+#: f_AR identical, active sets identical. The tolerances are ~1e4 above: room for
+#: other CPUs and NumPy/BLAS builds (summation order, FMA), still far below any
+#: physical scale (the band of eq. 41 is Ts u_1+ = 2e-3 .. 5e-3).
+TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12}
+
+#: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad with
+#: identical active sets; 3R q 1.2e-3 rad (565 of 12,416 ticks with another active set).
+FREE_PUMA_Q = 1e-6
+FREE_PLANAR_Q = 2e-2
+
+
+# ---------------------------------------------------------------- fixtures
+def _reference_windows(sc, ticks: int | None = None):
+    """Run the reference to the end (or ``ticks``) in windows, keeping each window's start state."""
+    eng = ReferenceEngine(sc)
+    n_max = ticks or int(np.ceil(2.0 * sc.s_end / sc.supervisor.config.sdot_max / sc.sample_time))
+    rec = Recorder(n_max, eng.n, eng.k, eng.m)
+    starts, summaries = [], []
+    while rec.size < n_max:
+        starts.append((rec.size, eng.get_state()))
+        summary = eng.run(min(WINDOW, n_max - rec.size), recorder=rec, until_stopped=True)
+        summaries.append(summary)
+        if summary.finished or summary.stopped or summary.ticks == 0:
+            break
+    return {"rec": rec.arrays(), "starts": starts, "summaries": summaries}
+
+
+def _disturbed_puma():
+    rng = np.random.default_rng(7)
+    dist = SinusoidalDisturbance.random(12, amplitude=2.0, rng=rng, max_frequency=3.0)
+    return scenarios.make(
+        "puma", obstacle_center=(0.15, 0.95, 0.2), obstacle_velocity=(0.04, 0.0, 0.0), disturbance=dist
+    )
+
+
+@pytest.fixture(scope="module")
+def planar():
+    return scenarios.make("planar")
+
+
+@pytest.fixture(scope="module")
+def puma():
+    return scenarios.make("puma")
+
+
+@pytest.fixture(scope="module")
+def ref_planar(planar):
+    return _reference_windows(planar)
+
+
+@pytest.fixture(scope="module")
+def ref_puma(puma):
+    return _reference_windows(puma)
+
+
+@pytest.fixture(scope="module")
+def disturbed():
+    sc = _disturbed_puma()
+    return sc, _reference_windows(sc, ticks=7_500)
+
+
+# ------------------------------------------------------------ comparisons
+def _windowed(sc, ref):
+    """Max deviation per field of the fast engine re-synchronised at every window start."""
+    fast = FastEngine(sc)
+    total = ref["rec"]["t"].size
+    rec = Recorder(total, fast.n, fast.k, fast.m)
+    worst = dict.fromkeys(TOL, 0.0)
+    for (start, state), ref_summary in zip(ref["starts"], ref["summaries"], strict=True):
+        fast.set_state(state)
+        rec.size = start
+        summary = fast.run(ref_summary.ticks, recorder=rec, until_stopped=True)
+        assert summary.ticks == ref_summary.ticks
+        assert summary.finished == ref_summary.finished
+        assert summary.reason == ref_summary.reason
+        np.testing.assert_array_equal(summary.active, ref_summary.active)
+    got = rec.arrays()
+    np.testing.assert_array_equal(got["active"], ref["rec"]["active"], err_msg="active sets differ")
+    np.testing.assert_array_equal(got["aborted"], ref["rec"]["aborted"])
+    for key in worst:
+        worst[key] = float(np.max(np.abs(got[key] - ref["rec"][key])))
+    return worst
+
+
+def _assert_within(worst):
+    bad = {k: v for k, v in worst.items() if not v <= TOL[k]}
+    assert not bad, f"deviations beyond tolerance: {bad} (tolerances {TOL})"
+
+
+def test_planar_paper_run_windowed(planar, ref_planar):
+    _assert_within(_windowed(planar, ref_planar))
+
+
+def test_puma_paper_run_windowed(puma, ref_puma):
+    _assert_within(_windowed(puma, ref_puma))
+
+
+def test_disturbed_moving_obstacle_windowed(disturbed):
+    sc, ref = disturbed
+    assert np.any(ref["rec"]["active"][:, sc.supervisor.level1.groups["collision"]]), "the obstacle must be met"
+    _assert_within(_windowed(sc, ref))
+
+
+def _free_run(sc, ref):
+    fast = FastEngine(sc)
+    rec = Recorder(ref["rec"]["t"].size, fast.n, fast.k, fast.m)
+    fast.run(rec.capacity, recorder=rec, until_stopped=True)
+    return rec.arrays()
+
+
+def test_puma_free_run(puma, ref_puma):
+    got, want = _free_run(puma, ref_puma), ref_puma["rec"]
+    assert got["t"].size == want["t"].size
+    np.testing.assert_array_equal(got["active"], want["active"])
+    np.testing.assert_allclose(got["s"], want["s"], rtol=0, atol=TOL["s"])
+    np.testing.assert_allclose(got["f_ar"], want["f_ar"], rtol=0, atol=TOL["f_ar"])
+    assert np.max(np.abs(got["q"] - want["q"])) <= FREE_PUMA_Q
+
+
+def test_planar_free_run(planar, ref_planar):
+    got, want = _free_run(planar, ref_planar), ref_planar["rec"]
+    assert got["t"].size == want["t"].size
+    np.testing.assert_allclose(got["s"], want["s"], rtol=0, atol=TOL["s"])
+    np.testing.assert_allclose(got["f_ar"], want["f_ar"], rtol=0, atol=TOL["f_ar"])
+    assert np.max(np.abs(got["q"] - want["q"])) <= FREE_PLANAR_Q
+
+
+# ------------------------------------------------- engine interface, batch
+def test_step_summaries_match_reference(planar):
+    """Every StepSummary field of a few chunked calls, with a command (speed and offset)."""
+    ref, fast = ReferenceEngine(planar), FastEngine(planar)
+    cmd = Command(speed=0.7, offset=np.array([0.02, -0.01, 0.0]))
+    for ticks in (1, 0, 120, 250):
+        a, b = ref.run(ticks, cmd), fast.run(ticks, cmd)
+        for name in a.__dataclass_fields__:
+            va, vb = getattr(a, name), getattr(b, name)
+            if (isinstance(va, np.ndarray) and va.dtype == bool) or isinstance(va, (bool, str, int)):
+                np.testing.assert_array_equal(vb, va, err_msg=name)
+            else:
+                np.testing.assert_allclose(vb, va, rtol=1e-9, atol=1e-9, err_msg=name)
+    for name in ("t", "s", "f_ar", "aborted", "reason"):
+        assert getattr(fast, name) == pytest.approx(getattr(ref, name), abs=1e-12)
+    np.testing.assert_allclose(fast.q, ref.q, atol=1e-12)
+
+
+def test_state_roundtrip_and_exchange(puma):
+    ref, fast = ReferenceEngine(puma), FastEngine(puma)
+    ref.run(300)
+    fast.set_state(ref.get_state())
+    snap = fast.get_state()
+    a = fast.run(200)
+    fast.set_state(snap)
+    b = fast.run(200)
+    np.testing.assert_array_equal(a.phi, b.phi)  # deterministic from a snapshot
+    c = ref.run(200)
+    np.testing.assert_allclose(a.phi, c.phi, atol=1e-10)
+    assert fast.get_state()["supervisor"].ticks == 500
+
+
+def test_batch_copies_are_independent(planar):
+    """B copies with their own speed, offset, disturbance and start equal B single runs."""
+    rng = np.random.default_rng(3)
+    dists = [None, SinusoidalDisturbance.random(6, 1.0, rng), SinusoidalDisturbance.random(6, 3.0, rng)]
+    speed = np.array([1.0, 0.5, 0.8])
+    offset = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, -0.03, 0.01]])
+    batch = BatchEngine(planar, 3, disturbances=dists)
+    q0 = planar.q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    batch.reset(1, q0=q0)
+    out = [batch.run(200, speed, offset) for _ in range(2)][-1]
+    assert out.ticks.shape == (3,) and out.phi.shape == (3, planar.supervisor.level1.size)
+    for i in range(3):
+        single = BatchEngine(planar, 1, disturbances=[dists[i]])
+        for _ in range(2):
+            s = single.run(200, speed[i], offset[i])
+        np.testing.assert_array_equal(s.phi[0], out.phi[i])
+        np.testing.assert_array_equal(single.q[0], batch.q[i])
+        assert out.copy_summary(i).ticks == 200
+    assert len({float(x) for x in batch.s}) == 3
+
+
+def test_batch_reset_subset_and_scenario_list():
+    a = scenarios.make("puma")
+    b = scenarios.make("puma", obstacle_center=(0.1, 0.9, 0.25), K2p=300.0)
+    batch = BatchEngine([a, b])
+    batch.run(50)
+    q_b = batch.q[1].copy()
+    batch.reset([0])
+    assert batch.t[0] == 0.0 and batch.t[1] > 0.0
+    np.testing.assert_array_equal(batch.q[1], q_b)
+    with pytest.raises(ValueError, match="share"):
+        BatchEngine([a, scenarios.make("puma", N_cp=5)])
+
+
+def test_safe_stop_matches_reference():
+    """A disturbance beyond what u_1+ dominates (eq. 20) trips the safe stop; both engines brake alike."""
+    dist = SinusoidalDisturbance(amplitude=(60.0,) * 6, frequency=(1.0,) * 6, phase=(1.5,) * 6)
+    sc = scenarios.make("planar", disturbance=dist)
+    ref, fast = ReferenceEngine(sc), FastEngine(sc)
+    ra, fa = Recorder(3000, 6, 3, 14), Recorder(3000, 6, 3, 14)
+    a = ref.run(3000, recorder=ra, until_stopped=True)
+    b = fast.run(3000, recorder=fa, until_stopped=True)
+    assert a.aborted and b.aborted and a.stopped and b.stopped
+    assert b.reason == a.reason == AbortReason.EXCURSION
+    assert a.ticks == b.ticks
+    got, want = fa.arrays(), ra.arrays()
+    np.testing.assert_array_equal(got["aborted"], want["aborted"])  # the same abort tick (706 here)
+    np.testing.assert_allclose(got["q"], want["q"], rtol=0, atol=TOL["q"])  # measured 6e-14
+
+
+def test_nonfinite_state_latches_nonfinite(planar):
+    ref, fast = ReferenceEngine(planar), FastEngine(planar)
+    state = ref.get_state()
+    state["qdot"] = state["qdot"].copy()
+    state["qdot"][2] = np.nan
+    ref.set_state(state)
+    fast.set_state(state)
+    with np.errstate(all="ignore"):
+        a = ref.run(5)
+    b = fast.run(5)
+    assert a.reason == b.reason == AbortReason.NONFINITE
+    assert a.ticks == b.ticks
+
+
+def test_supports():
+    assert supports(scenarios.make("planar"))
+    assert supports(scenarios.make("puma", literal=True))
+    assert supports(scenarios.make("planar", level2_mode="switching"))
+    sc = scenarios.make("planar")
+    sc.supervisor.lower = [JointDamping(10.0), JointDamping(1.0)]
+    assert not supports(sc)
+
+
+def test_switching_level2_and_current_switching_match(planar):
+    """Eq. (35) in level 2 and the literal switching rule, over a short stretch."""
+    sc = scenarios.make("planar", level2_mode="switching", switching="current")
+    ref, fast = ReferenceEngine(sc), FastEngine(sc)
+    ra, fa = Recorder(400, 6, 3, 14), Recorder(400, 6, 3, 14)
+    ref.run(400, recorder=ra)
+    fast.run(400, recorder=fa)
+    np.testing.assert_array_equal(fa.active, ra.active)
+    np.testing.assert_allclose(fa.q, ra.q, atol=TOL["q"])
+
+
+def test_recorder_without_room_is_refused(planar):
+    fast = FastEngine(planar)
+    with pytest.raises(ValueError, match="room"):
+        fast.run(10, recorder=Recorder(5, 6, 3, 14))
+
+
+def test_import_does_not_load_numba():
+    code = "import tpsm_envs, tpsm_envs.fast, sys; print('numba' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+# ------------------------------------------------------------ linear algebra
+def _stack(levels, identity_last=False):
+    a = np.vstack([lv[0] for lv in levels])
+    b = np.concatenate([lv[1] for lv in levels])
+    rows = np.zeros((len(levels), 3), dtype=np.int64)
+    i = 0
+    for j, (aj, _) in enumerate(levels):
+        rows[j] = (i, i + aj.shape[0], int(identity_last and j == len(levels) - 1))
+        i += aj.shape[0]
+    return a, b, rows
+
+
+def _fast_solve(levels, lams, rtol=1e-8, use_qr=True, identity_last=False):
+    a, b, rows = _stack(levels, identity_last)
+    n = a.shape[1]
+    ws = make_solve_work(a.shape[0], n)
+    ws.use_qr[0] = use_qr
+    x = np.zeros(n)
+    ranks = np.zeros(len(levels), dtype=np.int64)
+    r = priority_solve(a, b, rows, len(levels), np.asarray(lams, dtype=float), rtol, x, ranks, ws, True)
+    z = ws.z[:, :r]
+    return x, ranks, z @ z.T
+
+
+def _random_levels(rng, n, sizes, deficient):
+    levels = []
+    for m in sizes:
+        a = rng.standard_normal((m, n))
+        if deficient and m >= 2:
+            a[-1] = 0.6 * a[0] - 0.4 * a[1 % m]  # an exactly dependent row
+        levels.append((a, rng.standard_normal(m)))
+    return levels
+
+
+@pytest.mark.parametrize("use_qr", [True, False], ids=["qr", "svd"])
+@pytest.mark.parametrize("deficient", [False, True], ids=["full", "rank-deficient"])
+def test_priority_solve_matches_numpy(use_qr, deficient):
+    """x, ranks and the final projector N_M (= Z Z^T) against the reference solve."""
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        n = int(rng.choice([6, 12]))
+        sizes = (int(rng.integers(0, 10)), int(rng.integers(0, 7)))
+        levels = [*_random_levels(rng, n, sizes, deficient), (np.eye(n), rng.standard_normal(n))]
+        lams = (1e-3, 0.1, 0.1)
+        want = reference_priority_solve(levels, lams, 1e-8)
+        x, ranks, proj = _fast_solve(levels, lams, use_qr=use_qr, identity_last=True)
+        np.testing.assert_array_equal(ranks, want.ranks)
+        np.testing.assert_allclose(x, want.x, rtol=0, atol=1e-9 * max(1.0, np.abs(want.x).max()))
+        np.testing.assert_allclose(proj, want.projector, rtol=0, atol=1e-10)
+
+
+def test_priority_solve_empty_and_zero_levels():
+    rng = np.random.default_rng(5)
+    n = 6
+    levels = [
+        (np.zeros((0, n)), np.zeros(0)),  # an empty level
+        (np.zeros((2, n)), np.ones(2)),  # a zero matrix: rank 0
+        (rng.standard_normal((3, n)), np.ones(3)),
+    ]
+    want = reference_priority_solve(levels, 0.01, 1e-8)
+    x, ranks, proj = _fast_solve(levels, (0.01, 0.01, 0.01))
+    np.testing.assert_array_equal(ranks, want.ranks)
+    np.testing.assert_allclose(x, want.x, atol=1e-12)
+    np.testing.assert_allclose(proj, want.projector, atol=1e-12)
+
+
+def test_priority_solve_near_tolerance_uses_the_svd_decision():
+    """A singular value just above / below rtol * s_max: the rank is the reference's."""
+    rng = np.random.default_rng(2)
+    u, _, vt = np.linalg.svd(rng.standard_normal((3, 6)), full_matrices=False)
+    for sv_min in (3e-8, 5e-9):
+        a = (u * np.array([1.0, 0.5, sv_min])) @ vt
+        levels = [(a, rng.standard_normal(3)), (np.eye(6), rng.standard_normal(6))]
+        want = reference_priority_solve(levels, (1e-3, 0.1), 1e-8)
+        x, ranks, proj = _fast_solve(levels, (1e-3, 0.1), identity_last=True)
+        np.testing.assert_array_equal(ranks, want.ranks)
+        np.testing.assert_allclose(proj, want.projector, atol=1e-10)
+        np.testing.assert_allclose(x, want.x, atol=1e-9 * np.abs(want.x).max())
+
+
+def test_jacobi_columns_is_an_svd():
+    rng = np.random.default_rng(4)
+    for p, q in ((12, 6), (6, 6), (5, 3), (3, 5)):
+        g0 = rng.standard_normal((p, q))
+        g, v = g0.copy(), np.zeros((q, q))
+        jacobi_columns(g, p, q, v)
+        np.testing.assert_allclose(g0 @ v, g, atol=1e-13)
+        np.testing.assert_allclose(v.T @ v, np.eye(q), atol=1e-13)
+        gram = g.T @ g
+        np.testing.assert_allclose(gram - np.diag(np.diag(gram)), 0.0, atol=1e-12)
+        sv = np.sort(np.sqrt(np.diag(gram)))[::-1][: min(p, q)]
+        np.testing.assert_allclose(sv, np.linalg.svd(g0, compute_uv=False), rtol=1e-12)
+
+
+def test_qr_pivoted_and_damped_triangular():
+    rng = np.random.default_rng(6)
+    p, q = 9, 5
+    g0 = rng.standard_normal((p, q))
+    g = g0.copy()
+    perm, rdiag, beta = np.zeros(q, dtype=np.int64), np.zeros(q), np.zeros(q)
+    qr_pivoted(g, p, q, perm, rdiag, beta)
+    r = np.triu(g[:q]) - np.diag(np.diag(g[:q])) + np.diag(rdiag)
+    qmat = np.eye(p)
+    for j in range(q):
+        v = np.zeros(p)
+        v[j:] = g[j:, j]
+        qmat = qmat @ (np.eye(p) - beta[j] * np.outer(v, v))
+    np.testing.assert_allclose(qmat[:, :q] @ r, g0[:, perm], atol=1e-13)
+    assert np.all(np.diff(np.abs(rdiag)) <= 1e-15)
+    lam, rhs = 0.05, rng.standard_normal(q)
+    u = np.zeros(q)
+    damped_triangular(r.copy(), q, rhs.copy(), lam, np.zeros(q), u)
+    want = np.linalg.lstsq(np.vstack([r, lam * np.eye(q)]), np.concatenate([rhs, np.zeros(q)]), rcond=None)[0]
+    np.testing.assert_allclose(u, want, atol=1e-13)
