@@ -75,7 +75,8 @@ def _drop_stale_cache(dispatcher) -> None:
 
 def _run_kernel(*args) -> None:
     """Call :func:`~tpsm_envs.fast.tick.run_batch`; the first call in the process
-    logs :data:`COMPILE_MESSAGE` if it takes long (a compilation, not a cache load)."""
+    first runs it for zero ticks and logs :data:`COMPILE_MESSAGE` if that takes
+    long (a compilation, not a cache load)."""
     global _kernel
     if _kernel is not None:
         _kernel(*args)
@@ -90,14 +91,14 @@ def _run_kernel(*args) -> None:
                 from tpsm_envs.fast.tick import run_batch
 
                 _drop_stale_cache(run_batch)
-                run_batch(*args)
+                # Zero ticks: compiles or loads the kernel and changes no state.
+                run_batch(args[0], args[1], 0, *args[3:])
             finally:
                 timer.cancel()
             elapsed = time.perf_counter() - start
             if elapsed > _NOTICE_AFTER_S:
                 log.warning("tpsm fast path ready after %.1f s", elapsed)
             _kernel = run_batch
-            return
     _kernel(*args)
 
 
