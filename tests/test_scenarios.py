@@ -18,6 +18,7 @@ from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.scenarios import PlanarBarParams, PumaBarParams, SinusoidalDisturbance
 from tpsm_envs.scenarios.planar_bar import PlanarPath, planar_coordination
 from tpsm_envs.scenarios.puma_bar import PumaPath, puma_coordination
+from tpsm_envs.supervisor import AbsoluteLimit
 
 #: Start configurations as printed in the paper (Sections 7.3 viii and 8.3 v) [rad].
 PAPER_Q0_PLANAR = (np.pi / 2, 0.4930, -1.9056, np.pi / 2, -1.4126, 1.9056)
@@ -123,6 +124,19 @@ def test_phi_is_sigma_plus_k_times_its_time_derivative_along_a_trajectory(name, 
         ctx = sup.context(q_of(t), qda, t)
         for con in sup.level1.constraints:
             rows = con.evaluate(ctx)
+            if isinstance(con, AbsoluteLimit):
+                # |g| - limit as the one-sided row +-g - limit with the larger phi:
+                # phi = |g + K g_dot| - limit, L_g phi = K sign(g + K g_dot) grad g.
+                def g_of(tt, con=con, q_of=q_of):
+                    return np.array([con.value(sup.context(q_of(tt), np.zeros(n), tt))[0]])
+
+                g = g_of(t)[0]
+                ahead = g + con.approach_time[0] * fd_derivative(g_of, t)[0]
+                assert_derivative_close(rows.phi, [abs(ahead) - con.limit], what=f"{name}: phi of {con.name}")
+                assert_derivative_close(rows.sigma, [abs(g) - con.limit], what=f"{name}: sigma of {con.name}")
+                grad = np.sign(ahead) * con.value(ctx)[1]
+                assert_derivative_close(rows.lg, con.approach_time[0] * grad[None, :], what="L_g phi = K grad")
+                continue
 
             def sigma_of(tt, con=con, q_of=q_of):
                 return con.compute(sup.context(q_of(tt), np.zeros(n), tt))[0]
@@ -130,6 +144,23 @@ def test_phi_is_sigma_plus_k_times_its_time_derivative_along_a_trajectory(name, 
             rate = fd_derivative(sigma_of, t, angular=angular_rows(con))
             assert_derivative_close(rows.phi, rows.sigma + con.approach_time * rate, what=f"{name}: phi of {con.name}")
             assert_derivative_close(rows.lg, con.approach_time[:, None] * con.compute(ctx)[1], what="L_g phi = K grad")
+
+
+def test_absolute_limit_phi_is_continuous_where_g_crosses_zero(planar):
+    """Section 6.3: |g| is not differentiable at g = 0, and eq. (24) applied to it
+    jumps by 2 K |g_dot| there; the two-sided form must not. The planar bar angle
+    crossing zero at 3 rad/s (above theta_max / K = 1 rad/s)."""
+    con = next(c for c in planar.supervisor.level1.constraints if c.name == "bar_angle")
+    sup = planar.supervisor
+    q0 = np.array(planar.q0)
+    # joint 6 turns the bar about its right end: theta_V changes at about -1 rad/rad
+    ctx0 = sup.context(q0, np.zeros(6), 0.0)
+    g0, grad = con.value(ctx0)
+    qdot = 3.0 * grad / (grad @ grad)  # theta_dot = 3 rad/s
+    ts = 1e-4
+    line = q0 - (g0 / 3.0) * qdot + np.outer(np.arange(-5, 6) * ts, qdot)  # through g = 0
+    phis = [con.evaluate(sup.context(q, qdot, 0.0)).phi[0] for q in line]
+    assert np.max(np.abs(np.diff(phis))) < 10 * 3.0 * ts  # about |d phi/dt| * ts, no jump of 2 K |g_dot| = 0.6
 
 
 def test_sphere_avoidance_explicit_time_derivative_matches_finite_differences(puma_moving):

@@ -228,7 +228,10 @@ def test_infeasible_level_1_aborts_with_a_reason_and_freezes_the_path():
     assert run["reason"][0] == AbortReason.LEVEL1_INFEASIBLE == "level1_infeasible"
     assert np.all(run["aborted"]) and set(run["reason"]) == {"level1_infeasible"}
     assert np.all(run["level1_residual"] > 0.5 * U_PLUS)
-    assert np.all(run["f_ar"] == 0.0) and np.all(run["sdot"] == 0.0)
+    # The stop latches at the end of the first tick: that tick's sdot moved s,
+    # every later tick has f_AR = 0 and a frozen path.
+    assert np.all(run["f_ar"] == 0.0) and np.all(run["sdot"][1:] == 0.0)
+    assert np.all(run["s"] == run["s"][0])
     assert np.all(np.isfinite(run["qddot"]))
 
 
@@ -304,13 +307,25 @@ def test_repeated_violation_is_eq_42():
 
 
 def test_update_speed_factor_is_the_saturated_integrator_of_eq_43():
-    assert update_speed_factor(0.5, -1.0, 1e-3, 0.05) == pytest.approx(0.5 - 0.02)
-    assert update_speed_factor(0.5, 1.0, 1e-3, 0.05) == pytest.approx(0.52)
-    assert update_speed_factor(0.99, 1.0, 1e-3, 0.05) == 1.0
-    assert update_speed_factor(0.01, -1.0, 1e-3, 0.05) == 0.0
+    # ceiling = 1: eq. (43) exactly, f += (Ts / tau_AR) u_AR clipped to [0, 1]
+    assert update_speed_factor(0.5, True, 1.0, 1e-3, 0.05) == pytest.approx(0.5 - 0.02)
+    assert update_speed_factor(0.5, False, 1.0, 1e-3, 0.05) == pytest.approx(0.52)
+    assert update_speed_factor(0.99, False, 1.0, 1e-3, 0.05) == 1.0
+    assert update_speed_factor(0.01, True, 1.0, 1e-3, 0.05) == 0.0
     with pytest.raises(ConfigurationError) as err:
-        update_speed_factor(0.5, 1.0, 1e-3, 0.0)
+        update_speed_factor(0.5, False, 1.0, 1e-3, 0.0)
     assert err.value.parameter == "tau_ar"
+
+
+def test_update_speed_factor_approaches_the_commanded_ceiling_at_the_integrator_rate():
+    # below the ceiling it rises, above it falls, landing on it exactly; never faster than Ts/tau_AR
+    assert update_speed_factor(0.2, False, 0.5, 1e-3, 0.05) == pytest.approx(0.22)
+    assert update_speed_factor(0.49, False, 0.5, 1e-3, 0.05) == 0.5
+    assert update_speed_factor(0.9, False, 0.5, 1e-3, 0.05) == pytest.approx(0.88)
+    assert update_speed_factor(0.51, False, 0.5, 1e-3, 0.05) == 0.5
+    assert update_speed_factor(0.5, False, 0.5, 1e-3, 0.05) == 0.5
+    # a repeated violation still brakes, below the ceiling too
+    assert update_speed_factor(0.5, True, 0.5, 1e-3, 0.05) == pytest.approx(0.48)
 
 
 def test_f_ar_falls_on_repeated_violations_and_recovers():
@@ -349,8 +364,10 @@ def test_s_never_exceeds_s_end():
 
 
 @pytest.mark.parametrize("speed", [0.0, 0.25, 1.0])
-def test_command_speed_scales_sdot(speed):
-    """Eq. (44) with the command: ``sdot = f_AR * speed * sdot_max`` (f_AR = 1 here)."""
+def test_command_speed_sets_sdot_through_the_integrator(speed):
+    """Eq. (44) with the command as the ceiling of f_AR: from f_AR(0) = 1, f_AR moves
+    to ``speed`` by Ts / tau_AR per sample, then ``sdot = speed * sdot_max`` (no
+    auto-regulation here)."""
     sup = small_supervisor(
         [JointPositionLimits([0], [-10.0], [10.0])],
         RampPath((1.0,), s_end=10.0),
@@ -359,9 +376,14 @@ def test_command_speed_scales_sdot(speed):
         autoregulation=False,
         sdot_max=2.0,
     )
-    run = run_closed_loop(sup, [0.0], [0.0], 100, command=Command(speed=speed))
-    np.testing.assert_allclose(run["sdot"], 2.0 * speed)
-    np.testing.assert_allclose(run["s"], TS * 2.0 * speed * np.arange(1, 101), atol=1e-12)
+    ticks = 200
+    run = run_closed_loop(sup, [0.0], [0.0], ticks, command=Command(speed=speed), f_ar=1.0)
+    step = TS / sup.config.tau_ar
+    f_expected = np.maximum(speed, 1.0 - step * np.arange(1, ticks + 1))
+    np.testing.assert_allclose(run["f_ar"], f_expected, atol=1e-12)
+    np.testing.assert_allclose(run["sdot"], 2.0 * f_expected, atol=1e-12)
+    np.testing.assert_allclose(run["s"], TS * np.cumsum(2.0 * f_expected), atol=1e-12)
+    assert np.all(np.abs(np.diff(run["sdot"])) <= 2.0 * step + 1e-12)  # no jump in sdot
 
 
 @pytest.mark.parametrize("speed", [2.0, -1.0, float("nan"), "fast"])

@@ -302,6 +302,10 @@ class ReferenceEngine(Engine):
     ) -> StepSummary:
         if not isinstance(ticks, (int, np.integer)) or ticks < 0:
             raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
+        if recorder is not None and recorder.size + ticks > recorder.capacity:
+            raise ConfigurationError(
+                "recorder", f"has room for {recorder.capacity - recorder.size} more ticks, not {ticks}"
+            )
         sup = self.scenario.supervisor
         dist = self.scenario.disturbance
         ts = self.sample_time

@@ -476,7 +476,7 @@ def draw_frame_sequence(
     idx = np.clip(np.searchsorted(tr.t, np.asarray(times, dtype=float)), 0, len(tr) - 1)
     names = np.asarray(tr.row_names)
     followed = _followed_from_trajectory(tr, scenario)
-    half = max(1, int(round(window / tr.sample_time)))
+    half = max(1, round(window / tr.sample_time))
     for f, i in enumerate(idx):
         ax = fig.add_subplot(rows, columns, f + 1, projection=projection)
         if kind == "planar":

@@ -63,14 +63,16 @@ class PumaBarCarryEnv(BarCarryEnv):
 
     | Num      | Action                                    | Min | Max | Maps to                     | Unit |
     |----------|-------------------------------------------|-----|-----|-----------------------------|------|
-    | 0        | path speed (modes with speed)             | -1  | 1   | ``sdot = (a+1)/2 sdot_max`` | 1/s  |
+    | 0        | path speed (modes with speed)             | -1  | 1   | ``f_AR <= (a+1)/2``         | 1    |
     | j..j+2   | offsets of the midpoint reference x, y, z | -1  | 1   | ``a * max_offset_position`` | m    |
     | j+3..j+5 | offsets of the RPY reference              | -1  | 1   | ``a * max_offset_angle``    | rad  |
 
     ``"speed"`` has 1 entry, ``"reference"`` 6 (the path speed then stays at
     ``sdot_max``, left to the auto-regulation) and ``"speed+reference"`` 7. The
     neutral action is speed ``+1`` and zero offsets. Whatever the command,
-    ``sdot = f_AR * speed * sdot_max`` with ``f_AR`` in [0, 1] (eqs. 43-44).
+    ``sdot = f_AR sdot_max`` (eq. 44): ``f_AR`` moves towards the commanded
+    ``(a+1)/2`` at the integrator's rate ``1 / tau_AR`` (eq. 43, 0.05 s from 0
+    to 1), and the auto-regulation may hold it lower, never higher.
 
     ## Observation Space
 

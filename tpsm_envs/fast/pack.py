@@ -66,7 +66,7 @@ def supports(scenario: Scenario) -> bool:
 def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
     bar, wx, wy, angle = scenario.supervisor.level1.constraints
     geo = np.zeros(L.N_PLANAR)
-    for c, chain in enumerate(planar_bar._chains(scenario.params)):
+    for c, chain in enumerate(planar_bar.chains(scenario.params)):
         if chain.dof != 3:
             raise ConfigurationError("links", f"the fast path needs 3R chains, got {chain.dof} links")
         geo[L.PL_BASE + 3 * c : L.PL_BASE + 3 * c + 3] = (*chain.base, chain.base_angle)
@@ -82,7 +82,7 @@ def _puma_geometry(scenario: Scenario) -> NDArray[np.float64]:
     rigid, sphere, tilt = scenario.supervisor.level1.constraints
     fractions = np.asarray(sphere.fractions, dtype=float)
     geo = np.zeros(L.PU_FRAC + fractions.size)
-    for c, chain in enumerate(puma_bar._chains(scenario.params)):
+    for c, chain in enumerate(puma_bar.chains(scenario.params)):
         if chain.dof != 6:
             raise ConfigurationError("links", f"the fast path needs 6-joint chains, got {chain.dof}")
         dh = [(link.alpha, link.a, link.d, link.theta_offset) for link in chain.links]

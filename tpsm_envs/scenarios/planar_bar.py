@@ -17,6 +17,7 @@ from tpsm_envs.kinematics.planar import PlanarChain
 from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
+    AbsoluteLimit,
     JointDamping,
     PositionConstraint,
     SlidingModeTask,
@@ -155,17 +156,16 @@ class WorkspaceY(PositionConstraint):
         return self.y_min - ctx.points[:, 1], -ctx.jac[:, 1, :], None
 
 
-class BarAngle(PositionConstraint):
-    """Eq. (53): ``|theta_V| - theta_max <= 0``."""
+class BarAngle(AbsoluteLimit):
+    """Eq. (53): ``|theta_V| - theta_max <= 0``, as two smooth one-sided rows
+    (:class:`~tpsm_envs.supervisor.AbsoluteLimit`)."""
 
     def __init__(self, theta_max: float, approach_time: float) -> None:
-        super().__init__("bar_angle", 1, approach_time)
+        super().__init__("bar_angle", theta_max, approach_time)
         self.theta_max = theta_max
 
-    def compute(self, ctx: PlanarContext):
-        theta, grad = ctx.bar_angle()
-        sign = 1.0 if theta >= 0 else -1.0
-        return np.array([abs(theta) - self.theta_max]), (sign * grad)[None, :], None
+    def value(self, ctx: PlanarContext):
+        return ctx.bar_angle()
 
 
 @dataclass(frozen=True)
@@ -190,26 +190,27 @@ def planar_coordination(ctx: PlanarContext) -> tuple[NDArray[np.float64], NDArra
 
 def planar_geometry(params: PlanarBarParams, q) -> dict:
     """Drawable geometry at configuration q: joints of each robot, bar ends."""
-    chains = _chains(params)
+    robots = chains(params)
     q = np.asarray(q, dtype=float)
     out = {}
-    for r, (chain, sl) in enumerate(zip(chains, (slice(0, 3), slice(3, 6)), strict=False)):
+    for r, (chain, sl) in enumerate(zip(robots, (slice(0, 3), slice(3, 6)), strict=False)):
         out[f"robot_{r}"] = np.vstack([np.asarray(chain.base), chain.points(q[sl])])
     out["bar"] = np.vstack([out["robot_0"][-1], out["robot_1"][-1]])
     return out
 
 
-def _chains(p: PlanarBarParams) -> tuple[PlanarChain, PlanarChain]:
+def chains(p: PlanarBarParams) -> tuple[PlanarChain, PlanarChain]:
+    """The two 3R robots, bases at (-L_sep/2, 0) and (+L_sep/2, 0) (Section 7.1)."""
     return PlanarChain(p.links, (-p.L_sep / 2, 0.0)), PlanarChain(p.links, (p.L_sep / 2, 0.0))
 
 
 def build_planar(params: PlanarBarParams) -> Scenario:
     """The Section 7 scenario with its reference supervisor."""
     p = params
-    chains = _chains(p)
+    robots = chains(p)
 
     def context(q, qdot, t):
-        return PlanarContext(chains, q, qdot, t)
+        return PlanarContext(robots, q, qdot, t)
 
     level1 = SlidingModeTask(
         [

@@ -25,6 +25,7 @@ from tpsm_envs.kinematics.rotations import rot_z, transform, wrap_angle
 from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
+    AbsoluteLimit,
     JointDamping,
     PositionConstraint,
     SlidingModeTask,
@@ -216,22 +217,22 @@ class SphereAvoidance(PositionConstraint):
         return sigma, grad, dsdt
 
 
-class BarTilt(PositionConstraint):
-    """Eq. (68): ``|arctan(w_z / sqrt(w_x^2 + w_y^2))| - theta_max <= 0``."""
+class BarTilt(AbsoluteLimit):
+    """Eq. (68): ``|arctan(w_z / sqrt(w_x^2 + w_y^2))| - theta_max <= 0``, as two
+    smooth one-sided rows (:class:`~tpsm_envs.supervisor.AbsoluteLimit`)."""
 
     def __init__(self, theta_max: float, approach_time: float) -> None:
-        super().__init__("bar_tilt", 1, approach_time)
+        super().__init__("bar_tilt", theta_max, approach_time)
         self.theta_max = theta_max
 
-    def compute(self, ctx: PumaContext):
+    def value(self, ctx: PumaContext):
         w, jw = ctx.w, ctx.jac_w
         rho2 = w[0] ** 2 + w[1] ** 2
         rho = np.sqrt(rho2)
-        theta = np.arctan2(w[2], rho)
+        theta = float(np.arctan2(w[2], rho))
         r2 = rho2 + w[2] ** 2
         dtheta_dw = np.array([-w[2] * w[0] / (rho * r2), -w[2] * w[1] / (rho * r2), rho / r2])
-        sign = 1.0 if theta >= 0 else -1.0
-        return np.array([abs(theta) - self.theta_max]), (sign * dtheta_dw @ jw)[None, :], None
+        return theta, dtheta_dw @ jw
 
 
 @dataclass(frozen=True)
@@ -256,17 +257,18 @@ def puma_coordination(length: float):
     return coordination
 
 
-def _chains(p: PumaBarParams) -> tuple[ModifiedDHChain, ModifiedDHChain]:
+def chains(p: PumaBarParams) -> tuple[ModifiedDHChain, ModifiedDHChain]:
+    """Robot A (base = world frame) and robot B (base ``Trans(base_B) Rz(pi)``), Section 8.1."""
     return puma762(name="robot_A"), puma762(transform(rot_z(np.pi), p.base_B), name="robot_B")
 
 
 def puma_geometry(params: PumaBarParams, q, t: float = 0.0) -> dict:
     """Drawable geometry at configuration q: joint origins of each robot (7, 3),
     bar ends (2, 3), characteristic points and the sphere."""
-    chains = _chains(params)
+    robots = chains(params)
     q = np.asarray(q, dtype=float)
     out = {}
-    for r, (chain, sl) in enumerate(zip(chains, (slice(0, 6), slice(6, 12)), strict=False)):
+    for r, (chain, sl) in enumerate(zip(robots, (slice(0, 6), slice(6, 12)), strict=False)):
         st = chain.compute(q[sl])
         out[f"robot_{r}"] = np.vstack([chain.base[:3, 3], st.frames[:, :3, 3], st.position])
         if r == 0:
@@ -282,10 +284,10 @@ def puma_geometry(params: PumaBarParams, q, t: float = 0.0) -> dict:
 def build_puma(params: PumaBarParams) -> Scenario:
     """The Section 8 scenario with its reference supervisor."""
     p = params
-    chains = _chains(p)
+    robots = chains(p)
 
     def context(q, qdot, t):
-        return PumaContext(chains, q, qdot, t)
+        return PumaContext(robots, q, qdot, t)
 
     level1 = SlidingModeTask(
         [RigidBody(p.L_bar, p.K1), SphereAvoidance(p, p.K1), BarTilt(p.theta_max, p.K1)],

@@ -4,6 +4,7 @@ Never imports gymnasium, pettingzoo or torch (DESIGN, contracts).
 """
 
 from tpsm_envs.supervisor.constraints import (
+    AbsoluteLimit,
     Constraint,
     ConstraintRows,
     Context,
@@ -20,6 +21,7 @@ from tpsm_envs.supervisor.tasks import JointDamping, Path, ReferenceSample, Slid
 __all__ = [
     "DEFAULT_RTOL",
     "AbortReason",
+    "AbsoluteLimit",
     "Command",
     "Constraint",
     "ConstraintRows",

@@ -40,8 +40,33 @@ def repeated_violation(
     return bool(np.any(equality & (np.abs(phi) > band) & (np.abs(phi_prev) > band)))
 
 
-def update_speed_factor(f_ar: float, u_ar: float, sample_time: float, tau_ar: float) -> float:
-    """One step of the saturated integrator of eq. (43): ``f += (Ts / tau_AR) u_AR``, clipped to [0, 1]."""
+def update_speed_factor(f_ar: float, violated: bool, ceiling: float, sample_time: float, tau_ar: float) -> float:
+    """One step of the saturated integrator of eqs. (43)-(44), under a commanded ceiling.
+
+    ``f`` moves by ``Ts / tau_AR`` per sample: down while eq. (42) reports a
+    repeated violation (``u_AR = -1``), otherwise towards ``ceiling`` (up,
+    ``u_AR = +1``, or down if the ceiling was lowered), never past it, and
+    always inside [0, 1]. With ``ceiling = 1`` this is eq. (43) exactly. A
+    commanded speed thus changes ``sdot`` at the integrator's rate
+    ``sdot_max / tau_AR`` at most, never in a jump: a jump would put an impulse
+    of ``v_ref'(s) * delta_sdot / Ts`` into the discrete ``vddot_ref`` of the
+    Appendix.
+
+    Args:
+        f_ar: Current speed factor, in [0, 1].
+        violated: Eq. (42) fired at this sample.
+        ceiling: Commanded speed factor, in [0, 1].
+        sample_time: ``T_s`` [s].
+        tau_ar: ``tau_AR`` [s].
+
+    Returns:
+        The new speed factor.
+    """
     if not tau_ar > 0:
         raise ConfigurationError("tau_ar", f"must be > 0, got {tau_ar}")
-    return min(1.0, max(0.0, f_ar + (sample_time / tau_ar) * u_ar))
+    step = sample_time / tau_ar
+    if violated:
+        return max(0.0, f_ar - step)
+    if f_ar < ceiling:
+        return min(ceiling, f_ar + step)
+    return max(ceiling, f_ar - step)

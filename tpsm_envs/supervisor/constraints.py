@@ -140,6 +140,57 @@ class PositionConstraint(Constraint):
         return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma)
 
 
+class AbsoluteLimit(PositionConstraint):
+    """``|g(q)| - limit <= 0``, conditioned as two smooth one-sided rows.
+
+    ``|g|`` is not differentiable at ``g = 0``, and eq. (24) applied to it makes
+    phi jump there by ``2 K |g_dot|`` in one sample (Section 6.3: "the constraint
+    functions must be differentiable"): crossing ``g = 0`` faster than
+    ``limit / K`` would then activate the row out of nowhere. The same feasible
+    set is ``g - limit <= 0`` and ``-g - limit <= 0``, both smooth; they lie
+    ``2 limit`` apart, so at most one can be active, and this single row
+    carries the one with the larger phi::
+
+        phi = |g + K g_dot| - limit,   L_g phi = K sign(g + K g_dot) grad(g)
+
+    which is continuous. ``sigma`` stays ``|g| - limit`` (the constraint
+    itself); :meth:`compute` returns it and its gradient where defined.
+
+    Subclasses implement :meth:`value`.
+
+    Args:
+        name: Group name.
+        limit: The bound on ``|g|`` (> 0).
+        approach_time: ``K`` of eq. (24) [s].
+    """
+
+    def __init__(self, name: str, limit: float, approach_time: ArrayLike) -> None:
+        super().__init__(name, 1, approach_time)
+        if not (np.isfinite(limit) and limit > 0):
+            raise ConfigurationError(f"{name}.limit", f"must be finite and > 0, got {limit!r}")
+        self.limit = float(limit)
+
+    @abstractmethod
+    def value(self, ctx: Context) -> tuple[float, NDArray[np.float64]]:
+        """``(g, grad g (n,))`` at the context's configuration."""
+
+    def compute(self, ctx: Context):
+        g, grad = self.value(ctx)
+        sign = 1.0 if g >= 0 else -1.0
+        return np.array([abs(g) - self.limit]), (sign * grad)[None, :], None
+
+    def evaluate(self, ctx: Context) -> ConstraintRows:
+        g, grad = self.value(ctx)
+        k = self.approach_time[0]
+        ahead = g + k * float(grad @ ctx.qdot)
+        side = 1.0 if ahead >= 0 else -1.0
+        return ConstraintRows(
+            phi=np.array([side * ahead - self.limit]),
+            lg=(side * k) * grad[None, :],
+            sigma=np.array([abs(g) - self.limit]),
+        )
+
+
 class SpeedConstraint(Constraint):
     """A constraint ``phi(q, qdot, t) <= 0`` on the joint speed (relative degree one).
 

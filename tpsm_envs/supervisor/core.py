@@ -79,7 +79,8 @@ class SupervisorConfig:
             (the paper), or one per level (level 1, level 2, lower levels) [-].
         projector_rtol: Relative rank tolerance of the exact pseudoinverse in
             the null-space projectors of eq. (13) [-].
-        autoregulation: Enable eqs. (42)-(44); off means ``f_AR = 1``.
+        autoregulation: Enable eq. (42); off, ``f_AR`` just follows the
+            commanded speed (:class:`Command`) at the rate of eq. (43).
         sdot_max: ``sdot_max`` of eq. (44) [1/s].
         tau_ar: ``tau_AR`` of eq. (43) [s].
         count_equalities: Whether eq. (42) also counts equality rows, as
@@ -186,9 +187,11 @@ class Command:
     """What a higher layer (an RL agent, a user) may set at a tick.
 
     Attributes:
-        speed: Commanded fraction of ``sdot_max`` in [0, 1]; the auto-regulation
-            scales it further (``sdot = f_AR * speed * sdot_max``), so it can
-            slow the path but never speed it up.
+        speed: Commanded fraction of ``sdot_max`` in [0, 1]: the ceiling of
+            ``f_AR`` (``sdot = f_AR sdot_max``, eq. 44). ``f_AR`` approaches it at
+            the integrator's rate ``1 / tau_AR`` (eq. 43), and the
+            auto-regulation may hold it lower, never higher: the path can be
+            slowed, never sped up.
         offset: Offset added to ``v_ref(s)`` in the position error of eq. (39),
             shape (k,) or None. It moves the set point of the level-2
             controller; the feed-forward terms still come from the path.
@@ -373,13 +376,10 @@ class Supervisor:
         # Eqs. (42)-(44): speed auto-regulation, then the path parameter.
         violated = repeated_violation(rows.phi, state.phi_prev, self._counted_ineq, self._counted_eq, self.band_limit)
         u_ar = -1.0 if violated else 1.0
-        if cfg.autoregulation:
-            state.f_ar = update_speed_factor(state.f_ar, u_ar, ts, cfg.tau_ar)
-        else:
-            state.f_ar = 1.0
+        state.f_ar = update_speed_factor(state.f_ar, violated and cfg.autoregulation, command.speed, ts, cfg.tau_ar)
         if state.aborted or not finite:
             state.f_ar = 0.0
-        sdot = state.f_ar * float(command.speed) * cfg.sdot_max
+        sdot = state.f_ar * cfg.sdot_max
         path = self.tracking.path
         state.s = min(state.s + ts * sdot, path.s_end)
 
@@ -432,7 +432,7 @@ class Supervisor:
             e=e,
             edot=edot,
             s=state.s,
-            sdot=sdot if not state.aborted else 0.0,
+            sdot=sdot,
             f_ar=state.f_ar,
             u_ar=u_ar,
             aborted=state.aborted,
