@@ -107,7 +107,7 @@ def test_planar_sequence_of_tracking_errors(planar):
 
 
 def test_planar_level1_within_band(planar):
-    sc, tr, m = planar
+    sc, _, m = planar
     band = sc.params.band
     assert band == pytest.approx(5e-3)
     assert m["max_phi_ineq"] <= 0.05 * band  # max(phi_1,i) <= 0 within the band
@@ -128,7 +128,7 @@ def test_planar_constraint_events(planar):
     so the path runs at full speed and the events come earlier in time than the
     paper's (5.45, 6.9, 8.7, 9.7 s); they occur at the same path positions.
     """
-    _, tr, m = planar
+    _, _, m = planar
     ev = m["events"]
     seq = [ev["y_limit_both_end_effectors"], ev["x_limit"], ev["x_limit_and_bar_angle"], m["t_end"]]
     assert all(x is not None for x in seq)
