@@ -374,19 +374,29 @@ def test_rewards_are_team_plus_own_share(scenario):
     env.reset()
     for _ in range(8):
         _, rewards, _, _, infos = env.step(sample(env))
+        info = infos["robot_0"]
+        v_ref = np.asarray(path(info["s"]), dtype=float)
+        v = v_ref - info["tracking_error"]
         geo = single.scenario.geometry(single.engine.q)
-        refs = end_references(scenario, np.asarray(path(infos["robot_0"]["s"])), length)
         teams = {infos[a]["reward_terms"]["team"] for a in AGENTS}
         assert len(teams) == 1
         team = teams.pop()
-        assert team == sum(infos["robot_0"]["team_reward_terms"].values())
-        dt = infos["robot_0"]["ticks"] * single.engine.sample_time
+        assert team == sum(info["team_reward_terms"].values())
+        dt = info["ticks"] * single.engine.sample_time
         for i, agent in enumerate(AGENTS):
             terms = infos[agent]["reward_terms"]
             assert set(terms) == {"team", "own"} and rewards[agent] == terms["team"] + terms["own"]
-            err = refs[i] - geo[agent][-1][: refs.shape[1]]
+            sign = 1.0 if i == 1 else -1.0  # robot_1 holds the end at +L/2 along the bar
+            if scenario == "planar":
+                ends = [m[:2] + sign * length / 2 * np.array([np.cos(m[2]), np.sin(m[2])]) for m in (v_ref, v)]
+            else:
+                ends = [m[:3] + sign * length / 2 * matrix_from_rpy(m[3:])[:, 2] for m in (v_ref, v)]
+            err = ends[0] - ends[1]
             np.testing.assert_allclose(infos[agent]["end_error"], err, atol=1e-12)
             assert terms["own"] == pytest.approx(-3.0 * float(err @ err) * dt, rel=1e-9)
+            # p_i is the agent's tool, up to the rigid bar's band.
+            tool = geo[agent][-1][: len(err)]
+            np.testing.assert_allclose(ends[1], tool, atol=3e-3)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

@@ -145,10 +145,14 @@ PUMA (``q_own = q1-q6`` for ``robot_0`` = robot A, ``q7-q12`` for ``robot_1``):
 | 50-52 | obstacle centre x, y, z (clipped)                           | -3  | 3   | m     |
 | 53    | obstacle radius ``R_so`` (clipped)                          | 0   | 2   | m     |
 
-``p_i`` is the agent's tool position (planar ``p3`` / ``p6``; PUMA the tool
-of robot A / B) at the end of the step, ``p_i,ref(s)`` its end of the path's
-bar (above, without the offsets). The tracking errors are to the path, not
-to the offset set point. ``phi = sigma + K_1 dsigma/dt`` (eq. 24): an
+The end error is the agent's share of the tracking error: ``p_i,ref(s)`` is
+its end of the path's bar (above, without the offsets) and ``p_i`` its end of
+the bar that the coordination vector ``v = v_ref(s) - e`` describes at the
+end of the step (``m -+ (L/2) u`` of ``v``), so that ``e_end,i = e_m -+ (L/2)
+(u_ref - u)``. That is the tool (planar ``p3`` / ``p6``; PUMA robot A's)
+exactly, or within half the rigid bar's length error (PUMA robot B's tool
+within the rigid-body band). The tracking errors are to the path, not to the
+offset set point. ``phi = sigma + K_1 dsigma/dt`` (eq. 24): an
 inequality row is safe while ``phi <= 0``.
 
 **Global state.** :meth:`~BarCarryParallelEnv.state` (space ``state_space``,
@@ -549,18 +553,19 @@ class BarCarryParallelEnv(ParallelEnv):
         return action, offset, {AGENTS[0]: delta_0, AGENTS[1]: delta_1}
 
     # ---------------------------------------------------------- observations
-    def _end_errors(self) -> NDArray[np.float64]:
-        """``p_i,ref(s) - p_i`` of both agents, shape (2, d) [m] (zeros where the state is not finite)."""
-        inner = self._env
-        eng = inner.engine
-        geo = inner.scenario.geometry(eng.q)
-        ends = np.vstack([geo["robot_0"][-1], geo["robot_1"][-1]])[:, : self._d]
-        v_ref = np.asarray(inner.scenario.supervisor.tracking.path(eng.s), dtype=float)
-        err = end_references(self.scenario_name, v_ref, self._length) - ends
+    def _end_errors(self, s: float, e: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``p_i,ref(s) - p_i`` of both agents, shape (2, d) [m], from the path error ``e`` (k,).
+
+        ``p_i`` is the agent's end of the bar the coordination vector ``v =
+        v_ref(s) - e`` describes (midpoint and direction, length ``L``).
+        """
+        v_ref = np.asarray(self._env.scenario.supervisor.tracking.path(s), dtype=float)
+        name, length = self.scenario_name, self._length
+        err = end_references(name, v_ref, length) - end_references(name, v_ref - e, length)
         return np.nan_to_num(err, nan=0.0, posinf=0.0, neginf=0.0)
 
-    def _observe(self, inner_obs: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
-        self._end_error = self._end_errors()
+    def _observe(self, inner_obs: NDArray[np.float32], info: dict[str, Any]) -> dict[str, NDArray[np.float32]]:
+        self._end_error = self._end_errors(info["s"], info["tracking_error"])
         ends = np.clip(self._end_error.ravel(), -END_ERROR_LIMIT, END_ERROR_LIMIT)
         self._state = np.concatenate([inner_obs, ends.astype(np.float32)])
         return {agent: self._state[self._index[agent]] for agent in self.agents}
@@ -588,7 +593,7 @@ class BarCarryParallelEnv(ParallelEnv):
         obs, info = self._env.reset(seed=seed, options=options)
         self.agents = self.possible_agents[:]
         self._cycles = 0
-        observations = self._observe(obs)
+        observations = self._observe(obs, info)
         infos = {agent: {**_fresh(info), "end_error": self._end_error[i].copy()} for i, agent in enumerate(AGENTS)}
         return observations, infos
 
@@ -611,7 +616,7 @@ class BarCarryParallelEnv(ParallelEnv):
         obs, team, terminated, _, info = self._env.step(action)
         self._cycles += 1
         truncated = not terminated and self._cycles >= self.max_cycles
-        observations = self._observe(obs)
+        observations = self._observe(obs, info)
         dt = info["ticks"] * self._ts
         team_terms = info.pop("reward_terms")
         command = {"speed": float(action[0] + 1.0) / 2.0, "offset": offset}
