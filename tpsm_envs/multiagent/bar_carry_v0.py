@@ -268,7 +268,7 @@ from pettingzoo.utils.wrappers import BaseWrapper
 
 from tpsm_envs.envs.base import BarCarryEnv, validate_action
 from tpsm_envs.errors import ActionError, ConfigurationError
-from tpsm_envs.kinematics.rotations import matrix_from_rpy, rpy_from_matrix, wrap_angle
+from tpsm_envs.kinematics.rotations import matrix_from_rpy, rpy_from_matrix, skew, wrap_angle
 from tpsm_envs.scenarios.base import check_nonnegative, check_positive
 
 __all__ = [
@@ -381,8 +381,7 @@ def coordination_offset(
             angles = np.zeros(3)
         else:
             angle = np.arctan2(sin_norm, along)
-            k = axis / sin_norm
-            kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+            kx = skew(axis / sin_norm)
             turn = np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)  # Rodrigues
             rot = matrix_from_rpy(v_ref[3:6])
             angles = wrap_angle(rpy_from_matrix(turn @ rot) - rpy_from_matrix(rot))
@@ -456,7 +455,6 @@ class BarCarryParallelEnv(ParallelEnv):
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         self._d = d = POSITION_DIM[scenario]
-        self._k = inner.k
         self._length = float(inner.scenario.params.L_bar)
         self._ts = float(inner.scenario.sample_time)
         self._build_spaces()
@@ -484,7 +482,7 @@ class BarCarryParallelEnv(ParallelEnv):
         self._index: dict[str, NDArray[np.intp]] = {}
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._obs_names: dict[str, tuple[str, ...]] = {}
-        self._act_space = spaces.Box(-1.0, 1.0, (1 + d,), dtype=np.float32)
+        self._act_spaces = {agent: spaces.Box(-1.0, 1.0, (1 + d,), dtype=np.float32) for agent in AGENTS}
         for i, agent in enumerate(AGENTS):
             own = np.arange(i * nr, (i + 1) * nr)
             idx = np.concatenate([own, n + own, 2 * n + own, n_inner + i * d + np.arange(d), shared])
@@ -510,7 +508,7 @@ class BarCarryParallelEnv(ParallelEnv):
     def action_space(self, agent: str) -> spaces.Box:
         """The agent's action space ``Box(-1, 1, (1 + d,), float32)`` (the same object at every call)."""
         self._check_agent(agent)
-        return self._act_space
+        return self._act_spaces[agent]
 
     def observation_names(self, agent: str) -> tuple[str, ...]:
         """Name of every entry of the agent's observation."""
