@@ -92,6 +92,28 @@ def plt_colors() -> list[str]:
     return [f"C{i}" for i in range(10)]
 
 
+def _inequality_and_active_panels(ax_phi, ax_active, tr: Trajectory, frames, label: str) -> None:
+    """Max inequality phi (4th plot of Figs. 5, 9) and the active constraint groups (5th)."""
+    ineq = ~tr.equality
+    ax_phi.plot(tr.t, tr.phi[:, ineq].max(axis=1), color="tab:red", lw=1)
+    ax_phi.axhline(0.0, color="k", lw=0.6)
+    ax_phi.set_ylabel(label)
+    _active_panel(ax_active, tr, [g for g in tr.groups if not np.all(tr.equality[tr.groups[g]])], frames)
+
+
+def _finish(fig, ax, frames, path: Path, title: str) -> Path:
+    """Grids and frame lines on the time panels, title, save, close."""
+    plt = _plt()
+    for a in ax[:-1]:
+        a.grid(alpha=0.3)
+        _frame_lines(a, frames)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def figure_planar_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
     """Fig. 5: f_AR, s, joint speeds of robot 1, max inequality phi, active constraints."""
     plt = _plt()
@@ -108,19 +130,8 @@ def figure_planar_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
         ax[2].plot(tr.t, tr.qdot[:, j], lw=1, label=rf"$\dot q_{j + 1}$")
     ax[2].set_ylabel("[rad/s]")
     ax[2].legend(fontsize=8, ncol=3, loc="upper right")
-    ineq = ~tr.equality
-    ax[3].plot(tr.t, tr.phi[:, ineq].max(axis=1), color="tab:red", lw=1)
-    ax[3].axhline(0.0, color="k", lw=0.6)
-    ax[3].set_ylabel(r"max $\phi_{1,i}$ (ineq.)")
-    _active_panel(ax[4], tr, [g for g in tr.groups if not np.all(tr.equality[tr.groups[g]])], frames)
-    for a in ax[:4]:
-        a.grid(alpha=0.3)
-        _frame_lines(a, frames)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    _inequality_and_active_panels(ax[3], ax[4], tr, frames, r"max $\phi_{1,i}$ (ineq.)")
+    return _finish(fig, ax, frames, path, title)
 
 
 def figure_puma_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
@@ -139,18 +150,8 @@ def figure_puma_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
     ax[2].plot(tr.t, np.abs(tr.sigma[:, eq]).max(axis=1), color="navy", lw=1.0, label=r"max $|\sigma_{1,eq,i}|$")
     ax[2].axhline(tr.band, color="k", lw=0.6, ls="--", label=r"$T_s u_1^+$")
     ax[2].legend(fontsize=8, loc="upper right")
-    ax[3].plot(tr.t, tr.phi[:, ~eq].max(axis=1), color="tab:red", lw=1)
-    ax[3].axhline(0.0, color="k", lw=0.6)
-    ax[3].set_ylabel(r"max $\phi_{1,in,i}$")
-    _active_panel(ax[4], tr, [g for g in tr.groups if not np.all(eq[tr.groups[g]])], frames)
-    for a in ax[:4]:
-        a.grid(alpha=0.3)
-        _frame_lines(a, frames)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    _inequality_and_active_panels(ax[3], ax[4], tr, frames, r"max $\phi_{1,in,i}$")
+    return _finish(fig, ax, frames, path, title)
 
 
 def figure_compare(trajs: dict[str, Trajectory], path: Path, title: str) -> Path:

@@ -40,6 +40,23 @@ VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
 
 DEFAULT_DURATION = {"planar": 16.0, "puma": 13.0}
 
+#: Per scenario: (file, title) of the error figure, of the supervisor figure, the
+#: frame-sequence file, and the function drawing the supervisor figure.
+_FIGURES = {
+    "planar": (
+        ("fig4_tracking_error.png", "Fig. 4: tracking error e = v_ref - v (3R)"),
+        ("fig5_supervisor.png", "Fig. 5: f_AR, s, joint speeds of robot 1, max phi, active constraints"),
+        "fig6_frames.png",
+        plots.figure_planar_supervisor,
+    ),
+    "puma": (
+        ("fig8_tracking_error.png", "Fig. 8: tracking error e = v_ref - v (PUMA)"),
+        ("fig9_supervisor.png", "Fig. 9: joint speeds, rigid-body errors, max phi, active constraints"),
+        "fig10_frames.png",
+        plots.figure_puma_supervisor,
+    ),
+}
+
 
 def _first(tr: Trajectory, mask: np.ndarray) -> float | None:
     idx = np.flatnonzero(mask)
@@ -332,26 +349,10 @@ def reproduce(
     results = checks(m, band_limit)
     m["checks"] = [c.__dict__ for c in results]
     figs = []
-    if name == "planar":
-        figs.append(
-            plots.figure_errors(tr, out / "fig4_tracking_error.png", "Fig. 4: tracking error e = v_ref - v (3R)")
-        )
-        figs.append(
-            plots.figure_planar_supervisor(
-                tr, out / "fig5_supervisor.png", "Fig. 5: f_AR, s, joint speeds of robot 1, max phi, active constraints"
-            )
-        )
-        frame_path = out / "fig6_frames.png"
-    else:
-        figs.append(
-            plots.figure_errors(tr, out / "fig8_tracking_error.png", "Fig. 8: tracking error e = v_ref - v (PUMA)")
-        )
-        figs.append(
-            plots.figure_puma_supervisor(
-                tr, out / "fig9_supervisor.png", "Fig. 9: joint speeds, rigid-body errors, max phi, active constraints"
-            )
-        )
-        frame_path = out / "fig10_frames.png"
+    errors_png, supervisor_png, frames_png, supervisor_figure = _FIGURES[name]
+    figs.append(plots.figure_errors(tr, out / errors_png[0], errors_png[1]))
+    figs.append(supervisor_figure(tr, out / supervisor_png[0], supervisor_png[1]))
+    frame_path = out / frames_png
     draw = frames
     if draw is None:
         try:

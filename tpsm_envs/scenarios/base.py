@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
-from tpsm_envs.supervisor import Supervisor, SupervisorConfig
+from tpsm_envs.supervisor import JointDamping, SlidingModeTask, Supervisor, SupervisorConfig, TrackingTask
 
 __all__ = ["Scenario", "SupervisorParams", "check_nonnegative", "check_positive", "check_vector"]
 
@@ -243,3 +243,63 @@ class Scenario:
     def band(self) -> float:
         """Chattering band ``Ts u_1+`` of eq. (41)."""
         return self.supervisor.band
+
+
+def assemble(
+    name: str,
+    params: SupervisorParams,
+    context: Callable[..., Any],
+    constraints: list,
+    coordination: Callable[..., Any],
+    path: Any,
+    angular: tuple[bool, ...],
+    q0: NDArray[np.float64],
+    joints: tuple[slice, ...],
+    geometry: Callable[..., Any],
+    start_parameter: str = "q0",
+) -> Scenario:
+    """A :class:`Scenario` with the paper's three levels (Fig. 2) from its parts.
+
+    Level 1: the constraint groups by sliding mode with ``u1_plus``; level 2:
+    tracking of ``coordination`` along ``path`` (eq. 39, or eq. 35); level 3:
+    eq. (40). Every gain comes from ``params``.
+
+    Args:
+        name: Scenario name.
+        params: The validated parameters.
+        context: ``(q, qdot, t) -> ctx`` caching the kinematics of one tick.
+        constraints: The level-1 constraint groups.
+        coordination: ``ctx -> (v, J_pq)``.
+        path: ``v_ref(s)`` with ``s_end``.
+        angular: Which entries of v are angles.
+        q0: Start configuration, shape (n,).
+        joints: Slice of each robot's joints.
+        geometry: Drawable geometry of a configuration.
+        start_parameter: Name of the start parameter(s), for errors.
+    """
+    p = params
+    level1 = SlidingModeTask(constraints, p.u1_plus)
+    tracking = TrackingTask(
+        coordination,
+        path,
+        p.W2,
+        p.K2p,
+        p.K2v,
+        angular=angular,
+        mode=p.level2_mode,
+        u_plus=p.u2_plus,
+        approach_time=p.K21,
+    )
+    sup = Supervisor(context, level1, tracking, [JointDamping(p.K3)], p.supervisor_config())
+    return Scenario(
+        name=name,
+        params=p,
+        supervisor=sup,
+        q0=np.array(q0, dtype=float),
+        qdot0=np.array(p.qdot0, dtype=float),
+        joints=joints,
+        group_names=tuple(c.name for c in level1.constraints),
+        disturbance=p.disturbance,
+        geometry=geometry,
+        start_parameter=start_parameter,
+    )

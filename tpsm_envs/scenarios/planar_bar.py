@@ -14,16 +14,9 @@ from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.planar import PlanarChain
-from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_positive, check_vector
+from tpsm_envs.scenarios.base import Scenario, SupervisorParams, assemble, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
-from tpsm_envs.supervisor import (
-    AbsoluteLimit,
-    JointDamping,
-    PositionConstraint,
-    SlidingModeTask,
-    Supervisor,
-    TrackingTask,
-)
+from tpsm_envs.supervisor import AbsoluteLimit, PositionConstraint
 
 __all__ = ["PAPER_Q0_PLANAR", "PlanarBarParams", "PlanarContext", "PlanarPath", "build_planar"]
 
@@ -212,36 +205,21 @@ def build_planar(params: PlanarBarParams) -> Scenario:
     def context(q, qdot, t):
         return PlanarContext(robots, q, qdot, t)
 
-    level1 = SlidingModeTask(
-        [
-            BarLength(p.L_bar, p.K1),
-            WorkspaceX(p.x_max, p.K1),
-            WorkspaceY(p.y_min, p.K1),
-            BarAngle(p.theta_max, p.K1),
-        ],
-        p.u1_plus,
-    )
-    tracking = TrackingTask(
+    constraints = [
+        BarLength(p.L_bar, p.K1),
+        WorkspaceX(p.x_max, p.K1),
+        WorkspaceY(p.y_min, p.K1),
+        BarAngle(p.theta_max, p.K1),
+    ]
+    return assemble(
+        "planar",
+        p,
+        context,
+        constraints,
         planar_coordination,
         PlanarPath(p.s_end),
-        p.W2,
-        p.K2p,
-        p.K2v,
         angular=(False, False, True),
-        mode=p.level2_mode,
-        u_plus=p.u2_plus,
-        approach_time=p.K21,
-    )
-    config = p.supervisor_config()
-    sup = Supervisor(context, level1, tracking, [JointDamping(p.K3)], config)
-    return Scenario(
-        name="planar",
-        params=p,
-        supervisor=sup,
         q0=np.array(p.q0),
-        qdot0=np.array(p.qdot0),
         joints=(slice(0, 3), slice(3, 6)),
-        group_names=tuple(c.name for c in level1.constraints),
-        disturbance=p.disturbance,
         geometry=lambda q: planar_geometry(p, q),
     )

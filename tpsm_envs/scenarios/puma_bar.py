@@ -22,16 +22,9 @@ from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.dh import ChainState, ModifiedDHChain
 from tpsm_envs.kinematics.models.puma762 import puma762
 from tpsm_envs.kinematics.rotations import rot_z, transform, wrap_angle
-from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_positive, check_vector
+from tpsm_envs.scenarios.base import Scenario, SupervisorParams, assemble, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
-from tpsm_envs.supervisor import (
-    AbsoluteLimit,
-    JointDamping,
-    PositionConstraint,
-    SlidingModeTask,
-    Supervisor,
-    TrackingTask,
-)
+from tpsm_envs.supervisor import AbsoluteLimit, PositionConstraint
 
 __all__ = ["PAPER_QA0", "PAPER_QB0", "PumaBarParams", "PumaContext", "PumaPath", "build_puma"]
 
@@ -289,32 +282,16 @@ def build_puma(params: PumaBarParams) -> Scenario:
     def context(q, qdot, t):
         return PumaContext(robots, q, qdot, t)
 
-    level1 = SlidingModeTask(
+    return assemble(
+        "puma",
+        p,
+        context,
         [RigidBody(p.L_bar, p.K1), SphereAvoidance(p, p.K1), BarTilt(p.theta_max, p.K1)],
-        p.u1_plus,
-    )
-    tracking = TrackingTask(
         puma_coordination(p.L_bar),
         PumaPath(p.s_end),
-        p.W2,
-        p.K2p,
-        p.K2v,
         angular=(False, False, False, True, True, True),
-        mode=p.level2_mode,
-        u_plus=p.u2_plus,
-        approach_time=p.K21,
-    )
-    config = p.supervisor_config()
-    sup = Supervisor(context, level1, tracking, [JointDamping(p.K3)], config)
-    return Scenario(
-        name="puma",
-        params=p,
-        supervisor=sup,
         q0=p.q0,
-        qdot0=np.array(p.qdot0),
         joints=(slice(0, 6), slice(6, 12)),
-        group_names=tuple(c.name for c in level1.constraints),
-        disturbance=p.disturbance,
         geometry=lambda q, t=0.0: puma_geometry(p, q, t),
         start_parameter="qA0/qB0",
     )
