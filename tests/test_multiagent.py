@@ -21,7 +21,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test, seed_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    seed_test,
+    state_test,
+)
 
 import tpsm_envs  # noqa: F401
 from tpsm_envs import scenarios, simulate
@@ -103,6 +111,12 @@ def test_pettingzoo_seed_tests(scenario):
     kw = {"disturbance_amplitude": 3.0, "control_dt": FAST_DT}
     parallel_seed_test(lambda: make(scenario, **kw), num_cycles=200)
     seed_test(lambda: bar_carry_v0.env(scenario, backend="auto", **kw), num_cycles=100)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_pettingzoo_state_and_render_tests(scenario):
+    state_test(bar_carry_v0.env(scenario), make(scenario), num_cycles=200)
+    render_test(lambda render_mode=None: bar_carry_v0.env(scenario, render_mode=render_mode, width=160, height=120))
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
