@@ -185,7 +185,38 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
                     "episodes": len(episodes),
                 }
             md.append("")
+    budget = _budget_table(results / "train")
+    if budget:
+        md = [*budget, "", *md]
     return "\n".join(md), summary
+
+
+def _budget_table(folder: Path) -> list[str]:
+    """Markdown rows of the training budget: timesteps and wall time per run, from each ``run.json``."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for path in sorted(folder.glob("*/run.json")):
+        run = json.loads(path.read_text())
+        key = (run["algo"], run["env"].rsplit("/", 1)[-1], run["action_mode"])
+        groups.setdefault(key, []).append(run)
+    if not groups:
+        return []
+    rows = [
+        "### Training budget",
+        "",
+        "| algorithm | environment | action mode | seeds | timesteps per run | wall time per run [s] | steps/s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    total = 0.0
+    for (algo, env, mode), runs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0])):
+        wall = np.array([r["wall_time_s"] for r in runs])
+        steps = np.array([r["num_timesteps"] for r in runs])
+        total += float(wall.sum())
+        rows.append(
+            f"| {algo.upper()} | {env} | {mode} | {len(runs)} | {int(steps.mean()):,} | "
+            f"{wall.mean():.0f} (min {wall.min():.0f}, max {wall.max():.0f}) | {np.mean(steps / wall):.0f} |"
+        )
+    rows += ["", f"Total training wall time: {total / 60:.0f} min on one core."]
+    return rows
 
 
 def _machine() -> dict[str, Any]:
