@@ -123,6 +123,18 @@ def _eval_cmd(policy: str, env: str, mode: str, condition: str, out: Path) -> li
     return [*cmd, "--no-progress"]
 
 
+def _evaluate(
+    policy: str, env: str, mode: str, cond: str, dst: Path, copy_to: Path, log: list, args: argparse.Namespace
+) -> None:
+    """One ``tpsm-eval`` run into ``dst`` (skipped when done before, unless ``--force-eval``), copied to the docs."""
+    if (dst / "results.json").is_file() and not args.force_eval:
+        print(f"# {dst} exists, not re-evaluated", flush=True)
+    else:
+        _run(_eval_cmd(policy, env, mode, cond, dst), log, args.dry_run)
+    if not args.dry_run:
+        _copy_results(dst, copy_to)
+
+
 def _copy_results(src: Path, dst: Path) -> None:
     dst.mkdir(parents=True, exist_ok=True)
     for name in ("results.json", "results.csv"):
@@ -153,8 +165,9 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
         for path in sorted(folder.glob("*/results.json")):
             data = json.loads(path.read_text())
             env = data["env"].rsplit("/", 1)[-1]
-            groups.setdefault((env, data["action_mode"], data["policy_type"]), []).append(data)
-        order = {"analytic": 0, "random": 1, "ppo": 2, "sac": 3, "td3": 4}
+            kind = data["policy_type"] + (" (best)" if data["policy"].endswith("best_model.zip") else "")
+            groups.setdefault((env, data["action_mode"], kind), []).append(data)
+        order = {"analytic": 0, "random": 1, "ppo": 2, "ppo (best)": 3, "sac": 4, "sac (best)": 5, "td3": 6}
         for env in sorted({k[0] for k in groups}):
             header = ["policy", "action mode", "seeds x episodes"]
             header += [labels[m].label + (f" [{labels[m].unit}]" if labels[m].unit else "") for m in TABLE_METRICS]
@@ -244,6 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="docs/results", help="folder of the committed results (default: docs/results)")
     p.add_argument("--only", choices=("planar", "puma"), default=None, help="one environment only")
     p.add_argument("--skip-train", action="store_true", help="evaluate the existing models only")
+    p.add_argument("--force-eval", action="store_true", help="re-run evaluations that exist already")
     p.add_argument("--tables-only", action="store_true", help="only rebuild tables.md and summary.json")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
@@ -270,22 +284,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for mode in modes:
                     tag = mode.replace("+", "-")
                     for policy in ("analytic", "random"):
-                        dst = runs / "eval" / cond / f"{env}-{tag}-{policy}"
-                        _run(_eval_cmd(policy, env, mode, cond, dst), log, args.dry_run)
-                        if not args.dry_run:
-                            _copy_results(dst, out / cond / f"{env}-{tag}-{policy}")
+                        name = f"{env}-{tag}-{policy}"
+                        _evaluate(policy, env, mode, cond, runs / "eval" / cond / name, out / cond / name, log, args)
                 for spec in (s for s in specs if s.env == env):
                     for seed in SEEDS:
-                        name = spec.run_name(seed)
-                        model = runs / "train" / name / "model.zip"
-                        dst = runs / "eval" / cond / name
-                        _run(_eval_cmd(str(model), env, spec.mode, cond, dst), log, args.dry_run)
+                        run = runs / "train" / spec.run_name(seed)
+                        for model, name in (
+                            (run / "model.zip", run.name),
+                            (run / "best_model.zip", f"{run.name}-best"),
+                        ):
+                            dst = runs / "eval" / cond / name
+                            _evaluate(str(model), env, spec.mode, cond, dst, out / cond / name, log, args)
                         if not args.dry_run:
-                            _copy_results(dst, out / cond / name)
-                            train_dst = out / "train" / name
+                            train_dst = out / "train" / run.name
                             train_dst.mkdir(parents=True, exist_ok=True)
-                            shutil.copy2(model.parent / "run.json", train_dst / "run.json")
-                            shutil.copy2(model.parent / "eval" / "evaluations.json", train_dst / "evaluations.json")
+                            shutil.copy2(run / "run.json", train_dst / "run.json")
+                            shutil.copy2(run / "eval" / "evaluations.json", train_dst / "evaluations.json")
     if args.dry_run:
         return 0
     markdown, summary = tabulate(out)
