@@ -88,6 +88,19 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
     return q
 
 
+def _check_seed(seed: Any) -> int | None:
+    """``seed`` as a Python int (NumPy integers accepted), or :class:`ConfigurationError`."""
+    if seed is None:
+        return None
+    if isinstance(seed, np.integer):
+        seed = int(seed)
+    if not isinstance(seed, int):
+        raise ConfigurationError("seed", f"must be None or an integer >= 0, got {seed!r} ({type(seed).__name__})")
+    if seed < 0:
+        raise ConfigurationError("seed", f"must be >= 0, got {seed}")
+    return seed
+
+
 def validate_action(action: Any, dim: int, what: str = "action", where: str = "") -> NDArray[np.float64]:
     """A validated copy of an action in ``Box(-1, 1, (dim,))``, clipped to [-1, 1].
 
@@ -305,17 +318,21 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             dist = SinusoidalDisturbance.random(len(self._base_params.q0), amp, self.np_random)
         return self._base_params.replace(disturbance=dist, **self._scenario_changes(variation))
 
-    def _use(self, params: SupervisorParams) -> None:
-        """Build the scenario and engine of these parameters (kept when unchanged)."""
+    def _build(self, params: SupervisorParams) -> tuple[Scenario, Engine]:
+        """The scenario and engine of these parameters: the current ones when unchanged, else new ones."""
         if (
             self._params is not None
             and params == self._params
             and params.disturbance == self._params.disturbance
             and self._engine is not None
         ):
-            return
-        self._scenario = scenarios.make(params)
-        self._engine = make_engine(self._scenario, self._backend)
+            return self._scenario, self._engine
+        scenario = scenarios.make(params)
+        return scenario, make_engine(scenario, self._backend)
+
+    def _use(self, params: SupervisorParams) -> None:
+        """Build the scenario and engine of these parameters (kept when unchanged)."""
+        self._scenario, self._engine = self._build(params)
         self._params = params
 
     # --------------------------------------------------------------- spaces
@@ -448,15 +465,23 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode.
 
+        A failed reset changes nothing: the episode, the engine and the random
+        generator are those before the call.
+
         Args:
-            seed: Seed of ``self.np_random`` (used by the random disturbance).
+            seed: Seed of ``self.np_random`` (used by the random disturbance):
+                None or an integer >= 0 (Python or NumPy).
             options: Variation of this episode only (see the class docstring);
                 unknown keys raise :class:`~tpsm_envs.errors.ConfigurationError`.
 
         Returns:
             ``(observation, info)``.
+
+        Raises:
+            ConfigurationError: Invalid seed or option, or a start outside
+                level 1 (:class:`~tpsm_envs.errors.InfeasibleStartError`).
         """
-        super().reset(seed=seed)
+        seed = _check_seed(seed)
         options = {} if options is None else options
         if not isinstance(options, dict):
             raise ConfigurationError("options", f"must be a dict or None, got {type(options).__name__}")
@@ -465,11 +490,20 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if unknown:
             raise ConfigurationError("options", f"unknown reset option {unknown[0]!r}; known: {sorted(known)}")
         variation = self._validate_variation(options, self._defaults)
-        params = self._episode_params(variation)
-        self._use(params)
-        e0 = variation["initial_error"]
-        q0 = None if e0 is None else start_configuration(self._scenario, e0)
-        eng = self._engine
+        rng = self._np_random
+        rng_state = (rng, None if rng is None else rng.bit_generator.state, getattr(self, "_np_random_seed", None))
+        super().reset(seed=seed)
+        try:
+            params = self._episode_params(variation)
+            scenario, eng = self._build(params)
+            e0 = variation["initial_error"]
+            q0 = None if e0 is None else start_configuration(scenario, e0)
+        except Exception:
+            self._np_random, state, self._np_random_seed = rng_state
+            if rng is not None:
+                rng.bit_generator.state = state
+            raise
+        self._scenario, self._engine, self._params = scenario, eng, params
         eng.reset(q0=q0)
         self._needs_reset = False
         self._was_aborted = False
