@@ -396,7 +396,7 @@ class Supervisor:
         a2, b2, e, edot = self.tracking.equations(ctx, v, jac, jac_dot, ref)
 
         if not finite:
-            qddot = -cfg.brake_gain * np.nan_to_num(qdot)
+            qddot = self._joint_brake(qdot)
             active = rows.equality | (np.nan_to_num(rows.phi) > 0.0)
             residual = np.inf
         else:
@@ -415,6 +415,15 @@ class Supervisor:
                 state.f_ar = 0.0
                 if finite:
                     qddot, active, residual = self._brake(ctx, rows, drift)
+        # A non-finite memory (e.g. a restored state with NaN in v_ref_prev or
+        # lgx_prev) makes a non-finite command even from a finite (q, qdot):
+        # it never reaches the joints.
+        if not np.all(np.isfinite(qddot)):
+            if not state.aborted:
+                state.aborted, state.reason = True, AbortReason.NONFINITE
+            state.f_ar = 0.0
+            qddot = self._joint_brake(qdot)
+            residual = np.inf
 
         state.phi_prev = rows.phi
         state.v_ref_prev = v_path
@@ -451,6 +460,10 @@ class Supervisor:
             if np.any(excess > cfg.max_excursion):
                 return AbortReason.EXCURSION
         return AbortReason.NONE
+
+    def _joint_brake(self, qdot: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``qddot = -k qdot`` on the finite joint speeds, zero on the others (always finite)."""
+        return -self.config.brake_gain * np.nan_to_num(qdot, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _brake(self, ctx: Context, rows, drift) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
         """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
