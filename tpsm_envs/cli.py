@@ -2,11 +2,13 @@
 
 tpsm reproduce planar --out DIR     # Section 7 of the paper
 tpsm reproduce puma --out DIR       # Section 8 of the paper
+tpsm stress --out FILE.json         # the shield under hostile policies (docs/reliability.md)
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 
 __all__ = ["main"]
@@ -30,6 +32,27 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stress(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from tpsm_envs.stress import StressConfig, format_report, run_stress
+
+    sizes = {"env_ids": tuple(args.env), "seed": args.seed, "backend": args.backend, "jobs": args.jobs}
+    if args.episodes is not None:
+        sizes["episodes"] = args.episodes
+    if args.max_steps is not None:
+        sizes["max_steps"] = args.max_steps
+    config = StressConfig.small(**sizes) if args.small else StressConfig(**sizes)
+    report = run_stress(config, progress=not args.quiet, command=args.command_line)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1) + "\n")
+    print(format_report(report))
+    print(f"Report: {out}")
+    return 0 if report["passed"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tpsm", description="Task-priority sliding-mode robot coordination (tpsm-envs)."
@@ -49,12 +72,27 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-compare", action="store_true", help="skip the runs of the Appendix read literally")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     rep.set_defaults(func=_reproduce)
+    st = sub.add_parser(
+        "stress",
+        help="run many episodes with random, bang-bang and adversarial policies and report what the shield did",
+    )
+    st.add_argument("--env", nargs="+", default=["planar", "puma"], choices=["planar", "puma"], help="environments")
+    st.add_argument("--episodes", type=int, default=None, help="episodes per environment (default 3000; --small: 27)")
+    st.add_argument("--max-steps", type=int, default=None, help="steps per episode (default 320 planar, 250 puma)")
+    st.add_argument("--seed", type=int, default=0, help="seed of the whole run (default 0)")
+    st.add_argument("--out", default="stress.json", help="JSON report (default stress.json)")
+    st.add_argument("--small", action="store_true", help="CI preset: one 20-step episode per combination")
+    st.add_argument("--backend", default="auto", choices=["auto", "fast", "reference"], help="engine (default: auto)")
+    st.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    st.add_argument("--quiet", action="store_true", help="no progress bar")
+    st.set_defaults(func=_stress)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = "tpsm " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         return int(args.func(args) or 0)
     except Exception as exc:  # a clear message, not a traceback wall
