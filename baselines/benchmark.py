@@ -61,12 +61,14 @@ class TrainSpec:
     env: str
     mode: str
     timesteps: int
+    #: Suffix of the run names, to tell a second budget of the same agent apart.
+    tag: str = ""
 
     def run_name(self, seed: int) -> str:
-        return f"{self.algo}-{self.env}-{self.mode.replace('+', '-')}-s{seed}"
+        return f"{self.algo}-{self.env}-{self.mode.replace('+', '-')}{self.tag}-s{seed}"
 
 
-#: The agents and their budgets [timesteps], in the order they are trained (about 84 min on one core).
+#: The agents and their budgets [timesteps], in the order they are trained (about 1 h 45 min on one core).
 TRAIN: tuple[TrainSpec, ...] = (
     TrainSpec("ppo", "planar", "speed", 150_000),
     TrainSpec("sac", "planar", "speed", 25_000),
@@ -76,6 +78,9 @@ TRAIN: tuple[TrainSpec, ...] = (
     TrainSpec("ppo", "puma", "reference", 100_000),
     TrainSpec("sac", "planar", "reference", 25_000),
     TrainSpec("sac", "puma", "reference", 25_000),
+    # A longer budget for SAC in speed mode, where 25k steps leave it short of the analytic speed.
+    TrainSpec("sac", "planar", "speed", 60_000, tag="-60k"),
+    TrainSpec("sac", "puma", "speed", 60_000, tag="-60k"),
 )
 
 #: Evaluation conditions: environment arguments, seeds, episodes per seed.
@@ -165,14 +170,16 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
         for path in sorted(folder.glob("*/results.json")):
             data = json.loads(path.read_text())
             env = data["env"].rsplit("/", 1)[-1]
-            kind = data["policy_type"] + (" (best)" if data["policy"].endswith("best_model.zip") else "")
-            groups.setdefault((env, data["action_mode"], kind), []).append(data)
-        order = {"analytic": 0, "random": 1, "ppo": 2, "ppo (best)": 3, "sac": 4, "sac (best)": 5, "td3": 6}
+            groups.setdefault((env, data["action_mode"], _row_label(data, results)), []).append(data)
+        order = {"analytic": 0, "random": 1, "PPO": 2, "SAC": 3, "TD3": 4}
         for env in sorted({k[0] for k in groups}):
             header = ["policy", "action mode", "seeds x episodes"]
             header += [labels[m].label + (f" [{labels[m].unit}]" if labels[m].unit else "") for m in TABLE_METRICS]
             md += [f"### {env}, {cond}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-            rows = sorted((k for k in groups if k[0] == env), key=lambda k: (k[1] != "speed", k[1], order.get(k[2], 9)))
+            rows = sorted(
+                (k for k in groups if k[0] == env),
+                key=lambda k: (k[1] != "speed", k[1], order.get(k[2].split()[0], 9), k[2]),
+            )
             for key in rows:
                 runs = groups[key]
                 episodes = [
@@ -181,7 +188,10 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
                     for r in d["episodes"]
                 ]
                 agg = aggregate(episodes)
-                if len(runs) > 1:  # a trained agent: one run per training seed, each on the same episodes
+                if key[2] not in (
+                    "analytic",
+                    "random",
+                ):  # a trained agent: one run per training seed, each on the same episodes
                     size = f"{len(runs)} x {len(episodes) // len(runs)}"
                 else:  # analytic or random: one run over the evaluation seeds
                     size = f"{len(runs[0]['seeds'])} x {runs[0]['episodes_per_seed']}"
@@ -202,6 +212,16 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
     if budget:
         md = [*budget, "", *md]
     return "\n".join(md), summary
+
+
+def _row_label(data: dict[str, Any], results: Path) -> str:
+    """``analytic``, ``random``, or ``ALGO BUDGET`` (e.g. ``PPO 150k``), `` (best)`` for a best model."""
+    if data["policy_type"] in ("analytic", "random"):
+        return data["policy_type"]
+    model = Path(data["policy"])
+    run = results / "train" / model.parent.name / "run.json"
+    budget = f" {json.loads(run.read_text())['total_timesteps'] // 1000}k" if run.is_file() else ""
+    return data["policy_type"].upper() + budget + (" (best)" if model.name == "best_model.zip" else "")
 
 
 def _budget_table(folder: Path) -> list[str]:
