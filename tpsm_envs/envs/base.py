@@ -233,6 +233,10 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         unknown = sorted(set(variation) - set(self.variation_defaults))
         if unknown:
             raise ConfigurationError(unknown[0], f"unknown argument of {type(self).__name__}")
+        if scenario_overrides is not None and not isinstance(scenario_overrides, dict):
+            raise ConfigurationError(
+                "scenario_overrides", f"must be a dict of scenario fields or None, got {scenario_overrides!r}"
+            )
         overrides = dict(scenario_overrides or {})
         taken = sorted(set(overrides) & {"autoregulation", "disturbance", *self.variation_fields})
         if taken:

@@ -11,9 +11,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import JointDamping, SlidingModeTask, Supervisor, SupervisorConfig, TrackingTask
 
-__all__ = ["Scenario", "SupervisorParams", "check_nonnegative", "check_positive", "check_vector"]
+__all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
 
 def check_positive(name: str, value: Any) -> float:
@@ -35,6 +36,17 @@ def check_nonnegative(name: str, value: Any) -> float:
         raise ConfigurationError(name, f"must be a number, got {value!r}") from None
     if not (np.isfinite(v) and v >= 0):
         raise ConfigurationError(name, f"must be finite and >= 0, got {value!r}")
+    return v
+
+
+def check_finite(name: str, value: Any) -> float:
+    """``value`` as a float, or :class:`ConfigurationError` unless finite."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise ConfigurationError(name, f"must be finite, got {value!r}")
     return v
 
 
@@ -125,25 +137,54 @@ class SupervisorParams:
     brake_gain: float = 50.0
 
     def _validate_supervisor(self) -> None:
+        """Check the shared fields and store the numbers as floats (junk raises ConfigurationError)."""
         for name in ("Ts", "u1_plus", "K1", "sdot_max", "tau_ar", "brake_gain", "u2_plus", "K21"):
-            check_positive(name, getattr(self, name))
+            self._set(name, check_positive(name, getattr(self, name)))
         for name in ("K2p", "K2v", "K3", "projector_rtol", "band_tolerance"):
-            check_nonnegative(name, getattr(self, name))
-        lams = np.atleast_1d(np.asarray(self.damping, dtype=float)) if np.ndim(self.damping) else [self.damping]
-        if len(lams) not in (1, 2, 3):
+            self._set(name, check_nonnegative(name, getattr(self, name)))
+        try:
+            lams = np.atleast_1d(np.asarray(self.damping, dtype=float))
+        except (TypeError, ValueError):
+            raise ConfigurationError(
+                "damping", f"must be a number or a tuple of numbers, got {self.damping!r}"
+            ) from None
+        if lams.ndim != 1 or len(lams) not in (1, 2, 3):
             raise ConfigurationError("damping", f"needs 1 value or one per level (up to 3), got {self.damping!r}")
         for lam in lams:
             check_nonnegative("damping", lam)
+        self._set("damping", float(lams[0]) if np.ndim(self.damping) == 0 else tuple(float(x) for x in lams))
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
         if self.level2_mode not in ("kinematic", "switching"):
             raise ConfigurationError("level2_mode", f"must be 'kinematic' or 'switching', got {self.level2_mode!r}")
-        if not 0 <= self.f_ar0 <= 1:
+        f_ar0 = check_nonnegative("f_ar0", self.f_ar0)
+        if f_ar0 > 1:
             raise ConfigurationError("f_ar0", f"must be in [0, 1], got {self.f_ar0!r}")
-        if not 0 < self.level1_tolerance < 1:
+        self._set("f_ar0", f_ar0)
+        tol = check_positive("level1_tolerance", self.level1_tolerance)
+        if tol >= 1:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {self.level1_tolerance!r}")
+        self._set("level1_tolerance", tol)
+        if not np.isfinite(10.0 * self.Ts * self.u1_plus):
+            raise ConfigurationError(
+                "Ts", f"Ts * u1_plus (the band of eq. 41) overflows: {self.Ts!r} * {self.u1_plus!r}"
+            )
         if self.max_excursion is not None:
-            check_positive("max_excursion", self.max_excursion)
+            self._set("max_excursion", check_positive("max_excursion", self.max_excursion))
+
+    def _check_disturbance(self, n: int) -> None:
+        """``disturbance`` is None or a :class:`SinusoidalDisturbance` of ``n`` joints."""
+        d = self.disturbance
+        if d is None:
+            return
+        if not isinstance(d, SinusoidalDisturbance):
+            raise ConfigurationError("disturbance", f"must be a SinusoidalDisturbance or None, got {d!r}")
+        if len(d.amplitude) != n:
+            raise ConfigurationError("disturbance", f"needs {n} joint entries, got {len(d.amplitude)}")
+
+    def _set(self, name: str, value: Any) -> None:
+        """Store a validated field of the frozen dataclass."""
+        object.__setattr__(self, name, value)
 
     @property
     def band(self) -> float:

@@ -14,7 +14,14 @@ from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.planar import PlanarChain
-from tpsm_envs.scenarios.base import Scenario, SupervisorParams, assemble, check_positive, check_vector
+from tpsm_envs.scenarios.base import (
+    Scenario,
+    SupervisorParams,
+    assemble,
+    check_finite,
+    check_positive,
+    check_vector,
+)
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbsoluteLimit, PositionConstraint
 
@@ -61,11 +68,9 @@ class PlanarBarParams(SupervisorParams):
         self._validate_supervisor()
         object.__setattr__(self, "links", check_vector("links", self.links, 3, positive=True))
         for name in ("L_bar", "L_sep", "theta_max", "s_end"):
-            check_positive(name, getattr(self, name))
+            self._set(name, check_positive(name, getattr(self, name)))
         for name in ("x_max", "y_min"):
-            v = getattr(self, name)
-            if not np.isfinite(v):
-                raise ConfigurationError(name, f"must be finite, got {v!r}")
+            self._set(name, check_finite(name, getattr(self, name)))
         object.__setattr__(self, "W2", check_vector("W2", self.W2, 3, nonnegative=True))
         object.__setattr__(self, "q0", check_vector("q0", self.q0, 6))
         object.__setattr__(self, "qdot0", check_vector("qdot0", self.qdot0, 6))
@@ -77,8 +82,7 @@ class PlanarBarParams(SupervisorParams):
             )
         if self.theta_max >= np.pi / 2:
             raise ConfigurationError("theta_max", f"must be below pi/2, got {self.theta_max}")
-        if self.disturbance is not None and len(self.disturbance.amplitude) != 6:
-            raise ConfigurationError("disturbance", "needs 6 joint entries")
+        self._check_disturbance(6)
 
 
 class PlanarContext:

@@ -22,7 +22,14 @@ from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.dh import ChainState, ModifiedDHChain
 from tpsm_envs.kinematics.models.puma762 import puma762
 from tpsm_envs.kinematics.rotations import rot_z, transform, wrap_angle
-from tpsm_envs.scenarios.base import Scenario, SupervisorParams, assemble, check_positive, check_vector
+from tpsm_envs.scenarios.base import (
+    Scenario,
+    SupervisorParams,
+    assemble,
+    check_nonnegative,
+    check_positive,
+    check_vector,
+)
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbsoluteLimit, PositionConstraint
 
@@ -31,6 +38,9 @@ __all__ = ["PAPER_QA0", "PAPER_QB0", "PumaBarParams", "PumaContext", "PumaPath",
 #: Start configurations of Section 8.3 v [rad].
 PAPER_QA0 = (0.6226, -1.2196, 0.0976, -1.2689, -1.0176, 2.6065)
 PAPER_QB0 = (2.1998, -1.4427, 0.3852, 0.9771, -0.7893, -2.3775)
+
+#: Most characteristic points on the bar (a sanity bound: the paper uses 7).
+N_CP_MAX = 1000
 
 #: An upper bound of the distance from a PUMA-762 shoulder to its tool [m]
 #: (sum of |a| and |d| of Table 1).
@@ -51,7 +61,7 @@ class PumaBarParams(SupervisorParams):
             (Section 6.4); the paper's is fixed (zero).
         R_so: Sphere radius [m] (8.3 ii: 0.25).
         d_sm: Security margin [m] (8.3 ii: 0.1).
-        N_cp: Number of characteristic points on the bar axis (8.3 ii: 7).
+        N_cp: Number of characteristic points on the bar axis (8.3 ii: 7), at most :data:`N_CP_MAX`.
         theta_max: Bar tilt limit [rad] (8.3 ii: 0.5).
         W2: Diagonal of W_2 (8.3 iii: 1, 1, 1, 0.1, 0.1, 0.1).
         s_end: End of the path parameter (8.2.2: 10).
@@ -82,12 +92,17 @@ class PumaBarParams(SupervisorParams):
     def __post_init__(self) -> None:
         self._validate_supervisor()
         for name in ("L_bar", "bar_width", "bar_height", "R_so", "theta_max", "s_end"):
-            check_positive(name, getattr(self, name))
-        if not (np.isfinite(self.d_sm) and self.d_sm >= 0):
-            raise ConfigurationError("d_sm", f"must be finite and >= 0, got {self.d_sm!r}")
-        if isinstance(self.N_cp, bool) or int(self.N_cp) != self.N_cp or self.N_cp < 2:
-            raise ConfigurationError("N_cp", f"must be an integer >= 2, got {self.N_cp!r}")
-        object.__setattr__(self, "N_cp", int(self.N_cp))
+            self._set(name, check_positive(name, getattr(self, name)))
+        self._set("d_sm", check_nonnegative("d_sm", self.d_sm))
+        n_cp = self.N_cp
+        if (
+            isinstance(n_cp, (bool, np.bool_))
+            or not isinstance(n_cp, (int, float, np.integer, np.floating))
+            or not float(n_cp).is_integer()
+            or not 2 <= n_cp <= N_CP_MAX
+        ):
+            raise ConfigurationError("N_cp", f"must be an integer in [2, {N_CP_MAX}], got {self.N_cp!r}")
+        self._set("N_cp", int(n_cp))
         for name in ("base_B", "obstacle_center", "obstacle_velocity"):
             object.__setattr__(self, name, check_vector(name, getattr(self, name), 3))
         object.__setattr__(self, "W2", check_vector("W2", self.W2, 6, nonnegative=True))
@@ -99,8 +114,7 @@ class PumaBarParams(SupervisorParams):
         span = float(np.linalg.norm(self.base_B)) + 2 * PUMA762_REACH
         if self.L_bar > span:
             raise ConfigurationError("L_bar", f"{self.L_bar} m is longer than the arms can reach ({span:.3f} m)")
-        if self.disturbance is not None and len(self.disturbance.amplitude) != 12:
-            raise ConfigurationError("disturbance", "needs 12 joint entries")
+        self._check_disturbance(12)
 
     @property
     def q0(self) -> NDArray[np.float64]:
