@@ -256,6 +256,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._base_params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
         self._ts = float(self._base_params.Ts)
         dt = check_positive("control_dt", control_dt)
+        if not np.isfinite(dt / self._ts):
+            raise ConfigurationError("control_dt", f"is too long: {control_dt!r} s / Ts overflows")
         ticks = round(dt / self._ts)
         if ticks < 1 or abs(ticks * self._ts - dt) > 1e-9 * max(dt, 1.0):
             raise ConfigurationError(
