@@ -340,8 +340,9 @@ class EpisodeResult:
             :data:`MAX_DETAILED`): ``step``, ``tick`` within it, ``t``, ``row``,
             ``excess``, ``phi``, ``ticks_beyond`` (ticks of the step beyond the band).
         terminated, truncated, success: How the episode ended.
-        abort: The safe stop, or None: ``reason``, ``step``, ``latch_excess``
-            (the excess of the tick that latched), ``stop_max_excess`` and
+        abort: The safe stop, or None: ``reason``, ``step``, ``latch_tick``,
+            ``latch_row`` (the row with the largest phi on it), ``latch_max_abs_qdot``,
+            ``latch_excess`` (the excess of the tick that latched), ``stop_max_excess`` and
             ``stop_max_sigma_ineq`` (worst over the ticks after it, to rest),
             ``stop_max_abs_sigma_eq``, ``stop_ticks``, ``stopped`` (joints at
             rest), ``replay_identical`` (the replayed step reproduced the
@@ -476,8 +477,10 @@ def _analyse_stop(env, snapshot: dict, action, after_step: dict, stop_seconds: f
     latched = np.flatnonzero(arr["aborted"])
     i0 = int(latched[0]) if latched.size else len(arr["aborted"]) - 1
     eq = eng.equality
-    ex = np.max(_tick_excess(eng, arr["phi"]), axis=1)
+    per_row = _tick_excess(eng, arr["phi"])
+    ex = np.max(per_row, axis=1)
     latch_excess = float(ex[i0])
+    mag = np.where(eq, np.abs(np.nan_to_num(arr["phi"][i0], nan=np.inf)), np.nan_to_num(arr["phi"][i0], nan=np.inf))
     stop_excess = float(np.max(ex[i0 + 1 :], initial=0.0))
     post_sigma = arr["sigma"][i0 + 1 :]
     sig_in = float(np.max(post_sigma[:, ~eq], initial=-np.inf))
@@ -487,17 +490,19 @@ def _analyse_stop(env, snapshot: dict, action, after_step: dict, stop_seconds: f
     stopped = summary.stopped
     while not stopped and stop_ticks < limit:
         s = eng.run(min(1000, limit - stop_ticks), command, until_stopped=True)
+        stopped = s.stopped  # also when no tick ran: at rest already
         if s.ticks == 0:
             break
         stop_ticks += s.ticks
         stop_excess = max(stop_excess, s.max_excess)
         sig_in = max(sig_in, s.max_sigma_ineq)
         sig_eq = max(sig_eq, s.max_abs_sigma_eq)
-        stopped = s.stopped
     qdot = eng.qdot
     return {
         "reason": str(summary.reason),
         "latch_tick": i0,
+        "latch_row": u.row_names[int(np.argmax(mag))],
+        "latch_max_abs_qdot": _json_number(float(np.max(np.abs(arr["qdot"][i0])))),
         "latch_excess": _json_number(latch_excess),
         "stop_max_excess": _json_number(stop_excess),
         "stop_max_sigma_ineq": _json_number(sig_in),
@@ -520,13 +525,20 @@ def _env(env_id: str, mode: str, config: StressConfig):
 
     key = (env_id, mode, config.backend, config.control_dt, config.steps_for(env_id))
     if key not in _ENVS:
-        _ENVS[key] = gym.make(
+        env = gym.make(
             env_id,
             action_mode=mode,
             backend=config.backend,
             control_dt=config.control_dt,
             max_episode_steps=config.steps_for(env_id),
         )
+        # Gymnasium 1.4's PassiveEnvChecker (added by gym.make) keeps the first reset's data to
+        # compare with the first step; when that first reset raises (a rejected start), the first
+        # step raises TypeError("cannot unpack non-iterable NoneType object"). A first reset at
+        # the default start (always feasible) keeps that upstream bug out of the measurement
+        # (tests/test_reliability.py, test_gymnasium_checker_after_a_failed_first_reset).
+        env.reset(seed=0)
+        _ENVS[key] = env
     return _ENVS[key]
 
 
@@ -637,6 +649,12 @@ def _summarise(results: Iterable[EpisodeResult]) -> dict[str, Any]:
         worst_stop_excess = max(worst_stop_excess, se)
         worst_stop_sigma = max(worst_stop_sigma, float(a["stop_max_sigma_ineq"]))
         max_stop_ticks = max(max_stop_ticks, int(a["stop_ticks"]))
+    rows: Counter[str] = Counter()
+    first_tick = 0
+    for r in results:
+        for x in r.excursions:
+            rows[x["row"]] += 1
+            first_tick += x["step"] == 1 and x["tick"] <= 1
     return {
         "episodes": len(results),
         "rejected_starts": sum(r.rejected_starts for r in results),
@@ -646,6 +664,8 @@ def _summarise(results: Iterable[EpisodeResult]) -> dict[str, Any]:
         "truncated": sum(r.truncated for r in results),
         "excursion_steps": sum(r.excursion_steps for r in results),
         "excursion_episodes": sum(bool(r.excursion_steps) for r in results),
+        "excursion_rows": dict(rows.most_common()),
+        "first_tick_excursions": first_tick,
         "worst_excess": max((r.worst_excess for r in results), default=0.0),
         "unreported_excursions": sum(r.unreported_excursions for r in results),
         "unstopped_beyond_limit": sum(r.unstopped_beyond_limit for r in results),
