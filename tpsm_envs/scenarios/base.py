@@ -165,9 +165,10 @@ class SupervisorParams:
         if tol >= 1:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {self.level1_tolerance!r}")
         self._set("level1_tolerance", tol)
-        if not np.isfinite(10.0 * self.Ts * self.u1_plus):
+        band = 10.0 * self.Ts * self.u1_plus  # the default excursion limit
+        if not (np.isfinite(band) and band > 0):
             raise ConfigurationError(
-                "Ts", f"Ts * u1_plus (the band of eq. 41) overflows: {self.Ts!r} * {self.u1_plus!r}"
+                "Ts * u1_plus", f"the chattering band of eq. 41 over- or underflows: {self.Ts!r} * {self.u1_plus!r}"
             )
         if self.max_excursion is not None:
             self._set("max_excursion", check_positive("max_excursion", self.max_excursion))
