@@ -41,7 +41,8 @@ import pytest
 from tpsm_envs import scenarios
 from tpsm_envs.engine import Recorder, ReferenceEngine
 from tpsm_envs.fast import BatchEngine, FastEngine, supports
-from tpsm_envs.fast.linalg import damped_triangular, jacobi_columns, make_solve_work, priority_solve, qr_pivoted
+from tpsm_envs.fast.layout import solve_work_size
+from tpsm_envs.fast.linalg import damped_triangular, jacobi_rows, lq_pivoted, solve_stacked
 from tpsm_envs.scenarios import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbortReason, Command, JointDamping
 from tpsm_envs.supervisor.linalg import priority_solve as reference_priority_solve
@@ -55,7 +56,7 @@ WINDOW = 500
 #: f_AR identical, active sets identical. The tolerances are ~1e4 above: room for
 #: other CPUs and NumPy/BLAS builds (summation order, FMA), still far below any
 #: physical scale (the band of eq. 41 is Ts u_1+ = 2e-3 .. 5e-3).
-TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12}
+TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12, "sdot": 1e-12}
 
 #: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad with
 #: identical active sets; 3R q 1.2e-3 rad (565 of 12,416 ticks with another active set).
@@ -245,34 +246,150 @@ def test_batch_reset_subset_and_scenario_list():
         BatchEngine([a, scenarios.make("puma", N_cp=5)])
 
 
-def test_safe_stop_matches_reference():
-    """A disturbance beyond what u_1+ dominates (eq. 20) trips the safe stop; both engines brake alike."""
-    dist = SinusoidalDisturbance(amplitude=(60.0,) * 6, frequency=(1.0,) * 6, phase=(1.5,) * 6)
-    sc = scenarios.make("planar", disturbance=dist)
+def _brake_stages(sc, rec):
+    """Which stages of the brake cascade (``Supervisor._brake``) the recorded aborted ticks show:
+    below all of level 1, below its equalities only (an inequality with phi > 0 left out
+    of the active set), or none (``qddot = -k qdot`` exactly; level 3 would damp it)."""
+    aborted = rec["aborted"]
+    ineq = ~sc.supervisor.level1.equality
+    eq_only = np.any((rec["phi"] > 0.0) & ineq & ~rec["active"], axis=1)
+    pure = np.all(rec["qddot"] == -sc.supervisor.config.brake_gain * rec["qdot"], axis=1)
+    return {
+        "all": bool(np.any(aborted & ~eq_only & ~pure)),
+        "eq_only": bool(np.any(aborted & eq_only)),
+        "pure": bool(np.any(aborted & pure)),
+    }
+
+
+def test_safe_stop_brake_cascade_matches_reference():
+    """A disturbance beyond what u_1+ dominates (eq. 20) trips the safe stop; the brake then
+    keeps all of level 1, its equalities only, or none (Supervisor._brake): every stage
+    occurs here, and the fast engine follows the reference through them, windowed."""
+    dist = SinusoidalDisturbance(amplitude=(100.0,) * 12, frequency=(1.0,) * 12, phase=(0.0,) * 12)
+    sc = scenarios.make("puma", disturbance=dist)
+    with np.errstate(all="ignore"):
+        ref = _reference_windows(sc, ticks=4_000)
+    assert ref["summaries"][-1].reason == AbortReason.EXCURSION
+    assert _brake_stages(sc, ref["rec"]) == {"all": True, "eq_only": True, "pure": True}
+    _assert_within(_windowed(sc, ref))
+
+
+def test_safe_stop_until_stopped_matches_reference():
+    """A stop that brakes to rest: the same abort tick, reason, stop and trajectory."""
+    dist = SinusoidalDisturbance(amplitude=(400.0,) * 12, frequency=(1.0,) * 12, phase=(3.0,) * 12)
+    sc = scenarios.make("puma", disturbance=dist)
     ref, fast = ReferenceEngine(sc), FastEngine(sc)
-    ra, fa = Recorder(3000, 6, 3, 14), Recorder(3000, 6, 3, 14)
-    a = ref.run(3000, recorder=ra, until_stopped=True)
-    b = fast.run(3000, recorder=fa, until_stopped=True)
+    ra, fa = Recorder(1000, 12, 6, 14), Recorder(1000, 12, 6, 14)
+    a = ref.run(1000, recorder=ra, until_stopped=True)
+    b = fast.run(1000, recorder=fa, until_stopped=True)
     assert a.aborted and b.aborted and a.stopped and b.stopped
     assert b.reason == a.reason == AbortReason.EXCURSION
     assert a.ticks == b.ticks
     got, want = fa.arrays(), ra.arrays()
-    np.testing.assert_array_equal(got["aborted"], want["aborted"])  # the same abort tick (706 here)
-    np.testing.assert_allclose(got["q"], want["q"], rtol=0, atol=TOL["q"])  # measured 6e-14
+    np.testing.assert_array_equal(got["aborted"], want["aborted"])  # the same abort tick
+    np.testing.assert_array_equal(got["active"], want["active"])
+    for key in ("q", "qddot", "sdot", "f_ar"):
+        np.testing.assert_allclose(got[key], want[key], rtol=0, atol=TOL[key], err_msg=key)
 
 
-def test_nonfinite_state_latches_nonfinite(planar):
+@pytest.mark.parametrize("name", ["planar", "puma"])
+def test_absolute_limit_rows_match_reference(name):
+    """The bar angle (eq. 53) / tilt (eq. 68) row as AbsoluteLimit: ``phi = |g + K g_dot| - limit``,
+    ``sigma = |g| - limit``. A joint speed (off the equality rows) puts ``g + K g_dot`` at
+    1.3 limit on either side: on the side opposite to g the row is active, where
+    ``sign(g) (g + K g_dot) - limit`` would not be; the fast tick follows the reference."""
+    # PUMA: a tilt limit whose 0.3 limit stays inside the excursion stop (10 bands, 0.02).
+    sc = scenarios.make(name, **({"theta_max": 0.05} if name == "puma" else {}))
+    sup = sc.supervisor
+    ref = ReferenceEngine(sc)
+    ref.run(400)
+    start = ref.get_state()
+    row = sup.level1.size - 1
+    limit_row = sup.level1.constraints[-1]
+    k = limit_row.approach_time[0]
+    ctx = sup.context(start["q"], start["qdot"], start["supervisor"].t)
+    g, grad = limit_row.value(ctx)
+    lg_eq = sup.level1.rows(ctx).lg[sup.level1.equality]
+    direction = grad - np.linalg.pinv(lg_eq) @ (lg_eq @ grad)  # leaves the equality rows' phi alone
+    for side in (-np.sign(g), np.sign(g)):
+        ahead = side * 1.3 * limit_row.limit
+        qdot = start["qdot"] + direction * ((ahead - g) / k - grad @ start["qdot"]) / (grad @ direction)
+        state = {**start, "qdot": qdot}
+        ref.set_state(state)
+        fast = FastEngine(sc)
+        fast.set_state(state)
+        ra, fa = Recorder(1, sc.n, ref.k, ref.m), Recorder(1, sc.n, ref.k, ref.m)
+        ref.run(1, recorder=ra)
+        fast.run(1, recorder=fa)
+        want, got = ra.arrays(), fa.arrays()
+        assert not want["aborted"][0]
+        assert want["phi"][0, row] == pytest.approx(0.3 * limit_row.limit, abs=1e-9)
+        assert want["sigma"][0, row] == pytest.approx(abs(g) - limit_row.limit, abs=1e-12)
+        assert want["active"][0, row]
+        np.testing.assert_array_equal(got["active"], want["active"])
+        for key in ("phi", "sigma", "qddot"):
+            np.testing.assert_allclose(got[key], want[key], rtol=0, atol=TOL.get(key, TOL["phi"]), err_msg=key)
+
+
+@pytest.mark.parametrize(("name", "autoregulation"), [("planar", True), ("planar", False), ("puma", False)])
+def test_speed_command_is_the_ceiling_of_f_ar(name, autoregulation):
+    """Command.speed below 1 and changed between run() calls: f_AR moves towards it at Ts / tau_AR
+    (eq. 43 under a ceiling), sdot = f_AR sdot_max (eq. 44); with auto-regulation off the ceiling
+    still applies. Every call starts from the reference's state (windows of one call)."""
+    sc = scenarios.make(name, autoregulation=autoregulation)
+    ref, fast = ReferenceEngine(sc), FastEngine(sc)
+    steps = [(300, 0.3), (200, 0.9), (150, 0.0), (250, 1.0), (100, 0.55)]
+    n_ticks = sum(t for t, _ in steps)
+    ra, fa = Recorder(n_ticks, sc.n, ref.k, ref.m), Recorder(n_ticks, sc.n, ref.k, ref.m)
+    for ticks, speed in steps:
+        fast.set_state(ref.get_state())
+        fa.size = ra.size
+        cmd = Command(speed=speed)
+        a, b = ref.run(ticks, cmd, recorder=ra), fast.run(ticks, cmd, recorder=fa)
+        assert b.ticks == a.ticks == ticks
+        assert b.f_ar == pytest.approx(a.f_ar, abs=TOL["f_ar"])
+        assert b.f_ar_min == pytest.approx(a.f_ar_min, abs=TOL["f_ar"])
+    got, want = fa.arrays(), ra.arrays()
+    step = sc.sample_time / sc.supervisor.config.tau_ar
+    assert np.max(np.abs(np.diff(want["f_ar"]))) <= step * (1 + 1e-12)  # never a jump
+    assert want["f_ar"][299] == pytest.approx(0.3, abs=1e-12)  # reached the first ceiling
+    assert np.max(want["f_ar"][600:650]) < 0.9  # going down to 0 after the third command
+    np.testing.assert_allclose(want["sdot"], want["f_ar"] * sc.supervisor.config.sdot_max, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(got["active"], want["active"])
+    for key in ("q", "qddot", "s", "sdot", "f_ar"):
+        np.testing.assert_allclose(got[key], want[key], rtol=0, atol=TOL[key], err_msg=key)
+
+
+@pytest.mark.parametrize(
+    ("field", "index", "value"),
+    [("qdot", 2, np.nan), ("qdot", 1, np.inf), ("v_ref_prev", 0, np.nan), ("lgx_prev", 0, np.nan)],
+)
+def test_nonfinite_state_latches_nonfinite(planar, field, index, value):
+    """A non-finite joint speed, or a non-finite memory that makes the command non-finite:
+    'nonfinite' latches on that tick and the joints get the finite brake (Supervisor.tick)."""
     ref, fast = ReferenceEngine(planar), FastEngine(planar)
+    ref.run(50)
     state = ref.get_state()
-    state["qdot"] = state["qdot"].copy()
-    state["qdot"][2] = np.nan
+    if field == "qdot":
+        state["qdot"] = state["qdot"].copy()
+        state["qdot"][index] = value
+    else:
+        sup = state["supervisor"].copy()
+        getattr(sup, field)[index] = value
+        state = {**state, "supervisor": sup}
     ref.set_state(state)
     fast.set_state(state)
+    ra, fa = Recorder(5, 6, 3, 14), Recorder(5, 6, 3, 14)
     with np.errstate(all="ignore"):
-        a = ref.run(5)
-    b = fast.run(5)
+        a = ref.run(5, recorder=ra)
+    b = fast.run(5, recorder=fa)
     assert a.reason == b.reason == AbortReason.NONFINITE
-    assert a.ticks == b.ticks
+    assert a.ticks == b.ticks == 1
+    want, got = ra.arrays(), fa.arrays()
+    assert np.all(np.isfinite(got["qddot"]))
+    np.testing.assert_array_equal(got["qddot"], want["qddot"])
+    np.testing.assert_array_equal(got["active"], want["active"])
+    np.testing.assert_array_equal(got["f_ar"], want["f_ar"])
 
 
 def test_supports():
@@ -319,15 +436,15 @@ def _stack(levels, identity_last=False):
     return a, b, rows
 
 
-def _fast_solve(levels, lams, rtol=1e-8, use_qr=True, identity_last=False):
+def _fast_solve(levels, lams, rtol=1e-8, use_lq=True, identity_last=False):
     a, b, rows = _stack(levels, identity_last)
     n = a.shape[1]
-    ws = make_solve_work(a.shape[0], n)
-    ws.use_qr[0] = use_qr
+    buf = np.zeros(solve_work_size(a.shape[0], n))
     x = np.zeros(n)
     ranks = np.zeros(len(levels), dtype=np.int64)
-    r = priority_solve(a, b, rows, len(levels), np.asarray(lams, dtype=float), rtol, x, ranks, ws, True)
-    z = ws.z[:, :r]
+    r = solve_stacked(a, b, rows, np.asarray(lams, dtype=float), rtol, x, ranks, buf, True, use_lq)
+    p = max(a.shape[0], n)
+    z = buf[n * p + 3 * n * n + 8 * p :][: n * n].reshape(n, n)[:, :r]
     return x, ranks, z @ z.T
 
 
@@ -341,9 +458,9 @@ def _random_levels(rng, n, sizes, deficient):
     return levels
 
 
-@pytest.mark.parametrize("use_qr", [True, False], ids=["qr", "svd"])
+@pytest.mark.parametrize("use_lq", [True, False], ids=["lq", "svd"])
 @pytest.mark.parametrize("deficient", [False, True], ids=["full", "rank-deficient"])
-def test_priority_solve_matches_numpy(use_qr, deficient):
+def test_priority_solve_matches_numpy(use_lq, deficient):
     """x, ranks and the final projector N_M (= Z Z^T) against the reference solve."""
     rng = np.random.default_rng(11)
     for _ in range(60):
@@ -352,7 +469,7 @@ def test_priority_solve_matches_numpy(use_qr, deficient):
         levels = [*_random_levels(rng, n, sizes, deficient), (np.eye(n), rng.standard_normal(n))]
         lams = (1e-3, 0.1, 0.1)
         want = reference_priority_solve(levels, lams, 1e-8)
-        x, ranks, proj = _fast_solve(levels, lams, use_qr=use_qr, identity_last=True)
+        x, ranks, proj = _fast_solve(levels, lams, use_lq=use_lq, identity_last=True)
         np.testing.assert_array_equal(ranks, want.ranks)
         np.testing.assert_allclose(x, want.x, rtol=0, atol=1e-9 * max(1.0, np.abs(want.x).max()))
         np.testing.assert_allclose(proj, want.projector, rtol=0, atol=1e-10)
@@ -387,37 +504,40 @@ def test_priority_solve_near_tolerance_uses_the_svd_decision():
         np.testing.assert_allclose(x, want.x, atol=1e-9 * np.abs(want.x).max())
 
 
-def test_jacobi_columns_is_an_svd():
+def test_jacobi_rows_is_an_svd():
     rng = np.random.default_rng(4)
-    for p, q in ((12, 6), (6, 6), (5, 3), (3, 5)):
+    for p, q in ((6, 12), (6, 6), (3, 5), (5, 3)):
         g0 = rng.standard_normal((p, q))
-        g, v = g0.copy(), np.zeros((q, q))
-        jacobi_columns(g, p, q, v)
-        np.testing.assert_allclose(g0 @ v, g, atol=1e-13)
-        np.testing.assert_allclose(v.T @ v, np.eye(q), atol=1e-13)
-        gram = g.T @ g
+        g, v = g0.copy(), np.zeros((p, p))
+        jacobi_rows(g, p, q, v)
+        np.testing.assert_allclose(v.T @ g0, g, atol=1e-13)
+        np.testing.assert_allclose(v.T @ v, np.eye(p), atol=1e-13)
+        gram = g @ g.T
         np.testing.assert_allclose(gram - np.diag(np.diag(gram)), 0.0, atol=1e-12)
         sv = np.sort(np.sqrt(np.diag(gram)))[::-1][: min(p, q)]
         np.testing.assert_allclose(sv, np.linalg.svd(g0, compute_uv=False), rtol=1e-12)
 
 
-def test_qr_pivoted_and_damped_triangular():
+def test_lq_pivoted_and_damped_triangular():
     rng = np.random.default_rng(6)
-    p, q = 9, 5
+    p, q = 5, 9
     g0 = rng.standard_normal((p, q))
     g = g0.copy()
-    perm, rdiag, beta = np.zeros(q, dtype=np.int64), np.zeros(q), np.zeros(q)
-    qr_pivoted(g, p, q, perm, rdiag, beta)
-    r = np.triu(g[:q]) - np.diag(np.diag(g[:q])) + np.diag(rdiag)
-    qmat = np.eye(p)
-    for j in range(q):
-        v = np.zeros(p)
-        v[j:] = g[j:, j]
-        qmat = qmat @ (np.eye(p) - beta[j] * np.outer(v, v))
-    np.testing.assert_allclose(qmat[:, :q] @ r, g0[:, perm], atol=1e-13)
+    perm, rdiag, beta = np.zeros(p, dtype=np.int64), np.zeros(p), np.zeros(p)
+    lq_pivoted(g, p, q, perm, rdiag, beta, np.zeros(p))
+    low = np.tril(g[:, :p], -1) + np.diag(rdiag)
+    qmat = np.eye(q)  # Q = H_{p-1} ... H_0
+    for j in range(p):
+        v = np.zeros(q)
+        v[j:] = g[j, j:]
+        qmat = (np.eye(q) - beta[j] * np.outer(v, v)) @ qmat
+    np.testing.assert_allclose(low @ qmat[:p], g0[perm], atol=1e-13)
+    np.testing.assert_allclose(qmat @ qmat.T, np.eye(q), atol=1e-13)
     assert np.all(np.diff(np.abs(rdiag)) <= 1e-15)
-    lam, rhs = 0.05, rng.standard_normal(q)
-    u = np.zeros(q)
-    damped_triangular(r.copy(), q, rhs.copy(), lam, np.zeros(q), u)
-    want = np.linalg.lstsq(np.vstack([r, lam * np.eye(q)]), np.concatenate([rhs, np.zeros(q)]), rcond=None)[0]
-    np.testing.assert_allclose(u, want, atol=1e-13)
+    r = np.triu(rng.standard_normal((p, p))) + 2 * np.eye(p)
+    for lam in (0.05, 0.0):
+        rhs = rng.standard_normal(p)
+        u = np.zeros(p)
+        damped_triangular(r.copy(), p, rhs.copy(), lam, np.zeros((p, p)), np.zeros(p), u)
+        want = np.linalg.lstsq(np.vstack([r, lam * np.eye(p)]), np.concatenate([rhs, np.zeros(p)]), rcond=None)[0]
+        np.testing.assert_allclose(u, want, atol=1e-13)

@@ -1,8 +1,11 @@
 """The compiled engines: :class:`BatchEngine` (B independent copies) and :class:`FastEngine`.
 
-Both drive the one kernel :func:`tpsm_envs.fast.tick.run_batch`; Numba is
-imported, and the kernel compiled or loaded from the on-disk cache, on first
-use (``import tpsm_envs`` stays cheap).
+Both drive the one kernel :func:`tpsm_envs.fast.tick.run` on buffers allocated
+once per engine (:mod:`tpsm_envs.fast.layout`): a call writes the command into
+its row, runs the kernel and reads the summary row back, with no allocation
+in the kernel and few in Python. Numba is imported, and the kernel compiled
+or loaded from the on-disk cache, on first use (``import tpsm_envs`` stays
+cheap).
 """
 
 from __future__ import annotations
@@ -21,12 +24,12 @@ from numpy.typing import ArrayLike, NDArray
 from tpsm_envs.engine import Engine, Recorder, StepSummary
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import layout as L
-from tpsm_envs.fast.pack import disturbance_arrays, pack_params
+from tpsm_envs.fast.pack import disturbance_arrays, pack
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbortReason, Command, SupervisorState
 
-__all__ = ["REASONS", "BatchEngine", "BatchSummary", "FastEngine"]
+__all__ = ["COMPILE_MESSAGE", "REASONS", "BatchEngine", "BatchSummary", "FastEngine"]
 
 log = logging.getLogger("tpsm_envs.fast")
 
@@ -40,22 +43,24 @@ assert REASONS[L.REASON_NONFINITE] == AbortReason.NONFINITE
 COMPILE_MESSAGE = "compiling the tpsm fast path (first use only, cached afterwards)..."
 #: A first call still running after this long [s] is compiling, not loading the cache.
 _NOTICE_AFTER_S = 1.0
+#: Ticks per kernel call while recording (the record buffer's rows).
+_RECORD_CHUNK = 2048
 
 _kernel = None
 _kernel_lock = threading.Lock()
 
 #: Modules whose compiled code ends up in the kernel.
-_KERNEL_MODULES = ("_jit", "layout", "linalg", "kinematics", "scenarios", "tick")
+_KERNEL_MODULES = ("_jit", "layout", "linalg", "kinematics", "scenarios", "views", "tick")
 
 
 def _drop_stale_cache(dispatcher) -> None:
     """Delete Numba's cached kernels if any kernel source changed since they were cached.
 
     Numba keys a cached function on its own file only: a change in a module
-    it calls (``linalg`` under ``tick.run_batch``) would otherwise keep
-    running the old code. A digest of every kernel module is kept beside the
-    cache; when it differs, the cached files of those modules are removed
-    (before the first call loads them) and the kernels are compiled again.
+    it calls (``linalg`` under ``tick.run``) would otherwise keep running the
+    old code. A digest of every kernel module is kept beside the cache; when
+    it differs, the cached files of those modules are removed (before the
+    first call loads them) and the kernels are compiled again.
     """
     cache_dir = Path(dispatcher.stats.cache_path)
     sources = [Path(__file__).with_name(f"{name}.py") for name in _KERNEL_MODULES]
@@ -73,14 +78,38 @@ def _drop_stale_cache(dispatcher) -> None:
         log.debug("tpsm fast path: cannot refresh the kernel cache in %s: %s", cache_dir, err)
 
 
-def _run_kernel(*args) -> None:
-    """Call :func:`~tpsm_envs.fast.tick.run_batch`; the first call in the process
-    first runs it for zero ticks and logs :data:`COMPILE_MESSAGE` if that takes
-    long (a compilation, not a cache load)."""
+#: The one signature of :func:`~tpsm_envs.fast.tick.run` (see :mod:`tpsm_envs.fast.layout`).
+_RUN_SIGNATURE = "(f8[:, ::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], i8, b1, b1)"
+#: LLVM's inlining threshold while the kernel compiles, and its -O3 default (restored after).
+_INLINE_THRESHOLD, _DEFAULT_INLINE_THRESHOLD = 100_000, 250
+
+
+def _compile_inlined(dispatcher, signature: str) -> None:
+    """Compile (or load from the cache) with every kernel function inlined into the caller.
+
+    Numba compiles each ``@kernel`` function separately and LLVM inlines only
+    small ones; a call that is not inlined passes every array of its
+    arguments (a ``Work`` tuple holds dozens) field by field, which costs more
+    than the small matrix work of the tick. With LLVM's threshold raised for
+    this compilation the whole tick becomes one function. The threshold is a
+    process-wide LLVM option: it is set under Numba's compiler lock and put
+    back to LLVM's -O3 default afterwards.
+    """
+    import llvmlite.binding as llvm
+    from numba.core.compiler_lock import global_compiler_lock
+
+    with global_compiler_lock:
+        llvm.set_option("tpsm_envs", f"-inline-threshold={_INLINE_THRESHOLD}")
+        try:
+            dispatcher.compile(signature)
+        finally:
+            llvm.set_option("tpsm_envs", f"-inline-threshold={_DEFAULT_INLINE_THRESHOLD}")
+
+
+def _load_kernel():
+    """:func:`~tpsm_envs.fast.tick.run`, compiled or loaded from the cache; logs
+    :data:`COMPILE_MESSAGE` if that takes long (a compilation, not a cache load)."""
     global _kernel
-    if _kernel is not None:
-        _kernel(*args)
-        return
     with _kernel_lock:
         if _kernel is None:
             start = time.perf_counter()
@@ -88,43 +117,28 @@ def _run_kernel(*args) -> None:
             timer.daemon = True
             timer.start()
             try:
-                from tpsm_envs.fast.tick import run_batch
+                from tpsm_envs.fast.tick import run
 
-                _drop_stale_cache(run_batch)
-                # Zero ticks: compiles or loads the kernel and changes no state.
-                run_batch(args[0], args[1], 0, *args[3:])
+                _drop_stale_cache(run)
+                _compile_inlined(run, _RUN_SIGNATURE)
             finally:
                 timer.cancel()
             elapsed = time.perf_counter() - start
             if elapsed > _NOTICE_AFTER_S:
                 log.warning("tpsm fast path ready after %.1f s", elapsed)
-            _kernel = run_batch
-    _kernel(*args)
+            _kernel = run
+    return _kernel
 
 
-def _empty_record(n: int, k: int, m: int) -> L.Record:
-    z = np.zeros
-    return L.Record(
-        t=z(0),
-        q=z((0, n)),
-        qdot=z((0, n)),
-        qddot=z((0, n)),
-        s=z(0),
-        sdot=z(0),
-        f_ar=z(0),
-        u_ar=z(0),
-        e=z((0, k)),
-        edot=z((0, k)),
-        phi=z((0, m)),
-        sigma=z((0, m)),
-        active=z((0, m), dtype=bool),
-        aborted=z(0, dtype=bool),
-    )
+def _check_ticks(ticks) -> int:
+    if not isinstance(ticks, (int, np.integer)) or isinstance(ticks, (bool, np.bool_)) or ticks < 0:
+        raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
+    return int(ticks)
 
 
 @dataclass(frozen=True)
 class BatchSummary:
-    """The :class:`~tpsm_envs.engine.StepSummary` of every copy, as arrays.
+    """:class:`~tpsm_envs.engine.StepSummary` of every copy of a :meth:`BatchEngine.run` call.
 
     Every field of :class:`~tpsm_envs.engine.StepSummary` with a leading copy
     axis (B,): scalars become shape (B,), ``phi`` (B, m1), ``e`` (B, k), ...;
@@ -169,6 +183,27 @@ class BatchSummary:
         return StepSummary(**values)
 
 
+#: Summary fields that are scalars, in out-row order (StepSummary names), and their types.
+_SUMMARY_SCALARS = (
+    (L.O_TICKS, "ticks", int),
+    (L.O_T, "t", float),
+    (L.O_S, "s", float),
+    (L.O_DS, "ds", float),
+    (L.O_FAR, "f_ar", float),
+    (L.O_FAR_MIN, "f_ar_min", float),
+    (L.O_REGULATED, "regulated", bool),
+    (L.O_INTERVENTION, "intervention", float),
+    (L.O_MAX_EXCESS, "max_excess", float),
+    (L.O_MAX_SIG_IN, "max_sigma_ineq", float),
+    (L.O_MAX_SIG_EQ, "max_abs_sigma_eq", float),
+    (L.O_E_SQ, "e_sq_sum", float),
+    (L.O_MAX_QD, "max_abs_qdot", float),
+    (L.O_ABORTED, "aborted", bool),
+    (L.O_FINISHED, "finished", bool),
+    (L.O_STOPPED, "stopped", bool),
+)
+
+
 class BatchEngine:
     """B independent copies of supervisor plus plant, advanced together by one compiled call.
 
@@ -209,31 +244,42 @@ class BatchEngine:
         if len(scenarios) != copies:
             raise ConfigurationError("copies", f"{copies} copies but {len(scenarios)} scenarios")
         self.scenarios = scenarios
-        self.params = pack_params(scenarios, disturbances)
-        first = scenarios[0]
+        self.layout, self._par = pack(scenarios, disturbances)
         self.copies = int(copies)
-        self.n = first.n
-        self.k = first.supervisor.tracking.size
-        self.m = first.supervisor.level1.size
-        b, n, k, m = self.copies, self.n, self.k, self.m
-        self._state = L.State(
-            q=np.zeros((b, n)),
-            qdot=np.zeros((b, n)),
-            t=np.zeros(b),
-            s=np.zeros(b),
-            f_ar=np.zeros(b),
-            phi_prev=np.zeros((b, m)),
-            v_ref_prev=np.zeros((b, k)),
-            vdot_ref_prev=np.zeros((b, k)),
-            jac_prev=np.zeros((b, k, n)),
-            qddot_prev=np.zeros((b, n)),
-            lgx_prev=np.zeros((b, m)),
-            aborted=np.zeros(b, dtype=bool),
-            reason=np.zeros(b, dtype=np.int64),
-            ticks=np.zeros(b, dtype=np.int64),
-            phi_last=np.zeros((b, m)),
-        )
-        self._no_record = _empty_record(n, k, m)
+        lay = self.layout
+        b, n, k, m = self.copies, lay.n, lay.k, lay.m
+        self.n, self.k, self.m = n, k, m
+        size = lay.sizes
+        self._ix = lay.ix
+        self._st = np.zeros((b, size["st"]))
+        self._cmd = np.zeros((b, 1 + k))
+        self._out = np.zeros((b, size["out"]))
+        self._work = np.zeros(size["work"])
+        self._no_record = np.zeros((0, size["rec"]))
+        self._record = None  # allocated by the first recording call
+        blk = lay.block
+        st = self._st
+        #: Named views of the state rows, shape (B, ...).
+        self._fields = {
+            "q": st[:, blk(L.S_Q, n)],
+            "qdot": st[:, blk(L.S_QDOT, n)],
+            "t": st[:, int(lay.ix[L.S_T])],
+            "s": st[:, int(lay.ix[L.S_S])],
+            "f_ar": st[:, int(lay.ix[L.S_FAR])],
+            "phi_prev": st[:, blk(L.S_PHI_PREV, m)],
+            "v_ref_prev": st[:, blk(L.S_VREF_PREV, k)],
+            "vdot_ref_prev": st[:, blk(L.S_VDOT_PREV, k)],
+            "jac_prev": st[:, blk(L.S_JAC_PREV, k * n)].reshape(b, k, n),
+            "qddot_prev": st[:, blk(L.S_QDDOT_PREV, n)],
+            "lgx_prev": st[:, blk(L.S_LGX_PREV, m)],
+            "aborted": st[:, int(lay.ix[L.S_ABORTED])],
+            "reason": st[:, int(lay.ix[L.S_REASON])],
+            "ticks": st[:, int(lay.ix[L.S_TICKS])],
+            "phi_last": st[:, blk(L.S_PHI_LAST, m)],
+        }
+        self._scalar_at = [(name, int(lay.ix[pos]), kind) for pos, name, kind in _SUMMARY_SCALARS]
+        self._reason_at = int(lay.ix[L.O_REASON])
+        self._arrays_at = int(lay.ix[L.O_PHI])  # phi, sigma, active, active_last, e, edot follow
         self.reset()
 
     # ------------------------------------------------------------- state
@@ -266,39 +312,33 @@ class BatchEngine:
             self._put(c, q, qdot, sc.supervisor.initial_state(q, qdot, f_ar=f_ar0), None)
 
     def _put(self, c: int, q, qdot, sup: SupervisorState, phi) -> None:
-        st = self._state
-        st.q[c] = q
-        st.qdot[c] = qdot
-        st.t[c] = sup.t
-        st.s[c] = sup.s
-        st.f_ar[c] = sup.f_ar
-        st.phi_prev[c] = sup.phi_prev
-        st.v_ref_prev[c] = sup.v_ref_prev
-        st.vdot_ref_prev[c] = sup.vdot_ref_prev
-        st.jac_prev[c] = sup.jac_prev
-        st.qddot_prev[c] = sup.qddot_prev
-        st.lgx_prev[c] = sup.lgx_prev
-        st.aborted[c] = sup.aborted
-        st.reason[c] = REASONS.index(sup.reason)
-        st.ticks[c] = sup.ticks
-        st.phi_last[c] = sup.phi_prev if phi is None else phi
+        f = self._fields
+        f["q"][c] = q
+        f["qdot"][c] = qdot
+        for name in ("t", "s", "f_ar", "phi_prev", "v_ref_prev", "vdot_ref_prev", "jac_prev", "qddot_prev"):
+            f[name][c] = getattr(sup, name)
+        f["lgx_prev"][c] = sup.lgx_prev
+        f["aborted"][c] = float(sup.aborted)
+        f["reason"][c] = REASONS.index(sup.reason)
+        f["ticks"][c] = sup.ticks
+        f["phi_last"][c] = sup.phi_prev if phi is None else phi
 
     def supervisor_state(self, c: int) -> SupervisorState:
         """Copy c's supervisor memory as a :class:`~tpsm_envs.supervisor.SupervisorState`."""
-        st = self._state
+        f = self._fields
         return SupervisorState(
-            t=float(st.t[c]),
-            s=float(st.s[c]),
-            f_ar=float(st.f_ar[c]),
-            phi_prev=st.phi_prev[c].copy(),
-            v_ref_prev=st.v_ref_prev[c].copy(),
-            vdot_ref_prev=st.vdot_ref_prev[c].copy(),
-            jac_prev=st.jac_prev[c].copy(),
-            qddot_prev=st.qddot_prev[c].copy(),
-            lgx_prev=st.lgx_prev[c].copy(),
-            aborted=bool(st.aborted[c]),
-            reason=REASONS[int(st.reason[c])],
-            ticks=int(st.ticks[c]),
+            t=float(f["t"][c]),
+            s=float(f["s"][c]),
+            f_ar=float(f["f_ar"][c]),
+            phi_prev=f["phi_prev"][c].copy(),
+            v_ref_prev=f["v_ref_prev"][c].copy(),
+            vdot_ref_prev=f["vdot_ref_prev"][c].copy(),
+            jac_prev=f["jac_prev"][c].copy(),
+            qddot_prev=f["qddot_prev"][c].copy(),
+            lgx_prev=f["lgx_prev"][c].copy(),
+            aborted=bool(f["aborted"][c]),
+            reason=REASONS[int(f["reason"][c])],
+            ticks=int(f["ticks"][c]),
         )
 
     def load_state(self, c: int, state: dict) -> None:
@@ -308,55 +348,126 @@ class BatchEngine:
 
     def get_state(self) -> dict:
         """A deep copy of every copy's state (arrays with a leading copy axis)."""
-        return {name: np.array(v, copy=True) for name, v in self._state._asdict().items()}
+        return {name: v.copy() for name, v in self._fields.items()}
 
     def set_state(self, state: dict) -> None:
         """Restore a state returned by :meth:`get_state`."""
-        for name, v in self._state._asdict().items():
+        for name, v in self._fields.items():
             v[...] = state[name]
 
     def set_disturbance(self, index: ArrayLike | None, disturbance: SinusoidalDisturbance | None) -> None:
         """Give copies a new ``d_c`` (e.g. a freshly seeded one at an episode reset)."""
+        dist = self.layout.block(L.P_DIST, 3 * self.n)
         for c in self._indices(index):
-            self.params.dist[c] = disturbance_arrays(disturbance, self.n)
-            self.params.has_dist[c] = disturbance is not None
+            self._par[c, dist] = disturbance_arrays(disturbance, self.n).ravel()
+            self._par[c, L.HAS_DIST] = float(disturbance is not None)
 
     @property
     def q(self) -> NDArray[np.float64]:
         """Joint positions, shape (B, n), [rad]."""
-        return self._state.q.copy()
+        return self._fields["q"].copy()
 
     @property
     def qdot(self) -> NDArray[np.float64]:
         """Joint speeds, shape (B, n), [rad/s]."""
-        return self._state.qdot.copy()
+        return self._fields["qdot"].copy()
 
     @property
     def t(self) -> NDArray[np.float64]:
         """Time per copy, shape (B,), [s]."""
-        return self._state.t.copy()
+        return self._fields["t"].copy()
 
     @property
     def s(self) -> NDArray[np.float64]:
         """Path parameter per copy, shape (B,)."""
-        return self._state.s.copy()
+        return self._fields["s"].copy()
 
     @property
     def f_ar(self) -> NDArray[np.float64]:
         """Speed factor of eq. (43) per copy, shape (B,)."""
-        return self._state.f_ar.copy()
+        return self._fields["f_ar"].copy()
 
     @property
     def aborted(self) -> NDArray[np.bool_]:
         """Safe stop latched, per copy, shape (B,)."""
-        return self._state.aborted.copy()
+        return self._fields["aborted"] != 0.0
 
     @property
     def reason(self) -> tuple[str, ...]:
         """Why each copy stopped ('' if it did not)."""
-        return tuple(REASONS[int(r)] for r in self._state.reason)
+        return tuple(REASONS[int(r)] for r in self._fields["reason"])
 
     # --------------------------------------------------------------- run
+    def _advance(self, ticks: int, until_stopped: bool, recorder: Recorder | None) -> None:
+        """Run the kernel on the command rows already set; the summaries land in ``self._out``."""
+        kernel = _kernel or _load_kernel()
+        args = (self._par, self._ix, self._st, self._cmd, self._out, self._work)
+        if recorder is None:
+            kernel(*args, self._no_record, ticks, until_stopped, True)
+            return
+        if self.copies != 1:
+            raise ConfigurationError("recorder", "records one copy: use it with a single-copy engine")
+        if recorder.capacity - recorder.size < ticks:
+            raise ConfigurationError(
+                "recorder", f"has room for {recorder.capacity - recorder.size} more ticks, not {ticks}"
+            )
+        if self._record is None:
+            self._record = np.zeros((_RECORD_CHUNK, self.layout.sizes["rec"]))
+        left, fresh = ticks, True
+        while True:
+            chunk = min(left, _RECORD_CHUNK)
+            before = int(self._out[0, self._scalar_at[0][1]]) if not fresh else 0
+            kernel(*args, self._record[:chunk], chunk, until_stopped, fresh)
+            done = int(self._out[0, self._scalar_at[0][1]]) - before
+            self._copy_record(recorder, done)
+            left -= done
+            if done < chunk or left == 0:
+                return
+            fresh = False
+
+    def _copy_record(self, recorder: Recorder, done: int) -> None:
+        rows = self._record[:done]
+        i0, i1 = recorder.size, recorder.size + done
+        n, k, m, blk = self.n, self.k, self.m, self.layout.block
+        ix = self._ix
+        for name, size, pos in (
+            ("t", 0, L.R_T),
+            ("q", n, L.R_Q),
+            ("qdot", n, L.R_QDOT),
+            ("qddot", n, L.R_QDDOT),
+            ("s", 0, L.R_S),
+            ("sdot", 0, L.R_SDOT),
+            ("f_ar", 0, L.R_FAR),
+            ("u_ar", 0, L.R_UAR),
+            ("e", k, L.R_E),
+            ("edot", k, L.R_EDOT),
+            ("phi", m, L.R_PHI),
+            ("sigma", m, L.R_SIGMA),
+            ("active", m, L.R_ACTIVE),
+            ("aborted", 0, L.R_ABORTED),
+        ):
+            src = rows[:, int(ix[pos])] if size == 0 else rows[:, blk(pos, size)]
+            dest = getattr(recorder, name)
+            dest[i0:i1] = (src != 0.0) if dest.dtype == bool else src
+        recorder.size = i1
+
+    def _set_commands(self, speed: ArrayLike, offset: ArrayLike | None) -> None:
+        b, k = self.copies, self.k
+        try:
+            spd = np.broadcast_to(np.asarray(speed, dtype=float), (b,))
+            off = np.zeros(k) if offset is None else np.asarray(offset, dtype=float)
+            off = np.broadcast_to(off, (b, k))
+        except (TypeError, ValueError):
+            raise ConfigurationError(
+                "command", f"speed must be a scalar or ({b},), offset ({k},) or ({b}, {k})"
+            ) from None
+        if not np.all((spd >= 0.0) & (spd <= 1.0)):  # also rejects NaN
+            raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {speed!r}")
+        if not np.all(np.isfinite(off)):
+            raise ConfigurationError("offset", f"must be finite, got {offset!r}")
+        self._cmd[:, 0] = spd
+        self._cmd[:, 1:] = off
+
     def run(
         self,
         ticks: int,
@@ -369,8 +480,8 @@ class BatchEngine:
 
         Args:
             ticks: Most ticks per copy.
-            speed: Commanded path speed per copy (fraction of ``sdot_max``),
-                scalar or shape (B,).
+            speed: Commanded path speed per copy (fraction of ``sdot_max``, the
+                ceiling of f_AR), scalar or shape (B,).
             offset: Level-2 set-point offset, shape (k,) or (B, k); default none.
             until_stopped: After a safe stop latches, keep braking until the
                 joints rest (within ``ticks``).
@@ -380,60 +491,45 @@ class BatchEngine:
         Returns:
             The :class:`BatchSummary`.
         """
-        if not isinstance(ticks, (int, np.integer)) or isinstance(ticks, bool) or ticks < 0:
-            raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
-        b, k, m = self.copies, self.k, self.m
-        try:
-            # Writable copies: a read-only array would be another kernel signature.
-            spd = np.array(np.broadcast_to(np.asarray(speed, dtype=float), (b,)))
-            off = np.zeros((b, k)) if offset is None else np.asarray(offset, dtype=float)
-            off = np.array(np.broadcast_to(off, (b, k)))
-        except ValueError:
-            raise ConfigurationError(
-                "command", f"speed must be a scalar or ({b},), offset ({k},) or ({b}, {k})"
-            ) from None
-        if recorder is None:
-            rec, start = self._no_record, 0
-        else:
-            if b != 1:
-                raise ConfigurationError("recorder", "records one copy: use it with a single-copy engine")
-            if recorder.capacity - recorder.size < ticks:
-                raise ConfigurationError(
-                    "recorder", f"has room for {recorder.capacity - recorder.size} ticks, run asked for {ticks}"
-                )
-            rec = L.Record(*(getattr(recorder, name) for name in L.Record._fields))
-            start = recorder.size
-        out = L.Summary(
-            ticks=np.zeros(b, dtype=np.int64),
-            t=np.zeros(b),
-            s=np.zeros(b),
-            ds=np.zeros(b),
-            f_ar=np.zeros(b),
-            f_ar_min=np.zeros(b),
-            regulated=np.zeros(b, dtype=bool),
-            phi=np.zeros((b, m)),
-            sigma=np.zeros((b, m)),
-            active=np.zeros((b, m), dtype=bool),
-            active_last=np.zeros((b, m), dtype=bool),
-            intervention=np.zeros(b),
-            max_excess=np.zeros(b),
-            max_sigma_ineq=np.zeros(b),
-            max_abs_sigma_eq=np.zeros(b),
-            e=np.zeros((b, k)),
-            edot=np.zeros((b, k)),
-            e_sq_sum=np.zeros(b),
-            max_abs_qdot=np.zeros(b),
-            aborted=np.zeros(b, dtype=bool),
-            reason=np.zeros(b, dtype=np.int64),
-            finished=np.zeros(b, dtype=bool),
-            stopped=np.zeros(b, dtype=bool),
+        ticks = _check_ticks(ticks)
+        self._set_commands(speed, offset)
+        self._advance(ticks, bool(until_stopped), recorder)
+        out = self._out
+        fields = {name: out[:, pos].astype(kind) for name, pos, kind in self._scalar_at}
+        m, k, a = self.m, self.k, self._arrays_at
+        arrays = out[:, a : a + 4 * m + 2 * k].copy()
+        flags = arrays[:, 2 * m : 4 * m] != 0.0
+        codes = out[:, self._reason_at].astype(np.int64)
+        return BatchSummary(
+            phi=arrays[:, :m],
+            sigma=arrays[:, m : 2 * m],
+            active=flags[:, :m],
+            active_last=flags[:, m:],
+            e=arrays[:, 4 * m : 4 * m + k],
+            edot=arrays[:, 4 * m + k :],
+            reason=tuple(REASONS[c] for c in codes),
+            reason_code=codes,
+            **fields,
         )
-        _run_kernel(self.params, self._state, int(ticks), spd, off, bool(until_stopped), out, rec, int(start))
-        if recorder is not None:
-            recorder.size = start + int(out.ticks[0])
-        fields = out._asdict()
-        codes = fields.pop("reason")
-        return BatchSummary(reason=tuple(REASONS[int(r)] for r in codes), reason_code=codes, **fields)
+
+    def step_summary(self, c: int = 0) -> StepSummary:
+        """The :class:`~tpsm_envs.engine.StepSummary` of copy c's last :meth:`run`."""
+        row = self._out[c]
+        values = row.tolist()
+        scalars = {name: kind(values[pos]) for name, pos, kind in self._scalar_at}
+        m, k, a = self.m, self.k, self._arrays_at
+        arrays = row[a : a + 4 * m + 2 * k].copy()
+        flags = arrays[2 * m : 4 * m] != 0.0
+        return StepSummary(
+            phi=arrays[:m],
+            sigma=arrays[m : 2 * m],
+            active=flags[:m],
+            active_last=flags[m:],
+            e=arrays[4 * m : 4 * m + k],
+            edot=arrays[4 * m + k :],
+            reason=REASONS[int(values[self._reason_at])],
+            **scalars,
+        )
 
 
 class FastEngine(Engine):
@@ -452,6 +548,8 @@ class FastEngine(Engine):
     def __init__(self, scenario: Scenario) -> None:
         super().__init__(scenario)
         self._batch = BatchEngine(scenario, 1)
+        self._cmd = self._batch._cmd[0]
+        self._fields = self._batch._fields
 
     def reset(self, q0=None, qdot0=None) -> None:
         self._batch.reset(None, q0, qdot0)
@@ -459,43 +557,53 @@ class FastEngine(Engine):
     def run(
         self, ticks: int, command: Command = Command(), recorder: Recorder | None = None, until_stopped: bool = False
     ) -> StepSummary:
-        summary = self._batch.run(ticks, command.speed, command.offset, until_stopped, recorder)
-        return summary.copy_summary(0)
+        ticks = _check_ticks(ticks)
+        cmd = self._cmd
+        cmd[0] = command.speed
+        offset = command.offset
+        if offset is None:
+            cmd[1:] = 0.0
+        elif offset.shape != (self.k,):
+            raise ConfigurationError("offset", f"must have shape ({self.k},), got {offset.shape}")
+        else:
+            cmd[1:] = offset
+        self._batch._advance(ticks, bool(until_stopped), recorder)
+        return self._batch.step_summary(0)
 
     @property
     def q(self):
-        return self._batch._state.q[0].copy()
+        return self._fields["q"][0].copy()
 
     @property
     def qdot(self):
-        return self._batch._state.qdot[0].copy()
+        return self._fields["qdot"][0].copy()
 
     @property
     def t(self) -> float:
-        return float(self._batch._state.t[0])
+        return float(self._fields["t"][0])
 
     @property
     def s(self) -> float:
-        return float(self._batch._state.s[0])
+        return float(self._fields["s"][0])
 
     @property
     def f_ar(self) -> float:
-        return float(self._batch._state.f_ar[0])
+        return float(self._fields["f_ar"][0])
 
     @property
     def aborted(self) -> bool:
-        return bool(self._batch._state.aborted[0])
+        return bool(self._fields["aborted"][0])
 
     @property
     def reason(self) -> str:
-        return REASONS[int(self._batch._state.reason[0])]
+        return REASONS[int(self._fields["reason"][0])]
 
     def get_state(self) -> dict:
-        st = self._batch._state
+        f = self._fields
         return {
-            "q": st.q[0].copy(),
-            "qdot": st.qdot[0].copy(),
-            "phi": st.phi_last[0].copy(),
+            "q": f["q"][0].copy(),
+            "qdot": f["qdot"][0].copy(),
+            "phi": f["phi_last"][0].copy(),
             "supervisor": self._batch.supervisor_state(0),
         }
 

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import math
 
-from tpsm_envs.fast._jit import inline_kernel
+from tpsm_envs.fast._jit import kernel
 from tpsm_envs.fast.layout import PL_BASE, PL_LINKS, PU_BASE, PU_DH, PU_TOOL
 
 __all__ = ["dh_chain", "planar_chain", "tool_axis_jacobian"]
 
 
-@inline_kernel
+@kernel
 def planar_chain(geo, c, q, j0, pts, pjac):
     """Link-end points and Jacobians of planar 3R robot c, eqs. (45)-(46).
 
@@ -56,7 +56,7 @@ def planar_chain(geo, c, q, j0, pts, pjac):
         pts[row0 + i, 1] = by + pts[row0 + i, 1]
 
 
-@inline_kernel
+@kernel
 def _compose(t, geo, k, out):
     """``out = t @ X`` for 3x4 tops of homogeneous transforms (``X`` at ``geo[k:k + 12]``)."""
     for r in range(3):
@@ -68,7 +68,7 @@ def _compose(t, geo, k, out):
             out[r, col] = acc + t[r, 3] if col == 3 else acc
 
 
-@inline_kernel
+@kernel
 def dh_chain(geo, c, q, j0, frames, tool, rpy, jpos, jrpy):
     """Tool pose and analytic Jacobian of modified-DH robot c (NOTES; Craig eq. 3.6).
 
@@ -94,10 +94,9 @@ def dh_chain(geo, c, q, j0, frames, tool, rpy, jpos, jrpy):
         for col in range(4):
             prev[r, col] = geo[base + 4 * r + col]
     for i in range(6):
-        k = PU_DH + 24 * c + 4 * i
-        alpha, a, d = geo[k], geo[k + 1], geo[k + 2]
-        th = q[j0 + i] + geo[k + 3]
-        ca, sa = math.cos(alpha), math.sin(alpha)
+        k = PU_DH + 30 * c + 5 * i
+        ca, sa, a, d = geo[k], geo[k + 1], geo[k + 2], geo[k + 3]
+        th = q[j0 + i] + geo[k + 4]
         ct, st = math.cos(th), math.sin(th)
         m00, m01, m02, m03 = ct, -st, 0.0, a
         m10, m11, m12, m13 = st * ca, ct * ca, -sa, -sa * d
@@ -119,15 +118,13 @@ def dh_chain(geo, c, q, j0, frames, tool, rpy, jpos, jrpy):
             link[r, 3] = c3
     tl = tool[c]
     _compose(fr[5], geo, PU_TOOL + 12 * c, tl)
-    # Roll-pitch-yaw of R = Rz(alpha) Ry(beta) Rx(gamma).
-    al = math.atan2(tl[1, 0], tl[0, 0])
-    be = math.atan2(-tl[2, 0], math.hypot(tl[0, 0], tl[1, 0]))
-    ga = math.atan2(tl[2, 1], tl[2, 2])
-    rpy[c, 0] = al
-    rpy[c, 1] = be
-    rpy[c, 2] = ga
-    ca, sa = math.cos(al), math.sin(al)
-    cb, sb = math.cos(be), math.sin(be)
+    # Roll-pitch-yaw of R = Rz(alpha) Ry(beta) Rx(gamma): R[:, 0] = (ca cb, sa cb, -sb),
+    # so cos and sin of alpha and beta follow from R without evaluating them again.
+    cb = math.hypot(tl[0, 0], tl[1, 0])
+    rpy[c, 0] = math.atan2(tl[1, 0], tl[0, 0])
+    rpy[c, 1] = math.atan2(-tl[2, 0], cb)
+    rpy[c, 2] = math.atan2(tl[2, 1], tl[2, 2])
+    ca, sa, sb = tl[0, 0] / cb, tl[1, 0] / cb, -tl[2, 0]
     for j in range(6):
         zx, zy, zz = fr[j, 0, 2], fr[j, 1, 2], fr[j, 2, 2]
         rx = tl[0, 3] - fr[j, 0, 3]
@@ -143,7 +140,7 @@ def dh_chain(geo, c, q, j0, frames, tool, rpy, jpos, jrpy):
         jrpy[c, 2, j] = gd
 
 
-@inline_kernel
+@kernel
 def tool_axis_jacobian(frames, tool, c, k, j0, out):
     """Jacobian of tool axis k (0: u, 1: v, 2: w) of robot c: ``d(axis)/dq_j = z_j x axis``.
 

@@ -1,23 +1,28 @@
 """Array layouts shared by the Python side and the kernels of the fast path.
 
-Scenario data reaches the kernels as plain arrays (so a new obstacle, gain or
-disturbance never recompiles anything): the index constants below name their
-entries, and the named tuples group the arrays a kernel reads or writes. This
-module imports no Numba.
+A kernel call takes a handful of flat float64 arrays (so it dispatches in about a
+microsecond and never allocates): per copy one row of parameters ``par``, of
+state ``st``, of command ``cmd`` and of step summary ``out``; one work buffer;
+and the index table ``ix`` (int64) that says where every named block of those
+rows starts, since the sizes depend on the scenario (n joints, m level-1 rows,
+k coordination entries). The constants below are positions in ``ix`` (or, for
+the fixed scalars, in the rows themselves); :class:`Layout` fills the table.
+This module imports no Numba.
 """
 
 from __future__ import annotations
 
-from collections import namedtuple
+import numpy as np
+from numpy.typing import NDArray
 
 # ----------------------------------------------------------------- kinds
-#: Scenario kinds (``flags[KIND]``).
+#: Scenario kinds (``ix[KIND]``).
 PLANAR, PUMA = 0, 1
 
 #: Abort reason codes, in the order of :attr:`tpsm_envs.supervisor.AbortReason.ALL` (0: none).
 REASON_NONE, REASON_LEVEL1, REASON_EXCURSION, REASON_NONFINITE = 0, 1, 2, 3
 
-# ------------------------------------------- supervisor parameters (float)
+# ------------------------------------- per-copy parameters par[c]: scalars
 #: ``Ts`` [s]; ``u_1+``; ``sdot_max`` [1/s]; ``tau_AR`` [s].
 TS, U1P, SDOT_MAX, TAU_AR = 0, 1, 2, 3
 #: Band of eq. (42) (supervisor) and of the step summary (engine), both ``(1 + tol) Ts u_1+``.
@@ -30,64 +35,161 @@ BRAKE, STOP_SPEED = 8, 9
 K3, K2P, K2V, U2P, K21 = 10, 11, 12, 13, 14
 #: Projector rank tolerance; lambda of levels 1, 2, 3; end of the path parameter.
 RTOL, LAM1, LAM2, LAM3, S_END = 15, 16, 17, 18, 19
-N_SUPERVISOR = 20
+#: 1.0 when the copy has a disturbance d_c.
+HAS_DIST = 20
+N_SCALARS = 21
 
-# ---------------------------------------------------------- flags (int)
+# --------------------------------------------------- the index table ix
+#: Scenario kind and switches (0/1).
 KIND, PREDICTIVE, L2_SWITCHING, AUTOREG, COUNT_EQ = 0, 1, 2, 3, 4
-N_FLAGS = 5
+#: Sizes: joints n, level-1 rows m, coordination entries k.
+N, M, K = 5, 6, 7
+#: Where the row masks start in ix itself: equality rows (m), angular entries of v (k),
+#: rows that are an :class:`~tpsm_envs.supervisor.AbsoluteLimit` (m).
+X_EQ, X_ANG, X_ABS = 8, 9, 10
+#: Blocks of par[c]: ``K_1`` per row (m), the limit of each AbsoluteLimit row (m),
+#: ``W_2`` (k), d_c amplitude / angular frequency / phase (3, n), geometry (G).
+P_K1, P_LIMIT, P_W2, P_DIST, P_GEO = 11, 12, 13, 14, 15
+#: Blocks of st[c] (see :class:`~tpsm_envs.supervisor.SupervisorState`): q, qdot (n);
+#: t, s, f_AR (1); the memories phi (m), v_ref, vdot_ref (k), J_pq (k, n), qddot (n),
+#: L_g phi qddot (m); the abort latch and reason code, ticks (1); the engine's last phi (m).
+S_Q, S_QDOT, S_T, S_S, S_FAR = 16, 17, 18, 19, 20
+S_PHI_PREV, S_VREF_PREV, S_VDOT_PREV, S_JAC_PREV, S_QDDOT_PREV, S_LGX_PREV = 21, 22, 23, 24, 25, 26
+S_ABORTED, S_REASON, S_TICKS, S_PHI_LAST = 27, 28, 29, 30
+#: Blocks of out[c], the :class:`~tpsm_envs.engine.StepSummary` of a call (same names;
+#: ``n_int`` counts the ticks with an active inequality, ``s0`` is s at the start).
+O_TICKS, O_N_INT, O_T, O_S, O_S0, O_DS, O_FAR, O_FAR_MIN, O_REGULATED = 31, 32, 33, 34, 35, 36, 37, 38, 39
+O_INTERVENTION, O_MAX_EXCESS, O_MAX_SIG_IN, O_MAX_SIG_EQ, O_E_SQ, O_MAX_QD = 40, 41, 42, 43, 44, 45
+O_ABORTED, O_REASON, O_FINISHED, O_STOPPED = 46, 47, 48, 49
+O_PHI, O_SIGMA, O_ACTIVE, O_ACTIVE_LAST, O_E, O_EDOT = 50, 51, 52, 53, 54, 55
+#: Blocks of one recorded tick (a row of the record buffer; :class:`~tpsm_envs.engine.Recorder` names).
+R_T, R_Q, R_QDOT, R_QDDOT, R_S, R_SDOT, R_FAR, R_UAR = 56, 57, 58, 59, 60, 61, 62, 63
+R_E, R_EDOT, R_PHI, R_SIGMA, R_ACTIVE, R_ABORTED = 64, 65, 66, 67, 68, 69
+#: Blocks of the work buffer: level-1 rows (sigma, grad sigma, d sigma/dt, phi, L_g phi),
+#: their predicted phi(k+1) and equality signs, the active rows (0/1); v, J_pq,
+#: v_ref and its differences, e, e_dot; qddot_c; the stacked levels A, b (m + k + n
+#: rows), their row ranges (3, 3) int, lambdas (3) and ranks (3) int; the solver's
+#: workspace; the kinematics scratch.
+W_SIGMA, W_GRAD, W_DSDT, W_PHI, W_LG, W_PSI, W_SGN, W_ACTIVE = 70, 71, 72, 73, 74, 75, 76, 77
+W_V, W_JAC, W_VPATH, W_VDOT, W_VDDOT, W_E, W_EDOT, W_QDDOT, W_A, W_B = 78, 79, 80, 81, 82, 83, 84, 85, 86, 87
+W_LEVELS, W_LAMS, W_RANKS, W_SOLVE, W_KIN = 88, 89, 90, 91, 92
+#: Sizes of the rows: par, st, out, a record row, the work buffer.
+SIZE_PAR, SIZE_ST, SIZE_OUT, SIZE_REC, SIZE_WORK = 93, 94, 95, 96, 97
+N_INDEX = 98
 
 # ------------------------------------------------- planar geometry (float)
 #: Per robot c: base ``(x, y, angle)`` at ``PL_BASE + 3c``, links at ``PL_LINKS + 3c``.
 PL_BASE, PL_LINKS = 0, 6
-#: Bar length, x_max, y_min, theta_max.
-PL_LBAR, PL_XMAX, PL_YMIN, PL_THMAX = 12, 13, 14, 15
-N_PLANAR = 16
+#: Bar length, x_max, y_min.
+PL_LBAR, PL_XMAX, PL_YMIN = 12, 13, 14
+N_PLANAR = 15
 
 # --------------------------------------------------- PUMA geometry (float)
-#: Per robot c: DH rows ``(alpha, a, d, offset)`` x 6 at ``PU_DH + 24c``, base and tool
-#: transforms (top 3 rows, row-major 3x4) at ``PU_BASE + 12c`` and ``PU_TOOL + 12c``.
-PU_DH, PU_BASE, PU_TOOL = 0, 48, 72
-#: Bar length; sphere centre at t = 0 (3) and velocity (3); radius; margin; tilt limit.
-PU_LBAR, PU_CENTER, PU_VEL, PU_RSO, PU_DSM, PU_THMAX = 96, 97, 100, 103, 104, 105
+#: Per robot c: DH rows ``(cos alpha, sin alpha, a, d, offset)`` x 6 at ``PU_DH + 30c``,
+#: base and tool transforms (top 3 rows, row-major 3x4) at ``PU_BASE + 12c`` and ``PU_TOOL + 12c``.
+PU_DH, PU_BASE, PU_TOOL = 0, 60, 84
+#: Bar length; sphere centre at t = 0 (3) and velocity (3); radius; margin.
+PU_LBAR, PU_CENTER, PU_VEL, PU_RSO, PU_DSM = 108, 109, 112, 115, 116
 #: Positions of the characteristic points along the bar, ``(i / (N-1)) L_bar`` (N entries).
-PU_FRAC = 106
+PU_FRAC = 117
 
-# ------------------------------------------------------------ named tuples
-#: Parameters of B copies: ``sp`` (B, N_SUPERVISOR), ``flags`` (N_FLAGS,) int,
-#: ``k1`` (B, m) approach times, ``equality`` (m,) bool, ``w2`` (B, k),
-#: ``angular`` (k,) bool, ``geo`` (B, G), ``dist`` (B, 3, n) disturbance
-#: amplitude / angular frequency / phase, ``has_dist`` (B,) bool.
-Params = namedtuple("Params", "sp flags k1 equality w2 angular geo dist has_dist")
+#: Kinematics scratch (floats, both kinds' blocks; carved by :func:`tpsm_envs.fast.views.work`):
+#: planar link-end points (6, 2) and their Jacobians (6, 2, 6); PUMA joint frames
+#: (2, 6, 3, 4), tool frames (2, 3, 4), RPY angles (2, 3), tool position and RPY
+#: Jacobians (2, 3, 6) each, robot A's tool-axis Jacobians (3, 3, 12).
+KIN_SIZE = 6 * 2 + 6 * 2 * 6 + 2 * 6 * 12 + 2 * 12 + 2 * 3 + 2 * 2 * 18 + 3 * 3 * 12
 
-#: Engine state of B copies (see :class:`~tpsm_envs.supervisor.SupervisorState`);
-#: ``phi_last`` is the engine's last level-1 phi.
-State = namedtuple(
-    "State",
-    "q qdot t s f_ar phi_prev v_ref_prev vdot_ref_prev jac_prev qddot_prev lgx_prev aborted reason ticks phi_last",
-)
 
-#: The per-tick series of :class:`~tpsm_envs.engine.Recorder` (same names).
-Record = namedtuple("Record", "t q qdot qddot s sdot f_ar u_ar e edot phi sigma active aborted")
+def solve_work_size(rows: int, n: int) -> int:
+    """Floats of the priority solve's workspace for at most ``rows`` rows per level on n joints.
 
-#: Per-copy :class:`~tpsm_envs.engine.StepSummary` fields as arrays (same names; ``reason`` a code).
-Summary = namedtuple(
-    "Summary",
-    "ticks t s ds f_ar f_ar_min regulated phi sigma active active_last intervention max_excess "
-    "max_sigma_ineq max_abs_sigma_eq e edot e_sq_sum max_abs_qdot aborted reason finished stopped",
-)
+    An (n, P) matrix (P = max(rows, n)), three (n, n) matrices, eight P-vectors
+    (one holds the int64 pivot permutation) and the null-space basis (n, n);
+    carved by :func:`tpsm_envs.fast.linalg.solve_views`.
+    """
+    p = max(rows, n)
+    return n * p + 4 * n * n + 8 * p
 
-#: Workspace of :func:`tpsm_envs.fast.linalg.priority_solve`: matrices ``c g v t``
-#: (p, n) / (p, p), vectors ``sv res rdiag beta rhs u y`` (p,), ``perm`` (p,) int, bases
-#: ``wk z`` (n, n), and ``use_qr`` (1,) bool (False: always the SVD path, for tests).
-SolveWork = namedtuple("SolveWork", "c g v sv res wk z perm rdiag beta t rhs u y use_qr")
 
-#: Kinematics scratch: planar link-end points (6, 2) and Jacobians (6, 2, 6);
-#: PUMA joint frames (2, 6, 3, 4), tool frames (2, 3, 4), RPY angles (2, 3),
-#: tool position and RPY Jacobians (2, 3, 6), robot A's tool-axis Jacobians (3, 3, 12).
-Kinematics = namedtuple("Kinematics", "pts pjac frames tool rpy jpos jrpy jaxes")
+def _blocks(ix: NDArray[np.int64], blocks: list[tuple[int, int]]) -> int:
+    """Consecutive offsets: ``ix[name] = start`` for each ``(name, size)``; returns the total size."""
+    start = 0
+    for name, size in blocks:
+        ix[name] = start
+        start += size
+    return start
 
-#: Per-tick scratch of the tick kernel.
-Work = namedtuple(
-    "Work",
-    "sigma grad dsdt phi lg v jac vpath vdot vddot e edot qddot active psi sgn a b starts lams ranks kin solve",
-)
+
+class Layout:
+    """The index table ``ix`` of one scenario structure, and the row sizes.
+
+    Args:
+        kind: :data:`PLANAR` or :data:`PUMA`.
+        flags: ``(predictive, l2_switching, autoregulation, count_equalities)``.
+        equality, absolute: Level-1 row masks, shape (m,).
+        angular: Angle entries of the coordination vector, shape (k,).
+        n: Joints.
+        geometry_size: Floats of the geometry block.
+    """
+
+    def __init__(
+        self,
+        kind: int,
+        flags: tuple[bool, bool, bool, bool],
+        equality: NDArray[np.bool_],
+        absolute: NDArray[np.bool_],
+        angular: NDArray[np.bool_],
+        n: int,
+        geometry_size: int,
+    ) -> None:
+        m, k = int(equality.size), int(angular.size)
+        self.n, self.m, self.k = n, m, k
+        ix = np.zeros(N_INDEX + 2 * m + k, dtype=np.int64)
+        ix[KIND] = kind
+        ix[[PREDICTIVE, L2_SWITCHING, AUTOREG, COUNT_EQ]] = [int(bool(f)) for f in flags]
+        ix[N], ix[M], ix[K] = n, m, k
+        ix[X_EQ], ix[X_ABS], ix[X_ANG] = N_INDEX, N_INDEX + m, N_INDEX + 2 * m
+        ix[N_INDEX : N_INDEX + m] = equality
+        ix[N_INDEX + m : N_INDEX + 2 * m] = absolute
+        ix[N_INDEX + 2 * m :] = angular
+        par = [(P_K1, m), (P_LIMIT, m), (P_W2, k), (P_DIST, 3 * n), (P_GEO, geometry_size)]
+        ix[SIZE_PAR] = N_SCALARS + _blocks(ix, par)
+        ix[[P_K1, P_LIMIT, P_W2, P_DIST, P_GEO]] += N_SCALARS
+        st = [(S_Q, n), (S_QDOT, n), (S_T, 1), (S_S, 1), (S_FAR, 1), (S_PHI_PREV, m), (S_VREF_PREV, k)]
+        st += [(S_VDOT_PREV, k), (S_JAC_PREV, k * n), (S_QDDOT_PREV, n), (S_LGX_PREV, m)]
+        st += [(S_ABORTED, 1), (S_REASON, 1), (S_TICKS, 1), (S_PHI_LAST, m)]
+        ix[SIZE_ST] = _blocks(ix, st)
+        scalars = [O_TICKS, O_N_INT, O_T, O_S, O_S0, O_DS, O_FAR, O_FAR_MIN, O_REGULATED, O_INTERVENTION]
+        scalars += [O_MAX_EXCESS, O_MAX_SIG_IN, O_MAX_SIG_EQ, O_E_SQ, O_MAX_QD, O_ABORTED, O_REASON]
+        scalars += [O_FINISHED, O_STOPPED]
+        out = [(name, 1) for name in scalars]
+        out += [(O_PHI, m), (O_SIGMA, m), (O_ACTIVE, m), (O_ACTIVE_LAST, m), (O_E, k), (O_EDOT, k)]
+        ix[SIZE_OUT] = _blocks(ix, out)
+        rec = [(R_T, 1), (R_Q, n), (R_QDOT, n), (R_QDDOT, n), (R_S, 1), (R_SDOT, 1), (R_FAR, 1), (R_UAR, 1)]
+        rec += [(R_E, k), (R_EDOT, k), (R_PHI, m), (R_SIGMA, m), (R_ACTIVE, m), (R_ABORTED, 1)]
+        ix[SIZE_REC] = _blocks(ix, rec)
+        rows = m + k + n
+        work = [(W_SIGMA, m), (W_GRAD, m * n), (W_DSDT, m), (W_PHI, m), (W_LG, m * n), (W_PSI, m)]
+        work += [(W_SGN, m), (W_ACTIVE, m), (W_V, k), (W_JAC, k * n), (W_VPATH, k), (W_VDOT, k)]
+        work += [(W_VDDOT, k), (W_E, k), (W_EDOT, k), (W_QDDOT, n), (W_A, rows * n), (W_B, rows)]
+        work += [(W_LEVELS, 9), (W_LAMS, 3), (W_RANKS, 3), (W_SOLVE, solve_work_size(rows, n))]
+        work += [(W_KIN, KIN_SIZE)]
+        ix[SIZE_WORK] = _blocks(ix, work)
+        self.ix = ix
+
+    def block(self, name: int, size: int) -> slice:
+        """The slice of block ``name`` (an index constant) of ``size`` entries."""
+        start = int(self.ix[name])
+        return slice(start, start + size)
+
+    @property
+    def sizes(self) -> dict[str, int]:
+        """Row sizes: ``par``, ``st``, ``out``, ``rec``, ``work``."""
+        ix = self.ix
+        return {
+            "par": int(ix[SIZE_PAR]),
+            "st": int(ix[SIZE_ST]),
+            "out": int(ix[SIZE_OUT]),
+            "rec": int(ix[SIZE_REC]),
+            "work": int(ix[SIZE_WORK]),
+        }

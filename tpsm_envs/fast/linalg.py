@@ -2,12 +2,12 @@
 
 Numba's ``np.linalg`` needs SciPy's LAPACK; these kernels need nothing but
 Numba, and they exploit what the supervisor's matrices are: a few rows, at
-most 12 columns.
+most 12 columns, and levels whose ``A_i`` is the identity.
 
 The reference (:func:`tpsm_envs.supervisor.linalg.priority_solve`) keeps the
 null-space projector ``N_i`` (n, n) and takes one SVD of ``A_i N_{i-1}`` per
 level. Here the null space is kept as an orthonormal basis ``Z_i`` (n, r_i),
-``N_i = Z_i Z_i^T``, and the level is solved through the smaller
+``N_i = Z_i Z_i^T``, and a level is solved through the smaller
 ``C_i = A_i Z_{i-1}`` (m_i, r_{i-1}): its singular values are those of
 ``A_i N_{i-1}`` (``Z`` has orthonormal columns; the reference's extra
 round-off singular values lie below its tolerance) and its right singular
@@ -22,67 +22,115 @@ solution and projector are the reference's, up to round-off:
 * ``Z_i = Z_{i-1} W_perp``, ``W_perp`` an orthonormal basis of the complement
   of the kept right singular vectors.
 
-Two ways to get there. When every pivot of a column-pivoted QR of ``C`` (or
-``C^T``) is far above the tolerance, the level has full rank, the damped
-solution is the damped least-squares problem solved by Givens rotations and
-the projector comes from the QR's reflectors: cheap. Otherwise (a singular
-value that might be near or below the tolerance, or lambda = 0) the level
-takes the SVD, by the one-sided Jacobi (Hestenes) method on whichever of
-``C`` and ``C^T`` has fewer columns, which computes small singular values to
-high relative accuracy, as the rank tolerance needs (NOTES, "Detail 1").
+A level whose ``A_i`` is the identity (level 3, eq. 40, and the brake) needs
+no decomposition: ``C = Z`` has every singular value 1, so eq. (14) is
+``x_i = x_{i-1} + N (b_i - x_{i-1}) / (1 + lambda^2)`` with ``N = Z Z^T``.
+
+A general level takes one of two routes. Usually a Householder LQ
+factorisation with row pivoting, ``P C = L Q`` (of ``C^T`` when C has more
+rows than columns), certifies by its last pivot that every singular value is
+kept (``sigma_min >= 3 |L_pp| / sqrt(4^p + 6p - 1)``); the damped solution
+is then a damped least-squares problem in L, solved by Givens rotations, and
+the null space is spanned by the last rows of Q: cheap, and row-oriented
+(the matrices are row-major). Otherwise the level takes the SVD, by the
+one-sided Jacobi (Hestenes) method on whichever of ``C`` and ``C^T`` has
+fewer columns, which computes small singular values to high relative
+accuracy, as the rank tolerance needs (NOTES, "Detail 1"). Either way every
+rank decision is the reference's.
 """
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
-from tpsm_envs.fast._jit import inline_kernel, kernel
-from tpsm_envs.fast.layout import SolveWork
+from tpsm_envs.fast._jit import kernel
 
-__all__ = ["complement_basis", "jacobi_columns", "level_step", "make_solve_work", "priority_solve"]
+__all__ = [
+    "SolveWork",
+    "damped_triangular",
+    "general_level",
+    "identity_level",
+    "jacobi_rows",
+    "lq_pivoted",
+    "priority_solve",
+    "solve_stacked",
+    "solve_views",
+]
 
 #: Machine epsilon of float64.
 _EPS = 2.220446049250313e-16
 #: Sweeps after which the Jacobi iteration stops (it converges in 4-8).
 _MAX_SWEEPS = 40
-#: The QR path is taken when every pivot ``|R_jj|`` exceeds the rank tolerance by this
-#: factor (a column-pivoted QR underestimates a singular value by a modest factor).
-_QR_MARGIN = 1e3
+#: Safety factor on the pivoted-LQ bound of the certification.
+_LQ_MARGIN = 2.0
+
+#: Workspace of the priority solve, views of one flat buffer
+#: (:func:`~tpsm_envs.fast.layout.solve_work_size`), for levels of at most P rows on n
+#: joints: ``g`` (n, P), the level's C (or C^T) and its factors; ``v e t`` (n, n);
+#: vectors ``res rdiag beta rhs u y sv`` (P,), the pivots ``perm`` (P,) int64 and the
+#: null-space basis ``z`` (n, n).
+SolveWork = namedtuple("SolveWork", "g v e t res rdiag beta rhs u y sv perm z")
 
 
-@inline_kernel
-def jacobi_columns(g, p, q, v):
-    """Orthogonalise the columns of ``g[:p, :q]`` by plane rotations (one-sided Jacobi).
+@kernel
+def solve_views(buf, rows, n):
+    """The :class:`SolveWork` views of ``buf`` for levels of at most ``rows`` rows on n joints."""
+    p = max(rows, n)
+    nn = n * n
+    mats = buf[: n * p + 3 * nn]
+    vecs = buf[n * p + 3 * nn : n * p + 3 * nn + 8 * p]
+    return SolveWork(
+        mats[: n * p].reshape((n, p)),
+        mats[n * p : n * p + nn].reshape((n, n)),
+        mats[n * p + nn : n * p + 2 * nn].reshape((n, n)),
+        mats[n * p + 2 * nn :].reshape((n, n)),
+        vecs[:p],
+        vecs[p : 2 * p],
+        vecs[2 * p : 3 * p],
+        vecs[3 * p : 4 * p],
+        vecs[4 * p : 5 * p],
+        vecs[5 * p : 6 * p],
+        vecs[6 * p : 7 * p],
+        vecs[7 * p :].view(np.int64),
+        buf[n * p + 3 * nn + 8 * p : n * p + 4 * nn + 8 * p].reshape((n, n)),
+    )
 
-    On return ``g_out = g_in @ v`` has mutually orthogonal columns, so
-    ``g_in = U diag(s) v^T`` with ``s_j = |g_out[:, j]|`` and
-    ``U[:, j] = g_out[:, j] / s_j``: an SVD of ``g_in`` (unsorted).
+
+@kernel
+def jacobi_rows(g, p, q, v):
+    """Orthogonalise the rows of ``g[:p, :q]`` by plane rotations (one-sided Jacobi, Hestenes).
+
+    On return ``g_out = v^T g_in`` has mutually orthogonal rows, so
+    ``g_in = v diag(s) U`` with ``s_j = |g_out[j]|`` and ``U[j] = g_out[j] / s_j``:
+    an SVD of ``g_in`` (unsorted). The method computes small singular values
+    to high relative accuracy.
 
     Args:
         g: Work matrix, shape (>= p, >= q); overwritten.
         p, q: Rows and columns used.
-        v: Output rotation, shape (>= q, >= q); ``v[:q, :q]`` is set.
+        v: Output rotation, shape (>= p, >= p); ``v[:p, :p]`` is set.
     """
-    for i in range(q):
-        for j in range(q):
+    for i in range(p):
+        for j in range(p):
             v[i, j] = 0.0
         v[i, i] = 1.0
-    tol = _EPS * max(p, 1)
+    tol = _EPS * max(q, 1)
     for _ in range(_MAX_SWEEPS):
         rotated = False
-        for i in range(q - 1):
-            for j in range(i + 1, q):
+        for i in range(p - 1):
+            gi = g[i]
+            for j in range(i + 1, p):
+                gj = g[j]
                 alpha = 0.0
                 beta = 0.0
                 gamma = 0.0
-                for l in range(p):
-                    gi = g[l, i]
-                    gj = g[l, j]
-                    alpha += gi * gi
-                    beta += gj * gj
-                    gamma += gi * gj
+                for l in range(q):
+                    alpha += gi[l] * gi[l]
+                    beta += gj[l] * gj[l]
+                    gamma += gi[l] * gj[l]
                 if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
                     continue
                 rotated = True
@@ -90,149 +138,139 @@ def jacobi_columns(g, p, q, v):
                 t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
                 s = c * t
-                for l in range(p):
-                    gi = g[l, i]
-                    gj = g[l, j]
-                    g[l, i] = c * gi - s * gj
-                    g[l, j] = s * gi + c * gj
                 for l in range(q):
-                    vi = v[l, i]
-                    vj = v[l, j]
-                    v[l, i] = c * vi - s * vj
-                    v[l, j] = s * vi + c * vj
+                    a_ = gi[l]
+                    b_ = gj[l]
+                    gi[l] = c * a_ - s * b_
+                    gj[l] = s * a_ + c * b_
+                for l in range(p):
+                    a_ = v[l, i]
+                    b_ = v[l, j]
+                    v[l, i] = c * a_ - s * b_
+                    v[l, j] = s * a_ + c * b_
         if not rotated:
             break
 
 
-@inline_kernel
-def _reflect_rows(z, n, g, beta, k, r):
-    """``z[:, :r] <- z[:, :r] H_0 ... H_{k-1}``, ``H_j = I - beta_j v_j v_j^T``, ``v_j = g[j:r, j]``."""
-    for j in range(k):
-        bj = beta[j]
-        if bj == 0.0:
-            continue
-        for i in range(n):
-            d = 0.0
-            for l in range(j, r):
-                d += z[i, l] * g[l, j]
-            f = bj * d
-            for l in range(j, r):
-                z[i, l] -= f * g[l, j]
+@kernel
+def lq_pivoted(g, p, q, perm, rdiag, beta, norms):
+    """Householder LQ with row pivoting of ``g[:p, :q]`` (p <= q): ``P g = L Q``.
 
-
-@inline_kernel
-def _reflect_vector(y, g, beta, j, r):
-    """``y <- H_j y`` for the reflector ``v_j = g[j:r, j]``."""
-    d = 0.0
-    for l in range(j, r):
-        d += g[l, j] * y[l]
-    f = beta[j] * d
-    for l in range(j, r):
-        y[l] -= f * g[l, j]
-
-
-@inline_kernel
-def _shift_columns(z, n, k, r):
-    """``z[:, :r - k] <- z[:, k:r]``."""
-    for i in range(n):
-        for j in range(r - k):
-            z[i, j] = z[i, k + j]
-
-
-@inline_kernel
-def qr_pivoted(g, p, q, perm, rdiag, beta):
-    """Householder QR with column pivoting of ``g[:p, :q]``: ``g P = Q R``.
-
-    On return the strict upper triangle of ``g[:min(p, q), :q]`` holds R's
-    off-diagonal entries, ``rdiag`` its diagonal (non-increasing in magnitude),
-    column j below the diagonal (``g[j:p, j]``) the reflector ``v_j`` of
-    ``H_j = I - beta_j v_j v_j^T`` (``Q = H_0 H_1 ...``), and ``perm[j]`` the
-    original index of column j.
+    Step j moves the remaining row of largest norm to row j and reflects
+    ``v_j = g[j, j:q]`` out of it and the rows below (``H_j = I - beta_j v_j v_j^T``
+    applied from the right), so ``Q = H_{p-1} ... H_0``. On return the strict
+    lower triangle of ``g[:p, :p]`` holds L's off-diagonal entries, ``rdiag``
+    its diagonal (non-increasing in magnitude), ``g[j, j:q]`` the reflector
+    ``v_j``, and ``perm[j]`` the original index of row j. The remaining rows'
+    norms (``norms``, work of shape (>= p,)) are downdated after each step and
+    recomputed where that would lose accuracy (as LAPACK's ``dgeqp3``).
     """
-    for j in range(q):
-        perm[j] = j
-    for j in range(min(p, q)):
-        best = -1.0
+    for i in range(p):
+        perm[i] = i
+        acc = 0.0
+        for l in range(q):
+            acc += g[i, l] * g[i, l]
+        norms[i] = acc
+    for j in range(p):
         piv = j
-        for c in range(j, q):
-            acc = 0.0
-            for l in range(j, p):
-                acc += g[l, c] * g[l, c]
-            if acc > best:
-                best = acc
-                piv = c
+        for i in range(j + 1, p):
+            if norms[i] > norms[piv]:
+                piv = i
         if piv != j:
-            for l in range(p):
-                tmp = g[l, j]
-                g[l, j] = g[l, piv]
-                g[l, piv] = tmp
+            for l in range(q):
+                tmp = g[j, l]
+                g[j, l] = g[piv, l]
+                g[piv, l] = tmp
             tmp_i = perm[j]
             perm[j] = perm[piv]
             perm[piv] = tmp_i
-        nrm = math.sqrt(best)
+            norms[piv] = norms[j]
+        acc = 0.0  # the pivot row's norm, exactly
+        for l in range(j, q):
+            acc += g[j, l] * g[j, l]
+        nrm = math.sqrt(acc)
         if nrm == 0.0:
             rdiag[j] = 0.0
             beta[j] = 0.0
             continue
-        alpha = -nrm if g[j, j] >= 0.0 else nrm
-        g[j, j] -= alpha
-        vv = 0.0
-        for l in range(j, p):
-            vv += g[l, j] * g[l, j]
-        bj = 2.0 / vv
+        gjj = g[j, j]
+        alpha = -nrm if gjj >= 0.0 else nrm
+        g[j, j] = gjj - alpha
+        bj = 1.0 / (nrm * (nrm + abs(gjj)))  # 2 / |v_j|^2
         beta[j] = bj
         rdiag[j] = alpha
-        for c in range(j + 1, q):
-            d = 0.0
-            for l in range(j, p):
-                d += g[l, j] * g[l, c]
-            f = bj * d
-            for l in range(j, p):
-                g[l, c] -= f * g[l, j]
+        for i in range(j + 1, p):
+            row = g[i]
+            _reflect(row, g[j], bj, j, q)
+            left = norms[i] - row[j] * row[j]
+            if left <= 1e-6 * norms[i]:  # cancellation: recompute
+                left = 0.0
+                for l in range(j + 1, q):
+                    left += row[l] * row[l]
+            norms[i] = left
 
 
-@inline_kernel
-def damped_triangular(t, m, rhs, lam, row, u):
-    """``u = argmin |T u - rhs|^2 + lambda^2 |u|^2`` for upper-triangular T, by Givens rotations.
+@kernel
+def _reflect(y, v, bj, j, q):
+    """``y[j:q] <- y[j:q] H``, ``H = I - bj v v^T`` on ``v[j:q]`` (a row times a reflector)."""
+    d = 0.0
+    for l in range(j, q):
+        d += y[l] * v[l]
+    f = bj * d
+    for l in range(j, q):
+        y[l] -= f * v[l]
 
-    The damped least-squares problem of eq. (14) in the stable form of
-    MINPACK's ``qrsolv``: the rows ``lambda I`` are rotated into T one by one,
+
+@kernel
+def damped_triangular(t, m, rhs, lam, bot, rbot, u):
+    """``u = argmin |T u - rhs|^2 + lambda^2 |u|^2`` for upper-triangular T (m, m).
+
+    The damped least-squares problem of eq. (14) in stable form: a Householder
+    QR of ``[T; lambda I]`` (column j's reflector spans row j of T and the
+    first j + 1 rows of the lambda block, whose fill stays upper triangular),
     then a back substitution.
 
     Args:
         t: T in ``t[:m, :m]`` (upper triangle read); overwritten.
         m: Size.
         rhs: Right-hand side, shape (>= m,); overwritten.
-        lam: lambda > 0.
-        row: Work vector, shape (>= m,).
+        lam: lambda >= 0.
+        bot: Work matrix for the lambda block, shape (>= m, >= m).
+        rbot: Work vector for its right-hand side, shape (>= m,).
         u: Output, shape (>= m,).
     """
+    for i in range(m):
+        rbot[i] = 0.0
+        for l in range(m):
+            bot[i, l] = 0.0
+        bot[i, i] = lam
     for j in range(m):
-        for l in range(j, m):
-            row[l] = 0.0
-        row[j] = lam
-        extra = 0.0
-        for kk in range(j, m):
-            rk = row[kk]
-            if rk == 0.0:
-                continue
-            tkk = t[kk, kk]
-            if abs(tkk) < abs(rk):
-                cot = tkk / rk
-                sn = 0.5 / math.sqrt(0.25 + 0.25 * cot * cot)
-                cs = sn * cot
-            else:
-                tn = rk / tkk
-                cs = 0.5 / math.sqrt(0.25 + 0.25 * tn * tn)
-                sn = cs * tn
-            t[kk, kk] = cs * tkk + sn * rk
-            tmp = cs * rhs[kk] + sn * extra
-            extra = -sn * rhs[kk] + cs * extra
-            rhs[kk] = tmp
-            for i in range(kk + 1, m):
-                tmp = cs * t[kk, i] + sn * row[i]
-                row[i] = -sn * t[kk, i] + cs * row[i]
-                t[kk, i] = tmp
+        tjj = t[j, j]
+        acc = tjj * tjj
+        for i in range(j + 1):
+            acc += bot[i, j] * bot[i, j]
+        nrm = math.sqrt(acc)
+        if nrm == 0.0:
+            continue
+        alpha = -nrm if tjj >= 0.0 else nrm
+        v0 = tjj - alpha
+        bj = 1.0 / (nrm * (nrm + abs(tjj)))  # 2 / |v|^2
+        for col in range(j + 1, m):
+            d = v0 * t[j, col]
+            for i in range(j + 1):
+                d += bot[i, j] * bot[i, col]
+            f = bj * d
+            t[j, col] -= f * v0
+            for i in range(j + 1):
+                bot[i, col] -= f * bot[i, j]
+        d = v0 * rhs[j]
+        for i in range(j + 1):
+            d += bot[i, j] * rbot[i]
+        f = bj * d
+        rhs[j] -= f * v0
+        for i in range(j + 1):
+            rbot[i] -= f * bot[i, j]
+        t[j, j] = alpha
     for j in range(m - 1, -1, -1):
         acc = rhs[j]
         for i in range(j + 1, m):
@@ -240,125 +278,37 @@ def damped_triangular(t, m, rhs, lam, row, u):
         u[j] = acc / t[j, j]
 
 
-@inline_kernel
-def complement_basis(wk, r, k, z, n, y):
-    """Replace ``z[:, :r]`` by ``z[:, :r] @ W_perp``, ``W_perp`` the complement of ``wk``.
-
-    ``W_perp`` (r, r - k) is an orthonormal basis of the orthogonal complement
-    of the span of the k columns ``wk[:r, :k]``: the last ``r - k`` columns of
-    ``Q`` in the Householder QR ``wk = Q R``.
-
-    Args:
-        wk: Kept right singular vectors, shape (>= r, >= k); overwritten.
-        r, k: Current null-space dimension and rank of the level.
-        z: Basis, shape (>= n, >= r); columns ``:r - k`` are overwritten.
-        n: Rows of ``z`` (joints).
-        y: Work vector, shape (>= r,).
-    """
-    for j in range(k):
-        nrm2 = 0.0
-        for l in range(j, r):
-            nrm2 += wk[l, j] * wk[l, j]
-        alpha = -math.sqrt(nrm2) if wk[j, j] >= 0.0 else math.sqrt(nrm2)
-        wk[j, j] -= alpha
-        vv = 0.0
-        for l in range(j, r):
-            vv += wk[l, j] * wk[l, j]
-        y[j] = 2.0 / vv if vv > 0.0 else 0.0
-        for c in range(j + 1, k):
-            _reflect_vector_col(wk, y[j], j, c, r)
-    _reflect_rows(z, n, wk, y, k, r)
-    _shift_columns(z, n, k, r)
-
-
-@inline_kernel
-def _reflect_vector_col(g, bj, j, c, r):
-    """Column c of g <- H_j (column c), ``v_j = g[j:r, j]``."""
-    d = 0.0
-    for l in range(j, r):
-        d += g[l, j] * g[l, c]
-    f = bj * d
-    for l in range(j, r):
-        g[l, c] -= f * g[l, j]
-
-
-@inline_kernel
-def _level_qr(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis):
-    """A full-rank level by pivoted QR and a Givens-damped solve; ``(-1, r)`` if not certified.
-
-    When every pivot is far above the tolerance ``thresh`` every singular
-    value is kept, so eq. (14) is the damped least-squares problem
-    ``min |C y - res|^2 + lambda^2 |y|^2``, solved here in stable form, and
-    the kept right singular vectors span the QR's first reflectors. Else
-    (or with lambda = 0) it returns before touching ``x``, ``z`` or ``res``
-    and the caller takes the SVD.
-    """
-    if not lam > 0.0:
-        return -1, r
-    g, perm, rdiag, beta, t, rhs, u, y = ws.g, ws.perm, ws.rdiag, ws.beta, ws.t, ws.rhs, ws.u, ws.y
-    rows = m <= r
-    _load(g, c, m, r, rows)
-    if rows:
-        glen, p = r, m
-    else:
-        glen, p = m, r
-    qr_pivoted(g, glen, p, perm, rdiag, beta)
-    if not abs(rdiag[p - 1]) > _QR_MARGIN * thresh:  # |R_jj| is non-increasing
-        return -1, r
-    rank = p
-    if rows:
-        # P^T C = R^T Q^T: u = argmin |R^T u - P^T res|^2 + lam^2 |u|^2, x_z = Q [u; 0];
-        # R^T is lower triangular: reverse rows and columns to make it upper.
-        for i in range(p):
-            for l in range(i, p):
-                a_ = m - 1 - l
-                b_ = m - 1 - i
-                t[i, l] = rdiag[a_] if a_ == b_ else g[a_, b_]
-            rhs[i] = res[perm[m - 1 - i]]
-    else:
-        # C P = Q R: z_p = argmin |R z_p - (Q^T res)[:r]|^2 + lam^2 |z_p|^2, z = P z_p.
-        for j in range(p):
-            _reflect_vector(res, g, beta, j, m)
-        for i in range(p):
-            for l in range(i, p):
-                t[i, l] = rdiag[i] if i == l else g[i, l]
-            rhs[i] = res[i]
-    damped_triangular(t, p, rhs, lam, ws.sv, u)
-    if rows:
-        for l in range(r):
-            y[l] = 0.0
-        for i in range(p):
-            y[i] = u[p - 1 - i]
-        for j in range(p - 1, -1, -1):
-            _reflect_vector(y, g, beta, j, r)
-    else:
-        for i in range(p):
-            y[perm[i]] = u[i]
-    _add_basis_times(x, z, n, r, y, ident)
-    if not basis:
-        return rank, r
-    if rank == r:
-        return rank, 0
-    # Only a wide C is left (rank = m < r): its rows span Q[:, :m], the null space Q[:, m:r].
-    if ident:
-        _identity(z, n)
-    _reflect_rows(z, n, g, beta, rank, r)
-    _shift_columns(z, n, rank, r)
-    return rank, r - rank
-
-
-@inline_kernel
-def _load(g, c, m, r, transpose):
-    """``g[:r, :m] = C^T`` (``transpose``) or ``g[:m, :r] = C`` for ``C = c[:m, :r]``."""
+@kernel
+def _load_rows(g, a, m, z, r, ident, transpose):
+    """``g[:m, :r] = C`` or, with ``transpose``, ``g[:r, :m] = C^T``, for ``C = A_i Z``
+    (``A_i = a[:m]``; ``C = A_i`` when Z is the identity, ``ident``)."""
+    n = a.shape[1]
     for i in range(m):
+        if ident:
+            for j in range(r):
+                if transpose:
+                    g[j, i] = a[i, j]
+                else:
+                    g[i, j] = a[i, j]
+            continue
+        row = g[i]
+        if not transpose:
+            for j in range(r):
+                row[j] = 0.0
+            for l in range(n):
+                ail = a[i, l]
+                if ail != 0.0:  # A_i is often sparse (a robot's rows)
+                    for j in range(r):
+                        row[j] += ail * z[l, j]
+            continue
         for j in range(r):
-            if transpose:
-                g[j, i] = c[i, j]
-            else:
-                g[i, j] = c[i, j]
+            acc = 0.0
+            for l in range(n):
+                acc += a[i, l] * z[l, j]
+            g[j, i] = acc
 
 
-@inline_kernel
+@kernel
 def _identity(z, n):
     for i in range(n):
         for j in range(n):
@@ -366,9 +316,10 @@ def _identity(z, n):
         z[i, i] = 1.0
 
 
-@inline_kernel
-def _add_basis_times(x, z, n, r, y, ident):
+@kernel
+def _add_basis_times(x, z, r, y, ident):
     """``x += Z y`` (``x += y`` when Z is the identity)."""
+    n = x.shape[0]
     if ident:
         for i in range(n):
             x[i] += y[i]
@@ -380,96 +331,192 @@ def _add_basis_times(x, z, n, r, y, ident):
         x[i] += acc
 
 
-@inline_kernel
-def _level_svd(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis):
+#: :func:`_pivot_bound` of p = 0 .. 15.
+_PIVOT_BOUNDS = tuple(math.sqrt(4.0**p + 6.0 * p - 1.0) / 3.0 for p in range(16))
+
+
+@kernel
+def _pivot_bound(p):
+    """``sqrt(4^p + 6p - 1) / 3``: how far a pivoted LQ's last pivot may exceed sigma_min."""
+    if p < len(_PIVOT_BOUNDS):
+        return _PIVOT_BOUNDS[p]
+    return math.sqrt(4.0**p + 6.0 * p - 1.0) / 3.0
+
+
+@kernel
+def _damped_step(res, m, r, z, ident, lam, x, ws):
+    """Eq. (14) for ``C = A_i Z`` (m, r) of full rank p = min(m, r), after its LQ; ``x += Z y``.
+
+    m <= r (``P C = L Q``): ``C = P^T L Q``, so ``y = Q^T [u; 0]`` with
+    ``u = argmin |L u - P res|^2 + lambda^2 |u|^2``; L is lower triangular,
+    and reversing rows and columns makes it upper.
+    m > r (``P C^T = L Q``): ``C = Q^T L^T P``, so ``y = P^T u`` with
+    ``u = argmin |L^T u - (Q res)[:r]|^2 + lambda^2 |u|^2``.
+    """
+    g, perm, rdiag, t, rhs, u, y = ws.g, ws.perm, ws.rdiag, ws.t, ws.rhs, ws.u, ws.y
+    wide = m <= r
+    p = m if wide else r
+    if wide:
+        for i in range(p):
+            for l in range(i, p):
+                a_ = p - 1 - i
+                b_ = p - 1 - l
+                t[i, l] = rdiag[a_] if a_ == b_ else g[a_, b_]
+            rhs[i] = res[perm[p - 1 - i]]
+    else:
+        for j in range(p):
+            _reflect(res, g[j], ws.beta[j], j, m)
+        for i in range(p):
+            for l in range(i, p):
+                t[i, l] = rdiag[i] if i == l else g[l, i]
+            rhs[i] = res[i]
+    damped_triangular(t, p, rhs, lam, ws.v, ws.sv, u)
+    if wide:
+        for l in range(r):
+            y[l] = 0.0
+        for i in range(p):
+            y[i] = u[p - 1 - i]
+        for j in range(p - 1, -1, -1):
+            _reflect(y, g[j], ws.beta[j], j, r)
+    else:
+        for i in range(p):
+            y[perm[i]] = u[i]
+    _add_basis_times(x, z, r, y, ident)
+
+
+@kernel
+def _null_basis(k, r, z, ident, ws):
+    """``Z <- Z Q[k:r]^T`` (n, r - k): the null space left by the k reflected rows of an LQ.
+
+    After ``P g = L Q`` of k rows of length r (reflectors in ``ws.g``), the
+    rows ``Q[k:r]`` span the orthogonal complement of those k rows. They are
+    ``e_c^T H_{k-1} ... H_0`` (c = k .. r-1), built in ``ws.e``.
+    """
+    g, beta, et = ws.g, ws.beta, ws.e
+    n = z.shape[0]
+    for c in range(r - k):
+        row = et[c]
+        for l in range(r):
+            row[l] = 0.0
+        row[k + c] = 1.0
+        for j in range(k - 1, -1, -1):
+            _reflect(row, g[j], beta[j], j, r)
+    if ident:
+        for i in range(n):
+            for c in range(r - k):
+                z[i, c] = et[c, i]
+        return
+    tmp = ws.y
+    for i in range(n):
+        zi = z[i]
+        for c in range(r - k):
+            acc = 0.0
+            for l in range(r):
+                acc += zi[l] * et[c, l]
+            tmp[c] = acc
+        for c in range(r - k):
+            zi[c] = tmp[c]
+
+
+@kernel
+def _count_above(sv, p, thresh):
+    """How many of ``sv[:p]`` exceed ``thresh`` (the numerical rank)."""
+    count = 0
+    for j in range(p):
+        if sv[j] > thresh:
+            count += 1
+    return count
+
+
+@kernel
+def _level_svd(a, res, m, r, z, ident, lam, thresh, x, ws, basis):
     """The level by the one-sided Jacobi SVD of ``C`` (the reference's computation)."""
-    g, v, sv, dz = ws.g, ws.v, ws.sv, ws.y
+    g, v, sv, dz = ws.g, ws.v, ws.sv, ws.u
     lam2 = lam * lam
     for j in range(r):
         dz[j] = 0.0
-    rows = m <= r  # orthogonalise the rows of C (columns of C^T), else its columns
+    rows = m <= r  # the SVD of C from its rows, else of C^T
     p = min(m, r)
-    _load(g, c, m, r, rows)
-    glen = r if rows else m
-    jacobi_columns(g, glen, p, v)
+    q = r if rows else m
+    _load_rows(g, a, m, z, r, ident, not rows)
+    jacobi_rows(g, p, q, v)
     for j in range(p):
         acc = 0.0
-        for l in range(glen):
-            acc += g[l, j] * g[l, j]
+        for l in range(q):
+            acc += g[j, l] * g[j, l]
         sv[j] = math.sqrt(acc)
     for j in range(p):
         if not sv[j] > thresh:
             continue  # not kept: no gain
         den = sv[j] * sv[j] + lam2
         if rows:
-            # C^T U = W S: column j of g is s_j w_j, u_j = v[:, j].
+            # C = V S W^T: row j of g is s_j w_j, u_j = v[:, j].
             acc = 0.0
             for i in range(m):
                 acc += v[i, j] * res[i]
             coef = acc / den
             for l in range(r):
-                dz[l] += coef * g[l, j]
+                dz[l] += coef * g[j, l]
         else:
-            # C W = U S: column j of g is s_j u_j, w_j = v[:, j].
+            # C^T = V S U^T: row j of g is s_j u_j, w_j = v[:, j].
             acc = 0.0
             for i in range(m):
-                acc += g[i, j] * res[i]
+                acc += g[j, i] * res[i]
             coef = acc / den
             for l in range(r):
                 dz[l] += coef * v[l, j]
-    _add_basis_times(x, z, n, r, dz, ident)
-    rank = 0
-    for j in range(p):
-        if sv[j] > thresh:
-            rank += 1
+    _add_basis_times(x, z, r, dz, ident)
+    rank = _count_above(sv, p, thresh)
     if not basis or rank == 0:
         return rank, r
     if rank == r:
         return rank, 0
-    if ident:
-        _identity(z, n)
-    wk = ws.wk
     if rows:
+        # The kept w_j as rows of an LQ; its last rows of Q span their complement.
         col = 0
         for j in range(p):
             if sv[j] > thresh:
                 for l in range(r):
-                    wk[l, col] = g[l, j] / sv[j]
+                    g[col, l] = g[j, l] / sv[j]
                 col += 1
-        complement_basis(wk, r, rank, z, n, ws.u)
+        lq_pivoted(g, rank, r, ws.perm, ws.rdiag, ws.beta, ws.y)
+        _null_basis(rank, r, z, ident, ws)
     else:
-        for i in range(n):
+        # Every right singular vector is in V: the complement is the columns not kept.
+        if ident:
+            _identity(z, z.shape[0])
+        tmp = ws.y
+        for i in range(z.shape[0]):
             col = 0
             for j in range(r):
                 if not sv[j] > thresh:
                     acc = 0.0
                     for l in range(r):
                         acc += z[i, l] * v[l, j]
-                    wk[i, col] = acc
+                    tmp[col] = acc
                     col += 1
-        for i in range(n):
             for j in range(r - rank):
-                z[i, j] = wk[i, j]
+                z[i, j] = tmp[j]
     return rank, r - rank
 
 
-@inline_kernel
-def level_step(a, b, m, identity, z, r, ident, lam, rtol, x, ws, basis):
-    """One level of eq. (13) in the null-space basis of the levels above.
+@kernel
+def general_level(a, b, m, z, r, ident, lam, rtol, x, ws, basis, use_lq):
+    """One level of eq. (13), ``A_i = a[:m]`` (m > 0 rows), in the null-space basis above.
 
     Args:
-        a: ``A_i``, shape (>= m, n); b: ``b_i``, shape (>= m,).
-        m: Rows of the level (> 0).
-        identity: ``A_i`` is the identity (levels 3 and the brake).
+        a: ``A_i`` in its first m rows, shape (>= m, n); b: ``b_i``, shape (>= m,).
+        m: Rows of the level.
         z: Orthonormal basis of the null space of the levels above, shape
             (n, >= r); replaced by the basis below this level when ``basis``.
         r: Its dimension.
-        ident: ``z`` is the identity (no level above had rows); not read then.
+        ident: ``z`` is the identity (no level above had rank); not read then.
         lam: Damping lambda of eq. (14).
         rtol: Rank tolerance: kept singular values exceed ``rtol * |A_i|_F``.
         x: Solution so far, shape (n,); updated in place.
-        ws: :class:`~tpsm_envs.fast.layout.SolveWork` workspace.
+        ws: :class:`SolveWork`.
         basis: Update ``z`` (not needed after the last level).
+        use_lq: Allow the certified LQ route (False: always the SVD, for tests).
 
     Returns:
         ``(rank, r_new)``: numerical rank of ``A_i N_{i-1}`` and the new
@@ -478,42 +525,69 @@ def level_step(a, b, m, identity, z, r, ident, lam, rtol, x, ws, basis):
     n = x.shape[0]
     if r == 0:
         return 0, 0
-    c, res = ws.c, ws.res
-    if identity:
-        fro2 = float(m)
-    else:
-        fro2 = 0.0
-        for i in range(m):
-            for l in range(n):
-                fro2 += a[i, l] * a[i, l]
-    thresh = rtol * math.sqrt(fro2)
+    res = ws.res
+    fro2 = 0.0
     for i in range(m):
-        if identity:
-            res[i] = b[i] - x[i]
-            for j in range(r):
-                c[i, j] = (1.0 if i == j else 0.0) if ident else z[i, j]
-            continue
         acc = 0.0
         for l in range(n):
+            fro2 += a[i, l] * a[i, l]
             acc += a[i, l] * x[l]
         res[i] = b[i] - acc
-        for j in range(r):
-            if ident:
-                c[i, j] = a[i, j]
-            else:
-                acc = 0.0
-                for l in range(n):
-                    acc += a[i, l] * z[l, j]
-                c[i, j] = acc
-    if ws.use_qr[0]:
-        rank, r_new = _level_qr(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis)
-        if rank >= 0:
-            return rank, r_new
-    return _level_svd(c, res, m, r, z, n, ident, lam, thresh, x, ws, basis)
+    thresh = rtol * math.sqrt(fro2)
+    if use_lq:
+        wide = m <= r
+        p = m if wide else r
+        _load_rows(ws.g, a, m, z, r, ident, not wide)
+        lq_pivoted(ws.g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
+        if abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
+            _damped_step(res, m, r, z, ident, lam, x, ws)
+            if basis and m < r:
+                _null_basis(m, r, z, ident, ws)
+            return p, r - p
+    return _level_svd(a, res, m, r, z, ident, lam, thresh, x, ws, basis)
 
 
-@inline_kernel
-def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last):
+@kernel
+def identity_level(b, z, r, ident, lam, rtol, x, tmp):
+    """A level with ``A_i = I`` (level 3, eq. 40; the brake): ``x += N (b - x) / (1 + lambda^2)``.
+
+    ``A_i N_{i-1} = N_{i-1}``: its singular values are 1 (r of them, kept unless
+    ``1 <= rtol |I|_F``) and 0, so eq. (14) needs no decomposition.
+
+    Args:
+        b: ``b_i``, shape (n,).
+        z, r, ident: Null-space basis of the levels above (see :func:`general_level`).
+        lam, rtol: Damping and rank tolerance.
+        x: Solution so far, shape (n,); updated in place.
+        tmp: Work vector, shape (>= r,).
+
+    Returns:
+        The rank of the level.
+    """
+    n = x.shape[0]
+    if r == 0 or not rtol * math.sqrt(n) < 1.0:
+        return 0
+    gain = 1.0 / (1.0 + lam * lam)
+    if ident:
+        for i in range(n):
+            x[i] += gain * (b[i] - x[i])
+        return n
+    for l in range(r):
+        tmp[l] = 0.0
+    for i in range(n):
+        d = b[i] - x[i]
+        for l in range(r):
+            tmp[l] += z[i, l] * d
+    for i in range(n):
+        acc = 0.0
+        for l in range(r):
+            acc += z[i, l] * tmp[l]
+        x[i] += gain * acc
+    return r
+
+
+@kernel
+def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use_lq):
     """The priority solve of eq. (13) with damped solutions (eq. 14), levels stacked.
 
     Level i is rows ``levels[i, 0]:levels[i, 1]`` of ``a`` and ``b``; a level
@@ -530,9 +604,10 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last):
         rtol: Rank tolerance: a level keeps its singular values above ``rtol * |A_i|_F``.
         x: Output solution, shape (n,).
         ranks: Output numerical rank of ``A_i N_{i-1}`` per level, shape (>= nlev,), int.
-        ws: :class:`~tpsm_envs.fast.layout.SolveWork` workspace.
+        ws: :class:`SolveWork`.
         basis_last: Also compute the null-space basis below the last level
             (``N_M = Z Z^T`` with ``Z = ws.z[:, :r]``), for tests.
+        use_lq: Allow the certified LQ route (False: always the SVD, for tests).
 
     Returns:
         ``r``, the dimension of the null space whose basis is in ``ws.z``
@@ -543,7 +618,6 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last):
     for i in range(n):
         x[i] = 0.0
     r = n
-    ident = True
     for lev in range(nlev):
         ranks[lev] = 0
         i0 = levels[lev, 0]
@@ -551,32 +625,22 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last):
         if m == 0:
             continue
         basis = basis_last or lev < nlev - 1
-        rank, r = level_step(a[i0:], b[i0:], m, levels[lev, 2] == 1, z, r, ident, lams[lev], rtol, x, ws, basis)
+        ident = r == n  # no level above had rank: Z = I
+        if levels[lev, 2] == 1:
+            rank = identity_level(b[i0:], z, r, ident, lams[lev], rtol, x, ws.y)
+            if basis and rank > 0:
+                r = 0  # A_i = I leaves no null space
+        else:
+            rank, r = general_level(a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq)
         ranks[lev] = rank
-        ident = ident and rank == 0
-    if ident:
+    if r == n:
         _identity(z, n)
     return r
 
 
 @kernel
-def make_solve_work(rows, n):
-    """A :class:`~tpsm_envs.fast.layout.SolveWork` for levels of at most ``rows`` rows on n joints."""
-    p = max(rows, n)
-    return SolveWork(
-        np.zeros((p, n)),
-        np.zeros((p, p)),
-        np.zeros((p, p)),
-        np.zeros(p),
-        np.zeros(p),
-        np.zeros((n, n)),
-        np.zeros((n, n)),
-        np.zeros(p, dtype=np.int64),
-        np.zeros(p),
-        np.zeros(p),
-        np.zeros((p, p)),
-        np.zeros(p),
-        np.zeros(p),
-        np.zeros(p),
-        np.ones(1, dtype=np.bool_),
-    )
+def solve_stacked(a, b, levels, lams, rtol, x, ranks, buf, basis_last, use_lq):
+    """:func:`priority_solve` with its workspace carved from ``buf``
+    (:func:`~tpsm_envs.fast.layout.solve_work_size` floats), for tests."""
+    ws = solve_views(buf, a.shape[0], x.shape[0])
+    return priority_solve(a, b, levels, levels.shape[0], lams, rtol, x, ranks, ws, basis_last, use_lq)

@@ -7,6 +7,7 @@ the robot models from the scenario module's chain builders. Imports no Numba.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,9 +18,9 @@ from tpsm_envs.fast import layout as L
 from tpsm_envs.scenarios import planar_bar, puma_bar
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
-from tpsm_envs.supervisor import JointDamping
+from tpsm_envs.supervisor import AbsoluteLimit, JointDamping
 
-__all__ = ["disturbance_arrays", "pack_params", "supports"]
+__all__ = ["disturbance_arrays", "pack", "supports"]
 
 #: Level-1 constraint classes of each scenario, in row order.
 _LEVEL1 = {
@@ -64,7 +65,7 @@ def supports(scenario: Scenario) -> bool:
 
 
 def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
-    bar, wx, wy, angle = scenario.supervisor.level1.constraints
+    bar, wx, wy, _ = scenario.supervisor.level1.constraints
     geo = np.zeros(L.N_PLANAR)
     for c, chain in enumerate(planar_bar.chains(scenario.params)):
         if chain.dof != 3:
@@ -74,19 +75,18 @@ def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
     geo[L.PL_LBAR] = bar.length
     geo[L.PL_XMAX] = wx.x_max
     geo[L.PL_YMIN] = wy.y_min
-    geo[L.PL_THMAX] = angle.theta_max
     return geo
 
 
 def _puma_geometry(scenario: Scenario) -> NDArray[np.float64]:
-    rigid, sphere, tilt = scenario.supervisor.level1.constraints
+    rigid, sphere, _ = scenario.supervisor.level1.constraints
     fractions = np.asarray(sphere.fractions, dtype=float)
     geo = np.zeros(L.PU_FRAC + fractions.size)
     for c, chain in enumerate(puma_bar.chains(scenario.params)):
         if chain.dof != 6:
             raise ConfigurationError("links", f"the fast path needs 6-joint chains, got {chain.dof}")
-        dh = [(link.alpha, link.a, link.d, link.theta_offset) for link in chain.links]
-        geo[L.PU_DH + 24 * c : L.PU_DH + 24 * c + 24] = np.ravel(dh)
+        dh = [(math.cos(link.alpha), math.sin(link.alpha), link.a, link.d, link.theta_offset) for link in chain.links]
+        geo[L.PU_DH + 30 * c : L.PU_DH + 30 * c + 30] = np.ravel(dh)
         geo[L.PU_BASE + 12 * c : L.PU_BASE + 12 * c + 12] = chain.base[:3].ravel()
         geo[L.PU_TOOL + 12 * c : L.PU_TOOL + 12 * c + 12] = chain.tool[:3].ravel()
     p = sphere.params
@@ -95,16 +95,15 @@ def _puma_geometry(scenario: Scenario) -> NDArray[np.float64]:
     geo[L.PU_VEL : L.PU_VEL + 3] = p.obstacle_velocity
     geo[L.PU_RSO] = p.R_so
     geo[L.PU_DSM] = p.d_sm
-    geo[L.PU_THMAX] = tilt.theta_max
     geo[L.PU_FRAC :] = fractions
     return geo
 
 
-def _supervisor_row(scenario: Scenario) -> NDArray[np.float64]:
+def _scalars(scenario: Scenario, disturbed: bool) -> NDArray[np.float64]:
     sup = scenario.supervisor
     cfg = sup.config
     tr = sup.tracking
-    sp = np.zeros(L.N_SUPERVISOR)
+    sp = np.zeros(L.N_SCALARS)
     sp[L.TS] = cfg.sample_time
     sp[L.U1P] = sup.level1.u_plus
     sp[L.SDOT_MAX] = cfg.sdot_max
@@ -123,19 +122,35 @@ def _supervisor_row(scenario: Scenario) -> NDArray[np.float64]:
     sp[L.RTOL] = cfg.projector_rtol
     sp[L.LAM1 : L.LAM3 + 1] = sup.damping[:3]
     sp[L.S_END] = tr.path.s_end
+    sp[L.HAS_DIST] = float(disturbed)
     return sp
 
 
-def _flags(scenario: Scenario) -> NDArray[np.int64]:
+def _row_masks(scenario: Scenario) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """Which level-1 rows are an AbsoluteLimit, and their limits (0 elsewhere), shape (m,)."""
+    absolute, limit = [], []
+    for c in scenario.supervisor.level1.constraints:
+        is_abs = isinstance(c, AbsoluteLimit)
+        absolute += [is_abs] * c.size
+        limit += [c.limit if is_abs else 0.0] * c.size
+    return np.array(absolute, dtype=bool), np.array(limit)
+
+
+def _layout(scenario: Scenario) -> L.Layout:
     sup = scenario.supervisor
     cfg = sup.config
-    flags = np.zeros(L.N_FLAGS, dtype=np.int64)
-    flags[L.KIND] = L.PLANAR if scenario.name == "planar" else L.PUMA
-    flags[L.PREDICTIVE] = cfg.switching == "predictive"
-    flags[L.L2_SWITCHING] = sup.tracking.mode == "switching"
-    flags[L.AUTOREG] = bool(cfg.autoregulation)
-    flags[L.COUNT_EQ] = bool(cfg.count_equalities)
-    return flags
+    flags = (cfg.switching == "predictive", sup.tracking.mode == "switching", cfg.autoregulation, cfg.count_equalities)
+    kind = L.PLANAR if scenario.name == "planar" else L.PUMA
+    geometry = _planar_geometry if scenario.name == "planar" else _puma_geometry
+    return L.Layout(
+        kind,
+        flags,
+        sup.level1.equality,
+        _row_masks(scenario)[0],
+        sup.tracking.angular,
+        scenario.n,
+        geometry(scenario).size,
+    )
 
 
 def disturbance_arrays(disturbance: SinusoidalDisturbance | None, n: int) -> NDArray[np.float64]:
@@ -151,51 +166,45 @@ def disturbance_arrays(disturbance: SinusoidalDisturbance | None, n: int) -> NDA
     return out
 
 
-def pack_params(
+def pack(
     scenarios: Sequence[Scenario], disturbances: Sequence[SinusoidalDisturbance | None] | None = None
-) -> L.Params:
-    """The kernels' :class:`~tpsm_envs.fast.layout.Params` for one scenario per copy.
+) -> tuple[L.Layout, NDArray[np.float64]]:
+    """The kernels' :class:`~tpsm_envs.fast.layout.Layout` and parameter rows, one scenario per copy.
 
     Args:
         scenarios: One built scenario per copy; all of one kind, one switching
-            rule and level-2 mode, and one number of level-1 rows.
+            rule and level-2 mode, and one set of level-1 rows.
         disturbances: ``d_c`` per copy; default each scenario's own.
+
+    Returns:
+        ``(layout, par)``, ``par`` of shape (B, layout's SIZE_PAR).
 
     Raises:
         ConfigurationError: A scenario the fast path does not support, or
             copies that differ in structure.
     """
-    first = scenarios[0]
     for sc in scenarios:
         if not supports(sc):
             raise ConfigurationError("scenario", f"the fast path does not support scenario {sc.name!r} as built")
-    flags = _flags(first)
-    eq = first.supervisor.level1.equality.copy()
-    ang = first.supervisor.tracking.angular.copy()
+    layout = _layout(scenarios[0])
     for sc in scenarios[1:]:
-        same = (
-            np.array_equal(_flags(sc), flags)
-            and np.array_equal(sc.supervisor.level1.equality, eq)
-            and np.array_equal(sc.supervisor.tracking.angular, ang)
-        )
-        if not same:
+        if not np.array_equal(_layout(sc).ix, layout.ix):
             raise ConfigurationError("scenarios", "batched copies must share kind, rows, switching and level-2 mode")
-    geometry = _planar_geometry if first.name == "planar" else _puma_geometry
     if disturbances is None:
         disturbances = [sc.disturbance for sc in scenarios]
     if len(disturbances) != len(scenarios):
         raise ConfigurationError(
             "disturbances", f"needs one entry per copy ({len(scenarios)}), got {len(disturbances)}"
         )
-    n = first.n
-    return L.Params(
-        sp=np.stack([_supervisor_row(sc) for sc in scenarios]),
-        flags=flags,
-        k1=np.stack([np.concatenate([c.approach_time for c in sc.supervisor.level1.constraints]) for sc in scenarios]),
-        equality=eq,
-        w2=np.stack([sc.supervisor.tracking.weights.astype(float) for sc in scenarios]),
-        angular=ang,
-        geo=np.stack([geometry(sc) for sc in scenarios]),
-        dist=np.stack([disturbance_arrays(d, n) for d in disturbances]),
-        has_dist=np.array([d is not None for d in disturbances], dtype=bool),
-    )
+    n, m, k = layout.n, layout.m, layout.k
+    par = np.zeros((len(scenarios), layout.sizes["par"]))
+    for row, sc, dist in zip(par, scenarios, disturbances, strict=True):
+        sup = sc.supervisor
+        row[: L.N_SCALARS] = _scalars(sc, dist is not None)
+        row[layout.block(L.P_K1, m)] = np.concatenate([c.approach_time for c in sup.level1.constraints])
+        row[layout.block(L.P_LIMIT, m)] = _row_masks(sc)[1]
+        row[layout.block(L.P_W2, k)] = sup.tracking.weights
+        row[layout.block(L.P_DIST, 3 * n)] = disturbance_arrays(dist, n).ravel()
+        geometry = _planar_geometry if sc.name == "planar" else _puma_geometry
+        row[int(layout.ix[L.P_GEO]) :] = geometry(sc)
+    return layout, par

@@ -3,20 +3,22 @@
 For each of the paper's scenarios, the same quantities as the reference
 classes of :mod:`tpsm_envs.scenarios.planar_bar` and
 :mod:`tpsm_envs.scenarios.puma_bar`: the level-1 constraint functions
-``sigma``, their gradients and explicit time derivatives (the kernel then
+``sigma``, their gradients and explicit time derivatives (the tick then
 conditions them by eq. 24), the coordination vector ``v`` with ``J_pq``, and
-the reference path ``v_ref(s)``.
+the reference path ``v_ref(s)``. The rows that are an
+:class:`~tpsm_envs.supervisor.AbsoluteLimit` (the bar angle, eq. 53, and tilt,
+eq. 68) carry ``g`` and ``grad g`` instead, for the tick's two-sided
+conditioning of ``|g| - limit``.
 """
 
 from __future__ import annotations
 
 import math
 
-from tpsm_envs.fast._jit import inline_kernel
+from tpsm_envs.fast._jit import kernel
 from tpsm_envs.fast.kinematics import dh_chain, planar_chain, tool_axis_jacobian
 from tpsm_envs.fast.layout import (
     PL_LBAR,
-    PL_THMAX,
     PL_XMAX,
     PL_YMIN,
     PLANAR,
@@ -25,7 +27,6 @@ from tpsm_envs.fast.layout import (
     PU_FRAC,
     PU_LBAR,
     PU_RSO,
-    PU_THMAX,
     PU_VEL,
 )
 
@@ -34,32 +35,30 @@ __all__ = ["evaluate", "path"]
 _TWO_PI = 2.0 * math.pi
 
 
-@inline_kernel
+@kernel
 def wrap_angle(a):
     """Wrap an angle [rad] into [-pi, pi) (as :func:`tpsm_envs.kinematics.rotations.wrap_angle`)."""
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-@inline_kernel
+@kernel
 def _planar(geo, q, w):
     """Two planar 3R robots (Section 7): rows of eqs. (50)-(53), v of eq. (49)."""
-    kin = w.kin
-    pts, pj = kin.pts, kin.pjac
-    planar_chain(geo, 0, q, 0, pts, pj)
-    planar_chain(geo, 1, q, 3, pts, pj)
+    pts, pj = w.kin.pts, w.kin.pjac
+    for c in range(2):
+        planar_chain(geo, c, q, 3 * c, pts, pj)
     sigma, grad, v, jac = w.sigma, w.grad, w.v, w.jac
     n = q.shape[0]
     d0 = pts[5, 0] - pts[2, 0]
     d1 = pts[5, 1] - pts[2, 1]
     r2 = d0 * d0 + d1 * d1
     theta = math.atan2(d1, d0)
-    sg = 1.0 if theta >= 0 else -1.0
     length = geo[PL_LBAR]
     sigma[0] = length * length - r2  # (50)
     for i in range(6):
         sigma[1 + i] = pts[i, 0] - geo[PL_XMAX]  # (51)
         sigma[7 + i] = geo[PL_YMIN] - pts[i, 1]  # (52)
-    sigma[13] = abs(theta) - geo[PL_THMAX]  # (53)
+    sigma[13] = theta  # (53): g = theta_V of |g| - theta_max
     for j in range(n):
         jd0 = pj[5, 0, j] - pj[2, 0, j]
         jd1 = pj[5, 1, j] - pj[2, 1, j]
@@ -68,7 +67,7 @@ def _planar(geo, q, w):
             grad[1 + i, j] = pj[i, 0, j]
             grad[7 + i, j] = -pj[i, 1, j]
         gth = (d0 * jd1 - d1 * jd0) / r2
-        grad[13, j] = sg * gth
+        grad[13, j] = gth
         jac[0, j] = (pj[2, 0, j] + pj[5, 0, j]) / 2
         jac[1, j] = (pj[2, 1, j] + pj[5, 1, j]) / 2
         jac[2, j] = gth
@@ -79,13 +78,13 @@ def _planar(geo, q, w):
     v[2] = theta
 
 
-@inline_kernel
+@kernel
 def _puma(geo, q, t, w):
     """Two PUMA-762 robots (Section 8): rows of eqs. (58)-(63), (67), (68); v of eq. (57)."""
     kin = w.kin
     fr, tl, rpy, jp, jr, jx = kin.frames, kin.tool, kin.rpy, kin.jpos, kin.jrpy, kin.jaxes
-    dh_chain(geo, 0, q, 0, fr, tl, rpy, jp, jr)
-    dh_chain(geo, 1, q, 6, fr, tl, rpy, jp, jr)
+    for c in range(2):
+        dh_chain(geo, c, q, 6 * c, fr, tl, rpy, jp, jr)
     for k in range(3):
         tool_axis_jacobian(fr, tl, 0, k, 0, jx[k])
     sigma, grad, dsdt, v, jac = w.sigma, w.grad, w.dsdt, w.v, w.jac
@@ -141,7 +140,7 @@ def _puma(geo, q, t, w):
             g1 = (jp[0, 1, j] if pa else 0.0) + f * jx[2, 1, j]
             g2 = (jp[0, 2, j] if pa else 0.0) + f * jx[2, 2, j]
             grad[row, j] = -(e0 * g0 + e1 * g1 + e2 * g2)
-    # (68): bar tilt from w_A.
+    # (68): bar tilt g = arctan(w_z / |w_xy|) from w_A, of |g| - theta_max.
     rho2 = w0 * w0 + w1 * w1
     rho = math.sqrt(rho2)
     theta = math.atan2(w2, rho)
@@ -149,12 +148,11 @@ def _puma(geo, q, t, w):
     t0 = -w2 * w0 / (rho * rr)
     t1 = -w2 * w1 / (rho * rr)
     t2 = rho / rr
-    sg = 1.0 if theta >= 0 else -1.0
     last = 6 + ncp
-    sigma[last] = abs(theta) - geo[PU_THMAX]
+    sigma[last] = theta
     dsdt[last] = 0.0
     for j in range(n):
-        grad[last, j] = (sg * t0) * jx[2, 0, j] + (sg * t1) * jx[2, 1, j] + (sg * t2) * jx[2, 2, j]
+        grad[last, j] = t0 * jx[2, 0, j] + t1 * jx[2, 1, j] + t2 * jx[2, 2, j]
     # (57): bar midpoint and robot A's RPY angles.
     half = 0.5 * length
     v[0] = tl[0, 0, 3] + half * w0
@@ -169,7 +167,7 @@ def _puma(geo, q, t, w):
             jac[3 + r, j] = jr[0, r, j] if pa else 0.0
 
 
-@inline_kernel
+@kernel
 def evaluate(kind, geo, q, t, w):
     """Kinematics, level-1 ``sigma`` / gradient / ``d(sigma)/dt`` and ``(v, J_pq)`` at one state.
 
@@ -187,7 +185,7 @@ def evaluate(kind, geo, q, t, w):
         _puma(geo, q, t, w)
 
 
-@inline_kernel
+@kernel
 def path(kind, s, out):
     """Reference path ``v_ref(s)``: eq. (54) (planar) or eq. (70) (PUMA), into ``out`` (k,)."""
     if kind == PLANAR:

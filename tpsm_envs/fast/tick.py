@@ -1,48 +1,59 @@
 """The compiled supervisor tick plus plant, and the run loop over many ticks and copies.
 
-Line by line the same method as :meth:`tpsm_envs.supervisor.Supervisor.tick`
+Function by function the same method as :meth:`tpsm_envs.supervisor.Supervisor.tick`
 (the specification) and :meth:`tpsm_envs.engine.ReferenceEngine.run`:
 
 1. level-1 rows ``phi = sigma + K_1 (grad sigma qdot + d sigma/dt)``,
-   ``L_g phi = K_1 grad sigma`` (eqs. 24-28);
-2. speed auto-regulation (eqs. 42-44, equalities counted by the band) and s;
+   ``L_g phi = K_1 grad sigma`` (eqs. 24-28), two-sided for the
+   :class:`~tpsm_envs.supervisor.AbsoluteLimit` rows (:func:`level1_rows`);
+2. speed auto-regulation (eqs. 42-44, under the commanded ceiling) and s;
 3. the path and its discrete derivatives, ``Jdot_pq`` by differences;
-4. level 1 with "predictive" or "current" switching and the row-adding loop,
-   level 2 (eq. 39, or eq. 35 in "switching" mode), level 3 (eq. 40), the
-   priority solve (eq. 13) with per-level damping (eq. 14);
-5. the safe stop of Section 5.3.1 (abort reasons, brake);
+4. level 2 (eq. 39, or eq. 35 in "switching" mode, :func:`level2_rows`);
+   level 1 with "predictive" or "current" switching and the row-adding loop,
+   level 3 (eq. 40) and the priority solve (eq. 13) with per-level damping
+   (eq. 14, :func:`solve`);
+5. the safe stop of Section 5.3.1 (:func:`abort_reason`, :func:`solve_or_brake`);
 6. the double-integrator plant (eqs. 5, 21, exact zero-order hold) with the
-   sinusoidal disturbance ``d_c``.
+   sinusoidal disturbance ``d_c`` (:func:`plant`).
 
-Everything a tick touches is preallocated once per :func:`run_batch` call.
+Nothing here allocates: every array is a view of the engine's buffers
+(:mod:`tpsm_envs.fast.views`).
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from tpsm_envs.fast._jit import inline_kernel, kernel
+from tpsm_envs.fast import views
+from tpsm_envs.fast._jit import kernel
 from tpsm_envs.fast.layout import (
-    AUTOREG,
     BAND_AR,
     BAND_SUMMARY,
     BRAKE,
-    COUNT_EQ,
+    HAS_DIST,
     K2P,
     K2V,
     K3,
     K21,
-    KIND,
     L1_TOL,
-    L2_SWITCHING,
     LAM1,
     LAM2,
     LAM3,
     MAX_EXC,
-    PLANAR,
-    PREDICTIVE,
+    R_ABORTED,
+    R_ACTIVE,
+    R_E,
+    R_EDOT,
+    R_FAR,
+    R_PHI,
+    R_Q,
+    R_QDDOT,
+    R_QDOT,
+    R_S,
+    R_SDOT,
+    R_SIGMA,
+    R_T,
+    R_UAR,
     REASON_EXCURSION,
     REASON_LEVEL1,
     REASON_NONE,
@@ -55,16 +66,14 @@ from tpsm_envs.fast.layout import (
     TS,
     U1P,
     U2P,
-    Kinematics,
-    Work,
 )
-from tpsm_envs.fast.linalg import make_solve_work, priority_solve
+from tpsm_envs.fast.linalg import priority_solve
 from tpsm_envs.fast.scenarios import evaluate, path, wrap_angle
 
-__all__ = ["make_work", "run_batch", "tick"]
+__all__ = ["run", "tick"]
 
 
-@inline_kernel
+@kernel
 def _sign(x):
     """``np.sign`` of a float (0 at 0)."""
     if x > 0.0:
@@ -75,301 +84,14 @@ def _sign(x):
 
 
 @kernel
-def make_work(kind, n, m, k):
-    """The per-tick scratch :class:`~tpsm_envs.fast.layout.Work` of a scenario."""
-    if kind == PLANAR:
-        kin = Kinematics(
-            np.zeros((6, 2)),
-            np.zeros((6, 2, n)),
-            np.zeros((0, 0, 0, 0)),
-            np.zeros((0, 0, 0)),
-            np.zeros((0, 0)),
-            np.zeros((0, 0, 0)),
-            np.zeros((0, 0, 0)),
-            np.zeros((0, 0, 0)),
-        )
-    else:
-        kin = Kinematics(
-            np.zeros((0, 0)),
-            np.zeros((0, 0, 0)),
-            np.zeros((2, 6, 3, 4)),
-            np.zeros((2, 3, 4)),
-            np.zeros((2, 3)),
-            np.zeros((2, 3, 6)),
-            np.zeros((2, 3, 6)),
-            np.zeros((3, 3, n)),
-        )
-    rows = m + k + n
-    a = np.zeros((rows, n))
-    for i in range(n):
-        a[m + k + i, i] = 1.0  # level 3 (eq. 40) and the brake: A = I
-    return Work(
-        np.zeros(m),
-        np.zeros((m, n)),
-        np.zeros(m),
-        np.zeros(m),
-        np.zeros((m, n)),
-        np.zeros(k),
-        np.zeros((k, n)),
-        np.zeros(k),
-        np.zeros(k),
-        np.zeros(k),
-        np.zeros(k),
-        np.zeros(k),
-        np.zeros(n),
-        np.zeros(m, dtype=np.bool_),
-        np.zeros(m),
-        np.zeros(m),
-        a,
-        np.zeros(rows),
-        np.zeros((3, 3), dtype=np.int64),
-        np.zeros(3),
-        np.zeros(3, dtype=np.int64),
-        kin,
-        make_solve_work(rows, n),
-    )
+def _dot(a, b):
+    acc = 0.0
+    for j in range(a.shape[0]):
+        acc += a[j] * b[j]
+    return acc
 
 
-@inline_kernel
-def _solve(sp, flags, eq, w, qdot, brake):
-    """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13).
-
-    Mirrors ``Supervisor._solve``: active rows are the equalities and the
-    inequalities with ``phi > 0``; with "predictive" switching, equality signs
-    come from ``psi = phi + drift`` (``w.psi``, phi(k+1) predicted with no command along the row) and
-    rows whose prediction ``psi + Ts L_g phi x`` would pass zero join the
-    active set until none does. The lower levels are level 2 and level 3, or
-    the brake ``qddot = -k qdot`` (``brake``).
-
-    Returns:
-        ``max |A_1 x - b_1|`` over the active rows; ``w.qddot`` holds x,
-        ``w.active`` the active set, ``w.ranks`` the rank per level.
-    """
-    m, n = w.lg.shape
-    k = w.v.shape[0]
-    ts = sp[TS]
-    u1p = sp[U1P]
-    predictive = flags[PREDICTIVE] == 1
-    lg, phi, psi, sgn, active = w.lg, w.phi, w.psi, w.sgn, w.active
-    for i in range(m):
-        active[i] = eq[i] or phi[i] > 0.0
-        sgn[i] = (_sign(psi[i]) if predictive else _sign(phi[i])) if eq[i] else 1.0
-    a, b, lev, lams = w.a, w.b, w.starts, w.lams
-    gain = -sp[BRAKE] if brake else -sp[K3]
-    for i in range(n):
-        b[m + k + i] = gain * qdot[i]
-    lams[0] = sp[LAM1]
-    lams[1] = sp[LAM2]
-    lams[2] = sp[LAM3]
-    if brake:
-        lev[1, 0], lev[1, 1], lev[1, 2] = m + k, m + k + n, 1
-        nlev = 2
-    else:
-        lev[1, 0], lev[1, 1], lev[1, 2] = m, m + k, 0
-        lev[2, 0], lev[2, 1], lev[2, 2] = m + k, m + k + n, 1
-        nlev = 3
-    x = w.qddot
-    while True:
-        m1 = 0
-        for i in range(m):
-            if active[i]:
-                for j in range(n):
-                    a[m1, j] = lg[i, j]
-                b[m1] = -u1p * sgn[i]
-                m1 += 1
-        lev[0, 0], lev[0, 1] = 0, m1
-        priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False)
-        if not predictive:
-            break
-        entering = False
-        for i in range(m):
-            if not active[i]:
-                acc = 0.0
-                for j in range(n):
-                    acc += lg[i, j] * x[j]
-                if psi[i] + ts * acc > 0.0:
-                    active[i] = True
-                    entering = True
-        if not entering:
-            break
-    residual = 0.0
-    for i in range(m1):
-        acc = 0.0
-        for j in range(n):
-            acc += a[i, j] * x[j]
-        residual = max(residual, abs(acc - b[i]))
-    return residual
-
-
-@inline_kernel
-def _abort_reason(sp, eq, phi, finite, residual):
-    """Section 5.3.1: why level 1 is not met (``Supervisor._abort_reason``), or REASON_NONE."""
-    if not finite:
-        return REASON_NONFINITE
-    if residual > sp[L1_TOL] * sp[U1P]:
-        return REASON_LEVEL1
-    for i in range(phi.shape[0]):
-        excess = abs(phi[i]) if eq[i] else phi[i]
-        if excess > sp[MAX_EXC]:
-            return REASON_EXCURSION
-    return REASON_NONE
-
-
-@inline_kernel
-def tick(c, prm, st, speed, offset, w):
-    """One supervisor tick of copy c (``Supervisor.tick``), without the plant.
-
-    Reads ``st.q[c]``, ``st.qdot[c]`` and the memories, updates the memories,
-    ``t``, ``s``, ``f_ar`` and the abort latch in place.
-
-    Args:
-        c: Copy index.
-        prm: :class:`~tpsm_envs.fast.layout.Params`.
-        st: :class:`~tpsm_envs.fast.layout.State`.
-        speed: Commanded path speed, fraction of ``sdot_max``.
-        offset: Level-2 set-point offset, shape (k,).
-        w: :class:`~tpsm_envs.fast.layout.Work`; on return holds the tick's
-            ``qddot``, ``phi``, ``sigma``, ``active``, ``e``, ``edot``.
-
-    Returns:
-        ``(u_ar, sdot)``: eq. (42)'s decision and the reported path speed.
-    """
-    sp = prm.sp[c]
-    flags = prm.flags
-    eq = prm.equality
-    k1 = prm.k1[c]
-    w2 = prm.w2[c]
-    ang = prm.angular
-    kind = flags[KIND]
-    ts = sp[TS]
-    q = st.q[c]
-    qdot = st.qdot[c]
-    m, n = w.lg.shape
-    k = w.v.shape[0]
-    evaluate(kind, prm.geo[c], q, st.t[c], w)
-    sigma, grad, dsdt, phi, lg = w.sigma, w.grad, w.dsdt, w.phi, w.lg
-    finite = True
-    for j in range(n):
-        finite = finite and math.isfinite(qdot[j])
-    for i in range(m):
-        rate = 0.0
-        for j in range(n):
-            rate += grad[i, j] * qdot[j]
-            lg[i, j] = k1[i] * grad[i, j]
-            finite = finite and math.isfinite(lg[i, j])
-        phi[i] = sigma[i] + k1[i] * (rate + dsdt[i])
-        finite = finite and math.isfinite(phi[i])
-
-    # Eqs. (42)-(44): speed auto-regulation, then the path parameter.
-    phi_prev = st.phi_prev[c]
-    band = sp[BAND_AR]
-    violated = False
-    for i in range(m):
-        if eq[i]:
-            if flags[COUNT_EQ] == 1 and abs(phi[i]) > band and abs(phi_prev[i]) > band:
-                violated = True
-        elif phi[i] > 0.0 and phi_prev[i] > 0.0:
-            violated = True
-    u_ar = -1.0 if violated else 1.0
-    f_ar = min(1.0, max(0.0, st.f_ar[c] + (ts / sp[TAU_AR]) * u_ar)) if flags[AUTOREG] == 1 else 1.0
-    aborted = st.aborted[c]
-    if aborted or not finite:
-        f_ar = 0.0
-    sdot = f_ar * speed * sp[SDOT_MAX]
-    s = min(st.s[c] + ts * sdot, sp[S_END])
-    st.s[c] = s
-
-    # Reference and its discrete-time derivatives (Appendix).
-    vpath, vdot, vddot = w.vpath, w.vdot, w.vddot
-    path(kind, s, vpath)
-    vrp = st.v_ref_prev[c]
-    vdp = st.vdot_ref_prev[c]
-    for r in range(k):
-        vdot[r] = (vpath[r] - vrp[r]) / ts
-        vddot[r] = (vdot[r] - vdp[r]) / ts
-
-    # Level 2: eq. (39), or eq. (35) in "switching" mode.
-    v, jac, e, edot = w.v, w.jac, w.e, w.edot
-    jp = st.jac_prev[c]
-    a, b = w.a, w.b
-    kp, kv = sp[K2P], sp[K2V]
-    switching = flags[L2_SWITCHING] == 1
-    for r in range(k):
-        err = (vpath[r] + offset[r]) - v[r]
-        e[r] = wrap_angle(err) if ang[r] else err
-        jq = 0.0
-        jdq = 0.0
-        for j in range(n):
-            jq += jac[r, j] * qdot[j]
-            jdq += ((jac[r, j] - jp[r, j]) / ts) * qdot[j]
-        edot[r] = vdot[r] - jq
-        if switching:
-            scale = -sp[K21] * w2[r]
-            for j in range(n):
-                a[m + r, j] = scale * jac[r, j]
-            b[m + r] = -w2[r] * _sign(e[r] + sp[K21] * edot[r]) * sp[U2P]
-        else:
-            for j in range(n):
-                a[m + r, j] = w2[r] * jac[r, j]
-            b[m + r] = w2[r] * ((vddot[r] + kv * edot[r] + kp * e[r]) - jdq)
-
-    qddot, active = w.qddot, w.active
-    if finite:
-        lgx = st.lgx_prev[c]
-        for i in range(m):
-            w.psi[i] = phi[i] + (phi[i] - phi_prev[i] - ts * lgx[i])  # phi + drift
-    # The solve, and after a new safe stop (Section 5.3.1) the solve of the brake.
-    brake = aborted
-    check = not aborted
-    while True:
-        if finite:
-            residual = _solve(sp, flags, eq, w, qdot, brake)
-        else:
-            for j in range(n):
-                qj = qdot[j]
-                if math.isnan(qj):
-                    qj = 0.0
-                elif math.isinf(qj):
-                    qj = 1.7976931348623157e308 if qj > 0 else -1.7976931348623157e308
-                qddot[j] = -sp[BRAKE] * qj
-            for i in range(m):
-                active[i] = eq[i] or (not math.isnan(phi[i]) and phi[i] > 0.0)
-            residual = math.inf
-        if not check:
-            break
-        check = False
-        reason = _abort_reason(sp, eq, phi, finite, residual)
-        if reason == REASON_NONE:
-            break
-        st.aborted[c] = True
-        st.reason[c] = reason
-        f_ar = 0.0
-        if not finite:
-            break
-        brake = True
-
-    st.f_ar[c] = f_ar
-    lgx = st.lgx_prev[c]
-    for i in range(m):
-        phi_prev[i] = phi[i]
-        acc = 0.0
-        if finite:
-            for j in range(n):
-                acc += lg[i, j] * qddot[j]
-        lgx[i] = acc
-    for r in range(k):
-        vrp[r] = vpath[r]
-        vdp[r] = vdot[r]
-        for j in range(n):
-            jp[r, j] = jac[r, j]
-    for j in range(n):
-        st.qddot_prev[c, j] = qddot[j]
-    st.t[c] += ts
-    st.ticks[c] += 1
-    return u_ar, (0.0 if st.aborted[c] else sdot)
-
-
-@inline_kernel
+@kernel
 def _max_abs(x):
     """``max |x|``, NaN if x holds a NaN (as ``np.max(np.abs(x))``)."""
     out = 0.0
@@ -380,7 +102,7 @@ def _max_abs(x):
     return out
 
 
-@inline_kernel
+@kernel
 def _all_finite(x):
     for v in x:  # noqa: SIM110 (no generator expressions in hot Numba code)
         if not math.isfinite(v):
@@ -388,156 +110,496 @@ def _all_finite(x):
     return True
 
 
+# ------------------------------------------------------------------ level 1
 @kernel
-def run_batch(prm, st, ticks, speed, offset, until_stopped, out, rec, rec_start):
+def level1_rows(sh, prm, q, qdot, t, w):
+    """Eqs. (22)-(28): level-1 ``phi``, ``L_g phi`` and ``sigma`` at (q, qdot, t).
+
+    A position constraint gives ``phi = sigma + K (grad sigma . qdot + d sigma/dt)``
+    and ``L_g phi = K grad sigma`` (eq. 24); an AbsoluteLimit row ``|g| - limit``
+    gives ``phi = |g + K g_dot| - limit``, ``L_g phi = K sign(g + K g_dot) grad g``
+    and ``sigma = |g| - limit``.
+
+    Returns:
+        Whether ``phi``, ``L_g phi`` and ``qdot`` are all finite.
+    """
+    evaluate(sh.kind, prm.geo, q, t, w)
+    sigma, grad, dsdt, phi, lg, k1, limit = w.sigma, w.grad, w.dsdt, w.phi, w.lg, prm.k1, prm.limit
+    n = q.shape[0]
+    finite = _all_finite(qdot)
+    for i in range(sh.m):
+        rate = _dot(grad[i], qdot)
+        if sh.absolute[i]:
+            ahead = sigma[i] + k1[i] * rate
+            side = 1.0 if ahead >= 0 else -1.0
+            phi[i] = side * ahead - limit[i]
+            sigma[i] = abs(sigma[i]) - limit[i]
+            gain = side * k1[i]
+        else:
+            phi[i] = sigma[i] + k1[i] * (rate + dsdt[i])
+            gain = k1[i]
+        for j in range(n):
+            lg[i, j] = gain * grad[i, j]
+        finite = finite and math.isfinite(phi[i]) and _all_finite(lg[i])
+    return finite
+
+
+@kernel
+def repeated_violation(sh, phi, phi_prev, band):
+    """Eq. (42): an inequality row with ``phi > 0`` now and at the previous tick, or
+    (when equalities are counted) an equality row beyond the band on both."""
+    for i in range(sh.m):
+        if sh.eq[i]:
+            if sh.count_eq and abs(phi[i]) > band and abs(phi_prev[i]) > band:
+                return True
+        elif phi[i] > 0.0 and phi_prev[i] > 0.0:
+            return True
+    return False
+
+
+@kernel
+def update_speed_factor(f_ar, violated, ceiling, step):
+    """Eqs. (43)-(44) under the commanded ceiling: down by ``step = Ts / tau_AR`` when
+    eq. (42) fired, otherwise towards ``ceiling`` by at most ``step``, never past it."""
+    if violated:
+        return max(0.0, f_ar - step)
+    if f_ar < ceiling:
+        return min(ceiling, f_ar + step)
+    return max(ceiling, f_ar - step)
+
+
+# ------------------------------------------------------------------ level 2
+@kernel
+def reference_sample(kind, s, ts, st, w):
+    """``v_ref(s)`` and its discrete-time derivatives (Appendix) into ``w.vpath``, ``w.vdot``, ``w.vddot``."""
+    vpath, vdot, vddot = w.vpath, w.vdot, w.vddot
+    path(kind, s, vpath)
+    for r in range(vpath.shape[0]):
+        vdot[r] = (vpath[r] - st.v_ref_prev[r]) / ts
+        vddot[r] = (vdot[r] - st.vdot_ref_prev[r]) / ts
+
+
+@kernel
+def level2_rows(sh, prm, qdot, offset, st, w):
+    """Level 2 into rows ``m:m + k`` of ``w.a``, ``w.b``, and ``e``, ``e_dot`` (eqs. 29, 39 or 35).
+
+    Eq. (39): ``A_2 = W_2 J_pq``, ``b_2 = W_2 (vddot_ref + K_2,v e_dot + K_2,p e - Jdot_pq qdot)``;
+    eq. (35): ``A_2 = -K_2,1 W_2 J_pq``, ``b_2 = -W_2 sign(e + K_2,1 e_dot) u_2+``;
+    ``e = v_ref + offset - v`` (angles wrapped), ``e_dot = vdot_ref - J_pq qdot``.
+    """
+    sp, w2 = prm.sp, prm.w2
+    ts = sp[TS]
+    m, n = sh.m, sh.n
+    v, jac, jp, e, edot, a, b = w.v, w.jac, st.jac_prev, w.e, w.edot, w.a, w.b
+    for r in range(sh.k):
+        err = (w.vpath[r] + offset[r]) - v[r]
+        e[r] = wrap_angle(err) if sh.ang[r] else err
+        edot[r] = w.vdot[r] - _dot(jac[r], qdot)
+        if sh.l2_switching:
+            scale = -sp[K21] * w2[r]
+            for j in range(n):
+                a[m + r, j] = scale * jac[r, j]
+            b[m + r] = -w2[r] * _sign(e[r] + sp[K21] * edot[r]) * sp[U2P]
+        else:
+            jdq = 0.0
+            for j in range(n):
+                a[m + r, j] = w2[r] * jac[r, j]
+                jdq += ((jac[r, j] - jp[r, j]) / ts) * qdot[j]
+            b[m + r] = w2[r] * ((w.vddot[r] + sp[K2V] * edot[r] + sp[K2P] * e[r]) - jdq)
+
+
+# -------------------------------------------------------------- the solve
+@kernel
+def solve(sh, prm, qdot, brake_levels, eq_only, w):
+    """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13): ``Supervisor._solve``.
+
+    Active rows are the equalities and the inequalities with ``phi > 0``
+    (eqs. 18, 27); with "predictive" switching, equality signs come from
+    ``psi`` (``w.psi``, phi(k+1) predicted with no command along the row) and
+    rows whose prediction ``psi + Ts L_g phi x`` would pass zero join the
+    active set until none does. The lower levels are level 2 (rows
+    ``m:m + k``) and level 3 (eq. 40), or with ``brake_levels`` the brake
+    ``qddot = -k qdot``; with ``eq_only`` only the equality rows may be active.
+
+    Returns:
+        ``max |A_1 x - b_1|`` over the active rows; ``w.qddot`` holds x,
+        ``w.active`` the active set (0/1).
+    """
+    sp, eq = prm.sp, sh.eq
+    m, n, k = sh.m, sh.n, sh.k
+    phi, psi, sgn, active, lg, a, b = w.phi, w.psi, w.sgn, w.active, w.lg, w.a, w.b
+    for i in range(m):
+        allowed = eq[i] != 0 or not eq_only
+        active[i] = 1.0 if allowed and (eq[i] != 0 or phi[i] > 0.0) else 0.0
+        if eq[i] == 0:
+            sgn[i] = 1.0
+        else:
+            sgn[i] = _sign(psi[i]) if sh.predictive else _sign(phi[i])
+    lev, lams = w.levels, w.lams
+    low = m + k
+    gain = -sp[BRAKE] if brake_levels else -sp[K3]
+    for i in range(n):
+        b[low + i] = gain * qdot[i]
+    lams[0] = sp[LAM1]
+    if brake_levels:
+        lev[1, 0], lev[1, 1], lev[1, 2] = low, low + n, 1
+        lams[1] = sp[LAM2]  # the reference's damping of the level below 1
+        nlev = 2
+    else:
+        lev[1, 0], lev[1, 1], lev[1, 2] = m, low, 0
+        lev[2, 0], lev[2, 1], lev[2, 2] = low, low + n, 1
+        lams[1] = sp[LAM2]
+        lams[2] = sp[LAM3]
+        nlev = 3
+    x = w.qddot
+    u1p, ts = sp[U1P], sp[TS]
+    while True:
+        m1 = 0
+        for i in range(m):  # A_1 = L_g phi, b_1 = -u_1+ sign (eqs. 19, 27)
+            if active[i] != 0.0:
+                for j in range(n):
+                    a[m1, j] = lg[i, j]
+                b[m1] = -u1p * sgn[i]
+                m1 += 1
+        lev[0, 0], lev[0, 1], lev[0, 2] = 0, m1, 0
+        priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False, True)
+        if not sh.predictive:
+            break
+        entering = False
+        for i in range(m):
+            if active[i] == 0.0 and (eq[i] != 0 or not eq_only) and psi[i] + ts * _dot(lg[i], x) > 0.0:
+                active[i] = 1.0
+                entering = True
+        if not entering:
+            break
+    residual = 0.0
+    for i in range(m1):
+        residual = max(residual, abs(_dot(a[i], x) - b[i]))
+    return residual
+
+
+#: The solves of a tick (Supervisor.tick and Supervisor._brake): the normal one, then,
+#: after a safe stop, the brake below all of level 1, below its equalities only, and
+#: the pure joint-space brake.
+_NORMAL, _BRAKE_ALL, _BRAKE_EQ = 0, 1, 2
+
+
+@kernel
+def solve_or_brake(sh, prm, qdot, aborted, st, w):
+    """The solve of a finite tick, the safe-stop check and the brake (Section 5.3.1).
+
+    Not aborted: the normal solve; if level 1 is not met (:func:`abort_reason`)
+    the stop latches. Aborted (before or now): the brake manoeuvre
+    ``qddot = -k qdot`` below as much of level 1 as can still be met
+    (``Supervisor._brake``): all rows, else the equalities only, else none.
+    One loop with one call of :func:`solve`, so the kernel holds one copy of it.
+
+    Returns:
+        ``max |A_1 x - b_1|`` of the last solve.
+    """
+    sp = prm.sp
+    tol = sp[L1_TOL] * sp[U1P]
+    stage = _BRAKE_ALL if aborted else _NORMAL
+    while True:
+        residual = solve(sh, prm, qdot, stage != _NORMAL, stage == _BRAKE_EQ, w)
+        if stage == _NORMAL:
+            reason = abort_reason(sh, sp, w.phi, residual)
+            if reason == REASON_NONE:
+                return residual
+            st.aborted[0] = 1.0
+            st.reason[0] = reason
+            stage = _BRAKE_ALL
+        elif residual <= tol:
+            return residual
+        elif stage == _BRAKE_ALL:
+            stage = _BRAKE_EQ
+        else:
+            for j in range(sh.n):
+                w.qddot[j] = -sp[BRAKE] * qdot[j]
+            for i in range(sh.m):
+                w.active[i] = 1.0 if sh.eq[i] != 0 or w.phi[i] > 0.0 else 0.0
+            return residual
+
+
+@kernel
+def joint_brake(sp, qdot, qddot):
+    """``qddot = -k qdot`` on the finite joint speeds, zero on the others (``Supervisor._joint_brake``)."""
+    for j in range(qdot.shape[0]):
+        qj = qdot[j]
+        qddot[j] = -sp[BRAKE] * (qj if math.isfinite(qj) else 0.0)
+
+
+@kernel
+def abort_reason(sh, sp, phi, residual):
+    """Section 5.3.1: why the level 1 of a finite tick is not met
+    (``Supervisor._abort_reason``), or REASON_NONE."""
+    if residual > sp[L1_TOL] * sp[U1P]:
+        return REASON_LEVEL1
+    for i in range(sh.m):
+        excess = abs(phi[i]) if sh.eq[i] else phi[i]
+        if excess > sp[MAX_EXC]:
+            return REASON_EXCURSION
+    return REASON_NONE
+
+
+# ------------------------------------------------------------------- tick
+@kernel
+def tick(sh, prm, st, speed, offset, w):
+    """One supervisor tick (``Supervisor.tick``), without the plant.
+
+    Reads ``st.q``, ``st.qdot`` and the memories; updates the memories,
+    ``t``, ``s``, ``f_ar`` and the abort latch in place.
+
+    Args:
+        sh, prm, st: :class:`~tpsm_envs.fast.views.Shared`, ``Params``, ``State``.
+        speed: Commanded path speed, the ceiling of ``f_AR`` (fraction of ``sdot_max``).
+        offset: Level-2 set-point offset, shape (k,).
+        w: :class:`~tpsm_envs.fast.views.Work`; on return holds the tick's
+            ``qddot``, ``phi``, ``sigma``, ``active``, ``e``, ``edot``.
+
+    Returns:
+        ``(u_ar, sdot)``: eq. (42)'s decision and the path speed that moved s.
+    """
+    sp = prm.sp
+    ts = sp[TS]
+    q, qdot, phi = st.q, st.qdot, w.phi
+    finite = level1_rows(sh, prm, q, qdot, st.t[0], w)
+
+    # Eqs. (42)-(44): speed auto-regulation under the commanded ceiling, then s.
+    violated = repeated_violation(sh, phi, st.phi_prev, sp[BAND_AR])
+    u_ar = -1.0 if violated else 1.0
+    aborted = st.aborted[0] != 0.0
+    f_ar = update_speed_factor(st.f_ar[0], violated and sh.autoreg, speed, ts / sp[TAU_AR])
+    if aborted or not finite:
+        f_ar = 0.0
+    sdot = f_ar * sp[SDOT_MAX]
+    s = min(st.s[0] + ts * sdot, sp[S_END])
+    st.s[0] = s
+
+    reference_sample(sh.kind, s, ts, st, w)
+    level2_rows(sh, prm, qdot, offset, st, w)
+    qddot = w.qddot
+    if finite:
+        for i in range(sh.m):  # phi + drift (predictive switching)
+            w.psi[i] = phi[i] + (phi[i] - st.phi_prev[i] - ts * st.lgx_prev[i])
+        solve_or_brake(sh, prm, qdot, aborted, st, w)
+    else:
+        joint_brake(sp, qdot, qddot)
+        for i in range(sh.m):  # eq | nan_to_num(phi) > 0
+            w.active[i] = 1.0 if sh.eq[i] != 0 or (not math.isnan(phi[i]) and phi[i] > 0.0) else 0.0
+    if not (finite and _all_finite(qddot)):
+        # Non-finite rows, or a non-finite command from a non-finite memory: the
+        # stop latches (Section 5.3.1) and the command never reaches the joints.
+        if st.aborted[0] == 0.0:
+            st.aborted[0] = 1.0
+            st.reason[0] = REASON_NONFINITE
+        joint_brake(sp, qdot, qddot)
+    if st.aborted[0] != 0.0:
+        f_ar = 0.0
+
+    st.f_ar[0] = f_ar
+    for i in range(sh.m):
+        st.phi_prev[i] = phi[i]
+        st.lgx_prev[i] = _dot(w.lg[i], qddot) if finite else 0.0
+    for r in range(sh.k):
+        st.v_ref_prev[r] = w.vpath[r]
+        st.vdot_ref_prev[r] = w.vdot[r]
+        for j in range(sh.n):
+            st.jac_prev[r, j] = w.jac[r, j]
+    for j in range(sh.n):
+        st.qddot_prev[j] = qddot[j]
+    st.t[0] += ts
+    st.ticks[0] += 1.0
+    return u_ar, sdot
+
+
+@kernel
+def plant(prm, t, q, qdot, qddot):
+    """Eqs. (5), (21): exact zero-order hold of ``qddot_c + d_c`` over ``Ts``,
+    ``d_c,j = amplitude_j sin(omega_j t + phase_j)``."""
+    ts = prm.sp[TS]
+    dist = prm.dist
+    disturbed = prm.sp[HAS_DIST] != 0.0
+    for j in range(q.shape[0]):
+        acc = qddot[j]
+        if disturbed:
+            acc = acc + dist[0, j] * math.sin(dist[1, j] * t + dist[2, j])
+        q[j] = q[j] + ts * qdot[j] + (0.5 * ts * ts) * acc
+        qdot[j] = qdot[j] + ts * acc
+
+
+# ------------------------------------------------------------ the summary
+@kernel
+def _start_summary(sh, st, o):
+    """A fresh :class:`~tpsm_envs.engine.StepSummary` (``ReferenceEngine.run``'s start values)."""
+    o.ticks[0] = 0.0
+    o.n_int[0] = 0.0
+    o.s0[0] = st.s[0]
+    o.f_ar_min[0] = st.f_ar[0]
+    o.regulated[0] = 0.0
+    o.max_excess[0] = 0.0
+    o.max_sigma_ineq[0] = -math.inf
+    o.max_abs_sigma_eq[0] = 0.0
+    o.e_sq_sum[0] = 0.0
+    o.max_abs_qdot[0] = 0.0
+    for i in range(sh.m):
+        o.active[i] = 0.0
+        o.active_last[i] = 0.0
+        o.phi[i] = st.phi_last[i]
+        o.sigma[i] = 0.0
+    for r in range(sh.k):
+        o.e[r] = 0.0
+        o.edot[r] = 0.0
+
+
+@kernel
+def _add_to_summary(sh, prm, st, w, u_ar, o):
+    """Account one tick (after the plant) in the summary."""
+    eq = sh.eq
+    o.ticks[0] += 1.0
+    o.f_ar_min[0] = min(o.f_ar_min[0], st.f_ar[0])
+    if u_ar < 0:
+        o.regulated[0] = 1.0
+    intervened = False
+    mag = -math.inf
+    sig_in = -math.inf
+    sig_eq = -math.inf
+    any_in = False
+    any_eq = False
+    for i in range(sh.m):
+        act = w.active[i]
+        if act != 0.0:
+            o.active[i] = 1.0
+        o.active_last[i] = act
+        o.phi[i] = w.phi[i]
+        o.sigma[i] = w.sigma[i]
+        pv = abs(w.phi[i]) if eq[i] else w.phi[i]
+        mag = pv if (math.isnan(pv) or math.isnan(mag)) else max(mag, pv)
+        sg = w.sigma[i]
+        if eq[i]:
+            any_eq = True
+            sg = abs(sg)
+            sig_eq = sg if (math.isnan(sg) or math.isnan(sig_eq)) else max(sig_eq, sg)
+        else:
+            any_in = True
+            intervened = intervened or act != 0.0
+            sig_in = sg if (math.isnan(sg) or math.isnan(sig_in)) else max(sig_in, sg)
+    if intervened:
+        o.n_int[0] += 1.0
+    excess = mag - prm.sp[BAND_SUMMARY]
+    if excess > o.max_excess[0]:
+        o.max_excess[0] = excess
+    if any_in and sig_in > o.max_sigma_ineq[0]:
+        o.max_sigma_ineq[0] = sig_in
+    if any_eq and sig_eq > o.max_abs_sigma_eq[0]:
+        o.max_abs_sigma_eq[0] = sig_eq
+    esq = 0.0
+    for r in range(sh.k):
+        o.e[r] = w.e[r]
+        o.edot[r] = w.edot[r]
+        esq += prm.w2[r] * (w.e[r] * w.e[r])
+    o.e_sq_sum[0] += esq
+    qd = _max_abs(st.qdot) if _all_finite(st.qdot) else math.inf
+    if qd > o.max_abs_qdot[0]:
+        o.max_abs_qdot[0] = qd
+
+
+@kernel
+def _end_summary(st, o, finished, stopped):
+    done = o.ticks[0]
+    for i in range(st.phi_last.shape[0]):
+        st.phi_last[i] = o.phi[i]
+    o.t[0] = st.t[0]
+    o.s[0] = st.s[0]
+    o.ds[0] = st.s[0] - o.s0[0]
+    o.f_ar[0] = st.f_ar[0]
+    o.intervention[0] = o.n_int[0] / done if done else 0.0
+    if not done:
+        o.max_sigma_ineq[0] = math.nan
+    o.aborted[0] = st.aborted[0]
+    o.reason[0] = st.reason[0]
+    o.finished[0] = 1.0 if finished else 0.0
+    o.stopped[0] = 1.0 if stopped else 0.0
+
+
+@kernel
+def _record(ix, rec, t, st, w, u_ar, sdot):
+    """One row of the per-tick record (:class:`~tpsm_envs.engine.Recorder` fields)."""
+    rec[ix[R_T]] = t
+    for j in range(st.q.shape[0]):
+        rec[ix[R_Q] + j] = st.q[j]
+        rec[ix[R_QDOT] + j] = st.qdot[j]
+        rec[ix[R_QDDOT] + j] = w.qddot[j]
+    rec[ix[R_S]] = st.s[0]
+    rec[ix[R_SDOT]] = sdot
+    rec[ix[R_FAR]] = st.f_ar[0]
+    rec[ix[R_UAR]] = u_ar
+    for r in range(w.e.shape[0]):
+        rec[ix[R_E] + r] = w.e[r]
+        rec[ix[R_EDOT] + r] = w.edot[r]
+    for i in range(w.phi.shape[0]):
+        rec[ix[R_PHI] + i] = w.phi[i]
+        rec[ix[R_SIGMA] + i] = w.sigma[i]
+        rec[ix[R_ACTIVE] + i] = w.active[i]
+    rec[ix[R_ABORTED]] = st.aborted[0]
+
+
+# -------------------------------------------------------------- run loop
+@kernel
+def _advance(ix, sh, prm, st, speed, offset, w, o, rec, ticks, until_stopped, fresh):
+    """Up to ``ticks`` ticks of one copy (``ReferenceEngine.run``)."""
+    sp = prm.sp
+    s_end, stop_speed = sp[S_END], sp[STOP_SPEED]
+    if fresh:
+        _start_summary(sh, st, o)
+        finished = st.s[0] >= s_end
+        stopped = st.aborted[0] != 0.0 and _max_abs(st.qdot) < stop_speed
+    else:  # a continued call: where the previous one ended
+        finished = o.finished[0] != 0.0
+        stopped = o.stopped[0] != 0.0
+    recording = rec.shape[0] > 0
+    for done in range(ticks):
+        if finished or stopped:
+            break
+        t = st.t[0]
+        was_aborted = st.aborted[0] != 0.0
+        u_ar, sdot = tick(sh, prm, st, speed, offset, w)
+        if recording:
+            _record(ix, rec[done], t, st, w, u_ar, sdot)
+        plant(prm, t, st.q, st.qdot, w.qddot)
+        _add_to_summary(sh, prm, st, w, u_ar, o)
+        finished = st.s[0] >= s_end
+        if st.aborted[0] != 0.0:
+            stopped = (not _all_finite(st.qdot)) or _max_abs(st.qdot) < stop_speed
+            if not until_stopped and not was_aborted:
+                break
+    _end_summary(st, o, finished, stopped)
+
+
+@kernel
+def run(par, ix, st, cmd, out, buf, rec, ticks, until_stopped, fresh):
     """Advance every copy up to ``ticks`` ticks (``ReferenceEngine.run``, per copy).
 
     Args:
-        prm: :class:`~tpsm_envs.fast.layout.Params` of B copies.
-        st: :class:`~tpsm_envs.fast.layout.State` of B copies (updated).
+        par: Parameter rows, shape (B, SIZE_PAR).
+        ix: The index table (:class:`~tpsm_envs.fast.layout.Layout`).
+        st: State rows, shape (B, SIZE_ST); updated.
+        cmd: Command rows, shape (B, 1 + k): the path speed (the ceiling of
+            f_AR, fraction of ``sdot_max``) and the level-2 set-point offset.
+        out: Summary rows, shape (B, SIZE_OUT); written (continued unless ``fresh``).
+        buf: The work buffer, shape (SIZE_WORK,).
+        rec: Per-tick record rows of copy 0, shape (>= ticks, SIZE_REC), or
+            (0, SIZE_REC) for none; row i is this call's tick i.
         ticks: Most ticks per copy.
-        speed: Commanded path speed per copy, shape (B,).
-        offset: Level-2 set-point offset per copy, shape (B, k).
         until_stopped: Keep braking after a safe stop latches.
-        out: :class:`~tpsm_envs.fast.layout.Summary` of B copies (written).
-        rec: :class:`~tpsm_envs.fast.layout.Record` for copy 0, or one with
-            zero rows (no recording).
-        rec_start: Row of ``rec`` the first tick goes to.
+        fresh: Start new summaries (else continue those in ``out``, for a
+            call split in chunks).
     """
-    n_copies, n = st.q.shape
-    m = st.phi_prev.shape[1]
-    k = st.v_ref_prev.shape[1]
-    kind = prm.flags[KIND]
-    eq = prm.equality
-    w = make_work(kind, n, m, k)
-    recording = rec.t.shape[0] > 0
-    for c in range(n_copies):
-        sp = prm.sp[c]
-        ts = sp[TS]
-        s_end = sp[S_END]
-        stop_speed = sp[STOP_SPEED]
-        band = sp[BAND_SUMMARY]
-        w2 = prm.w2[c]
-        dist = prm.dist[c]
-        q = st.q[c]
-        qdot = st.qdot[c]
-        s0 = st.s[c]
-        f_min = st.f_ar[c]
-        regulated = False
-        for i in range(m):
-            out.active[c, i] = False
-            out.active_last[c, i] = False
-            out.phi[c, i] = st.phi_last[c, i]
-            out.sigma[c, i] = 0.0
-        for r in range(k):
-            out.e[c, r] = 0.0
-            out.edot[c, r] = 0.0
-        n_int = 0
-        max_excess = 0.0
-        max_sig_in = -math.inf
-        max_sig_eq = 0.0
-        e_sq = 0.0
-        max_qd = 0.0
-        done = 0
-        finished = st.s[c] >= s_end
-        stopped = st.aborted[c] and _max_abs(qdot) < stop_speed
-        for _ in range(ticks):
-            if finished or stopped:
-                break
-            t = st.t[c]
-            was_aborted = st.aborted[c]
-            u_ar, sdot = tick(c, prm, st, speed[c], offset[c], w)
-            if recording:
-                i = rec_start + done
-                rec.t[i] = t
-                for j in range(n):
-                    rec.q[i, j] = q[j]
-                    rec.qdot[i, j] = qdot[j]
-                    rec.qddot[i, j] = w.qddot[j]
-                rec.s[i] = st.s[c]
-                rec.sdot[i] = sdot
-                rec.f_ar[i] = st.f_ar[c]
-                rec.u_ar[i] = u_ar
-                for r in range(k):
-                    rec.e[i, r] = w.e[r]
-                    rec.edot[i, r] = w.edot[r]
-                for r in range(m):
-                    rec.phi[i, r] = w.phi[r]
-                    rec.sigma[i, r] = w.sigma[r]
-                    rec.active[i, r] = w.active[r]
-                rec.aborted[i] = st.aborted[c]
-            # The plant, eqs. (5), (21): exact zero-order hold with d_c.
-            for j in range(n):
-                acc = w.qddot[j]
-                if prm.has_dist[c]:
-                    acc = acc + dist[0, j] * math.sin(dist[1, j] * t + dist[2, j])
-                q[j] = q[j] + ts * qdot[j] + (0.5 * ts * ts) * acc
-                qdot[j] = qdot[j] + ts * acc
-            done += 1
-            # The step summary.
-            f_min = min(f_min, st.f_ar[c])
-            regulated = regulated or u_ar < 0
-            intervened = False
-            mag = -math.inf
-            sig_in = -math.inf
-            sig_eq = -math.inf
-            any_in = False
-            any_eq = False
-            for i in range(m):
-                act = w.active[i]
-                out.active[c, i] = out.active[c, i] or act
-                out.active_last[c, i] = act
-                out.phi[c, i] = w.phi[i]
-                out.sigma[c, i] = w.sigma[i]
-                pv = abs(w.phi[i]) if eq[i] else w.phi[i]
-                mag = pv if (math.isnan(pv) or math.isnan(mag)) else max(mag, pv)
-                sg = w.sigma[i]
-                if eq[i]:
-                    any_eq = True
-                    sg = abs(sg)
-                    sig_eq = sg if (math.isnan(sg) or math.isnan(sig_eq)) else max(sig_eq, sg)
-                else:
-                    any_in = True
-                    intervened = intervened or act
-                    sig_in = sg if (math.isnan(sg) or math.isnan(sig_in)) else max(sig_in, sg)
-            n_int += 1 if intervened else 0
-            ex = mag - band
-            if ex > max_excess:
-                max_excess = ex
-            if any_in and sig_in > max_sig_in:
-                max_sig_in = sig_in
-            if any_eq and sig_eq > max_sig_eq:
-                max_sig_eq = sig_eq
-            esq = 0.0
-            for r in range(k):
-                out.e[c, r] = w.e[r]
-                out.edot[c, r] = w.edot[r]
-                esq += w2[r] * (w.e[r] * w.e[r])
-            e_sq += esq
-            qd = _max_abs(qdot) if _all_finite(qdot) else math.inf
-            if qd > max_qd:
-                max_qd = qd
-            finished = st.s[c] >= s_end
-            if st.aborted[c]:
-                stopped = (not _all_finite(qdot)) or _max_abs(qdot) < stop_speed
-                if not until_stopped and not was_aborted:
-                    break
-        for i in range(m):
-            st.phi_last[c, i] = out.phi[c, i]
-        out.ticks[c] = done
-        out.t[c] = st.t[c]
-        out.s[c] = st.s[c]
-        out.ds[c] = st.s[c] - s0
-        out.f_ar[c] = st.f_ar[c]
-        out.f_ar_min[c] = f_min
-        out.regulated[c] = regulated
-        out.intervention[c] = n_int / done if done else 0.0
-        out.max_excess[c] = max_excess
-        out.max_sigma_ineq[c] = max_sig_in if done else math.nan
-        out.max_abs_sigma_eq[c] = max_sig_eq
-        out.e_sq_sum[c] = e_sq
-        out.max_abs_qdot[c] = max_qd
-        out.aborted[c] = st.aborted[c]
-        out.reason[c] = st.reason[c]
-        out.finished[c] = finished
-        out.stopped[c] = stopped
+    sh = views.shared(ix)
+    w = views.work(buf, ix)
+    for c in range(st.shape[0]):
+        prm = views.params(par[c], ix)
+        state = views.state(st[c], ix)
+        o = views.summary(out[c], ix)
+        command = cmd[c]
+        _advance(ix, sh, prm, state, command[0], command[1:], w, o, rec, ticks, until_stopped, fresh)
