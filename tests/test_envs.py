@@ -228,11 +228,22 @@ def test_speed_action_maps_to_path_speed():
     for _ in range(3):
         _, _, _, _, info = env.step(np.array([-1.0]))  # speed 0: the path stays put
         assert info["s"] == 0.0
+    # Without auto-regulation the action is still the ceiling of f_AR, which the integrator of
+    # eq. (43) follows at Ts / tau_AR per tick (no jump in sdot): 0 -> 0.5 in 0.025 s, then
+    # s advances at exactly half of sdot_max.
     env = make(PLANAR, action_mode="speed", autoregulation=False).unwrapped
     env.reset()
-    _, _, _, _, info = env.step(np.array([0.0]))  # half of sdot_max = 1, f_AR = 1
-    assert info["s"] == pytest.approx(0.5 * FAST_DT, rel=1e-9)
-    assert info["shield"]["f_ar"] == 1.0
+    cfg, ts = env.scenario.supervisor.config, env.scenario.sample_time
+    ramp = ts / cfg.tau_ar
+    f_prev, s_prev = 0.0, 0.0
+    for step in range(1, 21):
+        _, _, _, _, info = env.step(np.array([0.0]))  # half of sdot_max
+        f = info["shield"]["f_ar"]
+        assert f == pytest.approx(min(0.5, step * env.ticks_per_step * ramp), abs=1e-12)
+        if f_prev == pytest.approx(0.5, abs=1e-12):
+            assert info["s"] - s_prev == pytest.approx(0.5 * cfg.sdot_max * FAST_DT, rel=1e-9)
+        f_prev, s_prev = f, info["s"]
+    assert f_prev == pytest.approx(0.5, abs=1e-12)
 
 
 def test_reference_offsets_have_documented_bounds():

@@ -150,17 +150,6 @@ def _assert_within_band(infos: list[dict]) -> None:
 #: Settings that bring level 1 into play within a few steps: the PUMA sphere sits right under the bar.
 NEAR_PUMA = {"obstacle_center": (0.51, 1.11, 0.03), "obstacle_radius": 0.2, "control_dt": 0.01}
 
-#: Why the planar task cannot keep level 1 inside the band under agent actions (yet).
-BAR_ANGLE_DEFECT = (
-    "eq. 53 as written, sigma = |theta| - theta_max (tpsm_envs/scenarios/planar_bar.py, BarAngle), is not "
-    "differentiable at theta = 0 (paper, Section 6.3): when the bar angle crosses zero faster than "
-    "theta_max / K1 = 1 rad/s, phi jumps by 2 K1 |theta_dot| in one tick (e.g. -0.22 to +0.02), beyond the band "
-    "and often past the excursion limit (a safe stop). Random and bang-bang set points make the bar swing that "
-    "fast once the arms are stretched. Needs a differentiable bar-angle row (the pair +-theta - theta_max, or "
-    "the branch picked by the sign of theta + K1 theta_dot)."
-)
-
-
 @pytest.fixture(scope="module")
 def planar_mid_path():
     """The planar task after 1.5 s of the paper's controller: arms stretched, the bar-angle row in play."""
@@ -194,25 +183,33 @@ def test_bang_bang_actions_never_leave_the_band_puma():
     _assert_within_band(_run_episodes(env, bang_bang_policy, episodes=2, steps=12, seed=1))
 
 
-@pytest.mark.xfail(strict=True, reason=BAR_ANGLE_DEFECT)
 def test_random_actions_never_leave_the_band_planar(planar_mid_path):
     _assert_within_band(_continue(planar_mid_path, random_policy, steps=40, seed=2))
 
 
-@pytest.mark.xfail(strict=True, reason=BAR_ANGLE_DEFECT)
 def test_bang_bang_actions_never_leave_the_band_planar(planar_mid_path):
     _assert_within_band(_continue(planar_mid_path, bang_bang_policy, steps=40, seed=0))
 
 
-def test_an_excursion_is_reported_as_cost_and_safe_stop(planar_mid_path):
-    """When level 1 does leave the band (the planar case above), info says so: cost, excess, abort, reason."""
-    infos = _continue(planar_mid_path, bang_bang_policy, steps=40, seed=0)
+def test_an_excursion_is_reported_as_cost_and_safe_stop():
+    """When level 1 does leave the band, info says so: cost, excess, abort, reason.
+
+    A joint disturbance of 200 rad/s^2 is far beyond what eq. (20) lets u1+ = 10 dominate.
+    """
+    env = gym.make(PLANAR, backend=BACKEND)
+    env.reset(seed=0, options={"disturbance_amplitude": 200.0})
+    infos = []
+    for _ in range(100):
+        _, _, terminated, truncated, info = env.step(neutral(env))
+        infos.append(info)
+        if terminated or truncated:
+            break
     bad = [i for i in infos if i["shield"]["max_excess"] > 0]
     assert bad
     for info in bad:
         assert info["cost_terms"]["violation"] == 1.0 and info["cost"] >= 1.0
     last = infos[-1]
-    assert last["shield"]["abort"] and last["shield"]["reason"] == "excursion"
+    assert terminated and last["shield"]["abort"] and last["shield"]["reason"] == "excursion"
     assert last["cost_terms"]["violation"] == 1.0 and not last["is_success"]
 
 

@@ -549,15 +549,6 @@ def test_random_joint_actions_never_leave_the_band_puma():
     _assert_within_band(_random_episodes(env, episodes=4, steps=150, seed=1))
 
 
-#: Why the planar task cannot yet keep level 1 inside the band under random set points.
-BAR_ANGLE_DEFECT = (
-    "eq. 53 as written, sigma = |theta| - theta_max, is not differentiable at theta = 0 (paper, Section 6.3): "
-    "a bar angle crossing zero faster than theta_max / K1 makes phi jump beyond the band (a continuous form of the "
-    "bar-angle constraint is being introduced concurrently; then this test passes)"
-)
-
-
-@pytest.mark.xfail(strict=False, reason=BAR_ANGLE_DEFECT)
 def test_random_joint_actions_never_leave_the_band_planar():
     env = make("planar")
     _assert_within_band(_random_episodes(env, episodes=3, steps=400, seed=2))
