@@ -517,10 +517,11 @@ def test_nonfinite_engine_state_never_gives_a_nonfinite_command(name, field, ind
 
 
 # ===================================================== infeasible situations
-@pytest.mark.parametrize("u1_plus", [1.0, 2.0, 3.0])
+@pytest.mark.parametrize("u1_plus", [0.5, 1.0, 2.0])
 def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excursion_limit(u1_plus):
-    """The paper's planar run with u1+ = 1..3 instead of 10: the initial-error transient moves the joints
-    at up to ~13 rad/s, and the rigid bar (eq. 50) needs more than u1+ to stay in its band (eq. 20).
+    """The paper's planar run with u1+ = 0.5..2 instead of 10: the initial-error transient (u1+ = 0.5,
+    stop at t ~ 0.72 s) or the stretched arms (t ~ 3.2 s) move the joints fast enough that the rigid bar
+    (eq. 50) needs more than u1+ to stay in its band (eq. 20).
 
     Bounds: the stop latches on the first tick whose |phi| passes the excursion limit (10 Ts u1+; N = 0
     ticks after the crossing, the check runs every tick), within the paper run (12,416 ticks); no
@@ -548,7 +549,7 @@ def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excurs
 def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_safe_stop():
     env = gym.make(PLANAR, backend=BACKEND, scenario_overrides={"u1_plus": 2.0})
     env.reset(seed=0)
-    for _ in range(100):
+    for _ in range(200):  # the stop latches at t ~ 3.2 s (step 161)
         obs, reward, terminated, truncated, info = env.step(neutral(env))
         assert np.all(np.isfinite(obs)) and np.isfinite(reward)
         if info["shield"]["max_excess"] > 0:
@@ -694,6 +695,23 @@ def test_a_disturbance_beyond_eq20_is_reported_and_ends_in_a_safe_stop():
         if terminated:
             break
     assert info["shield"]["abort"] and info["shield"]["reason"] == "excursion"
+
+
+def test_a_constant_offset_keeps_the_planar_rigid_bar_in_its_band():
+    """A set point held at an offset of (-0.1 m, -0.1 m, +0.1 rad) stretches both planar arms (t ~ 3.08 s).
+
+    With a level-2 damping of 0.1 (the earlier default) the joints reached ~11 rad/s there, the drift of the
+    rigid-bar row reached u1+ (eq. 20) and |phi| grew to 8 bands; with 0.3 (the planar default) the
+    row stays in its band. Reference engine."""
+    env = gym.make(PLANAR, action_mode="speed+reference", backend=BACKEND)
+    env.reset(seed=0)
+    action = np.array([1.0, -1.0, -1.0, 1.0], dtype=np.float32)
+    for _ in range(160):
+        _, _, terminated, _, info = env.step(action)
+        assert not terminated
+        if info["shield"]["max_excess"] > 0:
+            assert info["cost_terms"]["violation"] == 1.0  # reported, at least
+        assert info["shield"]["max_excess"] == 0.0, (info["t"], info["shield"]["max_excess"])
 
 
 # ============================================================== determinism

@@ -29,7 +29,7 @@ __all__ = ["VARIANTS", "Check", "checks", "metrics", "reproduce"]
 VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
     "planar": {
         "Appendix as written": (True, {}),
-        "Appendix + damping (0.001, 0.1)": (True, {"damping": (1e-3, 0.1)}),
+        "Appendix + damping (0.001, 0.3)": (True, {"damping": (1e-3, 0.3)}),
         "default (predictive switching)": (False, {}),
     },
     "puma": {

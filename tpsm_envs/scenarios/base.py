@@ -85,10 +85,11 @@ class SupervisorParams:
         damping: Damping factor lambda of eq. (14), one value for all levels
             or one per level (level 1, level 2, level 3; a shorter tuple repeats
             its last value). The paper uses 0.01 for every level (7.3 vii); the
-            default (0.001, 0.1) keeps the mandatory level sharp and damps the
-            soft levels so the damped-least-squares gain stays below
-            1 / (2 lambda) = 5 near singularities (Section 4.1.1;
-            docs/reproduction.md, "Deviations").
+            default (0.001, 0.1) (PUMA; the 3R task: (0.001, 0.3)) keeps the
+            mandatory level sharp and damps the soft levels so the
+            damped-least-squares gain stays below 1 / (2 lambda) = 5 (3R:
+            1.7) near singularities (Section 4.1.1; docs/reproduction.md,
+            "Deviations").
         switching: Level-1 switching rule: ``"predictive"`` (default) or
             ``"current"`` (the literal eqs. 18-19); see
             :class:`~tpsm_envs.supervisor.SupervisorConfig` and docs/reproduction.md.

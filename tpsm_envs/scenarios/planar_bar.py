@@ -37,6 +37,9 @@ class PlanarBarParams(SupervisorParams):
 
     Attributes:
         Ts: Supervisor sampling period [s] (vii: 0.5 ms).
+        damping: Damping of eq. (14) per level, (0.001, 0.3): level 2 damped
+            more than in the PUMA task, whose arms never stretch; see
+            :class:`~tpsm_envs.scenarios.SupervisorParams` and docs/reproduction.md.
         links: Link lengths of each robot [m] (i: 1, 1, 1).
         L_bar: Bar length [m] (i: 1).
         L_sep: Distance between the robots' first joints [m] (i: 1).
@@ -52,6 +55,7 @@ class PlanarBarParams(SupervisorParams):
     """
 
     Ts: float = 5e-4
+    damping: float | tuple[float, ...] = (1e-3, 0.3)
     links: tuple[float, float, float] = (1.0, 1.0, 1.0)
     L_bar: float = 1.0
     L_sep: float = 1.0
