@@ -39,7 +39,8 @@ import numpy as np
 import pytest
 
 from tpsm_envs import scenarios
-from tpsm_envs.engine import Recorder, ReferenceEngine
+from tpsm_envs.engine import Recorder, ReferenceEngine, StepSummary
+from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import BatchEngine, FastEngine, supports
 from tpsm_envs.fast.layout import solve_work_size
 from tpsm_envs.fast.linalg import damped_triangular, jacobi_rows, lq_pivoted, solve_stacked
@@ -196,6 +197,37 @@ def test_step_summaries_match_reference(planar):
     for name in ("t", "s", "f_ar", "aborted", "reason"):
         assert getattr(fast, name) == pytest.approx(getattr(ref, name), abs=1e-12)
     np.testing.assert_allclose(fast.q, ref.q, atol=1e-12)
+
+
+def _assert_same_summary(a, b):
+    """Two StepSummary objects equal bit for bit, field by field, with the same Python types."""
+    assert type(a) is type(b)
+    for name in a.__dataclass_fields__:
+        va, vb = getattr(a, name), getattr(b, name)
+        assert type(va) is type(vb), name
+        if isinstance(va, np.ndarray):
+            assert va.dtype == vb.dtype and va.shape == vb.shape, name
+            assert va.tobytes() == vb.tobytes(), name
+        else:
+            assert va == vb or (va != va and vb != vb), name  # NaN == NaN here
+
+
+@pytest.mark.parametrize("backend", [ReferenceEngine, FastEngine])
+def test_advance_is_run_with_the_command(planar, backend):
+    """Engine.advance (the environments' step) gives run(ticks, Command(...)) bit for bit;
+    the fast engine's summary (built without the dataclass constructor) equals one that is."""
+    a, b = backend(planar), backend(planar)
+    for speed, offset, ticks in ((1.0, None, 40), (0.3, np.array([0.05, -0.02, 0.01]), 40), (0.0, None, 7)):
+        want = a.run(ticks, Command(speed=speed, offset=offset), until_stopped=True)
+        got = b.advance(ticks, speed, offset, until_stopped=True)
+        _assert_same_summary(got, want)
+        rebuilt = StepSummary(**{name: getattr(got, name) for name in got.__dataclass_fields__})
+        _assert_same_summary(got, rebuilt)
+    np.testing.assert_array_equal(a.get_state()["q"], b.get_state()["q"])
+    with pytest.raises(ConfigurationError):
+        b.advance(1, float("nan"), None)
+    with pytest.raises(ConfigurationError):
+        b.advance(1, 1.0, np.zeros(4))
 
 
 def test_state_roundtrip_and_exchange(puma):

@@ -187,6 +187,19 @@ class Engine(ABC):
             The :class:`StepSummary` of the ticks run.
         """
 
+    def advance(
+        self, ticks: int, speed: float, offset: NDArray[np.float64] | None, until_stopped: bool = False
+    ) -> StepSummary:
+        """:meth:`run` with the command's values already validated, and no recorder.
+
+        For callers that validate their input themselves (the environments'
+        ``step``): ``speed`` a float in [0, 1], ``offset`` None or a finite
+        float64 array of shape (k,), as a :class:`~tpsm_envs.supervisor.Command`
+        holds them. The result is that of ``run(ticks, Command(speed, offset),
+        until_stopped=until_stopped)``; an engine may skip building the command.
+        """
+        return self.run(ticks, Command(speed=speed, offset=offset), until_stopped=until_stopped)
+
     # State access, common to both engines ---------------------------------
     @property
     @abstractmethod

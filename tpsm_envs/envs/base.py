@@ -11,6 +11,7 @@ docstrings; this module holds the mechanism once.
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -22,7 +23,6 @@ from tpsm_envs import scenarios
 from tpsm_envs.backends import BACKENDS, make_engine
 from tpsm_envs.engine import Engine
 from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
-from tpsm_envs.kinematics.rotations import wrap_angle
 from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegative, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import Command
@@ -125,10 +125,12 @@ def validate_action(action: Any, dim: int, what: str = "action", where: str = ""
         raise ActionError(f"{what} must be numeric (float or int), got dtype {a.dtype} in {action!r}")
     if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
         raise ActionError(f"{what} must have shape ({dim},){where}, got {a.shape}")
-    a = a.astype(np.float64).reshape(dim)
-    if not np.isfinite(a).all():
-        raise ActionError(f"{what} must be finite, got {a.tolist()}")
-    return np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # documented clipping to [-1, 1]
+    # A handful of entries: checked and clipped as Python floats (half the cost of the ufunc calls).
+    values = a.astype(np.float64).reshape(dim).tolist()
+    for v in values:
+        if not math.isfinite(v):
+            raise ActionError(f"{what} must be finite, got {values}")
+    return np.array([-1.0 if v < -1.0 else (1.0 if v > 1.0 else v) for v in values])  # documented clipping
 
 
 class _Trace:
@@ -282,6 +284,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.row_names: tuple[str, ...] = tuple(sup.level1.row_names)
         self._equality = sup.level1.equality.copy()
         self._names = np.array(self.row_names, dtype=object)
+        self._subsets: dict[bytes, tuple[str, ...]] = {}
         self._angular = np.asarray(sup.tracking.angular, dtype=bool).copy()
         self._w2 = sup.tracking.weights.copy()
         self._s_end = float(self._scenario.s_end)
@@ -350,6 +353,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._ref = self.action_mode != "speed"
         dim = self._speed_dim + (self.k if self._ref else 0)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
+        self._action_dim = dim
+        self._action_where = f" in action_mode {self.action_mode!r}"
         n, k, m = self.n, self.k, self.m
         err = np.where(self._angular, self.error_limit[1], self.error_limit[0])
         low = [-np.ones(2 * n), np.full(n, -self.qdot_limit), np.zeros(3), -err]
@@ -406,11 +411,16 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return int(np.count_nonzero(~self._angular))
 
     # ---------------------------------------------------------------- action
-    def _command(self, action: Any) -> tuple[Command, NDArray[np.float64] | None]:
-        """Validate and map an action to a supervisor :class:`Command` (state untouched on error)."""
-        a = validate_action(action, self.action_space.shape[0], where=f" in action_mode {self.action_mode!r}")
+    def _speed_offset(self, action: Any) -> tuple[float, NDArray[np.float64] | None]:
+        """Validate and map an action to the command's path speed in [0, 1] and set-point offset (k,) or None."""
+        a = validate_action(action, self._action_dim, where=self._action_where)
         speed = 0.5 * (float(a[0]) + 1.0) if self._speed_dim else 1.0
         offset = a[self._speed_dim :] * self._offset_scale if self._ref else None
+        return speed, offset
+
+    def _command(self, action: Any) -> tuple[Command, NDArray[np.float64] | None]:
+        """Validate and map an action to a supervisor :class:`Command` (state untouched on error)."""
+        speed, offset = self._speed_offset(action)
         return Command(speed=speed, offset=offset), offset
 
     # ----------------------------------------------------------- observation
@@ -440,21 +450,33 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             return np.array(e, dtype=float)
         out = e - offset
         ang = self._ang
-        if ang is not None:
-            out[ang] = wrap_angle(out[ang])
+        if ang is not None:  # wrap_angle, in place: (x + pi) % 2 pi - pi
+            x = out[ang]
+            x += np.pi
+            np.remainder(x, 2.0 * np.pi, out=x)
+            x -= np.pi
+            out[ang] = x  # a no-op for a slice, the write-back for an index array
         return out
 
     # ------------------------------------------------------------------ info
+    def _row_subset(self, mask: NDArray[np.bool_]) -> tuple[str, ...]:
+        """Names of the level-1 rows in ``mask``; each distinct mask's tuple is built once (few occur)."""
+        key = mask.tobytes()
+        names = self._subsets.get(key)
+        if names is None:
+            names = self._subsets[key] = tuple(self._names[mask])
+        return names
+
     def _shield_info(
         self, active, active_last, phi, excess, intervention, regulated, f_ar, f_ar_min, sigma_ineq, sigma_eq, reason
     ) -> dict[str, Any]:
         """``info["shield"]``: what level 1 did (see the class docstring)."""
         mask = active & self._ineq
-        names = tuple(self._names[mask])
+        names = self._row_subset(mask)
         return {
             "active": names,
             "margins": dict(zip(names, phi[mask].tolist(), strict=True)),
-            "active_last": tuple(self._names[active_last & self._ineq]),
+            "active_last": self._row_subset(active_last & self._ineq),
             "phi": np.array(phi, dtype=float),
             "max_excess": float(excess),
             "intervention": float(intervention),
@@ -560,11 +582,11 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             ActionError: Malformed action (NaN, inf, wrong shape, non-numeric).
             gymnasium.error.ResetNeeded: Called before :meth:`reset`.
         """
-        command, offset = self._command(action)
+        ceiling, offset = self._speed_offset(action)
         if self._needs_reset:
             raise gym.error.ResetNeeded("call reset() before step()")
         eng = self._engine
-        summary = eng.run(self._ticks, command, until_stopped=True)
+        summary = eng.advance(self._ticks, ceiling, offset, until_stopped=True)
         dt = summary.ticks * self._ts
         e = self._path_error(summary.e, offset)
         speed = summary.ds / (dt * self._sdot_max) if dt > 0 else 0.0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import operator
 import threading
 import time
 from collections.abc import Sequence
@@ -278,8 +279,13 @@ class BatchEngine:
             "phi_last": st[:, blk(L.S_PHI_LAST, m)],
         }
         self._scalar_at = [(name, int(lay.ix[pos]), kind) for pos, name, kind in _SUMMARY_SCALARS]
+        floats = [(name, pos) for name, pos, kind in self._scalar_at if kind is float]
+        self._float_names = tuple(name for name, _ in floats)
+        self._float_values = operator.itemgetter(*(pos for _, pos in floats))  # a tuple from the row's list
+        self._typed_at = [(name, pos, kind) for name, pos, kind in self._scalar_at if kind is not float]
         self._reason_at = int(lay.ix[L.O_REASON])
         self._arrays_at = int(lay.ix[L.O_PHI])  # phi, sigma, active, active_last, e, edot follow
+        assert max(pos for _, pos, _ in self._scalar_at) < self._arrays_at > self._reason_at  # step_summary's cut
         self.reset()
 
     # ------------------------------------------------------------- state
@@ -515,21 +521,30 @@ class BatchEngine:
     def step_summary(self, c: int = 0) -> StepSummary:
         """The :class:`~tpsm_envs.engine.StepSummary` of copy c's last :meth:`run`."""
         row = self._out[c]
-        values = row.tolist()
-        scalars = {name: kind(values[pos]) for name, pos, kind in self._scalar_at}
         m, k, a = self.m, self.k, self._arrays_at
+        values = row[:a].tolist()  # the scalars come first
+        fields = dict(zip(self._float_names, self._float_values(values), strict=True))
+        for name, pos, kind in self._typed_at:
+            fields[name] = kind(values[pos])
         arrays = row[a : a + 4 * m + 2 * k].copy()
         flags = arrays[2 * m : 4 * m] != 0.0
-        return StepSummary(
-            phi=arrays[:m],
-            sigma=arrays[m : 2 * m],
-            active=flags[:m],
-            active_last=flags[m:],
-            e=arrays[4 * m : 4 * m + k],
-            edot=arrays[4 * m + k :],
-            reason=REASONS[int(values[self._reason_at])],
-            **scalars,
-        )
+        fields["phi"] = arrays[:m]
+        fields["sigma"] = arrays[m : 2 * m]
+        fields["active"] = flags[:m]
+        fields["active_last"] = flags[m:]
+        fields["e"] = arrays[4 * m : 4 * m + k]
+        fields["edot"] = arrays[4 * m + k :]
+        fields["reason"] = REASONS[int(values[self._reason_at])]
+        return _step_summary(fields)
+
+
+def _step_summary(fields: dict) -> StepSummary:
+    """``StepSummary(**fields)`` without the frozen dataclass's per-field ``object.__setattr__``
+    (~3 us of an environment step): the same object, its fields set in one dict update.
+    ``fields`` holds every field, already of its type."""
+    summary = object.__new__(StepSummary)
+    summary.__dict__.update(fields)
+    return summary
 
 
 class FastEngine(Engine):
@@ -557,10 +572,17 @@ class FastEngine(Engine):
     def run(
         self, ticks: int, command: Command = Command(), recorder: Recorder | None = None, until_stopped: bool = False
     ) -> StepSummary:
+        return self._run(ticks, command.speed, command.offset, recorder, until_stopped)
+
+    def advance(self, ticks: int, speed: float, offset=None, until_stopped: bool = False) -> StepSummary:
+        return self._run(ticks, speed, offset, None, until_stopped)
+
+    def _run(self, ticks, speed: float, offset, recorder: Recorder | None, until_stopped: bool) -> StepSummary:
         ticks = _check_ticks(ticks)
+        if not 0.0 <= speed <= 1.0:  # also rejects NaN (a Command cannot hold one)
+            raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {speed!r}")
         cmd = self._cmd
-        cmd[0] = command.speed
-        offset = command.offset
+        cmd[0] = speed
         if offset is None:
             cmd[1:] = 0.0
         elif offset.shape != (self.k,):
