@@ -10,8 +10,12 @@ BLAS threads are limited to one). Prints a table and writes
 ``benchmarks/results/env.json``. For each environment it times ``env.step`` with
 random actions (drawn before the clock starts) and, on the same number of
 steps, the bare ``engine.run`` calls of those steps, so the Python overhead of
-the environment per step is reported too. Targets with the compiled engine
-(issue 4): >= 10,000 steps/s (planar) and >= 2,000 steps/s (PUMA).
+the environment per step is reported too. Each measurement is repeated
+``--repeats`` times and the median reported; besides wall time it records the
+process's CPU time (``time.thread_time``), which excludes the time the process
+waits for the core on a shared machine, and the load average before and after.
+Targets with the compiled engine (issue 4): >= 10,000 steps/s (planar) and
+>= 2,000 steps/s (PUMA).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
+import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -66,7 +71,7 @@ def bench(env_id: str, backend: str, seconds: float, max_steps: int, seed: int =
     env.step(actions[0])  # warm-up (a compiled engine may compile here)
     env.reset(seed=seed)
     steps = 0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.thread_time()
     deadline = start + seconds
     episodes = 1
     for a in actions:
@@ -77,18 +82,18 @@ def bench(env_id: str, backend: str, seconds: float, max_steps: int, seed: int =
             episodes += 1
         if steps % 16 == 0 and time.perf_counter() > deadline:
             break
-    step_time = time.perf_counter() - start
+    step_time, step_cpu = time.perf_counter() - start, time.thread_time() - cpu_start
     # The same steps without the environment around the engine.
     env.reset(seed=seed)
     commands = [env._command(a)[0] for a in actions[:steps]]
     eng = env.engine
     ticks = env.ticks_per_step
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.thread_time()
     for c in commands:
         summary = eng.run(ticks, c, until_stopped=True)
         if summary.finished or summary.aborted:
             eng.reset()
-    run_time = time.perf_counter() - start
+    run_time, run_cpu = time.perf_counter() - start, time.thread_time() - cpu_start
     env.close()
     rate = steps / step_time
     return {
@@ -103,9 +108,25 @@ def bench(env_id: str, backend: str, seconds: float, max_steps: int, seed: int =
         "engine_us_per_step": 1e6 * run_time / steps,
         "env_overhead_us_per_step": 1e6 * (step_time - run_time) / steps,
         "us_per_tick": 1e6 * run_time / (steps * ticks),
+        "cpu_steps_per_s": steps / step_cpu,
+        "cpu_us_per_step": 1e6 * step_cpu / steps,
+        "cpu_engine_us_per_step": 1e6 * run_cpu / steps,
+        "cpu_env_overhead_us_per_step": 1e6 * (step_cpu - run_cpu) / steps,
         "target_steps_per_s": TARGETS.get(env_id),
         "meets_target": bool(rate >= TARGETS.get(env_id, 0)),
     }
+
+
+def median_of(runs: list[dict]) -> dict:
+    """The median of each measured figure over repeated runs (``runs`` keeps every run's)."""
+    row = dict(runs[0])
+    for key, value in runs[0].items():
+        if isinstance(value, float):
+            row[key] = statistics.median(r[key] for r in runs)
+    row["meets_target"] = bool(row["steps_per_s"] >= (row["target_steps_per_s"] or 0))
+    row["repeats"] = len(runs)
+    row["runs"] = [{k: r[k] for k in ("steps", "steps_per_s", "cpu_steps_per_s", "us_per_step")} for r in runs]
+    return row
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,21 +134,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", default="auto", choices=("auto", "fast", "reference"))
     parser.add_argument("--seconds", type=float, default=5.0, help="time budget per environment [s]")
     parser.add_argument("--max-steps", type=int, default=100_000, help="most steps per environment")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per environment (the median is reported)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON output")
     args = parser.parse_args(argv)
     pinned = _pin_one_core()
-    rows = [bench(env_id, args.backend, args.seconds, args.max_steps) for env_id in ENV_IDS]
+    load_before = os.getloadavg()
+    rows = [
+        median_of([bench(env_id, args.backend, args.seconds, args.max_steps) for _ in range(args.repeats)])
+        for env_id in ENV_IDS
+    ]
+    load_after = os.getloadavg()
     head = f"{'environment':32} {'engine':9} {'steps/s':>9} {'target':>7} {'us/step':>9} {'engine us':>10} "
-    head += f"{'env us':>7} {'ticks':>6} {'us/tick':>8}"
+    head += f"{'env us':>7} {'ticks':>6} {'us/tick':>8} {'CPU steps/s':>12} {'CPU env us':>11}"
     print(head)
     for r in rows:
         print(
             f"{r['env_id']:32} {r['backend']:9} {r['steps_per_s']:9.1f} {r['target_steps_per_s']:7d} "
             f"{r['us_per_step']:9.1f} {r['engine_us_per_step']:10.1f} {r['env_overhead_us_per_step']:7.1f} "
-            f"{r['ticks_per_step']:6d} {r['us_per_tick']:8.2f}"
+            f"{r['ticks_per_step']:6d} {r['us_per_tick']:8.2f} {r['cpu_steps_per_s']:12.1f} "
+            f"{r['cpu_env_overhead_us_per_step']:11.1f}"
         )
+    print(f"median of {args.repeats} runs; load average (1, 5, 15 min) {load_before} before, {load_after} after")
     out = {
         "results": rows,
+        "load_average_before": load_before,
+        "load_average_after": load_after,
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor() or platform.machine(),

@@ -13,14 +13,20 @@ For each scenario (the paper's runs, default parameters):
   :class:`~tpsm_envs.fast.FastEngine` (compiled beforehand), and the speed-up;
 * fast full run: median wall time of the whole paper run through
   :func:`tpsm_envs.simulate` (recording every tick), and its us/tick.
+
+Each figure is also given in CPU time of the process (``time.thread_time``;
+``cpu_*`` keys), which on a shared machine excludes the time spent waiting for
+a core, and the JSON records the load average before and after.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -33,29 +39,32 @@ from tpsm_envs.fast import FastEngine
 REF_TICKS = {"planar": 2000, "puma": 1200}
 
 
-def _per_tick(engine_cls, sc, ticks: int, repeats: int) -> float:
-    """Median wall time per tick [us] of ``ticks`` ticks from the start."""
+def _per_tick(engine_cls, sc, ticks: int, repeats: int) -> tuple[float, float]:
+    """Median wall and CPU time per tick [us] of ``ticks`` ticks from the start."""
     eng = engine_cls(sc)
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
         eng.reset()
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         summary = eng.run(ticks)
         times.append((time.perf_counter() - start) / summary.ticks * 1e6)
-    return statistics.median(times)
+        cpu.append((time.thread_time() - cpu_start) / summary.ticks * 1e6)
+    return statistics.median(times), statistics.median(cpu)
 
 
 def bench(name: str, repeats: int, fast_repeats: int) -> dict:
     sc = scenarios.make(name)
     FastEngine(sc).run(10)  # compile (or load the cache) outside the timings
     ref_ticks = REF_TICKS[name]
-    ref_us = _per_tick(ReferenceEngine, sc, ref_ticks, repeats)
-    fast_us = _per_tick(FastEngine, sc, ref_ticks, fast_repeats)
-    walls = []
+    ref_us, ref_cpu = _per_tick(ReferenceEngine, sc, ref_ticks, repeats)
+    fast_us, fast_cpu = _per_tick(FastEngine, sc, ref_ticks, fast_repeats)
+    walls, cpus = [], []
     for _ in range(fast_repeats):
+        cpu_start = time.thread_time()
         tr = tpsm_envs.simulate(sc, engine="fast")
+        cpus.append(time.thread_time() - cpu_start)
         walls.append(tr.wall_time_s)
-    wall = statistics.median(walls)
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
     return {
         "scenario": name,
         "segment_ticks": ref_ticks,
@@ -65,6 +74,10 @@ def bench(name: str, repeats: int, fast_repeats: int) -> dict:
         "full_run_ticks": len(tr),
         "fast_full_run_s": round(wall, 4),
         "fast_full_run_us_per_tick": round(1e6 * wall / len(tr), 3),
+        "cpu_reference_us_per_tick": round(ref_cpu, 2),
+        "cpu_fast_us_per_tick": round(fast_cpu, 3),
+        "cpu_speedup": round(ref_cpu / fast_cpu, 1),
+        "cpu_fast_full_run_s": round(cpu, 4),
     }
 
 
@@ -77,7 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.quick:
         args.repeats, args.fast_repeats = 1, 3
+    load_before = os.getloadavg()
     rows = [bench(name, args.repeats, args.fast_repeats) for name in ("planar", "puma")]
+    load_after = os.getloadavg()
     head = (
         f"{'scenario':<8} {'reference us/tick':>17} {'fast us/tick':>12} {'speed-up':>9} "
         f"{'full run ticks':>14} {'fast full run s':>15} {'(us/tick)':>9}"
@@ -90,8 +105,20 @@ def main(argv: list[str] | None = None) -> None:
             f"{r['speedup']:>8.0f}x {r['full_run_ticks']:>14d} {r['fast_full_run_s']:>15.3f} "
             f"{r['fast_full_run_us_per_tick']:>9.2f}"
         )
+    for r in rows:
+        print(
+            f"CPU time, {r['scenario']}: reference {r['cpu_reference_us_per_tick']:.1f} us/tick, "
+            f"fast {r['cpu_fast_us_per_tick']:.2f} us/tick ({r['cpu_speedup']:.0f}x)"
+        )
+    print(f"load average (1, 5, 15 min) {load_before} before, {load_after} after")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"machine": platform.processor() or platform.machine(), "python": platform.python_version()}
+    meta = {
+        "machine": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "load_average_before": load_before,
+        "load_average_after": load_after,
+        "command": " ".join(["python benchmarks/bench_tick.py", *(sys.argv[1:] if argv is None else argv)]),
+    }
     args.out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
     print(f"written {args.out}")
 
