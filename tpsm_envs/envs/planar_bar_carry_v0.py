@@ -109,13 +109,11 @@ class PlanarBarCarryEnv(BarCarryEnv):
     step relied on the shield); ``violation`` is 1 when a level-1 row went
     beyond the toleranced chattering band during the step
     (``info["shield"]["max_excess"] > 0``) or a safe stop latched, else 0. With
-    the shield working, ``violation`` is 0. One known exception: eq. (53) as
-    written, ``|theta| - theta_max``, is not differentiable at ``theta = 0``
-    (Section 6.3), so when the bar angle crosses zero faster than
-    ``theta_max / K_1 = 1 rad/s`` its phi jumps by ``2 K_1 |theta_dot|`` in one
-    tick: beyond the band, and past ten bands a safe stop (``reason
-    "excursion"``). The paper's controller never does that; aggressive set
-    points can once the arms are stretched (docs/envs.md).
+    the shield working, ``violation`` is 0 (the bar-angle limit of eq. 53,
+    ``|theta| <= theta_max``, is conditioned as the smooth pair
+    ``+-theta - theta_max``, :class:`~tpsm_envs.supervisor.AbsoluteLimit`, so a
+    bar angle crossing zero fast does not make phi jump; docs/reliability.md
+    has the stress run that measures it).
 
     ``info["shield"]`` reports what the shield did: ``active`` (names of the
     level-1 inequality rows active at some tick; the equality row is always
