@@ -507,6 +507,27 @@ def test_priority_solve_matches_numpy(use_lq, deficient):
         np.testing.assert_allclose(proj, want.projector, rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("deficient", [False, True], ids=["full", "rank-deficient"])
+def test_priority_solve_chain_of_levels(deficient):
+    """Three general levels above an identity one: the null space kept as the chain of
+    the LQ reflectors over two levels, then (rank-deficient) made explicit for the SVD."""
+    rng = np.random.default_rng(23)
+    for _ in range(40):
+        n = int(rng.choice([6, 12]))
+        sizes = (int(rng.integers(1, 4)), int(rng.integers(1, 4)), int(rng.integers(1, 4)))
+        levels = [*_random_levels(rng, n, sizes, False), (np.eye(n), rng.standard_normal(n))]
+        if deficient:  # the third level's last row depends on the rows above it
+            levels[2][0][-1] = 0.7 * levels[0][0][0] - 0.2 * levels[1][0][-1]
+        lams = (1e-3, 0.1, 0.1, 0.1)
+        want = reference_priority_solve(levels, lams, 1e-8)
+        for last in (True, False):
+            x, ranks, proj = _fast_solve(levels if last else levels[:3], lams, identity_last=last)
+            ref = want if last else reference_priority_solve(levels[:3], lams[:3], 1e-8)
+            np.testing.assert_array_equal(ranks, ref.ranks)
+            np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9 * max(1.0, np.abs(ref.x).max()))
+            np.testing.assert_allclose(proj, ref.projector, rtol=0, atol=1e-10)
+
+
 def test_priority_solve_empty_and_zero_levels():
     rng = np.random.default_rng(5)
     n = 6

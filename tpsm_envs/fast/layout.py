@@ -104,11 +104,12 @@ def solve_work_size(rows: int, n: int) -> int:
     """Floats of the priority solve's workspace for at most ``rows`` rows per level on n joints.
 
     An (n, P) matrix (P = max(rows, n)), three (n, n) matrices, eight P-vectors
-    (one holds the int64 pivot permutation) and the null-space basis (n, n);
-    carved by :func:`tpsm_envs.fast.linalg.solve_views`.
+    (one holds the int64 pivot permutation), the null-space basis (n, n) and
+    its Householder chain (n, n) and (n,); carved by
+    :func:`tpsm_envs.fast.linalg.solve_views`.
     """
     p = max(rows, n)
-    return n * p + 4 * n * n + 8 * p
+    return n * p + 5 * n * n + 8 * p + n
 
 
 def _blocks(ix: NDArray[np.int64], blocks: list[tuple[int, int]]) -> int:

@@ -32,7 +32,10 @@ rows than columns), certifies by its last pivot that every singular value is
 kept (``sigma_min >= 3 |L_pp| / sqrt(4^p + 6p - 1)``); the damped solution
 is then a damped least-squares problem in L, solved by Givens rotations, and
 the null space is spanned by the last rows of Q: cheap, and row-oriented
-(the matrices are row-major). Otherwise the level takes the SVD, by the
+(the matrices are row-major). While every level so far took this route, the
+null space is not formed at all: it is kept as the chain of the levels'
+Householder reflectors (``Z = Q^T[:, off:]``), and ``C_i = A_i Z``,
+``x += Z y`` and level 3's ``N (b - x)`` are a few reflections of n-vectors. Otherwise the level takes the SVD, by the
 one-sided Jacobi (Hestenes) method on whichever of ``C`` and ``C^T`` has
 fewer columns, which computes small singular values to high relative
 accuracy, as the rank tolerance needs (NOTES, "Detail 1"). Either way every
@@ -70,9 +73,10 @@ _LQ_MARGIN = 2.0
 #: Workspace of the priority solve, views of one flat buffer
 #: (:func:`~tpsm_envs.fast.layout.solve_work_size`), for levels of at most P rows on n
 #: joints: ``g`` (n, P), the level's C (or C^T) and its factors; ``v e t`` (n, n);
-#: vectors ``res rdiag beta rhs u y sv`` (P,), the pivots ``perm`` (P,) int64 and the
-#: null-space basis ``z`` (n, n).
-SolveWork = namedtuple("SolveWork", "g v e t res rdiag beta rhs u y sv perm z")
+#: vectors ``res rdiag beta rhs u y sv`` (P,), the pivots ``perm`` (P,) int64, the
+#: null-space basis ``z`` (n, n), and the null space's Householder chain (see
+#: :func:`priority_solve`): reflector j in ``hv[j, j:]`` (n, n), its beta in ``hb[j]`` (n,).
+SolveWork = namedtuple("SolveWork", "g v e t res rdiag beta rhs u y sv perm z hv hb")
 
 
 @kernel
@@ -96,6 +100,8 @@ def solve_views(buf, rows, n):
         vecs[6 * p : 7 * p],
         vecs[7 * p :].view(np.int64),
         buf[n * p + 3 * nn + 8 * p : n * p + 4 * nn + 8 * p].reshape((n, n)),
+        buf[n * p + 4 * nn + 8 * p : n * p + 5 * nn + 8 * p].reshape((n, n)),
+        buf[n * p + 5 * nn + 8 * p : n * p + 5 * nn + 8 * p + n],
     )
 
 
@@ -344,8 +350,9 @@ def _pivot_bound(p):
 
 
 @kernel
-def _damped_step(res, m, r, z, ident, lam, x, ws):
-    """Eq. (14) for ``C = A_i Z`` (m, r) of full rank p = min(m, r), after its LQ; ``x += Z y``.
+def _damped_y(res, m, r, lam, ws):
+    """Eq. (14) for ``C = A_i Z`` (m, r) of full rank p = min(m, r), after its LQ: the step
+    ``y`` (r,) in the basis Z, into ``ws.y`` (the caller adds ``Z y`` to x).
 
     m <= r (``P C = L Q``): ``C = P^T L Q``, so ``y = Q^T [u; 0]`` with
     ``u = argmin |L u - P res|^2 + lambda^2 |u|^2``; L is lower triangular,
@@ -381,7 +388,13 @@ def _damped_step(res, m, r, z, ident, lam, x, ws):
     else:
         for i in range(p):
             y[perm[i]] = u[i]
-    _add_basis_times(x, z, r, y, ident)
+
+
+@kernel
+def _damped_step(res, m, r, z, ident, lam, x, ws):
+    """:func:`_damped_y`, then ``x += Z y``."""
+    _damped_y(res, m, r, lam, ws)
+    _add_basis_times(x, z, r, ws.y, ident)
 
 
 @kernel
@@ -586,6 +599,144 @@ def identity_level(b, z, r, ident, lam, rtol, x, tmp):
     return r
 
 
+# ------------------------------------------------ the Householder chain
+# While every level above was factored by the certified LQ, the null space below
+# them needs no explicit basis: with ``off`` rows of rank so far, ``Z = Q^T[:, off:]``
+# for ``Q = H_{off-1} ... H_0``, reflector j acting on entries ``j:n`` (a level's LQ
+# reflectors, shifted by the rank above it: nested null spaces, one orthogonal Q).
+# ``Z^T d = (Q d)[off:]`` and ``Z y = Q^T [0; y]`` cost ``off`` reflections of
+# length <= n each, instead of building Z (n, r) and multiplying by it.
+
+
+@kernel
+def _chain_forward(t, hv, hb, off, n):
+    """``t <- Q t`` (reflectors 0 .. off - 1, in order)."""
+    for j in range(off):
+        _reflect(t, hv[j], hb[j], j, n)
+
+
+@kernel
+def _chain_backward(t, hv, hb, off, n):
+    """``t <- Q^T t`` (reflectors off - 1 .. 0)."""
+    for j in range(off - 1, -1, -1):
+        _reflect(t, hv[j], hb[j], j, n)
+
+
+@kernel
+def _chain_basis(hv, hb, off, n, z, tmp):
+    """The explicit basis ``z[:, :n - off] = Q^T[:, off:]`` of the chain's null space."""
+    for c in range(n - off):
+        for l in range(n):
+            tmp[l] = 0.0
+        tmp[off + c] = 1.0
+        _chain_backward(tmp, hv, hb, off, n)
+        for i in range(n):
+            z[i, c] = tmp[i]
+
+
+@kernel
+def _chain_add(x, y, off, ws):
+    """``x += Z y`` for the chain's ``Z`` (``y = ws.y[:n - off]``); ``ws.u`` is work."""
+    n = x.shape[0]
+    if off == 0:
+        for i in range(n):
+            x[i] += y[i]
+        return
+    t = ws.u
+    for l in range(off):
+        t[l] = 0.0
+    for c in range(n - off):
+        t[off + c] = y[c]
+    _chain_backward(t, ws.hv, ws.hb, off, n)
+    for i in range(n):
+        x[i] += t[i]
+
+
+@kernel
+def _chain_identity(b, off, lam, rtol, x, ws):
+    """:func:`identity_level` in the chain's null space: ``x += Z Z^T (b - x) / (1 + lambda^2)``."""
+    n = x.shape[0]
+    r = n - off
+    if r == 0 or not rtol * math.sqrt(n) < 1.0:
+        return 0
+    gain = 1.0 / (1.0 + lam * lam)
+    if off == 0:
+        for i in range(n):
+            x[i] += gain * (b[i] - x[i])
+        return n
+    t = ws.y
+    for i in range(n):
+        t[i] = b[i] - x[i]
+    _chain_forward(t, ws.hv, ws.hb, off, n)
+    for l in range(off):
+        t[l] = 0.0
+    _chain_backward(t, ws.hv, ws.hb, off, n)
+    for i in range(n):
+        x[i] += gain * t[i]
+    return r
+
+
+@kernel
+def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
+    """:func:`general_level` (LQ route) with the null space above as the chain.
+
+    ``C = A_i Z`` row by row as ``(Q a_j)[off:]``. Certified: the damped step,
+    ``x += Z y``, and (``basis``) the level's own LQ reflectors appended to the
+    chain. Not certified: the chain's basis made explicit in ``ws.z`` and the
+    level taken by the SVD, as :func:`general_level` does.
+
+    Returns:
+        ``(rank, r_new, chained)``: as :func:`general_level`, and whether the
+        null space below is still the chain (else ``ws.z``).
+    """
+    n = x.shape[0]
+    r = n - off
+    if r == 0:
+        return 0, 0, True
+    res, g, t, hv, hb = ws.res, ws.g, ws.y, ws.hv, ws.hb
+    fro2 = 0.0
+    for i in range(m):
+        acc = 0.0
+        for l in range(n):
+            fro2 += a[i, l] * a[i, l]
+            acc += a[i, l] * x[l]
+        res[i] = b[i] - acc
+    thresh = rtol * math.sqrt(fro2)
+    wide = m <= r
+    p = m if wide else r
+    for i in range(m):
+        if off == 0:
+            for c in range(n):
+                if wide:
+                    g[i, c] = a[i, c]
+                else:
+                    g[c, i] = a[i, c]
+            continue
+        for l in range(n):
+            t[l] = a[i, l]
+        _chain_forward(t, hv, hb, off, n)
+        for c in range(r):
+            if wide:
+                g[i, c] = t[off + c]
+            else:
+                g[c, i] = t[off + c]
+    lq_pivoted(g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
+    if abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
+        _damped_y(res, m, r, lam, ws)
+        _chain_add(x, ws.y, off, ws)
+        if basis and m < r:
+            for j in range(m):
+                hb[off + j] = ws.beta[j]
+                for c in range(j, r):
+                    hv[off + j, off + c] = g[j, c]
+        return p, r - p, True
+    ident = off == 0
+    if not ident:
+        _chain_basis(hv, hb, off, n, ws.z, ws.u)
+    rank, r_new = _level_svd(a, res, m, r, ws.z, ident, lam, thresh, x, ws, basis)
+    return rank, r_new, False
+
+
 @kernel
 def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use_lq):
     """The priority solve of eq. (13) with damped solutions (eq. 14), levels stacked.
@@ -593,6 +744,12 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
     Level i is rows ``levels[i, 0]:levels[i, 1]`` of ``a`` and ``b``; a level
     with no rows is skipped, as in the reference; ``levels[i, 2] = 1`` marks
     a level whose ``A_i`` is the identity (its rows of ``a`` are not read).
+
+    While every level so far took the certified LQ (``use_lq``), the null space
+    below them is kept implicitly, as the chain of their Householder reflectors
+    (:func:`_chain_level`); the first level that needs the SVD makes it explicit
+    (``ws.z``), and the levels below it work on that basis (:func:`general_level`).
+    The rank decisions are the same either way; only the rounding differs.
 
     Args:
         a: Stacked ``A_i``, shape (rows, n).
@@ -610,14 +767,16 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
         use_lq: Allow the certified LQ route (False: always the SVD, for tests).
 
     Returns:
-        ``r``, the dimension of the null space whose basis is in ``ws.z``
-        (below the last level only with ``basis_last``).
+        ``r``, the dimension of the null space below the last level that
+        updated it; with ``basis_last`` its basis is in ``ws.z`` (below the
+        last level).
     """
     n = x.shape[0]
     z = ws.z
     for i in range(n):
         x[i] = 0.0
     r = n
+    chained = use_lq  # the null space is the Householder chain (r = n - off), else z
     for lev in range(nlev):
         ranks[lev] = 0
         i0 = levels[lev, 0]
@@ -627,14 +786,21 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
         basis = basis_last or lev < nlev - 1
         ident = r == n  # no level above had rank: Z = I
         if levels[lev, 2] == 1:
-            rank = identity_level(b[i0:], z, r, ident, lams[lev], rtol, x, ws.y)
+            if chained:
+                rank = _chain_identity(b[i0:], n - r, lams[lev], rtol, x, ws)
+            else:
+                rank = identity_level(b[i0:], z, r, ident, lams[lev], rtol, x, ws.y)
             if basis and rank > 0:
                 r = 0  # A_i = I leaves no null space
+        elif chained:
+            rank, r, chained = _chain_level(a[i0:], b[i0:], m, n - r, lams[lev], rtol, x, ws, basis)
         else:
             rank, r = general_level(a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq)
         ranks[lev] = rank
     if r == n:
         _identity(z, n)
+    elif chained and basis_last:
+        _chain_basis(ws.hv, ws.hb, n - r, n, z, ws.u)
     return r
 
 
