@@ -36,6 +36,7 @@ ACTION_MODES = ("speed", "reference", "speed+reference")
 START_TOLERANCE = 1e-9
 _START_ITERATIONS = 100
 _START_MAX_STEP = 0.2  # largest joint change per Gauss-Newton step [rad]
+_TWO_PI = 2.0 * np.pi
 
 
 def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -394,10 +395,13 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._sl_phi = slice(i + 3 + 2 * k, i + 3 + 2 * k + m)
         self._sl_extra = slice(self._sl_phi.stop, len(self._obs_low))
         self._ineq = ~self._equality
-        self._work = np.zeros(self._obs_low.size)
-        idx = np.flatnonzero(self._angular)
-        #: The angle entries of the coordination vector (contiguous in both scenarios), or None.
-        self._ang = None if idx.size == 0 else (slice(idx[0], idx[-1] + 1) if np.all(np.diff(idx) == 1) else idx)
+        self._work = w = np.zeros(self._obs_low.size)
+        # The work buffer's blocks as views, cut once (each slicing costs a few hundred ns per step).
+        self._w_q, self._w_c, self._w_qd = w[self._sl_q], w[self._sl_c], w[self._sl_qd]
+        self._w_e, self._w_ed, self._w_phi = w[self._sl_e], w[self._sl_ed], w[self._sl_phi]
+        self._w_extra = w[self._sl_extra]
+        #: The angle entries of the coordination vector (Python ints).
+        self._ang = tuple(int(i) for i in np.flatnonzero(self._angular))
 
     def _extra_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
         """Bounds and names of the subclass's extra observation entries."""
@@ -427,17 +431,17 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _observe(self, q, qdot, s, speed, f_ar, e, edot, phi, t) -> NDArray[np.float32]:
         """The observation: raw values in a float64 work buffer, clipped to the bounds into a new float32 array."""
         w = self._work
-        np.sin(q, out=w[self._sl_q])
-        np.cos(q, out=w[self._sl_c])
-        w[self._sl_qd] = qdot
+        np.sin(q, out=self._w_q)
+        np.cos(q, out=self._w_c)
+        self._w_qd[...] = qdot
         i = self._i_path
         w[i] = s / self._s_end
         w[i + 1] = speed
         w[i + 2] = f_ar
-        w[self._sl_e] = e
-        w[self._sl_ed] = edot
-        w[self._sl_phi] = phi
-        self._extra_observation(w[self._sl_extra], t)
+        self._w_e[...] = e
+        self._w_ed[...] = edot
+        self._w_phi[...] = phi
+        self._extra_observation(self._w_extra, t)
         obs = np.empty(w.size, dtype=np.float32)
         np.minimum(np.maximum(w, self._obs_low, out=w), self._obs_high, out=obs)
         if self._was_aborted:  # a 'nonfinite' safe stop may leave NaN in the state
@@ -449,13 +453,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if offset is None:
             return np.array(e, dtype=float)
         out = e - offset
-        ang = self._ang
-        if ang is not None:  # wrap_angle, in place: (x + pi) % 2 pi - pi
-            x = out[ang]
-            x += np.pi
-            np.remainder(x, 2.0 * np.pi, out=x)
-            x -= np.pi
-            out[ang] = x  # a no-op for a slice, the write-back for an index array
+        for i in self._ang:  # wrap_angle: (x + pi) % 2 pi - pi, as Python floats (the same IEEE
+            out[i] = (float(out[i]) + math.pi) % _TWO_PI - math.pi  # operations as np.remainder's)
         return out
 
     # ------------------------------------------------------------------ info

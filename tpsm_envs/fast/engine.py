@@ -286,6 +286,14 @@ class BatchEngine:
         self._reason_at = int(lay.ix[L.O_REASON])
         self._arrays_at = int(lay.ix[L.O_PHI])  # phi, sigma, active, active_last, e, edot follow
         assert max(pos for _, pos, _ in self._scalar_at) < self._arrays_at > self._reason_at  # step_summary's cut
+        # What step_summary cuts, once: each copy's summary row, the slices of its arrays.
+        a = self._arrays_at
+        self._out_rows = tuple(self._out[c] for c in range(b))
+        self._sl_scalars, self._sl_arrays = slice(0, a), slice(a, a + 4 * m + 2 * k)
+        self._sl_flags = slice(2 * m, 4 * m)
+        self._sl_parts = (slice(0, m), slice(m, 2 * m), slice(4 * m, 4 * m + k), slice(4 * m + k, 4 * m + 2 * k))
+        self._sl_m, self._sl_mm = slice(0, m), slice(m, 2 * m)
+        self._kernel_args = (self._par, self._ix, self._st, self._cmd, self._out, self._work)
         self.reset()
 
     # ------------------------------------------------------------- state
@@ -407,7 +415,7 @@ class BatchEngine:
     def _advance(self, ticks: int, until_stopped: bool, recorder: Recorder | None) -> None:
         """Run the kernel on the command rows already set; the summaries land in ``self._out``."""
         kernel = _kernel or _load_kernel()
-        args = (self._par, self._ix, self._st, self._cmd, self._out, self._work)
+        args = self._kernel_args
         if recorder is None:
             kernel(*args, self._no_record, ticks, until_stopped, True)
             return
@@ -520,20 +528,20 @@ class BatchEngine:
 
     def step_summary(self, c: int = 0) -> StepSummary:
         """The :class:`~tpsm_envs.engine.StepSummary` of copy c's last :meth:`run`."""
-        row = self._out[c]
-        m, k, a = self.m, self.k, self._arrays_at
-        values = row[:a].tolist()  # the scalars come first
+        row = self._out_rows[c]
+        values = row[self._sl_scalars].tolist()  # the scalars come first
         fields = dict(zip(self._float_names, self._float_values(values), strict=True))
         for name, pos, kind in self._typed_at:
             fields[name] = kind(values[pos])
-        arrays = row[a : a + 4 * m + 2 * k].copy()
-        flags = arrays[2 * m : 4 * m] != 0.0
-        fields["phi"] = arrays[:m]
-        fields["sigma"] = arrays[m : 2 * m]
-        fields["active"] = flags[:m]
-        fields["active_last"] = flags[m:]
-        fields["e"] = arrays[4 * m : 4 * m + k]
-        fields["edot"] = arrays[4 * m + k :]
+        arrays = row[self._sl_arrays].copy()
+        flags = arrays[self._sl_flags] != 0.0
+        phi, sigma, e, edot = self._sl_parts
+        fields["phi"] = arrays[phi]
+        fields["sigma"] = arrays[sigma]
+        fields["active"] = flags[self._sl_m]
+        fields["active_last"] = flags[self._sl_mm]
+        fields["e"] = arrays[e]
+        fields["edot"] = arrays[edot]
         fields["reason"] = REASONS[int(values[self._reason_at])]
         return _step_summary(fields)
 
@@ -564,6 +572,7 @@ class FastEngine(Engine):
         super().__init__(scenario)
         self._batch = BatchEngine(scenario, 1)
         self._cmd = self._batch._cmd[0]
+        self._cmd_offset = self._cmd[1:]
         self._fields = self._batch._fields
 
     def reset(self, q0=None, qdot0=None) -> None:
@@ -581,14 +590,13 @@ class FastEngine(Engine):
         ticks = _check_ticks(ticks)
         if not 0.0 <= speed <= 1.0:  # also rejects NaN (a Command cannot hold one)
             raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {speed!r}")
-        cmd = self._cmd
-        cmd[0] = speed
+        self._cmd[0] = speed
         if offset is None:
-            cmd[1:] = 0.0
+            self._cmd_offset[...] = 0.0
         elif offset.shape != (self.k,):
             raise ConfigurationError("offset", f"must have shape ({self.k},), got {offset.shape}")
         else:
-            cmd[1:] = offset
+            self._cmd_offset[...] = offset
         self._batch._advance(ticks, bool(until_stopped), recorder)
         return self._batch.step_summary(0)
 
