@@ -173,6 +173,8 @@ def lq_pivoted(g, p, q, perm, rdiag, beta, norms):
     """
     for i in range(p):
         perm[i] = i
+        if p == 1:
+            break  # one row: nothing to pivot, its norm is not needed
         acc = 0.0
         for l in range(q):
             acc += g[i, l] * g[i, l]

@@ -454,7 +454,8 @@ def _start_summary(sh, st, o):
 
 @kernel
 def _add_to_summary(sh, prm, st, w, u_ar, o):
-    """Account one tick (after the plant) in the summary."""
+    """Account one tick (after the plant) in the summary: counts, sums and extrema (its
+    last-tick values are copied once per call, :func:`_last_tick_to_summary`)."""
     eq = sh.eq
     o.ticks[0] += 1.0
     o.f_ar_min[0] = min(o.f_ar_min[0], st.f_ar[0])
@@ -470,9 +471,6 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
         act = w.active[i]
         if act != 0.0:
             o.active[i] = 1.0
-        o.active_last[i] = act
-        o.phi[i] = w.phi[i]
-        o.sigma[i] = w.sigma[i]
         pv = abs(w.phi[i]) if eq[i] else w.phi[i]
         mag = pv if (math.isnan(pv) or math.isnan(mag)) else max(mag, pv)
         sg = w.sigma[i]
@@ -495,13 +493,24 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
         o.max_abs_sigma_eq[0] = sig_eq
     esq = 0.0
     for r in range(sh.k):
-        o.e[r] = w.e[r]
-        o.edot[r] = w.edot[r]
         esq += prm.w2[r] * (w.e[r] * w.e[r])
     o.e_sq_sum[0] += esq
     qd = _max_abs(st.qdot) if _all_finite(st.qdot) else math.inf
     if qd > o.max_abs_qdot[0]:
         o.max_abs_qdot[0] = qd
+
+
+@kernel
+def _last_tick_to_summary(sh, w, o):
+    """The last tick's ``active``, ``phi``, ``sigma``, ``e``, ``e_dot`` into the summary
+    (once per call, not per tick: ``w`` still holds them)."""
+    for i in range(sh.m):
+        o.active_last[i] = w.active[i]
+        o.phi[i] = w.phi[i]
+        o.sigma[i] = w.sigma[i]
+    for r in range(sh.k):
+        o.e[r] = w.e[r]
+        o.edot[r] = w.edot[r]
 
 
 @kernel
@@ -558,9 +567,11 @@ def _advance(ix, sh, prm, st, speed, offset, w, o, rec, ticks, until_stopped, fr
         finished = o.finished[0] != 0.0
         stopped = o.stopped[0] != 0.0
     recording = rec.shape[0] > 0
+    ticked = False
     for done in range(ticks):
         if finished or stopped:
             break
+        ticked = True
         t = st.t[0]
         was_aborted = st.aborted[0] != 0.0
         u_ar, sdot = tick(sh, prm, st, speed, offset, w)
@@ -573,6 +584,8 @@ def _advance(ix, sh, prm, st, speed, offset, w, o, rec, ticks, until_stopped, fr
             stopped = (not _all_finite(st.qdot)) or _max_abs(st.qdot) < stop_speed
             if not until_stopped and not was_aborted:
                 break
+    if ticked:
+        _last_tick_to_summary(sh, w, o)
     _end_summary(st, o, finished, stopped)
 
 
