@@ -782,3 +782,37 @@ def test_small_stress_run_passes():
     assert totals["unreported_excursions"] == 0 and totals["unstopped_beyond_limit"] == 0
     assert totals["steps"] > 0 and totals["ticks"] > 0
     assert report["passed"], [f["excursions"] for f in report["flagged"]]
+
+
+def test_disturbed_band_is_the_disturbance_one_sample_term():
+    """A bounded d_c adds ``Ts L_g phi_i d_c`` to each sample of phi (eq. 21 in the Euler step of eq. 41):
+    the stress run's allowance is ``Ts A |L_g phi_i|_1`` per row, from the reference rows at that tick,
+    and a step that stays within it is counted apart from the excursions (still reported by the env)."""
+    from tpsm_envs.stress import StressConfig, _disturbed_allowance, episode_specs, run_episode
+
+    env = gym.make(PLANAR, backend=BACKEND, control_dt=FAST_DT)
+    env.reset(seed=0)
+    u = env.unwrapped
+    eng = u.engine
+    rec = Recorder(3, eng.n, eng.k, eng.m)
+    eng.run(3, recorder=rec)
+    arr = rec.arrays()
+    allowance = _disturbed_allowance(env, arr, 2.0)
+    sup, ts = u.scenario.supervisor, u.scenario.sample_time
+    expected = np.array(
+        [2.0 * ts * np.abs(sup.level1.rows(sup.context(arr["q"][k], arr["qdot"][k], arr["t"][k])).lg).sum(axis=1)
+         for k in range(3)]
+    )
+    expected[1:] = np.maximum(expected[1:], expected[:-1])
+    np.testing.assert_allclose(allowance, expected, rtol=1e-12)
+    assert np.all(allowance > 0) and allowance.shape == arr["phi"].shape
+
+    # Episode 42 of the full run: the first tick of a disturbed start overshoots by ~1e-4 (2 % of
+    # the band), within its ~1e-3 allowance; not an excursion.
+    config = StressConfig(episodes=3000)
+    spec = next(s for s in episode_specs(config) if s.env_id == PLANAR and s.episode == 42)
+    assert spec.disturbance == "bounded"
+    res = run_episode(spec, config)
+    assert res.exception is None
+    assert res.disturbed_band_steps >= 1 and res.excursion_steps == 0
+    assert 0 < res.worst_disturbed_band_excess < 0.1 * u.scenario.params.band

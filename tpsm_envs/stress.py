@@ -332,7 +332,14 @@ class EpisodeResult:
         options: The reset options used.
         rejected_starts: Sampled starts refused by ``reset`` before this one.
         steps, ticks: Environment steps and supervisor ticks run.
-        excursion_steps: Steps with ``max_excess > 0``.
+        excursion_steps: Steps with ``max_excess > 0``, except those of
+            ``disturbed_band_steps``.
+        disturbed_band_steps: Steps of a disturbed episode whose excess, on
+            every tick and row, stays within the disturbance's own one-sample
+            contribution ``Ts A |L_g phi_i|_1`` (see :func:`_disturbed_allowance`):
+            eq. (41)'s Euler-integration bound applied to the disturbed plant of
+            eq. (21), ``Ts |L_g phi_i (u_c + d_c)|``. The environment still reports
+            them (``violation = 1``).
         worst_excess: Largest ``max_excess`` of the episode.
         unreported_excursions: Steps with an excess but no violation cost.
         unstopped_beyond_limit: Steps whose excess passed the excursion limit without a safe stop.
@@ -359,6 +366,8 @@ class EpisodeResult:
     steps: int = 0
     ticks: int = 0
     excursion_steps: int = 0
+    disturbed_band_steps: int = 0
+    worst_disturbed_band_excess: float = 0.0
     worst_excess: float = 0.0
     unreported_excursions: int = 0
     unstopped_beyond_limit: int = 0
@@ -446,6 +455,28 @@ def _tick_excess(eng, phi: NDArray[np.float64]) -> NDArray[np.float64]:
     """Excess beyond the toleranced band of every row at every tick, shape (T, m); NaN counts as inf."""
     phi = np.nan_to_num(phi, nan=np.inf)
     return np.maximum(np.where(eng.equality, np.abs(phi), phi) - eng.band_limit, 0.0)
+
+
+def _disturbed_allowance(env, arr: dict[str, NDArray[np.float64]], amplitude: float) -> NDArray[np.float64]:
+    """Per tick and level-1 row, the band's growth a bounded ``d_c`` alone can cause, shape (T, m).
+
+    The chattering band of eq. (41) is the Euler step ``Ts |L_g phi u_c|`` of the
+    switching action. Under the disturbed plant of eq. (21) the same sample also
+    carries ``Ts L_g phi_i d_c`` with ``|d_c,j| <= A``, at most ``Ts A |L_g phi_i|_1``.
+    Evaluated with the reference supervisor at each recorded tick's ``(q, qdot, t)``;
+    the allowance of tick ``k`` is the larger of ticks ``k - 1`` and ``k`` (the row's
+    ``phi(k)`` comes from the sample before).
+    """
+    u = env.unwrapped
+    sup = u.scenario.supervisor
+    ts = u.scenario.sample_time
+    t, q, qdot = arr["t"], arr["q"], arr["qdot"]
+    out = np.empty_like(arr["phi"])
+    for k in range(len(t)):
+        rows = sup.level1.rows(sup.context(q[k], qdot[k], float(t[k])))
+        out[k] = ts * amplitude * np.sum(np.abs(rows.lg), axis=1)
+    out[1:] = np.maximum(out[1:], out[:-1])
+    return out
 
 
 def _excursion_detail(env, snapshot: dict, action, after_step: dict, step: int) -> dict[str, Any]:
@@ -592,6 +623,16 @@ def run_episode(spec: EpisodeSpec, config: StressConfig) -> EpisodeResult:
                 res.obs_outside += 1
             sh = info["shield"]
             excess = float(sh["max_excess"])
+            if not excess <= 0.0 and amplitude > 0.0 and math.isfinite(excess) and not sh["abort"]:
+                after = eng.get_state()
+                arr, _, _ = _replay(env, snapshot, action, after)
+                eng.set_state(after)
+                if np.all(_tick_excess(eng, arr["phi"]) <= _disturbed_allowance(env, arr, amplitude)):
+                    res.disturbed_band_steps += 1
+                    res.worst_disturbed_band_excess = max(res.worst_disturbed_band_excess, excess)
+                    if info["cost_terms"]["violation"] != 1.0:
+                        res.unreported_excursions += 1
+                    excess = 0.0
             if not excess <= 0.0:  # also NaN
                 res.excursion_steps += 1
                 res.worst_excess = max(res.worst_excess, excess) if math.isfinite(excess) else math.inf
@@ -663,6 +704,8 @@ def _summarise(results: Iterable[EpisodeResult]) -> dict[str, Any]:
         "successes": sum(r.success for r in results),
         "truncated": sum(r.truncated for r in results),
         "excursion_steps": sum(r.excursion_steps for r in results),
+        "disturbed_band_steps": sum(r.disturbed_band_steps for r in results),
+        "worst_disturbed_band_excess": max((r.worst_disturbed_band_excess for r in results), default=0.0),
         "excursion_episodes": sum(bool(r.excursion_steps) for r in results),
         "excursion_rows": dict(rows.most_common()),
         "first_tick_excursions": first_tick,
@@ -814,27 +857,31 @@ def format_report(report: dict[str, Any]) -> str:
     short = {v: k for k, v in ENV_ALIASES.items()}
     lines = [
         "| env | episodes | rejected starts | steps | ticks | excursion steps (episodes) | worst excess | "
+        "within the disturbed band (worst excess) | "
         "unreported | aborts by reason | stops in band / not growing / sigma held / at rest | NaN | exceptions |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, s in report["totals"].items():
         st = s["stops"]
         lines.append(
             f"| {short.get(key, key)} | {s['episodes']:,} | {s['rejected_starts']:,} | {s['steps']:,} | "
             f"{s['ticks']:,} | {s['excursion_steps']:,} ({s['excursion_episodes']:,}) | {_fmt(s['worst_excess'])} | "
+            f"{s['disturbed_band_steps']:,} ({_fmt(s['worst_disturbed_band_excess'])}) | "
             f"{s['unreported_excursions'] + s['unstopped_beyond_limit']} | {_reasons(s)} | "
             f"{st['within_band']} / {st['excess_not_growing']} / {st['inequalities_held']} / {st['came_to_rest']} "
             f"of {s['aborts']} | {s['nonfinite']} | {s['exceptions']} |"
         )
     lines += [
         "",
-        "| env | disturbance | policy | episodes | steps | excursion steps | worst excess | aborts by reason |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | disturbance | policy | episodes | steps | excursion steps | worst excess | "
+        "within the disturbed band | aborts by reason |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for s in report["by_setting"]:
         lines.append(
             f"| {short.get(s['env_id'], s['env_id'])} | {s['disturbance']} | {s['policy']} | {s['episodes']:,} | "
-            f"{s['steps']:,} | {s['excursion_steps']:,} | {_fmt(s['worst_excess'])} | {_reasons(s)} |"
+            f"{s['steps']:,} | {s['excursion_steps']:,} | {_fmt(s['worst_excess'])} | {s['disturbed_band_steps']:,} | "
+            f"{_reasons(s)} |"
         )
     lines += ["", "| env | mode | episodes | steps | excursion steps | aborts by reason |", "|---|---|---|---|---|---|"]
     for s in report["by_mode"]:
