@@ -800,8 +800,10 @@ def test_disturbed_band_is_the_disturbance_one_sample_term():
     allowance = _disturbed_allowance(env, arr, 2.0)
     sup, ts = u.scenario.supervisor, u.scenario.sample_time
     expected = np.array(
-        [2.0 * ts * np.abs(sup.level1.rows(sup.context(arr["q"][k], arr["qdot"][k], arr["t"][k])).lg).sum(axis=1)
-         for k in range(3)]
+        [
+            2.0 * ts * np.abs(sup.level1.rows(sup.context(arr["q"][k], arr["qdot"][k], arr["t"][k])).lg).sum(axis=1)
+            for k in range(3)
+        ]
     )
     expected[1:] = np.maximum(expected[1:], expected[:-1])
     np.testing.assert_allclose(allowance, expected, rtol=1e-12)
