@@ -4,6 +4,7 @@ Prints one table and writes the same figures to a JSON file::
 
     /work/venv/bin/python benchmarks/bench_tick.py            # -> benchmarks/results/tick.json
     /work/venv/bin/python benchmarks/bench_tick.py --quick    # fewer repeats
+    taskset -c 0 /work/venv/bin/python benchmarks/bench_tick.py   # on one core of a shared machine
 
 For each scenario (the paper's runs, default parameters):
 
@@ -117,6 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         "python": platform.python_version(),
         "load_average_before": load_before,
         "load_average_after": load_after,
+        "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "command": " ".join(["python benchmarks/bench_tick.py", *(sys.argv[1:] if argv is None else argv)]),
     }
     args.out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
