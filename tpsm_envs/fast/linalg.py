@@ -516,6 +516,19 @@ def _level_svd(a, res, m, r, z, ident, lam, thresh, x, ws, basis):
 
 
 @kernel
+def _residual(a, b, m, n, x, res):
+    """``res = b - A x`` for the first ``m`` rows; returns ``|A|_F`` (the rank tolerance's scale)."""
+    fro2 = 0.0
+    for i in range(m):
+        acc = 0.0
+        for l in range(n):
+            fro2 += a[i, l] * a[i, l]
+            acc += a[i, l] * x[l]
+        res[i] = b[i] - acc
+    return math.sqrt(fro2)
+
+
+@kernel
 def general_level(a, b, m, z, r, ident, lam, rtol, x, ws, basis, use_lq):
     """One level of eq. (13), ``A_i = a[:m]`` (m > 0 rows), in the null-space basis above.
 
@@ -541,14 +554,7 @@ def general_level(a, b, m, z, r, ident, lam, rtol, x, ws, basis, use_lq):
     if r == 0:
         return 0, 0
     res = ws.res
-    fro2 = 0.0
-    for i in range(m):
-        acc = 0.0
-        for l in range(n):
-            fro2 += a[i, l] * a[i, l]
-            acc += a[i, l] * x[l]
-        res[i] = b[i] - acc
-    thresh = rtol * math.sqrt(fro2)
+    thresh = rtol * _residual(a, b, m, n, x, res)
     if use_lq:
         wide = m <= r
         p = m if wide else r
@@ -696,14 +702,7 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
     if r == 0:
         return 0, 0, True
     res, g, t, hv, hb = ws.res, ws.g, ws.y, ws.hv, ws.hb
-    fro2 = 0.0
-    for i in range(m):
-        acc = 0.0
-        for l in range(n):
-            fro2 += a[i, l] * a[i, l]
-            acc += a[i, l] * x[l]
-        res[i] = b[i] - acc
-    thresh = rtol * math.sqrt(fro2)
+    thresh = rtol * _residual(a, b, m, n, x, res)
     wide = m <= r
     p = m if wide else r
     for i in range(m):
