@@ -4,12 +4,17 @@
 
     nice -n 10 python -m baselines.benchmark                 # everything (about 2 h on one core)
     python -m baselines.benchmark --dry-run                  # print the commands only
-    python -m baselines.benchmark --skip-train --only planar # re-evaluate existing planar models
+    python -m baselines.benchmark --only planar              # train and evaluate the planar agents
+    python -m baselines.benchmark --skip-train --only puma   # evaluate the existing PUMA models
+    python -m baselines.benchmark --tables-only              # rebuild tables.md / summary.json
 
 Every step is a ``tpsm-train`` / ``tpsm-eval`` command (printed, and recorded
 in ``docs/results/benchmark.json``), run one at a time. A training whose run
 folder already holds ``model.zip`` is not repeated, so an interrupted
-benchmark resumes where it stopped.
+benchmark resumes where it stopped; with ``--skip-train`` a run that was
+never trained is left out of the evaluation (and said so). Every command's
+record carries the git commit and the uncommitted changes of the package at
+the time it ran, since a long benchmark can span commits.
 
 Training (:data:`TRAIN`): PPO and SAC on both environments in ``"speed"``
 mode, PPO in ``"reference"`` mode, seeds :data:`SEEDS`, with the random
@@ -20,7 +25,8 @@ disturbance (``disturbed``) and in the paper's setting (``nominal``: no
 disturbance, the start of the paper; deterministic, so one episode per seed).
 Outputs: ``docs/results/CONDITION/ENV-MODE-POLICY[-sSEED]/results.{json,csv}``,
 ``docs/results/train/RUN/{run.json,evaluations.json}``,
-``docs/results/tables.md`` and ``docs/results/summary.json``; models and
+``docs/results/tables.md``, ``docs/results/headline.md`` (:func:`headline`)
+and ``docs/results/summary.json``; models and
 logs stay in ``--runs`` (default ``runs/benchmark``).
 """
 
@@ -44,7 +50,7 @@ import numpy as np
 
 from baselines.evaluate import METRICS
 
-__all__ = ["CONDITIONS", "DISTURBANCE", "SEEDS", "TRAIN", "main", "tabulate"]
+__all__ = ["CONDITIONS", "DISTURBANCE", "SEEDS", "TRAIN", "headline", "main", "tabulate"]
 
 #: Training seeds of every agent.
 SEEDS = (0, 1, 2)
@@ -110,7 +116,14 @@ def _run(cmd: list[str], log: list[dict[str, Any]], dry_run: bool) -> None:
         return
     start = time.perf_counter()
     proc = subprocess.run(cmd, check=False)
-    log.append({"command": text, "wall_time_s": round(time.perf_counter() - start, 1), "returncode": proc.returncode})
+    log.append(
+        {
+            "command": text,
+            "wall_time_s": round(time.perf_counter() - start, 1),
+            "returncode": proc.returncode,
+            **_git_state(),
+        }
+    )
     if proc.returncode != 0:
         raise SystemExit(f"benchmark: command failed ({proc.returncode}): {text}")
 
@@ -141,9 +154,14 @@ def _evaluate(
 
 
 def _copy_results(src: Path, dst: Path) -> None:
+    """``results.json`` (re-written compactly, to keep the committed results small) and ``results.csv``."""
     dst.mkdir(parents=True, exist_ok=True)
-    for name in ("results.json", "results.csv"):
-        shutil.copy2(src / name, dst / name)
+    _copy_json(src / "results.json", dst / "results.json")
+    shutil.copy2(src / "results.csv", dst / "results.csv")
+
+
+def _copy_json(src: Path, dst: Path) -> None:
+    dst.write_text(json.dumps(json.loads(src.read_text()), separators=(",", ":")) + "\n")
 
 
 def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
@@ -214,6 +232,42 @@ def tabulate(results: Path) -> tuple[str, dict[str, Any]]:
     return "\n".join(md), summary
 
 
+#: The columns of :func:`headline`: metric name, column label.
+HEADLINE_METRICS = (
+    ("return", "return"),
+    ("cost", "cost"),
+    ("intervention_rate", "intervention rate"),
+    ("time_to_finish", "time to finish [s]"),
+    ("violations", "violations [steps]"),
+    ("success_rate", "success"),
+)
+
+
+def headline(summary: dict[str, Any], condition: str = "disturbed") -> str:
+    """A compact markdown table of one condition: every environment, the final models only.
+
+    Rows: the analytic controller, the random policy and each agent, by
+    action mode; cells ``mean ± std`` over seeds x episodes as in
+    :func:`tabulate`, plus the range of the agents' per-seed mean returns.
+    """
+    cols = ["environment", "policy", "action mode", *(label for _, label in HEADLINE_METRICS), "per-seed mean return"]
+    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    fmts = {m.name: m.fmt for m in METRICS}
+    for env, rows in sorted(summary.get(condition, {}).items()):
+        for key, row in rows.items():
+            policy, mode = key.rsplit("/", 1)
+            if policy.endswith("(best)"):
+                continue
+            cells = [env.split("BarCarry")[0], policy, mode]
+            for name, _ in HEADLINE_METRICS:
+                a = row["aggregates"][name]
+                cells.append("-" if a["mean"] is None else f"{a['mean']:{fmts[name]}} ± {a['std']:{fmts[name]}}")
+            seeds = row.get("seed_return_means")
+            cells.append(f"{min(seeds):.2f} to {max(seeds):.2f}" if seeds else "")
+            md.append("| " + " | ".join(cells) + " |")
+    return "\n".join(md)
+
+
 def _row_label(data: dict[str, Any], results: Path) -> str:
     """``analytic``, ``random``, or ``ALGO BUDGET`` (e.g. ``PPO 150k``), `` (best)`` for a best model."""
     if data["policy_type"] in ("analytic", "random"):
@@ -225,28 +279,34 @@ def _row_label(data: dict[str, Any], results: Path) -> str:
 
 
 def _budget_table(folder: Path) -> list[str]:
-    """Markdown rows of the training budget: timesteps and wall time per run, from each ``run.json``."""
-    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    """Markdown rows of the training budget: timesteps, wall time and date per run, from each ``run.json``.
+
+    One row per algorithm, environment, action mode and budget (``total_timesteps``).
+    """
+    groups: dict[tuple[str, str, str, int], list[dict[str, Any]]] = {}
     for path in sorted(folder.glob("*/run.json")):
         run = json.loads(path.read_text())
-        key = (run["algo"], run["env"].rsplit("/", 1)[-1], run["action_mode"])
+        key = (run["algo"], run["env"].rsplit("/", 1)[-1], run["action_mode"], int(run["total_timesteps"]))
         groups.setdefault(key, []).append(run)
     if not groups:
         return []
     rows = [
         "### Training budget",
         "",
-        "| algorithm | environment | action mode | seeds | timesteps per run | wall time per run [s] | steps/s |",
-        "|---|---|---|---|---|---|---|",
+        "| algorithm | environment | action mode | seeds | timesteps per run | wall time per run [s] | steps/s "
+        "| finished (UTC) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     total = 0.0
-    for (algo, env, mode), runs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0])):
+    for (algo, env, mode, _), runs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0], kv[0][3])):
         wall = np.array([r["wall_time_s"] for r in runs])
         steps = np.array([r["num_timesteps"] for r in runs])
         total += float(wall.sum())
+        done = sorted(str(r.get("finished", "")) for r in runs)
+        when = f"{done[0][:16].replace('T', ' ')} to {done[-1][11:16]}" if done[0] else "-"
         rows.append(
             f"| {algo.upper()} | {env} | {mode} | {len(runs)} | {int(steps.mean()):,} | "
-            f"{wall.mean():.0f} (min {wall.min():.0f}, max {wall.max():.0f}) | {np.mean(steps / wall):.0f} |"
+            f"{wall.mean():.0f} (min {wall.min():.0f}, max {wall.max():.0f}) | {np.mean(steps / wall):.0f} | {when} |"
         )
     rows += ["", f"Total training wall time: {total / 60:.0f} min on one core."]
     return rows
@@ -261,13 +321,24 @@ def _machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False
-        ).stdout.strip()
-    except OSError:
-        commit = ""
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "git_commit": commit}
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), **_git_state()}
+
+
+#: The folders whose uncommitted changes :func:`_git_state` reports (they change what is measured).
+GIT_PATHS = ("tpsm_envs", "baselines", "configs")
+
+
+def _git_state() -> dict[str, Any]:
+    """``{"git_commit": HEAD, "git_dirty": [changed files of GIT_PATHS]}`` ("" and [] outside a repository)."""
+
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], capture_output=True, text=True, check=False).stdout
+        except OSError:
+            return ""
+
+    dirty = [line[3:] for line in git("status", "--porcelain", "--", *GIT_PATHS).splitlines() if line[3:]]
+    return {"git_commit": git("rev-parse", "HEAD").strip(), "git_dirty": dirty}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -309,6 +380,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for spec in (s for s in specs if s.env == env):
                     for seed in SEEDS:
                         run = runs / "train" / spec.run_name(seed)
+                        if not (run / "model.zip").is_file() and args.skip_train and not args.dry_run:
+                            print(f"# {run} has no model.zip (not trained), not evaluated", flush=True)
+                            continue
                         for model, name in (
                             (run / "model.zip", run.name),
                             (run / "best_model.zip", f"{run.name}-best"),
@@ -319,12 +393,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                             train_dst = out / "train" / run.name
                             train_dst.mkdir(parents=True, exist_ok=True)
                             shutil.copy2(run / "run.json", train_dst / "run.json")
-                            shutil.copy2(run / "eval" / "evaluations.json", train_dst / "evaluations.json")
+                            _copy_json(run / "eval" / "evaluations.json", train_dst / "evaluations.json")
     if args.dry_run:
         return 0
     markdown, summary = tabulate(out)
     (out / "tables.md").write_text(markdown + "\n")
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    (out / "headline.md").write_text(
+        "\n\n".join(f"### {cond}\n\n{headline(summary, cond)}" for cond in CONDITIONS if cond in summary) + "\n"
+    )
     record_path = out / "benchmark.json"
     record = json.loads(record_path.read_text()) if record_path.is_file() else {"invocations": []}
     record.update(

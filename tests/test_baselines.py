@@ -376,3 +376,58 @@ def test_user_errors_one_line_nonzero_exit(module, args, message, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert message in lines[0] and lines[0].startswith(("tpsm-eval: error:", "tpsm-train: error:"))
+
+
+# ---------------------------------------------------------------- benchmark
+def test_benchmark_dry_run_prints_every_command(tmp_path, capsys):
+    """``--dry-run``: every training of TRAIN (each seed) and every evaluation, nothing written."""
+    from baselines import benchmark
+
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    assert benchmark.main(["--dry-run", "--runs", str(runs), "--out", str(out)]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("$ ")]
+    trains = [line for line in lines if "baselines.train" in line]
+    assert len(trains) == len(benchmark.TRAIN) * len(benchmark.SEEDS)
+    for spec in benchmark.TRAIN:
+        for seed in benchmark.SEEDS:
+            (cmd,) = [line for line in trains if line.endswith(f"{spec.run_name(seed)} --no-progress")]
+            assert f"--timesteps {spec.timesteps}" in cmd and f"--seed {seed}" in cmd
+            assert f"disturbance_amplitude={benchmark.DISTURBANCE}" in cmd
+    evals = [line for line in lines if "baselines.evaluate" in line]
+    # per condition: analytic + random in each action mode of each env, and final + best model of each run
+    modes = {(s.env, s.mode) for s in benchmark.TRAIN} | {(e, "speed") for e in ("planar", "puma")}
+    per_condition = 2 * len(modes) + 2 * len(benchmark.TRAIN) * len(benchmark.SEEDS)
+    assert len(evals) == per_condition * len(benchmark.CONDITIONS)
+    assert sum("disturbance_amplitude" in line for line in evals) == per_condition
+    assert not out.exists() and not runs.exists()
+
+    assert benchmark.main(["--dry-run", "--skip-train", "--only", "puma", "--runs", str(runs)]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("$ ")]
+    assert lines and all("baselines.evaluate" in line and "--env puma" in line for line in lines)
+
+
+def test_benchmark_tables_from_results(models, tmp_path):
+    """tabulate(): one row per policy and action mode (agents labelled by algorithm and budget), the budget table."""
+    from baselines.benchmark import _git_state, tabulate
+
+    out = tmp_path / "results"
+    common = ["--seeds", "1000", "--episodes", "2", "--max-episode-steps", "5", "--no-progress", "--quiet"]
+    common += ["--env-kwargs", "control_dt=0.002"]
+    model = models["planar"]
+    for policy, name in (("analytic", "planar-speed-analytic"), (str(model), "ppo-planar-speed-s0")):
+        folder = out / "disturbed" / name
+        assert eval_main(["--env", "planar", "--policy", policy, "--out", str(folder), *common]) == 0
+    train_dir = out / "train" / model.parent.name
+    train_dir.mkdir(parents=True)
+    (train_dir / "run.json").write_text((model.parent / "run.json").read_text())
+    budget = json.loads((train_dir / "run.json").read_text())["total_timesteps"] // 1000
+
+    markdown, summary = tabulate(out)
+    assert "### Training budget" in markdown and "| PPO | PlanarBarCarry-v0 | speed | 1 |" in markdown
+    assert "### PlanarBarCarry-v0, disturbed" in markdown and "nominal" not in markdown
+    rows = summary["disturbed"]["PlanarBarCarry-v0"]
+    assert set(rows) == {"analytic/speed", f"PPO {budget}k/speed"}
+    assert rows["analytic/speed"]["episodes"] == 2 and rows[f"PPO {budget}k/speed"]["episodes"] == 2
+    assert f"| PPO {budget}k | speed | 1 x 2 |" in markdown and "| analytic | speed | 1 x 2 |" in markdown
+    state = _git_state()
+    assert set(state) == {"git_commit", "git_dirty"} and isinstance(state["git_dirty"], list)
