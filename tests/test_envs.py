@@ -256,6 +256,13 @@ def test_reference_offsets_have_documented_bounds():
     command, offset = env._command(np.array([0.0, 2.0, -1.0, 1.0]))
     assert command.speed == 0.5
     np.testing.assert_allclose(offset, [0.1, -0.1, 0.1])
+    # The defaults: 0.1 m / 0.1 rad planar, 0.05 m / 0.05 rad PUMA (the range the stress run holds).
+    env = make(PUMA).unwrapped
+    _, offset = env._command(np.array([1.0, 1, -1, 1, 1, -1, 1]))
+    np.testing.assert_allclose(offset, [0.05, -0.05, 0.05, 0.05, -0.05, 0.05])
+    env = make(PUMA, max_offset_position=0.1).unwrapped  # one argument given, the other its default
+    _, offset = env._command(np.array([1.0, 1, 0, 0, 1, 0, 0]))
+    np.testing.assert_allclose(offset, [0.1, 0, 0, 0.05, 0, 0])
 
 
 # ------------------------------------------------------- options, arguments

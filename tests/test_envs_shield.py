@@ -175,7 +175,7 @@ def _continue(snapshot: bytes, policy, steps: int, seed: int) -> list[dict]:
 
 def test_random_actions_never_leave_the_band_puma():
     env = gym.make(PUMA, backend=BACKEND, **NEAR_PUMA)
-    _assert_within_band(_run_episodes(env, random_policy, episodes=2, steps=12, seed=1))
+    _assert_within_band(_run_episodes(env, random_policy, episodes=2, steps=40, seed=1))
 
 
 def test_bang_bang_actions_never_leave_the_band_puma():

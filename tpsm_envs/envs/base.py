@@ -165,8 +165,10 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         action_mode: ``"speed"``, ``"reference"`` or ``"speed+reference"``.
         control_dt: Agent period [s]; a whole multiple of the supervisor period.
         autoregulation: The speed auto-regulation of Section 5.7.
-        max_offset_position: Offset of a position entry at action 1 [m].
-        max_offset_angle: Offset of an angle entry at action 1 [rad].
+        max_offset_position: Offset of a position entry at action 1 [m];
+            None: the subclass's :attr:`default_max_offset`.
+        max_offset_angle: Offset of an angle entry at action 1 [rad]; None:
+            the subclass's :attr:`default_max_offset`.
         initial_error: ``e(0)`` (k,) to start with, or None for the paper's start.
         disturbance_amplitude: Amplitude of a random sinusoidal ``d_c`` [rad/s^2].
         progress_weight, tracking_weight, intervention_weight, time_weight:
@@ -184,6 +186,9 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     scenario_name: ClassVar[str] = ""
     #: Bound of the joint-speed observations [rad/s].
     qdot_limit: ClassVar[float] = 10.0
+    #: Default ``(max_offset_position [m], max_offset_angle [rad])``: the set-point offsets the
+    #: shield is measured to hold level 1 under (docs/reliability.md).
+    default_max_offset: ClassVar[tuple[float, float]] = (0.1, 0.1)
     #: Bound of the tracking-error observations, position and angle entries [m], [rad].
     error_limit: ClassVar[tuple[float, float]] = (1.0, np.pi)
     #: Bound of the tracking-error-rate observations [m/s], [rad/s].
@@ -203,8 +208,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         action_mode: str = "speed+reference",
         control_dt: float = 0.02,
         autoregulation: bool = True,
-        max_offset_position: float = 0.1,
-        max_offset_angle: float = 0.1,
+        max_offset_position: float | None = None,
+        max_offset_angle: float | None = None,
         initial_error=None,
         disturbance_amplitude: float = 0.0,
         progress_weight: float = 100.0,
@@ -290,7 +295,10 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._w2 = sup.tracking.weights.copy()
         self._s_end = float(self._scenario.s_end)
         self._sdot_max = float(sup.config.sdot_max)
-        self._build_spaces(max_offset_position, max_offset_angle)
+        self._build_spaces(
+            self.default_max_offset[0] if max_offset_position is None else max_offset_position,
+            self.default_max_offset[1] if max_offset_angle is None else max_offset_angle,
+        )
         self._needs_reset = True
         self._was_aborted = False
         self._drawn_active: tuple[str, ...] = ()  # rows active during the last step, highlighted by render()

@@ -180,8 +180,8 @@ class PumaBarCarryEnv(BarCarryEnv):
     | `action_mode`             | `"speed+reference"` | `"speed"`, `"reference"` or `"speed+reference"`           |
     | `control_dt`              | `0.02`              | agent period [s], a multiple of Ts = 0.2 ms               |
     | `autoregulation`          | `True`              | the speed auto-regulation of Section 5.7                  |
-    | `max_offset_position`     | `0.1`               | offset of x, y, z at action 1 [m]                         |
-    | `max_offset_angle`        | `0.1`               | offset of alpha, beta, gamma at action 1 [rad]            |
+    | `max_offset_position`     | `0.05`              | offset of x, y, z at action 1 [m] (see below)             |
+    | `max_offset_angle`        | `0.05`              | offset of alpha, beta, gamma at action 1 [rad]            |
     | `initial_error` *         | `None`              | ``e(0)``, (6,) [m, m, m, rad, rad, rad]; None: paper's    |
     | `obstacle_center` *       | `(0.0, 0.95, 0.2)`  | sphere centre [m]                                         |
     | `obstacle_radius` *       | `0.25`              | sphere radius ``R_so`` [m]                                |
@@ -195,6 +195,14 @@ class PumaBarCarryEnv(BarCarryEnv):
     | `width`, `height`         | `640`, `480`        | frame size [pixel]                                        |
     | `scenario_overrides`      | `None`              | other ``PumaBarParams`` fields (``obstacle_velocity``...) |
 
+    The default offsets are the range the shield was measured to hold level 1
+    in: with 0.05 m / 0.05 rad, 3,000 stress episodes (random, bang-bang and
+    adversarial set points, varied spheres, bounded disturbances) had no step
+    beyond the chattering band. With 0.1 m / 0.1 rad, bang-bang set points
+    (jumps of 0.2 m and 0.2 rad between vertices) drove the joints to 8-15 rad/s
+    and the rigid-body rows' drift past ``u_1+`` (eq. 20) in ~5 % of the
+    bang-bang episodes, which then stopped safely (docs/reliability.md).
+
     ## Version History
 
     * v0: Initial version.
@@ -202,6 +210,7 @@ class PumaBarCarryEnv(BarCarryEnv):
 
     scenario_name = "puma"
     qdot_limit = 10.0
+    default_max_offset = (0.05, 0.05)
     error_limit = (1.0, np.pi)
     coordinate_names = ("x", "y", "z", "alpha", "beta", "gamma")
     variation_defaults = {"obstacle_center": PAPER_OBSTACLE_CENTER, "obstacle_radius": PAPER_OBSTACLE_RADIUS}
