@@ -65,7 +65,8 @@ the agent, and leave the state untouched.
 speed_1)`` (``speed_rule="min"``, the default: the bar goes no faster than
 the more cautious robot wants) or their mean (``speed_rule="mean"``); as in
 the single-agent environments it is the ceiling of ``f_AR``, approached at
-the integrator's rate, and ``sdot = f_AR sdot_max`` (eqs. 42-44). The reference of each end is the end of the reference bar, ``p_0,ref
+the integrator's rate, and ``sdot = f_AR sdot_max`` (eqs. 42-44). The
+reference of each end is the end of the reference bar, ``p_0,ref
 = m_ref - (L/2) u_ref`` and ``p_1,ref = m_ref + (L/2) u_ref``, with ``m_ref``
 the midpoint entries of ``v_ref(s)``, ``u_ref`` the bar direction it implies
 (planar: ``(cos theta_ref, sin theta_ref)``; PUMA: the tool axis ``w`` of the
