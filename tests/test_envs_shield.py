@@ -150,6 +150,7 @@ def _assert_within_band(infos: list[dict]) -> None:
 #: Settings that bring level 1 into play within a few steps: the PUMA sphere sits right under the bar.
 NEAR_PUMA = {"obstacle_center": (0.51, 1.11, 0.03), "obstacle_radius": 0.2, "control_dt": 0.01}
 
+
 @pytest.fixture(scope="module")
 def planar_mid_path():
     """The planar task after 1.5 s of the paper's controller: arms stretched, the bar-angle row in play."""
