@@ -765,7 +765,8 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
         ``totals`` (one summary per environment and ``"all"``), ``by_setting``
         (per environment, disturbance and policy; and per environment and mode),
         ``flagged`` (the specs and results of episodes with an excursion, a safe
-        stop, a NaN or an exception, at most :data:`MAX_FLAGGED`) and
+        stop, a NaN or an exception, at most :data:`MAX_FLAGGED`, those outside
+        the ``"beyond_eq20"`` setting first) and
         ``first_traceback``. The verdict ``passed`` is True when no episode had an
         exception, a NaN, an observation outside its space, an unreported
         excursion or an unstopped one beyond the limit, and every excursion
@@ -809,7 +810,10 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
         for m in config.modes:
             sel = [r for r in results if r.spec["env_id"] == e and r.spec["mode"] == m]
             by_mode.append({"env_id": e, "mode": m, **_summarise(sel)})
-    flagged = [dataclasses.asdict(r) for r in results if r.flagged]
+    # Episodes flagged within what eq. (20) covers first: they are the findings (the beyond_eq20
+    # setting flags nearly every episode and would otherwise fill the first MAX_FLAGGED).
+    flagged = [dataclasses.asdict(r) for r in results if r.flagged and r.spec["disturbance"] != "beyond_eq20"]
+    flagged += [dataclasses.asdict(r) for r in results if r.flagged and r.spec["disturbance"] == "beyond_eq20"]
     for f in flagged:
         if f["exception"] is not None:
             f["exception"] = {k: v for k, v in f["exception"].items() if k != "traceback"}
