@@ -6,6 +6,7 @@
     python -m baselines.benchmark --dry-run                  # print the commands only
     python -m baselines.benchmark --only planar              # train and evaluate the planar agents
     python -m baselines.benchmark --skip-train --only puma   # evaluate the existing PUMA models
+    python -m baselines.benchmark --only puma --mode reference  # the PUMA reference-mode agents only
     python -m baselines.benchmark --tables-only              # rebuild tables.md / summary.json
 
 Every step is a ``tpsm-train`` / ``tpsm-eval`` command (printed, and recorded
@@ -347,6 +348,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--runs", default="runs/benchmark", help="folder of the models and logs (default: runs/benchmark)")
     p.add_argument("--out", default="docs/results", help="folder of the committed results (default: docs/results)")
     p.add_argument("--only", choices=("planar", "puma"), default=None, help="one environment only")
+    p.add_argument(
+        "--mode",
+        choices=("speed", "reference", "speed+reference"),
+        default=None,
+        help="one action mode only (agents and the analytic/random rows of that mode)",
+    )
     p.add_argument("--skip-train", action="store_true", help="evaluate the existing models only")
     p.add_argument("--force-eval", action="store_true", help="re-run evaluations that exist already")
     p.add_argument("--tables-only", action="store_true", help="only rebuild tables.md and summary.json")
@@ -357,7 +364,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     envs = [args.only] if args.only else ["planar", "puma"]
     started = time.perf_counter()
     if not args.tables_only:
-        specs = [s for s in TRAIN if s.env in envs]
+        specs = [s for s in TRAIN if s.env in envs and (args.mode is None or s.mode == args.mode)]
         if not args.skip_train:
             for spec in specs:
                 for seed in SEEDS:
@@ -371,7 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     _run([*cmd, "--out", str(run_dir), "--no-progress"], log, args.dry_run)
         for cond in CONDITIONS:
             for env in envs:
-                modes = sorted({s.mode for s in specs if s.env == env} | {"speed"})
+                modes = [args.mode] if args.mode else sorted({s.mode for s in specs if s.env == env} | {"speed"})
                 for mode in modes:
                     tag = mode.replace("+", "-")
                     for policy in ("analytic", "random"):

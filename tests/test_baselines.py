@@ -405,6 +405,16 @@ def test_benchmark_dry_run_prints_every_command(tmp_path, capsys):
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("$ ")]
     assert lines and all("baselines.evaluate" in line and "--env puma" in line for line in lines)
 
+    # --mode: only that action mode's agents, and the analytic/random rows of that mode only
+    assert benchmark.main(["--dry-run", "--only", "puma", "--mode", "reference", "--runs", str(runs)]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("$ ")]
+    specs = [s for s in benchmark.TRAIN if s.env == "puma" and s.mode == "reference"]
+    trains = [line for line in lines if "baselines.train" in line]
+    assert len(trains) == len(specs) * len(benchmark.SEEDS)
+    evals = [line for line in lines if "baselines.evaluate" in line]
+    assert len(evals) == (2 + 2 * len(specs) * len(benchmark.SEEDS)) * len(benchmark.CONDITIONS)
+    assert all("--action-mode reference" in line and "--env puma" in line for line in lines)
+
 
 def test_benchmark_tables_from_results(models, tmp_path):
     """tabulate(): one row per policy and action mode (agents labelled by algorithm and budget), the budget table."""
