@@ -479,13 +479,11 @@ def _disturbed_allowance(env, arr: dict[str, NDArray[np.float64]], amplitude: fl
     return out
 
 
-def _excursion_detail(env, snapshot: dict, action, after_step: dict, step: int) -> dict[str, Any]:
-    """Which row left the band, on which tick of the step, by how much (from a replay of the step)."""
+def _excursion_detail(env, arr: dict[str, NDArray[np.float64]], identical: bool, step: int) -> dict[str, Any]:
+    """Which row left the band, on which tick of the step, by how much (from the step's replay,
+    :func:`_replay`)."""
     u = env.unwrapped
-    eng = u.engine
-    arr, _, identical = _replay(env, snapshot, action, after_step)
-    eng.set_state(after_step)
-    ex = _tick_excess(eng, arr["phi"])
+    ex = _tick_excess(u.engine, arr["phi"])
     tick, row = np.unravel_index(int(np.argmax(ex)), ex.shape)
     return {
         "step": int(step),
@@ -623,25 +621,30 @@ def run_episode(spec: EpisodeSpec, config: StressConfig) -> EpisodeResult:
                 res.obs_outside += 1
             sh = info["shield"]
             excess = float(sh["max_excess"])
-            if not excess <= 0.0 and amplitude > 0.0 and math.isfinite(excess) and not sh["abort"]:
-                after = eng.get_state()
-                arr, _, _ = _replay(env, snapshot, action, after)
-                eng.set_state(after)
-                if np.all(_tick_excess(eng, arr["phi"]) <= _disturbed_allowance(env, arr, amplitude)):
-                    res.disturbed_band_steps += 1
-                    res.worst_disturbed_band_excess = max(res.worst_disturbed_band_excess, excess)
-                    if info["cost_terms"]["violation"] != 1.0:
-                        res.unreported_excursions += 1
-                    excess = 0.0
             if not excess <= 0.0:  # also NaN
-                res.excursion_steps += 1
-                res.worst_excess = max(res.worst_excess, excess) if math.isfinite(excess) else math.inf
                 if info["cost_terms"]["violation"] != 1.0:
                     res.unreported_excursions += 1
-                if excess > excursion_limit - band_limit and not sh["abort"]:
-                    res.unstopped_beyond_limit += 1
-                if len(res.excursions) < MAX_DETAILED and not sh["abort"]:
-                    res.excursions.append(_excursion_detail(env, snapshot, action, eng.get_state(), res.steps))
+                disturbed = amplitude > 0.0 and math.isfinite(excess)
+                replay = None
+                if not sh["abort"] and (disturbed or len(res.excursions) < MAX_DETAILED):
+                    after = eng.get_state()
+                    arr, _, identical = _replay(env, snapshot, action, after)
+                    eng.set_state(after)
+                    replay = (arr, identical)
+                if (
+                    replay is not None
+                    and disturbed
+                    and np.all(_tick_excess(eng, replay[0]["phi"]) <= _disturbed_allowance(env, replay[0], amplitude))
+                ):
+                    res.disturbed_band_steps += 1
+                    res.worst_disturbed_band_excess = max(res.worst_disturbed_band_excess, excess)
+                else:
+                    res.excursion_steps += 1
+                    res.worst_excess = max(res.worst_excess, excess) if math.isfinite(excess) else math.inf
+                    if excess > excursion_limit - band_limit and not sh["abort"]:
+                        res.unstopped_beyond_limit += 1
+                    if replay is not None and len(res.excursions) < MAX_DETAILED:
+                        res.excursions.append(_excursion_detail(env, *replay, res.steps))
             if sh["abort"]:
                 res.abort = {
                     "step": res.steps,
