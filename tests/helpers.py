@@ -200,3 +200,32 @@ def small_supervisor(
     )
     cfg = SupervisorConfig(sample_time=sample_time, **config)
     return Supervisor(simple_context, level1, tracking, [JointDamping(k3)], cfg)
+
+
+# --------------------------------------------------------------- environments
+def neutral(env) -> NDArray[np.float32]:
+    """The all-neutral action of a single-agent environment: full speed (when the action has a
+    speed entry) and zero offsets, i.e. the paper's controller."""
+    u = env.unwrapped
+    a = np.zeros(u.action_space.shape, dtype=np.float32)
+    if u.action_mode != "reference":
+        a[0] = 1.0
+    return a
+
+
+def run_until_terminated(env, steps: int, policy: Callable = neutral) -> tuple[list[dict], bool, bool]:
+    """Step ``policy(env)`` at most ``steps`` times, until the episode ends.
+
+    Every observation and reward must be finite and every step beyond the band reported
+    (``violation = 1``). Returns the step infos, ``terminated`` and ``truncated``.
+    """
+    infos, terminated, truncated = [], False, False
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(policy(env))
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        if info["shield"]["max_excess"] > 0:
+            assert info["cost_terms"]["violation"] == 1.0
+        infos.append(info)
+        if terminated or truncated:
+            break
+    return infos, terminated, truncated

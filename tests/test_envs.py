@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from helpers import neutral
 
 import tpsm_envs
 from tpsm_envs.engine import Recorder
@@ -41,14 +41,6 @@ def make(env_id: str, **kwargs):
     kwargs.setdefault("backend", BACKEND)
     kwargs.setdefault("control_dt", FAST_DT)
     return gym.make(env_id, **kwargs)
-
-
-def neutral(env) -> np.ndarray:
-    u = env.unwrapped
-    a = np.zeros(u.action_space.shape, dtype=np.float32)
-    if u.action_mode != "reference":
-        a[0] = 1.0
-    return a
 
 
 def same_state(a, b) -> bool:
@@ -101,9 +93,10 @@ def test_import_is_cheap_and_lazy():
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("mode", MODES)
 def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, mode):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")  # the [rl] extra
     env = gym.make(env_id, action_mode=mode, backend=BACKEND)  # the default agent period
     check_env(env.unwrapped)  # also makes and renders every render mode through the spec
-    sb3_check_env(env.unwrapped, warn=True)
+    sb3_checker.check_env(env.unwrapped, warn=True)
     assert env.action_space.shape == (ACTION_DIM[(env_id, mode)],)
     assert env.action_space.dtype == np.float32
     assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)

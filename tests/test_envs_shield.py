@@ -12,6 +12,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import neutral, run_until_terminated
 
 import tpsm_envs  # noqa: F401
 from tpsm_envs import scenarios, simulate
@@ -21,14 +22,6 @@ PLANAR, PUMA = ENV_IDS
 BACKEND = "reference"
 SCENARIO = {PLANAR: "planar", PUMA: "puma"}
 MODES = ("speed", "reference", "speed+reference")
-
-
-def neutral(env) -> np.ndarray:
-    u = env.unwrapped
-    a = np.zeros(u.action_space.shape, dtype=np.float32)
-    if u.action_mode != "reference":
-        a[0] = 1.0
-    return a
 
 
 def intervention_fraction(tr, rows: slice) -> float:
@@ -199,12 +192,7 @@ def test_an_excursion_is_reported_as_cost_and_safe_stop():
     """
     env = gym.make(PLANAR, backend=BACKEND)
     env.reset(seed=0, options={"disturbance_amplitude": 200.0})
-    infos = []
-    for _ in range(100):
-        _, _, terminated, truncated, info = env.step(neutral(env))
-        infos.append(info)
-        if terminated or truncated:
-            break
+    infos, terminated, _ = run_until_terminated(env, 100)
     bad = [i for i in infos if i["shield"]["max_excess"] > 0]
     assert bad
     for info in bad:

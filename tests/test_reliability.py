@@ -36,7 +36,7 @@ import hypothesis.extra.numpy as hnp
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from helpers import ConstantPath, run_closed_loop, small_supervisor
+from helpers import ConstantPath, neutral, run_closed_loop, run_until_terminated, small_supervisor
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -80,13 +80,6 @@ def same(a, b) -> bool:
 def rng_state(env):
     u = env.unwrapped
     return None if u._np_random is None else u._np_random.bit_generator.state
-
-
-def neutral(env) -> np.ndarray:
-    a = np.zeros(env.action_space.shape, dtype=np.float32)
-    if env.unwrapped.action_mode != "reference":
-        a[0] = 1.0
-    return a
 
 
 _ENVS: dict = {}
@@ -549,13 +542,8 @@ def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excurs
 def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_safe_stop():
     env = gym.make(PLANAR, backend=BACKEND, scenario_overrides={"u1_plus": 2.0})
     env.reset(seed=0)
-    for _ in range(200):  # the stop latches at t ~ 3.2 s (step 161)
-        obs, reward, terminated, truncated, info = env.step(neutral(env))
-        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
-        if info["shield"]["max_excess"] > 0:
-            assert info["cost_terms"]["violation"] == 1.0
-        if terminated:
-            break
+    infos, terminated, truncated = run_until_terminated(env, 200)  # the stop latches at t ~ 3.2 s (step 161)
+    info = infos[-1]
     assert terminated and not truncated and not info["is_success"]
     assert info["shield"]["abort"] and info["shield"]["reason"] == "excursion" and info["cost"] >= 1.0
 
@@ -687,13 +675,7 @@ def test_a_disturbance_beyond_eq20_is_reported_and_ends_in_a_safe_stop():
     assert np.flatnonzero(arr["aborted"])[0] == beyond[0]
     env = gym.make(PLANAR, backend=BACKEND, control_dt=FAST_DT)
     env.reset(seed=0, options={"disturbance_amplitude": 200.0})
-    for _ in range(200):
-        obs, reward, terminated, _, info = env.step(neutral(env))
-        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
-        if info["shield"]["max_excess"] > 0:
-            assert info["cost_terms"]["violation"] == 1.0
-        if terminated:
-            break
+    info = run_until_terminated(env, 200)[0][-1]
     assert info["shield"]["abort"] and info["shield"]["reason"] == "excursion"
 
 
