@@ -640,6 +640,7 @@ def test_docs_example_runs():
 
 # -------------------------------------------- the shared-policy SB3 adapter
 def test_shared_policy_vec_env_layout_ids_and_autoreset():
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
     from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecMonitor
 
     from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv
@@ -680,6 +681,7 @@ def test_shared_policy_vec_env_layout_ids_and_autoreset():
 
 
 def test_shared_policy_ppo_learns_and_drives_both_robots():
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
     from stable_baselines3 import PPO
 
     from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv, joint_action
