@@ -698,6 +698,7 @@ def test_shared_policy_ppo_learns_and_drives_both_robots():
 
 
 def test_train_multiagent_script(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
     from baselines import train_multiagent
 
     out = tmp_path / "run"
