@@ -24,7 +24,8 @@ a free-running 3R trajectory tightly everywhere. So:
    and identical s and f_AR. Those are asserted with their own (looser,
    measured) bounds.
 3. A PUMA run with a sinusoidal disturbance and a moved, moving obstacle,
-   windowed as in 1.
+   windowed as in 1; and both scenarios with joint-speed limits (``qdot_max``)
+   low enough to engage, windowed.
 
 The reference runs (~60 s together on the 2-core machine) are made once per
 session by module-scoped fixtures.
@@ -154,6 +155,20 @@ def test_puma_paper_run_windowed(puma, ref_puma):
 def test_disturbed_moving_obstacle_windowed(disturbed):
     sc, ref = disturbed
     assert np.any(ref["rec"]["active"][:, sc.supervisor.level1.groups["collision"]]), "the obstacle must be met"
+    _assert_within(_windowed(sc, ref))
+
+
+@pytest.mark.parametrize(("name", "limit", "ticks"), [("planar", 5.0, 8_000), ("puma", 1.0, 12_500)])
+def test_joint_speed_limits_windowed(name, limit, ticks):
+    """Level-1 joint-speed rows (``qdot_max``, eqs. 22-23) set below the paper run's fastest joint
+    (planar 8.3 rad/s; PUMA 3.7, 2.1 by t = 2.5 s) so they engage: the fast tick follows the
+    reference, and the limit holds within the band ``Ts u1+`` (rad/s) on every tick."""
+    sc = scenarios.make(name, qdot_max=limit)
+    assert supports(sc)
+    ref = _reference_windows(sc, ticks=ticks)
+    rows = sc.supervisor.level1.groups["joint_speed"]
+    assert np.count_nonzero(np.any(ref["rec"]["active"][:, rows], axis=1)) > 50, "the limit must engage"
+    assert np.max(np.abs(ref["rec"]["qdot"])) <= limit + sc.supervisor.band_limit
     _assert_within(_windowed(sc, ref))
 
 
@@ -428,8 +443,12 @@ def test_supports():
     assert supports(scenarios.make("planar"))
     assert supports(scenarios.make("puma", literal=True))
     assert supports(scenarios.make("planar", level2_mode="switching"))
+    assert supports(scenarios.make("puma", qdot_max=4.0))
     sc = scenarios.make("planar")
     sc.supervisor.lower = [JointDamping(10.0), JointDamping(1.0)]
+    assert not supports(sc)
+    sc = scenarios.make("planar", qdot_max=9.0)
+    sc.supervisor.level1.constraints.reverse()  # the joint-speed rows must come last
     assert not supports(sc)
 
 

@@ -374,6 +374,11 @@ def test_make_accepts_a_parameter_instance_with_overrides():
         ("planar", {"switching": "sometimes"}, "switching"),
         ("planar", {"theta_max": 2.0}, "theta_max"),
         ("planar", {"f_ar0": 1.5}, "f_ar0"),
+        ("planar", {"qdot_max": 0.0}, "qdot_max"),
+        ("planar", {"qdot_max": np.nan}, "qdot_max"),
+        ("planar", {"qdot_max": True}, "qdot_max"),
+        ("puma", {"qdot_max": (4.0,) * 5}, "qdot_max"),
+        ("puma", {"qdot_max": "fast"}, "qdot_max"),
         ("planar", {"speed": 1.0}, "speed"),  # unknown parameter
         ("puma", {"obstacle_radius": 0.3}, "obstacle_radius"),  # unknown parameter
     ],
@@ -409,6 +414,33 @@ def test_start_outside_level_1_is_refused(name, overrides):
         scenarios.make(name, **overrides)
     assert isinstance(err.value, ConfigurationError)
     assert err.value.parameter == {"planar": "q0", "puma": "qA0/qB0"}[name] and "outside level 1" in str(err.value)
+
+
+def test_joint_speed_limits_are_a_last_level_1_group():
+    """``qdot_max`` (None by default, the paper) appends ``+-qdot_j - qdot_max,j <= 0`` as ``joint_speed``."""
+    assert "joint_speed" not in scenarios.make("planar").supervisor.level1.groups
+    sc = scenarios.make("planar", qdot_max=9.0)
+    level1 = sc.supervisor.level1
+    assert list(level1.groups) == ["bar_length", "x_max", "y_min", "bar_angle", "joint_speed"]
+    rows = level1.groups["joint_speed"]
+    assert rows == slice(14, 26) and not np.any(level1.equality[rows])
+    limits = np.arange(1.0, 13.0)
+    sc = scenarios.make("puma", qdot_max=tuple(limits))
+    sup = sc.supervisor
+    qdot = np.linspace(-0.5, 0.5, 12)
+    got = sup.level1.rows(sup.context(sc.q0, qdot, 0.0))
+    rows = sup.level1.groups["joint_speed"]
+    np.testing.assert_array_equal(got.phi[rows], np.concatenate([qdot - limits, -qdot - limits]))
+    np.testing.assert_array_equal(got.lg[rows], np.vstack([np.eye(12), -np.eye(12)]))
+    assert sc.params.qdot_max == tuple(limits)
+
+
+def test_a_start_beyond_the_joint_speed_limit_is_refused():
+    qdot0 = (0.0, 0.0, 0.0, 0.0, 0.0, -1.5)
+    scenarios.make("planar", qdot_max=2.0, qdot0=qdot0)  # within the limit: accepted
+    with pytest.raises(InfeasibleStartError) as err:
+        scenarios.make("planar", qdot_max=1.0, qdot0=qdot0)
+    assert "joint_speed.min[5]" in str(err.value)
 
 
 # ------------------------------------------------------------ disturbance

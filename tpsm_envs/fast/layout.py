@@ -75,7 +75,12 @@ W_V, W_JAC, W_VPATH, W_VDOT, W_VDDOT, W_E, W_EDOT, W_QDDOT, W_A, W_B = 78, 79, 8
 W_LEVELS, W_LAMS, W_RANKS, W_SOLVE, W_KIN = 88, 89, 90, 91, 92
 #: Sizes of the rows: par, st, out, a record row, the work buffer.
 SIZE_PAR, SIZE_ST, SIZE_OUT, SIZE_REC, SIZE_WORK = 93, 94, 95, 96, 97
-N_INDEX = 98
+#: Where the joint-speed row codes start in ix (m): ``j + 1`` for a row ``qdot_j - limit``,
+#: ``-(j + 1)`` for ``-qdot_j - limit`` (a :class:`~tpsm_envs.supervisor.JointSpeedLimits`
+#: group, the limit in ``P_LIMIT``), 0 for the scenario's own rows; and how many of those
+#: own rows there are (they come first: the scenario kernels fill rows ``0:M_TASK``).
+X_SPD, M_TASK = 98, 99
+N_INDEX = 100
 
 # ------------------------------------------------- planar geometry (float)
 #: Per robot c: base ``(x, y, angle)`` at ``PL_BASE + 3c``, links at ``PL_LINKS + 3c``.
@@ -128,6 +133,8 @@ class Layout:
         kind: :data:`PLANAR` or :data:`PUMA`.
         flags: ``(predictive, l2_switching, autoregulation, count_equalities)``.
         equality, absolute: Level-1 row masks, shape (m,).
+        speed: Joint-speed row codes (see :data:`X_SPD`), shape (m,) int;
+            nonzero only on the last rows.
         angular: Angle entries of the coordination vector, shape (k,).
         n: Joints.
         geometry_size: Floats of the geometry block.
@@ -142,17 +149,24 @@ class Layout:
         angular: NDArray[np.bool_],
         n: int,
         geometry_size: int,
+        speed: NDArray[np.int64] | None = None,
     ) -> None:
         m, k = int(equality.size), int(angular.size)
         self.n, self.m, self.k = n, m, k
-        ix = np.zeros(N_INDEX + 2 * m + k, dtype=np.int64)
+        speed = np.zeros(m, dtype=np.int64) if speed is None else np.asarray(speed, dtype=np.int64)
+        task = int(np.count_nonzero(speed == 0))
+        if speed.shape != (m,) or np.any(speed[:task] != 0) or np.any(np.abs(speed) > n):
+            raise ValueError(f"speed row codes must be (m,) = ({m},), zero on the first rows, |code| <= n")
+        ix = np.zeros(N_INDEX + 3 * m + k, dtype=np.int64)
+        ix[X_SPD], ix[M_TASK] = N_INDEX + 2 * m + k, task
+        ix[N_INDEX + 2 * m + k :] = speed
         ix[KIND] = kind
         ix[[PREDICTIVE, L2_SWITCHING, AUTOREG, COUNT_EQ]] = [int(bool(f)) for f in flags]
         ix[N], ix[M], ix[K] = n, m, k
         ix[X_EQ], ix[X_ABS], ix[X_ANG] = N_INDEX, N_INDEX + m, N_INDEX + 2 * m
         ix[N_INDEX : N_INDEX + m] = equality
         ix[N_INDEX + m : N_INDEX + 2 * m] = absolute
-        ix[N_INDEX + 2 * m :] = angular
+        ix[N_INDEX + 2 * m : N_INDEX + 2 * m + k] = angular
         par = [(P_K1, m), (P_LIMIT, m), (P_W2, k), (P_DIST, 3 * n), (P_GEO, geometry_size)]
         ix[SIZE_PAR] = N_SCALARS + _blocks(ix, par)
         ix[[P_K1, P_LIMIT, P_W2, P_DIST, P_GEO]] += N_SCALARS

@@ -18,7 +18,7 @@ from tpsm_envs.fast import layout as L
 from tpsm_envs.scenarios import planar_bar, puma_bar
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
-from tpsm_envs.supervisor import AbsoluteLimit, JointDamping
+from tpsm_envs.supervisor import AbsoluteLimit, JointDamping, JointSpeedLimits
 
 __all__ = ["disturbance_arrays", "pack", "supports"]
 
@@ -46,13 +46,17 @@ def supports(scenario: Scenario) -> bool:
     :func:`tpsm_envs.scenarios.make` (any parameters, either switching rule,
     either level-2 mode, with or without a sinusoidal disturbance); False for
     a scenario whose supervisor was assembled differently (other constraints,
-    tasks, path or disturbance model), which only the reference runs.
+    tasks, path or disturbance model), which only the reference runs. The
+    joint-speed limits of ``qdot_max`` (a last
+    :class:`~tpsm_envs.supervisor.JointSpeedLimits` group) are supported.
     """
     name = getattr(scenario, "name", None)
     if name not in _LEVEL1 or not isinstance(scenario.params, _PARAMS[name]):
         return False
     sup = scenario.supervisor
     kinds = tuple(type(c) for c in sup.level1.constraints)
+    if kinds and kinds[-1] is JointSpeedLimits:  # the joint-speed limits of params.qdot_max
+        kinds = kinds[:-1]
     if kinds != _LEVEL1[name]:
         return False
     if len(sup.lower) != 1 or type(sup.lower[0]) is not JointDamping:
@@ -65,7 +69,7 @@ def supports(scenario: Scenario) -> bool:
 
 
 def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
-    bar, wx, wy, _ = scenario.supervisor.level1.constraints
+    bar, wx, wy = scenario.supervisor.level1.constraints[:3]
     geo = np.zeros(L.N_PLANAR)
     for c, chain in enumerate(planar_bar.chains(scenario.params)):
         if chain.dof != 3:
@@ -79,7 +83,7 @@ def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
 
 
 def _puma_geometry(scenario: Scenario) -> NDArray[np.float64]:
-    rigid, sphere, _ = scenario.supervisor.level1.constraints
+    rigid, sphere = scenario.supervisor.level1.constraints[:2]
     fractions = np.asarray(sphere.fractions, dtype=float)
     geo = np.zeros(L.PU_FRAC + fractions.size)
     for c, chain in enumerate(puma_bar.chains(scenario.params)):
@@ -126,14 +130,22 @@ def _scalars(scenario: Scenario, disturbed: bool) -> NDArray[np.float64]:
     return sp
 
 
-def _row_masks(scenario: Scenario) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
-    """Which level-1 rows are an AbsoluteLimit, and their limits (0 elsewhere), shape (m,)."""
-    absolute, limit = [], []
+def _row_masks(scenario: Scenario) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.int64]]:
+    """Per level-1 row, shape (m,): whether it is an AbsoluteLimit; its limit (an
+    AbsoluteLimit's or a joint-speed row's, 0 elsewhere); its joint-speed code
+    (:data:`~tpsm_envs.fast.layout.X_SPD`)."""
+    absolute, limit, speed = [], [], []
     for c in scenario.supervisor.level1.constraints:
         is_abs = isinstance(c, AbsoluteLimit)
         absolute += [is_abs] * c.size
-        limit += [c.limit if is_abs else 0.0] * c.size
-    return np.array(absolute, dtype=bool), np.array(limit)
+        if type(c) is JointSpeedLimits:
+            joints = np.arange(1, c.limits.size + 1)
+            limit += [*c.limits, *c.limits]
+            speed += [*joints, *(-joints)]
+        else:
+            limit += [c.limit if is_abs else 0.0] * c.size
+            speed += [0] * c.size
+    return np.array(absolute, dtype=bool), np.array(limit, dtype=float), np.array(speed, dtype=np.int64)
 
 
 def _layout(scenario: Scenario) -> L.Layout:
@@ -142,14 +154,16 @@ def _layout(scenario: Scenario) -> L.Layout:
     flags = (cfg.switching == "predictive", sup.tracking.mode == "switching", cfg.autoregulation, cfg.count_equalities)
     kind = L.PLANAR if scenario.name == "planar" else L.PUMA
     geometry = _planar_geometry if scenario.name == "planar" else _puma_geometry
+    absolute, _, speed = _row_masks(scenario)
     return L.Layout(
         kind,
         flags,
         sup.level1.equality,
-        _row_masks(scenario)[0],
+        absolute,
         sup.tracking.angular,
         scenario.n,
         geometry(scenario).size,
+        speed,
     )
 
 
@@ -201,7 +215,9 @@ def pack(
     for row, sc, dist in zip(par, scenarios, disturbances, strict=True):
         sup = sc.supervisor
         row[: L.N_SCALARS] = _scalars(sc, dist is not None)
-        row[layout.block(L.P_K1, m)] = np.concatenate([c.approach_time for c in sup.level1.constraints])
+        row[layout.block(L.P_K1, m)] = np.concatenate(
+            [getattr(c, "approach_time", np.zeros(c.size)) for c in sup.level1.constraints]
+        )
         row[layout.block(L.P_LIMIT, m)] = _row_masks(sc)[1]
         row[layout.block(L.P_W2, k)] = sup.tracking.weights
         row[layout.block(L.P_DIST, 3 * n)] = disturbance_arrays(dist, n).ravel()

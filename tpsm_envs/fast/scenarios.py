@@ -79,7 +79,7 @@ def _planar(geo, q, w):
 
 
 @kernel
-def _puma(geo, q, t, w):
+def _puma(geo, q, t, rows, w):
     """Two PUMA-762 robots (Section 8): rows of eqs. (58)-(63), (67), (68); v of eq. (57)."""
     kin = w.kin
     fr, tl, rpy, jp, jr, jx = kin.frames, kin.tool, kin.rpy, kin.jpos, kin.jrpy, kin.jaxes
@@ -119,7 +119,7 @@ def _puma(geo, q, t, w):
     for i in range(6):
         dsdt[i] = 0.0
     # (67): characteristic points p_A + f_i w_A and the sphere at c(t) = c0 + t c_dot.
-    ncp = sigma.shape[0] - 7
+    ncp = rows - 7
     cx = geo[PU_CENTER] + t * geo[PU_VEL]
     cy = geo[PU_CENTER + 1] + t * geo[PU_VEL + 1]
     cz = geo[PU_CENTER + 2] + t * geo[PU_VEL + 2]
@@ -168,7 +168,7 @@ def _puma(geo, q, t, w):
 
 
 @kernel
-def evaluate(kind, geo, q, t, w):
+def evaluate(kind, geo, q, t, rows, w):
     """Kinematics, level-1 ``sigma`` / gradient / ``d(sigma)/dt`` and ``(v, J_pq)`` at one state.
 
     Args:
@@ -176,13 +176,16 @@ def evaluate(kind, geo, q, t, w):
         geo: The scenario's geometry array, shape (G,).
         q: Joint angles, shape (n,), [rad].
         t: Time [s] (moving obstacle, Section 6.4).
-        w: :class:`~tpsm_envs.fast.layout.Work`; fills ``sigma`` (m,),
-            ``grad`` (m, n), ``dsdt`` (m,), ``v`` (k,) and ``jac`` (k, n).
+        rows: The scenario's own level-1 rows (the first ``rows`` of m; the
+            joint-speed rows after them are the tick's).
+        w: :class:`~tpsm_envs.fast.layout.Work`; fills rows ``0:rows`` of
+            ``sigma`` (m,), ``grad`` (m, n), ``dsdt`` (m,), and ``v`` (k,),
+            ``jac`` (k, n).
     """
     if kind == PLANAR:
         _planar(geo, q, w)
     else:
-        _puma(geo, q, t, w)
+        _puma(geo, q, t, rows, w)
 
 
 @kernel

@@ -118,16 +118,26 @@ def level1_rows(sh, prm, q, qdot, t, w):
     A position constraint gives ``phi = sigma + K (grad sigma . qdot + d sigma/dt)``
     and ``L_g phi = K grad sigma`` (eq. 24); an AbsoluteLimit row ``|g| - limit``
     gives ``phi = |g + K g_dot| - limit``, ``L_g phi = K sign(g + K g_dot) grad g``
-    and ``sigma = |g| - limit``.
+    and ``sigma = |g| - limit``; a joint-speed row (eqs. 22-23) gives
+    ``phi = sigma = +-qdot_j - limit`` and ``L_g phi = +-e_j``.
 
     Returns:
         Whether ``phi``, ``L_g phi`` and ``qdot`` are all finite.
     """
-    evaluate(sh.kind, prm.geo, q, t, w)
+    evaluate(sh.kind, prm.geo, q, t, sh.m_task, w)
     sigma, grad, dsdt, phi, lg, k1, limit = w.sigma, w.grad, w.dsdt, w.phi, w.lg, prm.k1, prm.limit
     n = q.shape[0]
     finite = _all_finite(qdot)
-    for i in range(sh.m):
+    for i in range(sh.m_task, sh.m):
+        code = sh.speed[i]
+        j = abs(code) - 1
+        side = 1.0 if code > 0 else -1.0
+        phi[i] = side * qdot[j] - limit[i]
+        sigma[i] = phi[i]
+        for jj in range(n):
+            lg[i, jj] = 0.0
+        lg[i, j] = side
+    for i in range(sh.m_task):
         rate = _dot(grad[i], qdot)
         if sh.absolute[i]:
             ahead = sigma[i] + k1[i] * rate

@@ -17,9 +17,10 @@ from tpsm_envs.fast.linalg import solve_views
 
 __all__ = ["Kinematics", "Params", "Shared", "State", "Summary", "Work", "params", "shared", "state", "summary", "work"]
 
-#: What all copies share: kind and switches (bool), sizes, and the row masks
-#: ``eq`` (m), ``absolute`` (m), ``ang`` (k) as int64 0/1.
-Shared = namedtuple("Shared", "kind predictive l2_switching autoreg count_eq n m k eq absolute ang")
+#: What all copies share: kind and switches (bool), sizes, the row masks
+#: ``eq`` (m), ``absolute`` (m), ``ang`` (k) as int64 0/1, the joint-speed row codes
+#: ``speed`` (m, :data:`~tpsm_envs.fast.layout.X_SPD`) and the scenario's own rows ``m_task``.
+Shared = namedtuple("Shared", "kind predictive l2_switching autoreg count_eq n m k eq absolute ang speed m_task")
 
 #: One copy's parameters: the scalars ``sp`` (the whole row, indexed by the
 #: layout's scalar constants), ``k1`` (m), ``limit`` (m), ``w2`` (k), ``dist`` (3, n), ``geo``.
@@ -68,6 +69,8 @@ def shared(ix):
         ix[ix[L.X_EQ] : ix[L.X_EQ] + m],
         ix[ix[L.X_ABS] : ix[L.X_ABS] + m],
         ix[ix[L.X_ANG] : ix[L.X_ANG] + k],
+        ix[ix[L.X_SPD] : ix[L.X_SPD] + m],
+        ix[L.M_TASK],
     )
 
 

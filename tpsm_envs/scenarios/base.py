@@ -12,7 +12,14 @@ from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
-from tpsm_envs.supervisor import JointDamping, SlidingModeTask, Supervisor, SupervisorConfig, TrackingTask
+from tpsm_envs.supervisor import (
+    JointDamping,
+    JointSpeedLimits,
+    SlidingModeTask,
+    Supervisor,
+    SupervisorConfig,
+    TrackingTask,
+)
 
 __all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
@@ -113,6 +120,14 @@ class SupervisorParams:
         max_excursion: Safe-stop threshold on a level-1 phi (unit of phi), or None
             for ``10 * Ts * u1_plus`` (ten chattering bands, eq. 41).
         brake_gain: Decay rate of the brake manoeuvre after a safe stop [1/s].
+        qdot_max: Joint-speed limit of level 1 [rad/s], one value for every
+            joint or one per joint, or None for none (the paper's runs). Adds the
+            rows ``+-qdot_j - qdot_max,j <= 0`` (Section 2; constraints that
+            depend on the joint speed directly, eqs. 22-23) as the last
+            level-1 group, ``joint_speed``. They bound the
+            ``K qdot^T H qdot`` part of the other rows' drift, which must stay
+            below ``u1_plus`` for the sliding regime to hold (eq. 20); the
+            environments set it (docs/reliability.md).
     """
 
     Ts: float
@@ -136,6 +151,7 @@ class SupervisorParams:
     band_tolerance: float = 0.05
     max_excursion: float | None = None
     brake_gain: float = 50.0
+    qdot_max: float | tuple[float, ...] | None = None
 
     def _validate_supervisor(self) -> None:
         """Check the shared fields and store the numbers as floats (junk raises ConfigurationError)."""
@@ -173,6 +189,24 @@ class SupervisorParams:
             )
         if self.max_excursion is not None:
             self._set("max_excursion", check_positive("max_excursion", self.max_excursion))
+
+    def _check_speed_limit(self, n: int) -> None:
+        """``qdot_max`` is None, one number > 0, or ``n`` numbers > 0 (stored as a float or a tuple)."""
+        v = self.qdot_max
+        if v is None:
+            return
+        if isinstance(v, (bool, np.bool_)):
+            raise ConfigurationError("qdot_max", f"must be None, a number or {n} numbers [rad/s], got {v!r}")
+        if np.ndim(v) == 0:
+            self._set("qdot_max", check_positive("qdot_max", v))
+        else:
+            self._set("qdot_max", check_vector("qdot_max", v, n, positive=True))
+
+    def speed_limits(self, n: int) -> NDArray[np.float64] | None:
+        """``qdot_max`` per joint, shape (n,), [rad/s], or None."""
+        if self.qdot_max is None:
+            return None
+        return np.broadcast_to(np.asarray(self.qdot_max, dtype=float), (n,)).copy()
 
     def _check_disturbance(self, n: int) -> None:
         """``disturbance`` is None or a :class:`SinusoidalDisturbance` of ``n`` joints."""
@@ -311,7 +345,8 @@ def assemble(
         name: Scenario name.
         params: The validated parameters.
         context: ``(q, qdot, t) -> ctx`` caching the kinematics of one tick.
-        constraints: The level-1 constraint groups.
+        constraints: The level-1 constraint groups (the joint-speed limits of
+            ``params.qdot_max``, if any, are appended).
         coordination: ``ctx -> (v, J_pq)``.
         path: ``v_ref(s)`` with ``s_end``.
         angular: Which entries of v are angles.
@@ -321,6 +356,9 @@ def assemble(
         start_parameter: Name of the start parameter(s), for errors.
     """
     p = params
+    limits = p.speed_limits(len(q0))
+    if limits is not None:
+        constraints = [*constraints, JointSpeedLimits(limits)]
     level1 = SlidingModeTask(constraints, p.u1_plus)
     tracking = TrackingTask(
         coordination,

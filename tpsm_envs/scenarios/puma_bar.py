@@ -114,6 +114,7 @@ class PumaBarParams(SupervisorParams):
         span = float(np.linalg.norm(self.base_B)) + 2 * PUMA762_REACH
         if self.L_bar > span:
             raise ConfigurationError("L_bar", f"{self.L_bar} m is longer than the arms can reach ({span:.3f} m)")
+        self._check_speed_limit(12)
         self._check_disturbance(12)
 
     @property
