@@ -115,6 +115,51 @@ def test_observation_space_float32_finite_and_named(env_id):
     assert obs.dtype == np.float32 and obs in space
 
 
+@pytest.mark.parametrize(("env_id", "task_rows"), [(PLANAR, 14), (PUMA, 14)])
+def test_joint_speed_limits_in_level_1_not_in_the_observation(env_id, task_rows):
+    """The environments add ``qdot_max`` (eqs. 22-23) as the last level-1 group: above the paper
+    run's fastest joints, reported in info, not observed; ``scenario_overrides`` removes or replaces it."""
+    env = make(env_id)
+    u = env.unwrapped
+    cls = type(u)
+    n = u.n
+    limits = np.broadcast_to(np.asarray(cls.default_qdot_max, dtype=float), (n,))
+    assert u.scenario.params.speed_limits(n).tolist() == limits.tolist()
+    assert u.row_names[task_rows:] == tuple(
+        [f"joint_speed.max[{j}]" for j in range(n)] + [f"joint_speed.min[{j}]" for j in range(n)]
+    )
+    assert not any("joint_speed" in name for name in u.observation_names)
+    _, info = env.reset()
+    assert info["shield"]["phi"].shape == (task_rows + 2 * n,)
+    np.testing.assert_array_equal(info["shield"]["phi"][task_rows:], np.concatenate([-limits, -limits]))
+    off = make(env_id, scenario_overrides={"qdot_max": None})
+    assert off.unwrapped.m == task_rows and off.observation_space == env.observation_space
+    other = make(env_id, scenario_overrides={"qdot_max": 3.0})
+    assert other.unwrapped.scenario.params.qdot_max == 3.0
+    with pytest.raises(ConfigurationError) as err:
+        make(env_id, scenario_overrides={"qdot_max": -1.0})
+    assert err.value.parameter == "qdot_max"
+
+
+def test_joint_speed_limit_holds_and_counts_as_intervention():
+    """A low limit (2 rad/s) meets the paper's start transient: every joint stays within
+    ``qdot_max + Ts u1+`` (the band of eq. 41, in rad/s) and the steps it acts in count as intervention."""
+    env = make(PLANAR, action_mode="speed", control_dt=0.02, scenario_overrides={"qdot_max": 2.0})
+    u = env.unwrapped
+    env.reset()
+    band = u.scenario.supervisor.band_limit
+    acted = 0
+    for _ in range(60):
+        _, _, terminated, _, info = env.step(np.ones(1, dtype=np.float32))
+        assert np.max(np.abs(u.engine.qdot)) <= 2.0 + band
+        assert info["shield"]["max_excess"] == 0.0 and not terminated
+        speed_rows = [r for r in info["shield"]["active"] if r.startswith("joint_speed")]
+        if speed_rows:
+            acted += 1
+            assert info["cost_terms"]["intervention"] > 0
+    assert acted > 0
+
+
 def _table(doc: str, section: str) -> list[list[str]]:
     body = re.split(r"\n\s*## ", doc.split(f"## {section}", 1)[1], maxsplit=1)[0]
     rows = [line.strip() for line in body.splitlines() if line.strip().startswith("|")]

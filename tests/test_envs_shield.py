@@ -46,7 +46,8 @@ def test_neutral_action_reproduces_simulate_in_every_mode(env_id, steps):
             last = (i + 1) * ticks - 1  # the step's last tick
             assert info["ticks"] == ticks and not terminated and not truncated
             assert info["s"] == tr.s[last] and info["shield"]["f_ar"] == tr.f_ar[last]
-            np.testing.assert_array_equal(info["shield"]["phi"], tr.phi[last])
+            np.testing.assert_array_equal(info["shield"]["phi"][: tr.phi.shape[1]], tr.phi[last])
+            assert np.all(info["shield"]["phi"][tr.phi.shape[1] :] < 0)  # the env's joint-speed rows never engage
             np.testing.assert_array_equal(info["tracking_error"], tr.e[last])
             rows = slice(i * ticks, (i + 1) * ticks)
             assert info["cost_terms"]["intervention"] == pytest.approx(intervention_fraction(tr, rows), abs=1e-15)

@@ -213,7 +213,8 @@ def test_neutral_joint_action_is_simulate_bit_for_bit(scenario, steps):
         last = (i + 1) * ticks - 1
         for info in infos.values():
             assert info["s"] == tr.s[last] and info["shield"]["f_ar"] == tr.f_ar[last]
-            np.testing.assert_array_equal(info["shield"]["phi"], tr.phi[last])
+            np.testing.assert_array_equal(info["shield"]["phi"][: tr.phi.shape[1]], tr.phi[last])
+            assert np.all(info["shield"]["phi"][tr.phi.shape[1] :] < 0)  # the env's joint-speed rows never engage
             np.testing.assert_array_equal(info["tracking_error"], tr.e[last])
     np.testing.assert_array_equal(env.single_agent_env.engine.q, tr.q[steps * ticks])
     np.testing.assert_array_equal(env.single_agent_env.engine.qdot, tr.qdot[steps * ticks])

@@ -696,6 +696,37 @@ def test_a_constant_offset_keeps_the_planar_rigid_bar_in_its_band():
         assert info["shield"]["max_excess"] == 0.0, (info["t"], info["shield"]["max_excess"])
 
 
+#: Episodes of the full stress run without joint-speed limits (commit 680d558) that left the band
+#: within eq. (20): (environment, episode) of ``StressConfig(episodes=3000)``, seed 0.
+UNLIMITED_EXCURSIONS = [(PLANAR, 148), (PLANAR, 1176), (PLANAR, 1871), (PLANAR, 2002), (PLANAR, 2329), (PLANAR, 2717)]
+UNLIMITED_EXCURSIONS += [(PUMA, 2758)]
+
+
+def test_the_joint_speed_limits_keep_the_flagged_stress_episodes_in_the_band():
+    """The episodes where the stretched planar arms (or PUMA bang-bang set points) drove the joints so
+    fast that the rigid bar's drift passed u1+ (eq. 20): with the environments' default joint-speed
+    limits (eqs. 22-23) none leaves the band; without them (``qdot_max=None``) the worst one does."""
+    from tpsm_envs.stress import StressConfig, episode_specs, run_episode
+
+    config = StressConfig(episodes=3000)
+    specs = {(s.env_id, s.episode): s for s in episode_specs(config)}
+    for key in UNLIMITED_EXCURSIONS:
+        spec = specs[key]
+        assert spec.disturbance != "beyond_eq20"
+        res = run_episode(spec, config)
+        assert res.exception is None, res.exception
+        assert res.excursion_steps == 0 and res.abort is None, (key, res.excursions, res.abort)
+    unlimited = dataclasses.replace(config, scenario_overrides={"qdot_max": None})
+    res = run_episode(specs[(PLANAR, 1871)], unlimited)
+    assert res.excursion_steps >= 1 and res.worst_excess > unlimited_band(), res.excursions
+    assert {x["row"] for x in res.excursions} == {"bar_length"}
+
+
+def unlimited_band() -> float:
+    """The chattering band of the planar task, Ts u1+ (eq. 41)."""
+    return scenarios.params_for("planar").band
+
+
 # ============================================================== determinism
 def _single_agent_rollout(env_id: str, seed: int, steps: int = 1000) -> list:
     """``steps`` steps of seeded random actions with a random disturbance; episodes restart without a seed."""

@@ -36,9 +36,21 @@ def _stress(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
+    from tpsm_envs.errors import ConfigurationError
     from tpsm_envs.stress import StressConfig, format_report, run_stress
 
     sizes = {"env_ids": tuple(args.env), "seed": args.seed, "backend": args.backend, "jobs": args.jobs}
+    overrides = {}
+    for item in args.override:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigurationError("--override", f"must be KEY=VALUE (VALUE in JSON), got {item!r}")
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            raise ConfigurationError("--override", f"the value of {key!r} is not JSON: {value!r}") from None
+    if overrides:
+        sizes["scenario_overrides"] = overrides
     if args.episodes is not None:
         sizes["episodes"] = args.episodes
     if args.max_steps is not None:
@@ -85,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--backend", default="auto", choices=["auto", "fast", "reference"], help="engine (default: auto)")
     st.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
+    st.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a scenario field for every environment, VALUE in JSON (e.g. qdot_max=null); repeatable",
+    )
     st.set_defaults(func=_stress)
     return parser
 

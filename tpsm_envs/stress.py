@@ -117,6 +117,9 @@ class StressConfig:
         beyond_amplitude: ``d_c`` amplitude of the ``"beyond_eq20"`` setting [rad/s^2].
         stop_seconds: Longest simulated brake after a safe stop [s].
         jobs: Worker processes (1: run in this process).
+        scenario_overrides: Scenario fields set in every environment
+            (``scenario_overrides`` of :class:`~tpsm_envs.envs.base.BarCarryEnv`),
+            e.g. ``{"qdot_max": None}`` to run without the joint-speed limits.
     """
 
     env_ids: tuple[str, ...] = tuple(ENV_ALIASES.values())
@@ -134,6 +137,7 @@ class StressConfig:
     beyond_amplitude: float = 30.0
     stop_seconds: float = 2.0
     jobs: int = 1
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from tpsm_envs.envs import ENV_IDS
@@ -159,6 +163,10 @@ class StressConfig:
             steps = self.steps_for(e)
             if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
                 raise ConfigurationError("max_steps", f"must be an integer >= 1, got {steps!r}")
+        if not isinstance(self.scenario_overrides, dict):
+            raise ConfigurationError(
+                "scenario_overrides", f"must be a dict of scenario fields, got {self.scenario_overrides!r}"
+            )
         for name in ("control_dt", "stop_seconds", "bounded_amplitude", "beyond_amplitude"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -552,7 +560,8 @@ def _env(env_id: str, mode: str, config: StressConfig):
 
     import tpsm_envs  # noqa: F401  (registration)
 
-    key = (env_id, mode, config.backend, config.control_dt, config.steps_for(env_id))
+    overrides = config.scenario_overrides
+    key = (env_id, mode, config.backend, config.control_dt, config.steps_for(env_id), repr(sorted(overrides.items())))
     if key not in _ENVS:
         env = gym.make(
             env_id,
@@ -560,6 +569,7 @@ def _env(env_id: str, mode: str, config: StressConfig):
             backend=config.backend,
             control_dt=config.control_dt,
             max_episode_steps=config.steps_for(env_id),
+            **({"scenario_overrides": dict(overrides)} if overrides else {}),
         )
         # Gymnasium 1.4's PassiveEnvChecker (added by gym.make) keeps the first reset's data to
         # compare with the first step; when that first reset raises (a rejected start), the first

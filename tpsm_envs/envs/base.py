@@ -189,6 +189,12 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     #: Default ``(max_offset_position [m], max_offset_angle [rad])``: the set-point offsets the
     #: shield is measured to hold level 1 under (docs/reliability.md).
     default_max_offset: ClassVar[tuple[float, float]] = (0.1, 0.1)
+    #: Default joint-speed limit of level 1, the scenario's ``qdot_max`` [rad/s] (None: none).
+    #: Above the paper run's fastest joint, so the neutral action still reproduces the paper;
+    #: it keeps hostile set points from driving the joints so fast that the other rows' drift
+    #: passes ``u1_plus`` (eq. 20; docs/reliability.md). ``scenario_overrides={"qdot_max": None}``
+    #: removes it, another value replaces it.
+    default_qdot_max: ClassVar[float | tuple[float, ...] | None] = None
     #: Bound of the tracking-error observations, position and angle entries [m], [rad].
     error_limit: ClassVar[tuple[float, float]] = (1.0, np.pi)
     #: Bound of the tracking-error-rate observations [m/s], [rad/s].
@@ -261,6 +267,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "intervention": check_nonnegative("intervention_weight", intervention_weight),
             "time": check_nonnegative("time_weight", time_weight),
         }
+        overrides.setdefault("qdot_max", self.default_qdot_max)
         self._base_params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
         self._ts = float(self._base_params.Ts)
         dt = check_positive("control_dt", control_dt)
@@ -288,6 +295,10 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         sup = self._scenario.supervisor
         self.n, self.k, self.m = eng.n, eng.k, eng.m
         self.row_names: tuple[str, ...] = tuple(sup.level1.row_names)
+        speed_rows = sup.level1.groups.get("joint_speed")
+        #: Level-1 rows in the observation: the task's own (the joint-speed rows, last, are
+        #: ``+-qdot_j - qdot_max``: the joint speeds are observed already).
+        self._m_obs = self.m if speed_rows is None else speed_rows.start
         self._equality = sup.level1.equality.copy()
         self._names = np.array(self.row_names, dtype=object)
         self._subsets: dict[bytes, tuple[str, ...]] = {}
@@ -364,7 +375,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
         self._action_dim = dim
         self._action_where = f" in action_mode {self.action_mode!r}"
-        n, k, m = self.n, self.k, self.m
+        n, k, m = self.n, self.k, self._m_obs
         err = np.where(self._angular, self.error_limit[1], self.error_limit[0])
         low = [-np.ones(2 * n), np.full(n, -self.qdot_limit), np.zeros(3), -err]
         high = [np.ones(2 * n), np.full(n, self.qdot_limit), np.ones(3), err]
@@ -390,7 +401,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "f_ar",
             *(f"e_{x}" for x in c),
             *(f"edot_{x}" for x in c),
-            *(f"phi[{r}]" for r in self.row_names),
+            *(f"phi[{r}]" for r in self.row_names[:m]),
             *extra_names,
         )
         i = 3 * n
@@ -448,7 +459,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         w[i + 2] = f_ar
         self._w_e[...] = e
         self._w_ed[...] = edot
-        self._w_phi[...] = phi
+        self._w_phi[...] = phi[: self._m_obs]
         self._extra_observation(self._w_extra, t)
         obs = np.empty(w.size, dtype=np.float32)
         np.minimum(np.maximum(w, self._obs_low, out=w), self._obs_high, out=obs)

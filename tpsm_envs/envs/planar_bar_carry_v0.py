@@ -22,9 +22,10 @@ class PlanarBarCarryEnv(BarCarryEnv):
     environment step runs it for ``control_dt / Ts`` ticks (Ts = 0.5 ms; 40
     ticks at the default ``control_dt = 0.02`` s). Its level 1 (the rigid bar,
     eq. 50; the workspace limits ``x <= 2.2 m`` and ``y >= -2.2 m`` on every
-    link end, eqs. 51-52; the bar angle ``|theta| <= 0.1 rad``, eq. 53) is
-    enforced by sliding mode at every tick whatever the agent does; the agent
-    never commands the joints. It only sets the speed of the path parameter
+    link end, eqs. 51-52; the bar angle ``|theta| <= 0.1 rad``, eq. 53; and,
+    added by this environment, a speed limit on every joint, see *Joint-speed
+    limits* below) is enforced by sliding mode at every tick whatever the
+    agent does; the agent never commands the joints. It only sets the speed of the path parameter
     and/or an offset of the level-2 set point ``v_ref(s)``; level 2 tracks that
     set point with the kinematic controller of eq. (39) and level 3 damps the
     remaining joint motion (eq. 40). The speed auto-regulation of Section 5.7
@@ -174,12 +175,31 @@ class PlanarBarCarryEnv(BarCarryEnv):
     | `width`, `height`         | `640`, `480`        | frame size [pixel]                                        |
     | `scenario_overrides`      | `None`              | other ``PlanarBarParams`` fields (``u1_plus``...)         |
 
+    ### Joint-speed limits
+
+    Level 1 also holds ``|qdot_j| <= qdot_max,j`` (12 inequality rows
+    ``+-qdot_j - qdot_max,j <= 0``, the paper's constraints on the joint speed
+    itself, eqs. 22-23; group ``joint_speed``, the last 12 of
+    ``env.unwrapped.row_names``; not in the observation, which has the joint
+    speeds already). The default, ``qdot_max = (4.5, 7.9, 6.4, 7.6, 8.7, 6.8)``
+    rad/s, is the paper run's fastest speed of each joint (4.24, 7.50, 6.01,
+    7.21, 8.27, 6.41 rad/s) plus 5 %: the neutral action never meets it (the
+    episode is the paper's run, bit for bit). Without it, hostile set points
+    at the stretched arms drove the joints to ~11 rad/s, where the rigid bar's
+    drift (its ``K qdot^T H qdot`` part) passes ``u_1+`` (eq. 20) and the bar
+    left its band (6 of 2,001 stress episodes within eq. 20). With it, the
+    stress run of docs/reliability.md has no step beyond the band within eq.
+    (20); the price is a rare safe stop (``level1_infeasible``) when the limits
+    and the rigid bar cannot all be met. ``scenario_overrides={"qdot_max":
+    None}`` removes the limits; a number or 6 numbers replace them.
+
     ## Version History
 
-    * v0: Initial version.
+    * v0: Initial version (level 1 with the joint-speed limits above).
     """
 
     scenario_name = "planar"
     qdot_limit = 20.0
+    default_qdot_max = (4.5, 7.9, 6.4, 7.6, 8.7, 6.8)
     error_limit = (1.0, 0.5)
     coordinate_names = ("x", "y", "theta")

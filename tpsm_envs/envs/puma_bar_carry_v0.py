@@ -40,8 +40,10 @@ class PumaBarCarryEnv(BarCarryEnv):
     ticks at the default ``control_dt = 0.02`` s). Its level 1 (the six
     rigid-body equalities of the bar, eqs. 58-63; collision avoidance of seven
     characteristic points on the bar axis with the sphere plus a 0.1 m margin,
-    eq. 67; the bar tilt ``<= 0.5 rad``, eq. 68) is enforced by sliding mode at
-    every tick whatever the agent does; the agent never commands the joints.
+    eq. 67; the bar tilt ``<= 0.5 rad``, eq. 68; and, added by this
+    environment, ``|qdot_j| <= 5 rad/s`` on every joint, see *Joint-speed
+    limits* below) is enforced by sliding mode at every tick whatever the
+    agent does; the agent never commands the joints.
     It only sets the speed of the path parameter and/or an offset of the
     level-2 set point ``v_ref(s)``; level 2 tracks that set point with eq. (39)
     and level 3 damps the remaining joint motion (eq. 40). The speed
@@ -203,14 +205,29 @@ class PumaBarCarryEnv(BarCarryEnv):
     and the rigid-body rows' drift past ``u_1+`` (eq. 20) in ~5 % of the
     bang-bang episodes, which then stopped safely (docs/reliability.md).
 
+    ### Joint-speed limits
+
+    Level 1 also holds ``|qdot_j| <= qdot_max = 5 rad/s`` (24 inequality rows
+    ``+-qdot_j - qdot_max <= 0``, the paper's constraints on the joint speed
+    itself, eqs. 22-23; group ``joint_speed``, the last 24 of
+    ``env.unwrapped.row_names``; not in the observation, which has the joint
+    speeds already). The paper run's fastest joint reaches 3.74 rad/s, so the
+    neutral action never meets the limit (the episode is the paper's run, bit
+    for bit). It keeps hostile set points from driving the joints so fast that
+    the rigid-body rows' drift passes ``u_1+`` (eq. 20): one bang-bang stress
+    episode of 2,001 within eq. (20) did so without it, none with it
+    (docs/reliability.md). ``scenario_overrides={"qdot_max": None}`` removes
+    the limits; a number or 12 numbers replace them.
+
     ## Version History
 
-    * v0: Initial version.
+    * v0: Initial version (level 1 with the joint-speed limits above).
     """
 
     scenario_name = "puma"
     qdot_limit = 10.0
     default_max_offset = (0.05, 0.05)
+    default_qdot_max = 5.0
     error_limit = (1.0, np.pi)
     coordinate_names = ("x", "y", "z", "alpha", "beta", "gamma")
     variation_defaults = {"obstacle_center": PAPER_OBSTACLE_CENTER, "obstacle_radius": PAPER_OBSTACLE_RADIUS}
