@@ -92,6 +92,12 @@ def _dot(a, b):
 
 
 @kernel
+def _speed_row_dot(code, x):
+    """``L_g phi . x`` of a joint-speed row (``L_g phi = +-e_j``, code ``+-(j + 1)``)."""
+    return x[code - 1] if code > 0 else -x[-code - 1]
+
+
+@kernel
 def _max_abs(x):
     """``max |x|``, NaN if x holds a NaN (as ``np.max(np.abs(x))``)."""
     out = 0.0
@@ -276,8 +282,12 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
         if not sh.predictive:
             break
         entering = False
-        for i in range(m):
+        for i in range(sh.m_task):
             if active[i] == 0.0 and (eq[i] != 0 or not eq_only) and psi[i] + ts * _dot(lg[i], x) > 0.0:
+                active[i] = 1.0
+                entering = True
+        for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
+            if active[i] == 0.0 and not eq_only and psi[i] + ts * _speed_row_dot(sh.speed[i], x) > 0.0:
                 active[i] = 1.0
                 entering = True
         if not entering:
@@ -410,7 +420,10 @@ def tick(sh, prm, st, speed, offset, w):
     st.f_ar[0] = f_ar
     for i in range(sh.m):
         st.phi_prev[i] = phi[i]
+    for i in range(sh.m_task):
         st.lgx_prev[i] = _dot(w.lg[i], qddot) if finite else 0.0
+    for i in range(sh.m_task, sh.m):
+        st.lgx_prev[i] = _speed_row_dot(sh.speed[i], qddot) if finite else 0.0
     for r in range(sh.k):
         st.v_ref_prev[r] = w.vpath[r]
         st.vdot_ref_prev[r] = w.vdot[r]
@@ -477,7 +490,15 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
     sig_eq = -math.inf
     any_in = False
     any_eq = False
-    for i in range(sh.m):
+    for i in range(sh.m_task, sh.m):  # joint-speed rows: inequalities with sigma = phi
+        any_in = True
+        if w.active[i] != 0.0:
+            o.active[i] = 1.0
+            intervened = True
+        pv = w.phi[i]
+        mag = pv if (math.isnan(pv) or math.isnan(mag)) else max(mag, pv)
+    sig_in = mag
+    for i in range(sh.m_task):
         act = w.active[i]
         if act != 0.0:
             o.active[i] = 1.0
