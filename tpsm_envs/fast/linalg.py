@@ -684,6 +684,89 @@ def _chain_identity(b, off, lam, rtol, x, ws):
     return r
 
 
+#: A rank-deficient level is taken from its pivoted LQ only when the rows it drops
+#: are dependent to round-off: ``|L_22|_F <= _DEP_TOL |A_i|_F`` (far below the rank
+#: tolerance), so the kept subspace is the SVD's up to round-off.
+_DEP_TOL = 1e-12
+
+
+@kernel
+def _deficient_rank(m, thresh, rtol, ws):
+    """The rank k < m of a wide level certified by its pivoted LQ (``P C = L Q``), or -1.
+
+    k is the last pivot with ``|L_kk| > margin * bound(k) * thresh`` (so sigma_k > thresh);
+    the trailing block ``L_22`` (rows and columns k:) bounds sigma_{k+1} <= |L_22|_F,
+    which must be below ``thresh / margin`` and ``_DEP_TOL |A_i|_F``.
+    """
+    g, rdiag = ws.g, ws.rdiag
+    k = m - 1
+    while k > 0 and not abs(rdiag[k - 1]) > _LQ_MARGIN * _pivot_bound(k) * thresh:
+        k -= 1
+    t2 = 0.0
+    for i in range(k, m):
+        for l in range(k, i):
+            t2 += g[i, l] * g[i, l]
+        t2 += rdiag[i] * rdiag[i]
+    tail = math.sqrt(t2)
+    if not (tail * _LQ_MARGIN < thresh and rtol > 0.0 and tail <= _DEP_TOL * (thresh / rtol)):
+        return -1
+    return k
+
+
+@kernel
+def _damped_y_rank(res, m, r, k, lam, ws):
+    """Eq. (14) for a wide level of certified rank k < m after its LQ: C is replaced by
+    ``P^T [L_11; L_21] Q[:k]`` (its dropped part ``L_22`` is round-off), so
+    ``y = Q[:k]^T u``, ``u = argmin |M u - P res|^2 + lambda^2 |u|^2``, ``M = [L_11; L_21]``
+    (m, k): a Householder QR of M, then :func:`damped_triangular`."""
+    g, perm, rdiag, mt, rhs, u, y = ws.g, ws.perm, ws.rdiag, ws.e, ws.rhs, ws.u, ws.y
+    for i in range(m):
+        rhs[i] = res[perm[i]]
+        for l in range(k):
+            if l < i:
+                mt[i, l] = g[i, l]
+            elif l == i:
+                mt[i, l] = rdiag[i]
+            else:
+                mt[i, l] = 0.0
+    for j in range(k):
+        acc = 0.0
+        for i in range(j, m):
+            acc += mt[i, j] * mt[i, j]
+        nrm = math.sqrt(acc)
+        if nrm == 0.0:
+            continue
+        mjj = mt[j, j]
+        alpha = -nrm if mjj >= 0.0 else nrm
+        v0 = mjj - alpha
+        bj = 1.0 / (nrm * (nrm + abs(mjj)))
+        for col in range(j + 1, k):
+            d = v0 * mt[j, col]
+            for i in range(j + 1, m):
+                d += mt[i, j] * mt[i, col]
+            f = bj * d
+            mt[j, col] -= f * v0
+            for i in range(j + 1, m):
+                mt[i, col] -= f * mt[i, j]
+        d = v0 * rhs[j]
+        for i in range(j + 1, m):
+            d += mt[i, j] * rhs[i]
+        f = bj * d
+        rhs[j] -= f * v0
+        for i in range(j + 1, m):
+            rhs[i] -= f * mt[i, j]
+        mt[j, j] = alpha
+    for l in range(r):
+        y[l] = 0.0
+    if k == 0:
+        return
+    damped_triangular(mt, k, rhs, lam, ws.v, ws.sv, u)
+    for i in range(k):
+        y[i] = u[i]
+    for j in range(k - 1, -1, -1):
+        _reflect(y, g[j], ws.beta[j], j, r)
+
+
 @kernel
 def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
     """:func:`general_level` (LQ route) with the null space above as the chain.
@@ -721,8 +804,32 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
                 g[i, c] = t[off + c]
             else:
                 g[c, i] = t[off + c]
-    lq_pivoted(g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
-    if abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
+    if m == 1:
+        # One row c = C (1, r): its LQ is the normalisation |c| and one reflector, and
+        # eq. (14) is y = c^T res / (|c|^2 + lambda^2) (the same certification:
+        # |L_00| = |c|, the pivot bound of one row is 1).
+        c0 = g[0]
+        acc = 0.0
+        for l in range(r):
+            acc += c0[l] * c0[l]
+        nrm = math.sqrt(acc)
+        if nrm > _LQ_MARGIN * thresh:
+            y = ws.y
+            coef = res[0] / (acc + lam * lam)
+            for l in range(r):
+                y[l] = coef * c0[l]
+            _chain_add(x, y, off, ws)
+            if basis and 1 < r:
+                gjj = c0[0]
+                alpha = -nrm if gjj >= 0.0 else nrm
+                hb[off] = 1.0 / (nrm * (nrm + abs(gjj)))
+                hv[off, off] = gjj - alpha
+                for l in range(1, r):
+                    hv[off, off + l] = c0[l]
+            return 1, r - 1, True
+    else:
+        lq_pivoted(g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
+    if m != 1 and abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
         _damped_y(res, m, r, lam, ws)
         _chain_add(x, ws.y, off, ws)
         if basis and m < r:
@@ -731,6 +838,17 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
                 for c in range(j, r):
                     hv[off + j, off + c] = g[j, c]
         return p, r - p, True
+    if m != 1 and wide:
+        k = _deficient_rank(m, thresh, rtol, ws)
+        if k >= 0:
+            _damped_y_rank(res, m, r, k, lam, ws)
+            _chain_add(x, ws.y, off, ws)
+            if basis:
+                for j in range(k):
+                    hb[off + j] = ws.beta[j]
+                    for c in range(j, r):
+                        hv[off + j, off + c] = g[j, c]
+            return k, r - k, True
     ident = off == 0
     if not ident:
         _chain_basis(hv, hb, off, n, ws.z, ws.u)
