@@ -510,7 +510,9 @@ def test_priority_solve_matches_numpy(use_lq, deficient):
 @pytest.mark.parametrize("deficient", [False, True], ids=["full", "rank-deficient"])
 def test_priority_solve_chain_of_levels(deficient):
     """Three general levels above an identity one: the null space kept as the chain of
-    the LQ reflectors over two levels, then (rank-deficient) made explicit for the SVD."""
+    the LQ reflectors over two levels, then (rank-deficient: a row dependent to round-off)
+    the third level by the pivoted LQ's rank-deficient route when it is wide, else made
+    explicit for the SVD."""
     rng = np.random.default_rng(23)
     for _ in range(40):
         n = int(rng.choice([6, 12]))

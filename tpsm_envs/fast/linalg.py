@@ -32,7 +32,11 @@ rows than columns), certifies by its last pivot that every singular value is
 kept (``sigma_min >= 3 |L_pp| / sqrt(4^p + 6p - 1)``); the damped solution
 is then a damped least-squares problem in L, solved by Givens rotations, and
 the null space is spanned by the last rows of Q: cheap, and row-oriented
-(the matrices are row-major). While every level so far took this route, the
+(the matrices are row-major). A wide level (rows <= columns) whose trailing
+pivots are round-off (``|L_22|_F <= 1e-12 |A_i|_F``, its rows dependent on those
+above, while the leading ones pass the bound) is taken by the same LQ at that
+lower rank: the kept subspace is the SVD's up to round-off. A one-row level is
+a normalisation and one reflector, in closed form. While every level so far took this route, the
 null space is not formed at all: it is kept as the chain of the levels'
 Householder reflectors (``Z = Q^T[:, off:]``), and ``C_i = A_i Z``,
 ``x += Z y`` and level 3's ``N (b - x)`` are a few reflections of n-vectors. Otherwise the level takes the SVD, by the
