@@ -530,6 +530,41 @@ def test_priority_solve_chain_of_levels(deficient):
             np.testing.assert_allclose(proj, ref.projector, rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("lam_last", [0.1, 0.0])
+def test_priority_solve_identity_level_taken_with_the_level_above(lam_last):
+    """A last identity level is taken in the backward pass of the general level above it
+    (the chain): wide full rank, wide rank-deficient (a dependent row), one row, square,
+    tall, an empty level between them, and a level above it that needs the SVD."""
+    rng = np.random.default_rng(31)
+    n = 6
+    cases = []
+    for m2 in (1, 2, 3, 5, 7):  # rows of the level above the identity, below a 1-3 row level
+        for m1 in (1, 2, 3):
+            cases.append((m1, m2, "full"))
+        cases.append((1, m2, "empty-between"))
+    cases += [(2, 3, "deficient"), (1, 3, "deficient"), (2, 3, "svd"), (1, 2, "above-only")]
+    for m1, m2, kind in cases:
+        for _ in range(5):
+            a1 = rng.standard_normal((m1, n))
+            a2 = rng.standard_normal((m2, n))
+            if kind == "deficient":
+                a2[-1] = 0.6 * a1[0] - 0.4 * a2[0]  # dependent on the rows above (wide LQ route)
+            if kind == "svd":
+                a2[-1] = a2[0] + 1e-9 * rng.standard_normal(n)  # near the tolerance: the SVD
+            levels = [(a1, rng.standard_normal(m1)), (a2, rng.standard_normal(m2))]
+            if kind == "empty-between":
+                levels.append((np.zeros((0, n)), np.zeros(0)))
+            if kind == "above-only":
+                levels = levels[:1]
+            levels.append((np.eye(n), rng.standard_normal(n)))
+            lams = (1e-3,) + (0.1,) * (len(levels) - 2) + (lam_last,)
+            want = reference_priority_solve(levels, lams, 1e-8)
+            x, ranks, proj = _fast_solve(levels, lams, identity_last=True)
+            np.testing.assert_array_equal(ranks, want.ranks)
+            np.testing.assert_allclose(x, want.x, rtol=0, atol=1e-9 * max(1.0, np.abs(want.x).max()))
+            np.testing.assert_allclose(proj, want.projector, rtol=0, atol=1e-10)
+
+
 def test_priority_solve_empty_and_zero_levels():
     rng = np.random.default_rng(5)
     n = 6
@@ -589,10 +624,11 @@ def test_lq_pivoted_and_damped_triangular():
     np.testing.assert_allclose(low @ qmat[:p], g0[perm], atol=1e-13)
     np.testing.assert_allclose(qmat @ qmat.T, np.eye(q), atol=1e-13)
     assert np.all(np.diff(np.abs(rdiag)) <= 1e-15)
-    r = np.triu(rng.standard_normal((p, p))) + 2 * np.eye(p)
-    for lam in (0.05, 0.0):
-        rhs = rng.standard_normal(p)
-        u = np.zeros(p)
-        damped_triangular(r.copy(), p, rhs.copy(), lam, np.zeros((p, p)), np.zeros(p), u)
-        want = np.linalg.lstsq(np.vstack([r, lam * np.eye(p)]), np.concatenate([rhs, np.zeros(p)]), rcond=None)[0]
-        np.testing.assert_allclose(u, want, atol=1e-13)
+    for p in (5, 1, 2, 3):  # 2 and 3 in scalars
+        r = np.triu(rng.standard_normal((p, p))) + 2 * np.eye(p)
+        for lam in (0.05, 0.0, 3.0):
+            rhs = rng.standard_normal(p)
+            u = np.zeros(p)
+            damped_triangular(r.copy(), p, rhs.copy(), lam, np.zeros((p, p)), np.zeros(p), u)
+            want = np.linalg.lstsq(np.vstack([r, lam * np.eye(p)]), np.concatenate([rhs, np.zeros(p)]), rcond=None)[0]
+            np.testing.assert_allclose(u, want, atol=1e-13)

@@ -356,9 +356,13 @@ def _pivot_bound(p):
 
 
 @kernel
-def _damped_y(res, m, r, lam, ws):
+def _damped_y(res, m, r, lam, ws, fused, tail, gain):
     """Eq. (14) for ``C = A_i Z`` (m, r) of full rank p = min(m, r), after its LQ: the step
     ``y`` (r,) in the basis Z, into ``ws.y`` (the caller adds ``Z y`` to x).
+
+    With ``fused`` (m < r), ``y = Q^T [u; gain tail[p:r]]``: the step of a last identity level
+    below, ``gain N b`` with ``tail = Z^T`` its b reflected by this level's Q, is added on
+    the way (:func:`priority_solve`).
 
     m <= r (``P C = L Q``): ``C = P^T L Q``, so ``y = Q^T [u; 0]`` with
     ``u = argmin |L u - P res|^2 + lambda^2 |u|^2``; L is lower triangular,
@@ -385,8 +389,12 @@ def _damped_y(res, m, r, lam, ws):
             rhs[i] = res[i]
     damped_triangular(t, p, rhs, lam, ws.v, ws.sv, u)
     if wide:
-        for l in range(r):
-            y[l] = 0.0
+        if fused:
+            for l in range(p, r):
+                y[l] = gain * tail[l]
+        else:
+            for l in range(p, r):
+                y[l] = 0.0
         for i in range(p):
             y[i] = u[p - 1 - i]
         for j in range(p - 1, -1, -1):
@@ -399,7 +407,7 @@ def _damped_y(res, m, r, lam, ws):
 @kernel
 def _damped_step(res, m, r, z, ident, lam, x, ws):
     """:func:`_damped_y`, then ``x += Z y``."""
-    _damped_y(res, m, r, lam, ws)
+    _damped_y(res, m, r, lam, ws, False, ws.y, 0.0)
     _add_basis_times(x, z, r, ws.y, ident)
 
 
@@ -718,11 +726,12 @@ def _deficient_rank(m, thresh, rtol, ws):
 
 
 @kernel
-def _damped_y_rank(res, m, r, k, lam, ws):
+def _damped_y_rank(res, m, r, k, lam, ws, fused, tail, gain):
     """Eq. (14) for a wide level of certified rank k < m after its LQ: C is replaced by
     ``P^T [L_11; L_21] Q[:k]`` (its dropped part ``L_22`` is round-off), so
     ``y = Q[:k]^T u``, ``u = argmin |M u - P res|^2 + lambda^2 |u|^2``, ``M = [L_11; L_21]``
-    (m, k): a Householder QR of M, then :func:`damped_triangular`."""
+    (m, k): a Householder QR of M, then :func:`damped_triangular`. ``fused``: as
+    :func:`_damped_y`, ``y = Q^T [u; gain tail[k:r]]``."""
     g, perm, rdiag, mt, rhs, u, y = ws.g, ws.perm, ws.rdiag, ws.e, ws.rhs, ws.u, ws.y
     for i in range(m):
         rhs[i] = res[perm[i]]
@@ -761,7 +770,7 @@ def _damped_y_rank(res, m, r, k, lam, ws):
             rhs[i] -= f * mt[i, j]
         mt[j, j] = alpha
     for l in range(r):
-        y[l] = 0.0
+        y[l] = gain * tail[l] if fused and l >= k else 0.0
     if k == 0:
         return
     damped_triangular(mt, k, rhs, lam, ws.v, ws.sv, u)
@@ -772,22 +781,30 @@ def _damped_y_rank(res, m, r, k, lam, ws):
 
 
 @kernel
-def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
+def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
     """:func:`general_level` (LQ route) with the null space above as the chain.
 
     ``C = A_i Z`` row by row as ``(Q a_j)[off:]``. Certified: the damped step,
     ``x += Z y``, and (``basis``) the level's own LQ reflectors appended to the
-    chain. Not certified: the chain's basis made explicit in ``ws.z`` and the
-    level taken by the SVD, as :func:`general_level` does.
+    chain. Not certified: the chain's basis made explicit in ``ws.z``, and rank -1
+    returned: the caller takes the level by the SVD (:func:`general_level`, one copy
+    of it in the compiled solve).
+
+    ``fuse``: the next level is the last and ``A = I``, its b reflected by the chain
+    above in ``tb`` (``tb[off:] = Z^T b``); a certified wide level (more than one row)
+    then also adds that level's step ``gain N_i b`` (:func:`priority_solve`) in the same
+    backward pass.
 
     Returns:
-        ``(rank, r_new, chained)``: as :func:`general_level`, and whether the
-        null space below is still the chain (else ``ws.z``).
+        ``(rank, r_new, chained, fused)``: as :func:`general_level` (rank -1 and
+        ``chained`` False: not certified, the level is still to be solved), whether
+        the null space below is still the chain (else ``ws.z``), and whether the
+        identity level below was taken here (it has rank ``r_new`` then).
     """
     n = x.shape[0]
     r = n - off
     if r == 0:
-        return 0, 0, True
+        return 0, 0, True, fuse
     res, g, t, hv, hb = ws.res, ws.g, ws.y, ws.hv, ws.hb
     thresh = rtol * _residual(a, b, m, n, x, res)
     wide = m <= r
@@ -823,41 +840,47 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
             for l in range(r):
                 y[l] = coef * c0[l]
             _chain_add(x, y, off, ws)
-            if basis and 1 < r:
+            if basis and r > 1:
                 gjj = c0[0]
                 alpha = -nrm if gjj >= 0.0 else nrm
                 hb[off] = 1.0 / (nrm * (nrm + abs(gjj)))
                 hv[off, off] = gjj - alpha
                 for l in range(1, r):
                     hv[off, off + l] = c0[l]
-            return 1, r - 1, True
+            return 1, r - 1, True, fuse and r == 1
     else:
         lq_pivoted(g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
+    tail = tb[off:]
     if m != 1 and abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
-        _damped_y(res, m, r, lam, ws)
+        fused = fuse and m < r
+        if fused:
+            for j in range(m):
+                _reflect(tail, g[j], ws.beta[j], j, r)
+        _damped_y(res, m, r, lam, ws, fused, tail, gain)
         _chain_add(x, ws.y, off, ws)
         if basis and m < r:
             for j in range(m):
                 hb[off + j] = ws.beta[j]
                 for c in range(j, r):
                     hv[off + j, off + c] = g[j, c]
-        return p, r - p, True
+        return p, r - p, True, fuse
     if m != 1 and wide:
         k = _deficient_rank(m, thresh, rtol, ws)
         if k >= 0:
-            _damped_y_rank(res, m, r, k, lam, ws)
+            if fuse:
+                for j in range(k):
+                    _reflect(tail, g[j], ws.beta[j], j, r)
+            _damped_y_rank(res, m, r, k, lam, ws, fuse, tail, gain)
             _chain_add(x, ws.y, off, ws)
             if basis:
                 for j in range(k):
                     hb[off + j] = ws.beta[j]
                     for c in range(j, r):
                         hv[off + j, off + c] = g[j, c]
-            return k, r - k, True
-    ident = off == 0
-    if not ident:
+            return k, r - k, True, fuse
+    if off > 0:
         _chain_basis(hv, hb, off, n, ws.z, ws.u)
-    rank, r_new = _level_svd(a, res, m, r, ws.z, ident, lam, thresh, x, ws, basis)
-    return rank, r_new, False
+    return -1, r, False, False  # the caller takes the level by the SVD (general_level)
 
 
 @kernel
@@ -900,6 +923,24 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
         x[i] = 0.0
     r = n
     chained = use_lq  # the null space is the Householder chain (r = n - off), else z
+    # A last identity level (level 3, the brake) is taken with the general level just
+    # above it (fuse_lev) while the chain lasts: its b is reflected along the chain
+    # (tb = Q b), and that level's backward pass adds its step too (_chain_level).
+    fuse_lev = -1
+    if use_lq and nlev >= 2 and levels[nlev - 1, 2] == 1 and rtol * math.sqrt(n) < 1.0:
+        for lev in range(nlev - 2, -1, -1):
+            if levels[lev, 1] > levels[lev, 0]:
+                if levels[lev, 2] == 0:
+                    fuse_lev = lev
+                break
+    tb = z[0]  # z is not used while the chain lasts
+    gain = 0.0
+    if fuse_lev >= 0:
+        i_id = levels[nlev - 1, 0]
+        gain = 1.0 / (1.0 + lams[nlev - 1] * lams[nlev - 1])
+        for i in range(n):
+            tb[i] = b[i_id + i]
+    fused = False
     for lev in range(nlev):
         ranks[lev] = 0
         i0 = levels[lev, 0]
@@ -909,16 +950,28 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
         basis = basis_last or lev < nlev - 1
         ident = r == n  # no level above had rank: Z = I
         if levels[lev, 2] == 1:
-            if chained:
+            if fused and lev == nlev - 1:
+                rank = r  # taken with the level above (rtol sqrt(n) < 1 was checked)
+            elif chained:
                 rank = _chain_identity(b[i0:], n - r, lams[lev], rtol, x, ws)
             else:
                 rank = identity_level(b[i0:], z, r, ident, lams[lev], rtol, x, ws.y)
             if basis and rank > 0:
                 r = 0  # A_i = I leaves no null space
-        elif chained:
-            rank, r, chained = _chain_level(a[i0:], b[i0:], m, n - r, lams[lev], rtol, x, ws, basis)
         else:
-            rank, r = general_level(a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq)
+            rank = 0
+            if chained:
+                off = n - r
+                rank, r, chained, fused = _chain_level(
+                    a[i0:], b[i0:], m, off, lams[lev], rtol, x, ws, basis, lev == fuse_lev, tb, gain
+                )
+                if chained and lev < fuse_lev and r > 0:
+                    for j in range(off, n - r):  # this level's reflectors, appended to the chain
+                        _reflect(tb, ws.hv[j], ws.hb[j], j, n)
+            if not chained:  # below the chain, or this level left it (rank -1: the SVD)
+                rank, r = general_level(
+                    a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq and rank >= 0
+                )
         ranks[lev] = rank
     if r == n:
         _identity(z, n)
