@@ -188,6 +188,7 @@ def lq_pivoted(g, p, q, perm, rdiag, beta, norms):
         for i in range(j + 1, p):
             if norms[i] > norms[piv]:
                 piv = i
+        top = norms[piv]
         if piv != j:
             for l in range(q):
                 tmp = g[j, l]
@@ -197,9 +198,12 @@ def lq_pivoted(g, p, q, perm, rdiag, beta, norms):
             perm[j] = perm[piv]
             perm[piv] = tmp_i
             norms[piv] = norms[j]
-        acc = 0.0  # the pivot row's norm, exactly
-        for l in range(j, q):
-            acc += g[j, l] * g[j, l]
+        if j == 0 and p > 1:
+            acc = top  # the pivot row's norm, exactly: computed above in the same order
+        else:
+            acc = 0.0  # the pivot row's norm, exactly
+            for l in range(j, q):
+                acc += g[j, l] * g[j, l]
         nrm = math.sqrt(acc)
         if nrm == 0.0:
             rdiag[j] = 0.0
@@ -253,9 +257,8 @@ def damped_triangular(t, m, rhs, lam, bot, rbot, u):
     """
     for i in range(m):
         rbot[i] = 0.0
-        for l in range(m):
-            bot[i, l] = 0.0
-        bot[i, i] = lam
+        for l in range(m):  # (a select, not a zero fill: no memset call)
+            bot[i, l] = lam if l == i else 0.0
     for j in range(m):
         tjj = t[j, j]
         acc = tjj * tjj
@@ -663,10 +666,8 @@ def _chain_add(x, y, off, ws):
             x[i] += y[i]
         return
     t = ws.u
-    for l in range(off):
-        t[l] = 0.0
-    for c in range(n - off):
-        t[off + c] = y[c]
+    for l in range(n):  # [0; y] (one loop with a select: no memset call)
+        t[l] = y[l - off] if l >= off else 0.0
     _chain_backward(t, ws.hv, ws.hb, off, n)
     for i in range(n):
         x[i] += t[i]
