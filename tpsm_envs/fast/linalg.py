@@ -791,10 +791,10 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
     returned: the caller takes the level by the SVD (:func:`general_level`, one copy
     of it in the compiled solve).
 
-    ``fuse``: the next level is the last and ``A = I``, its b reflected by the chain
-    above in ``tb`` (``tb[off:] = Z^T b``); a certified wide level (more than one row)
-    then also adds that level's step ``gain N_i b`` (:func:`priority_solve`) in the same
-    backward pass.
+    ``fuse``: the next level is the last and ``A = I``, its b in ``tb``; a certified
+    wide level (more than one row) that leaves a null space then reflects it by the
+    chain (``tb[off:] = Z^T b``, overwritten) and adds that level's step ``gain N_i b``
+    (:func:`priority_solve`) in the same backward pass.
 
     Returns:
         ``(rank, r_new, chained, fused)``: as :func:`general_level` (rank -1 and
@@ -855,6 +855,7 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
     if m != 1 and abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
         fused = fuse and m < r
         if fused:
+            _chain_forward(tb, hv, hb, off, n)
             for j in range(m):
                 _reflect(tail, g[j], ws.beta[j], j, r)
         _damped_y(res, m, r, lam, ws, fused, tail, gain)
@@ -869,6 +870,7 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
         k = _deficient_rank(m, thresh, rtol, ws)
         if k >= 0:
             if fuse:
+                _chain_forward(tb, hv, hb, off, n)
                 for j in range(k):
                     _reflect(tail, g[j], ws.beta[j], j, r)
             _damped_y_rank(res, m, r, k, lam, ws, fuse, tail, gain)
@@ -925,8 +927,8 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
     r = n
     chained = use_lq  # the null space is the Householder chain (r = n - off), else z
     # A last identity level (level 3, the brake) is taken with the general level just
-    # above it (fuse_lev) while the chain lasts: its b is reflected along the chain
-    # (tb = Q b), and that level's backward pass adds its step too (_chain_level).
+    # above it (fuse_lev) while the chain lasts: its b (tb) is reflected along the chain
+    # there (tb = Q b), and that level's backward pass adds its step too (_chain_level).
     fuse_lev = -1
     if use_lq and nlev >= 2 and levels[nlev - 1, 2] == 1 and rtol * math.sqrt(n) < 1.0:
         for lev in range(nlev - 2, -1, -1):
@@ -966,9 +968,6 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
                 rank, r, chained, fused = _chain_level(
                     a[i0:], b[i0:], m, off, lams[lev], rtol, x, ws, basis, lev == fuse_lev, tb, gain
                 )
-                if chained and lev < fuse_lev and r > 0:
-                    for j in range(off, n - r):  # this level's reflectors, appended to the chain
-                        _reflect(tb, ws.hv[j], ws.hb[j], j, n)
             if not chained:  # below the chain, or this level left it (rank -1: the SVD)
                 rank, r = general_level(
                     a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq and rank >= 0
