@@ -39,7 +39,10 @@ lower rank: the kept subspace is the SVD's up to round-off. A one-row level is
 a normalisation and one reflector, in closed form. While every level so far took this route, the
 null space is not formed at all: it is kept as the chain of the levels'
 Householder reflectors (``Z = Q^T[:, off:]``), and ``C_i = A_i Z``,
-``x += Z y`` and level 3's ``N (b - x)`` are a few reflections of n-vectors. Otherwise the level takes the SVD, by the
+``x += Z y`` and level 3's ``N (b - x)`` are a few reflections of n-vectors; a last
+identity level (level 3, the brake) is added in the backward pass of the level above
+it, as ``N b`` (``N x`` is round-off: every step lies in the chain's row space).
+Otherwise the level takes the SVD, by the
 one-sided Jacobi (Hestenes) method on whichever of ``C`` and ``C^T`` has
 fewer columns, which computes small singular values to high relative
 accuracy, as the rank tolerance needs (NOTES, "Detail 1"). Either way every
