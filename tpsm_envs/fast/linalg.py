@@ -32,10 +32,17 @@ rows than columns), certifies by its last pivot that every singular value is
 kept (``sigma_min >= 3 |L_pp| / sqrt(4^p + 6p - 1)``); the damped solution
 is then a damped least-squares problem in L, solved by Givens rotations, and
 the null space is spanned by the last rows of Q: cheap, and row-oriented
-(the matrices are row-major). While every level so far took this route, the
+(the matrices are row-major). A wide level (rows <= columns) whose trailing
+pivots are round-off (``|L_22|_F <= 1e-12 |A_i|_F``, its rows dependent on those
+above, while the leading ones pass the bound) is taken by the same LQ at that
+lower rank: the kept subspace is the SVD's up to round-off. A one-row level is
+a normalisation and one reflector, in closed form. While every level so far took this route, the
 null space is not formed at all: it is kept as the chain of the levels'
 Householder reflectors (``Z = Q^T[:, off:]``), and ``C_i = A_i Z``,
-``x += Z y`` and level 3's ``N (b - x)`` are a few reflections of n-vectors. Otherwise the level takes the SVD, by the
+``x += Z y`` and level 3's ``N (b - x)`` are a few reflections of n-vectors; a last
+identity level (level 3, the brake) is added in the backward pass of the level above
+it, as ``N b`` (``N x`` is round-off: every step lies in the chain's row space).
+Otherwise the level takes the SVD, by the
 one-sided Jacobi (Hestenes) method on whichever of ``C`` and ``C^T`` has
 fewer columns, which computes small singular values to high relative
 accuracy, as the rank tolerance needs (NOTES, "Detail 1"). Either way every
@@ -184,6 +191,7 @@ def lq_pivoted(g, p, q, perm, rdiag, beta, norms):
         for i in range(j + 1, p):
             if norms[i] > norms[piv]:
                 piv = i
+        top = norms[piv]
         if piv != j:
             for l in range(q):
                 tmp = g[j, l]
@@ -193,9 +201,12 @@ def lq_pivoted(g, p, q, perm, rdiag, beta, norms):
             perm[j] = perm[piv]
             perm[piv] = tmp_i
             norms[piv] = norms[j]
-        acc = 0.0  # the pivot row's norm, exactly
-        for l in range(j, q):
-            acc += g[j, l] * g[j, l]
+        if j == 0 and p > 1:
+            acc = top  # the pivot row's norm, exactly: computed above in the same order
+        else:
+            acc = 0.0  # the pivot row's norm, exactly
+            for l in range(j, q):
+                acc += g[j, l] * g[j, l]
         nrm = math.sqrt(acc)
         if nrm == 0.0:
             rdiag[j] = 0.0
@@ -249,9 +260,8 @@ def damped_triangular(t, m, rhs, lam, bot, rbot, u):
     """
     for i in range(m):
         rbot[i] = 0.0
-        for l in range(m):
-            bot[i, l] = 0.0
-        bot[i, i] = lam
+        for l in range(m):  # (a select, not a zero fill: no memset call)
+            bot[i, l] = lam if l == i else 0.0
     for j in range(m):
         tjj = t[j, j]
         acc = tjj * tjj
@@ -352,9 +362,13 @@ def _pivot_bound(p):
 
 
 @kernel
-def _damped_y(res, m, r, lam, ws):
+def _damped_y(res, m, r, lam, ws, fused, tail, gain):
     """Eq. (14) for ``C = A_i Z`` (m, r) of full rank p = min(m, r), after its LQ: the step
     ``y`` (r,) in the basis Z, into ``ws.y`` (the caller adds ``Z y`` to x).
+
+    With ``fused`` (m < r), ``y = Q^T [u; gain tail[p:r]]``: the step of a last identity level
+    below, ``gain N b`` with ``tail = Z^T`` its b reflected by this level's Q, is added on
+    the way (:func:`priority_solve`).
 
     m <= r (``P C = L Q``): ``C = P^T L Q``, so ``y = Q^T [u; 0]`` with
     ``u = argmin |L u - P res|^2 + lambda^2 |u|^2``; L is lower triangular,
@@ -381,8 +395,12 @@ def _damped_y(res, m, r, lam, ws):
             rhs[i] = res[i]
     damped_triangular(t, p, rhs, lam, ws.v, ws.sv, u)
     if wide:
-        for l in range(r):
-            y[l] = 0.0
+        if fused:
+            for l in range(p, r):
+                y[l] = gain * tail[l]
+        else:
+            for l in range(p, r):
+                y[l] = 0.0
         for i in range(p):
             y[i] = u[p - 1 - i]
         for j in range(p - 1, -1, -1):
@@ -395,7 +413,7 @@ def _damped_y(res, m, r, lam, ws):
 @kernel
 def _damped_step(res, m, r, z, ident, lam, x, ws):
     """:func:`_damped_y`, then ``x += Z y``."""
-    _damped_y(res, m, r, lam, ws)
+    _damped_y(res, m, r, lam, ws, False, ws.y, 0.0)
     _add_basis_times(x, z, r, ws.y, ident)
 
 
@@ -651,10 +669,8 @@ def _chain_add(x, y, off, ws):
             x[i] += y[i]
         return
     t = ws.u
-    for l in range(off):
-        t[l] = 0.0
-    for c in range(n - off):
-        t[off + c] = y[c]
+    for l in range(n):  # [0; y] (one loop with a select: no memset call)
+        t[l] = y[l - off] if l >= off else 0.0
     _chain_backward(t, ws.hv, ws.hb, off, n)
     for i in range(n):
         x[i] += t[i]
@@ -684,23 +700,115 @@ def _chain_identity(b, off, lam, rtol, x, ws):
     return r
 
 
+#: A rank-deficient level is taken from its pivoted LQ only when the rows it drops
+#: are dependent to round-off: ``|L_22|_F <= _DEP_TOL |A_i|_F`` (far below the rank
+#: tolerance), so the kept subspace is the SVD's up to round-off.
+_DEP_TOL = 1e-12
+
+
 @kernel
-def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
+def _deficient_rank(m, thresh, rtol, ws):
+    """The rank k < m of a wide level certified by its pivoted LQ (``P C = L Q``), or -1.
+
+    k is the last pivot with ``|L_kk| > margin * bound(k) * thresh`` (so sigma_k > thresh);
+    the trailing block ``L_22`` (rows and columns k:) bounds sigma_{k+1} <= |L_22|_F,
+    which must be below ``thresh / margin`` and ``_DEP_TOL |A_i|_F``.
+    """
+    g, rdiag = ws.g, ws.rdiag
+    k = m - 1
+    while k > 0 and not abs(rdiag[k - 1]) > _LQ_MARGIN * _pivot_bound(k) * thresh:
+        k -= 1
+    t2 = 0.0
+    for i in range(k, m):
+        for l in range(k, i):
+            t2 += g[i, l] * g[i, l]
+        t2 += rdiag[i] * rdiag[i]
+    tail = math.sqrt(t2)
+    if not (tail * _LQ_MARGIN < thresh and rtol > 0.0 and tail <= _DEP_TOL * (thresh / rtol)):
+        return -1
+    return k
+
+
+@kernel
+def _damped_y_rank(res, m, r, k, lam, ws, fused, tail, gain):
+    """Eq. (14) for a wide level of certified rank k < m after its LQ: C is replaced by
+    ``P^T [L_11; L_21] Q[:k]`` (its dropped part ``L_22`` is round-off), so
+    ``y = Q[:k]^T u``, ``u = argmin |M u - P res|^2 + lambda^2 |u|^2``, ``M = [L_11; L_21]``
+    (m, k): a Householder QR of M, then :func:`damped_triangular`. ``fused``: as
+    :func:`_damped_y`, ``y = Q^T [u; gain tail[k:r]]``."""
+    g, perm, rdiag, mt, rhs, u, y = ws.g, ws.perm, ws.rdiag, ws.e, ws.rhs, ws.u, ws.y
+    for i in range(m):
+        rhs[i] = res[perm[i]]
+        for l in range(k):
+            if l < i:
+                mt[i, l] = g[i, l]
+            elif l == i:
+                mt[i, l] = rdiag[i]
+            else:
+                mt[i, l] = 0.0
+    for j in range(k):
+        acc = 0.0
+        for i in range(j, m):
+            acc += mt[i, j] * mt[i, j]
+        nrm = math.sqrt(acc)
+        if nrm == 0.0:
+            continue
+        mjj = mt[j, j]
+        alpha = -nrm if mjj >= 0.0 else nrm
+        v0 = mjj - alpha
+        bj = 1.0 / (nrm * (nrm + abs(mjj)))
+        for col in range(j + 1, k):
+            d = v0 * mt[j, col]
+            for i in range(j + 1, m):
+                d += mt[i, j] * mt[i, col]
+            f = bj * d
+            mt[j, col] -= f * v0
+            for i in range(j + 1, m):
+                mt[i, col] -= f * mt[i, j]
+        d = v0 * rhs[j]
+        for i in range(j + 1, m):
+            d += mt[i, j] * rhs[i]
+        f = bj * d
+        rhs[j] -= f * v0
+        for i in range(j + 1, m):
+            rhs[i] -= f * mt[i, j]
+        mt[j, j] = alpha
+    for l in range(r):
+        y[l] = gain * tail[l] if fused and l >= k else 0.0
+    if k == 0:
+        return
+    damped_triangular(mt, k, rhs, lam, ws.v, ws.sv, u)
+    for i in range(k):
+        y[i] = u[i]
+    for j in range(k - 1, -1, -1):
+        _reflect(y, g[j], ws.beta[j], j, r)
+
+
+@kernel
+def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
     """:func:`general_level` (LQ route) with the null space above as the chain.
 
     ``C = A_i Z`` row by row as ``(Q a_j)[off:]``. Certified: the damped step,
     ``x += Z y``, and (``basis``) the level's own LQ reflectors appended to the
-    chain. Not certified: the chain's basis made explicit in ``ws.z`` and the
-    level taken by the SVD, as :func:`general_level` does.
+    chain. Not certified: the chain's basis made explicit in ``ws.z``, and rank -1
+    returned: the caller takes the level by the SVD (:func:`general_level`, one copy
+    of it in the compiled solve).
+
+    ``fuse``: the next level is the last and ``A = I``, its b in ``tb``; a certified
+    wide level (more than one row) that leaves a null space then reflects it by the
+    chain (``tb[off:] = Z^T b``, overwritten) and adds that level's step ``gain N_i b``
+    (:func:`priority_solve`) in the same backward pass.
 
     Returns:
-        ``(rank, r_new, chained)``: as :func:`general_level`, and whether the
-        null space below is still the chain (else ``ws.z``).
+        ``(rank, r_new, chained, fused)``: as :func:`general_level` (rank -1 and
+        ``chained`` False: not certified, the level is still to be solved), whether
+        the null space below is still the chain (else ``ws.z``), and whether the
+        identity level below was taken here (it has rank ``r_new`` then).
     """
     n = x.shape[0]
     r = n - off
     if r == 0:
-        return 0, 0, True
+        return 0, 0, True, fuse
     res, g, t, hv, hb = ws.res, ws.g, ws.y, ws.hv, ws.hb
     thresh = rtol * _residual(a, b, m, n, x, res)
     wide = m <= r
@@ -721,21 +829,64 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis):
                 g[i, c] = t[off + c]
             else:
                 g[c, i] = t[off + c]
-    lq_pivoted(g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
-    if abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
-        _damped_y(res, m, r, lam, ws)
+    if m == 1:
+        # One row c = C (1, r): its LQ is the normalisation |c| and one reflector, and
+        # eq. (14) is y = c^T res / (|c|^2 + lambda^2) (the same certification:
+        # |L_00| = |c|, the pivot bound of one row is 1).
+        c0 = g[0]
+        acc = 0.0
+        for l in range(r):
+            acc += c0[l] * c0[l]
+        nrm = math.sqrt(acc)
+        if nrm > _LQ_MARGIN * thresh:
+            y = ws.y
+            coef = res[0] / (acc + lam * lam)
+            for l in range(r):
+                y[l] = coef * c0[l]
+            _chain_add(x, y, off, ws)
+            if basis and r > 1:
+                gjj = c0[0]
+                alpha = -nrm if gjj >= 0.0 else nrm
+                hb[off] = 1.0 / (nrm * (nrm + abs(gjj)))
+                hv[off, off] = gjj - alpha
+                for l in range(1, r):
+                    hv[off, off + l] = c0[l]
+            return 1, r - 1, True, fuse and r == 1
+    else:
+        lq_pivoted(g, p, r if wide else m, ws.perm, ws.rdiag, ws.beta, ws.sv)
+    tail = tb[off:]
+    if m != 1 and abs(ws.rdiag[p - 1]) > _LQ_MARGIN * _pivot_bound(p) * thresh:  # |L_jj| is non-increasing
+        fused = fuse and m < r
+        if fused:
+            _chain_forward(tb, hv, hb, off, n)
+            for j in range(m):
+                _reflect(tail, g[j], ws.beta[j], j, r)
+        _damped_y(res, m, r, lam, ws, fused, tail, gain)
         _chain_add(x, ws.y, off, ws)
         if basis and m < r:
             for j in range(m):
                 hb[off + j] = ws.beta[j]
                 for c in range(j, r):
                     hv[off + j, off + c] = g[j, c]
-        return p, r - p, True
-    ident = off == 0
-    if not ident:
+        return p, r - p, True, fuse
+    if m != 1 and wide:
+        k = _deficient_rank(m, thresh, rtol, ws)
+        if k >= 0:
+            if fuse:
+                _chain_forward(tb, hv, hb, off, n)
+                for j in range(k):
+                    _reflect(tail, g[j], ws.beta[j], j, r)
+            _damped_y_rank(res, m, r, k, lam, ws, fuse, tail, gain)
+            _chain_add(x, ws.y, off, ws)
+            if basis:
+                for j in range(k):
+                    hb[off + j] = ws.beta[j]
+                    for c in range(j, r):
+                        hv[off + j, off + c] = g[j, c]
+            return k, r - k, True, fuse
+    if off > 0:
         _chain_basis(hv, hb, off, n, ws.z, ws.u)
-    rank, r_new = _level_svd(a, res, m, r, ws.z, ident, lam, thresh, x, ws, basis)
-    return rank, r_new, False
+    return -1, r, False, False  # the caller takes the level by the SVD (general_level)
 
 
 @kernel
@@ -778,6 +929,24 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
         x[i] = 0.0
     r = n
     chained = use_lq  # the null space is the Householder chain (r = n - off), else z
+    # A last identity level (level 3, the brake) is taken with the general level just
+    # above it (fuse_lev) while the chain lasts: its b (tb) is reflected along the chain
+    # there (tb = Q b), and that level's backward pass adds its step too (_chain_level).
+    fuse_lev = -1
+    if use_lq and nlev >= 2 and levels[nlev - 1, 2] == 1 and rtol * math.sqrt(n) < 1.0:
+        for lev in range(nlev - 2, -1, -1):
+            if levels[lev, 1] > levels[lev, 0]:
+                if levels[lev, 2] == 0:
+                    fuse_lev = lev
+                break
+    tb = z[0]  # z is not used while the chain lasts
+    gain = 0.0
+    if fuse_lev >= 0:
+        i_id = levels[nlev - 1, 0]
+        gain = 1.0 / (1.0 + lams[nlev - 1] * lams[nlev - 1])
+        for i in range(n):
+            tb[i] = b[i_id + i]
+    fused = False
     for lev in range(nlev):
         ranks[lev] = 0
         i0 = levels[lev, 0]
@@ -787,16 +956,25 @@ def priority_solve(a, b, levels, nlev, lams, rtol, x, ranks, ws, basis_last, use
         basis = basis_last or lev < nlev - 1
         ident = r == n  # no level above had rank: Z = I
         if levels[lev, 2] == 1:
-            if chained:
+            if fused and lev == nlev - 1:
+                rank = r  # taken with the level above (rtol sqrt(n) < 1 was checked)
+            elif chained:
                 rank = _chain_identity(b[i0:], n - r, lams[lev], rtol, x, ws)
             else:
                 rank = identity_level(b[i0:], z, r, ident, lams[lev], rtol, x, ws.y)
             if basis and rank > 0:
                 r = 0  # A_i = I leaves no null space
-        elif chained:
-            rank, r, chained = _chain_level(a[i0:], b[i0:], m, n - r, lams[lev], rtol, x, ws, basis)
         else:
-            rank, r = general_level(a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq)
+            rank = 0
+            if chained:
+                off = n - r
+                rank, r, chained, fused = _chain_level(
+                    a[i0:], b[i0:], m, off, lams[lev], rtol, x, ws, basis, lev == fuse_lev, tb, gain
+                )
+            if not chained:  # below the chain, or this level left it (rank -1: the SVD)
+                rank, r = general_level(
+                    a[i0:], b[i0:], m, z, r, ident, lams[lev], rtol, x, ws, basis, use_lq and rank >= 0
+                )
         ranks[lev] = rank
     if r == n:
         _identity(z, n)
