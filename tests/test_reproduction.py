@@ -85,6 +85,29 @@ def test_puma_joint_speeds(puma):
     assert 1.9 < qb < 2.2
 
 
+def test_puma_no_level2_damping_meets_every_headline_result():
+    """The sweep behind docs/reproduction.md, "Why max |qdot_B| is above 2 rad/s".
+
+    lambda_2 trades the joint speeds against the contact intervals: the values
+    that bring |qdot_B| under 2 rad/s move the collision and bar-tilt intervals
+    by more than the 0.15 s the checks allow, and the paper's own 0.01 roughly
+    doubles both peaks. If a change makes one value meet all fifteen checks, this
+    fails and the documentation has to be revisited.
+    """
+    from tpsm_envs.reproduce import sweep
+
+    rows = {r["value"][-1]: r for r in sweep("puma")}
+    assert all(r["passed"] < r["of"] for r in rows.values())
+    assert rows[0.1]["failed"] == ["max abs qdot_B"]  # the default
+    qa, qb = rows[0.01]["max_abs_qdot"]  # the paper's lambda = 0.01 at level 2
+    assert qa > 5.0 and qb > 2.8
+    fast_b = [lam for lam, r in rows.items() if r["max_abs_qdot"][1] >= 2.0]
+    slow_b = [lam for lam, r in rows.items() if r["max_abs_qdot"][1] < 2.0]
+    assert max(fast_b) < min(slow_b) and min(slow_b) == 0.2
+    for lam in slow_b:
+        assert any("constraints active" in f for f in rows[lam]["failed"]), lam
+
+
 def test_puma_active_counts(puma):
     _, _, m = puma
     assert m["max_active_inequalities"] == 3  # "up to three active inequality constraints"
@@ -191,6 +214,27 @@ def test_cli_reproduce_writes_figures_metrics_report(tmp_path):
     for name in ("fig4_tracking_error.png", "fig5_supervisor.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_cli_reproduce_with_overrides(tmp_path, capsys):
+    from tpsm_envs.cli import main
+
+    out = tmp_path / "puma"
+    args = ["reproduce", "puma", "--out", str(out), "--quiet", "--no-compare"]
+    assert main([*args, "--override", "damping=[0.001, 0.2]"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["overrides"] == {"damping": [0.001, 0.2]}
+    assert m["max_abs_qdot"][1] == pytest.approx(1.95, abs=0.02)  # the sweep's row for 0.2
+    assert "Overrides of the default parameters" in (out / "report.md").read_text()
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert main(["reproduce", "puma", "--out", str(bad), "--override", "dampin=0.1"]) == 2
+    assert "dampin: unknown parameter" in capsys.readouterr().err
+    assert main(["reproduce", "puma", "--out", str(bad), "--override", "damping=-1"]) == 2
+    assert "damping" in capsys.readouterr().err
+    assert main(["reproduce", "puma", "--out", str(bad), "--override", "damping"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert not bad.exists()  # nothing written for a bad parameter
 
 
 def test_cli_unknown_scenario_is_a_clear_error(capsys):

@@ -14,13 +14,36 @@ import sys
 __all__ = ["main"]
 
 
+def _parse_overrides(items: list[str]) -> dict:
+    """``--override KEY=VALUE`` options (VALUE in JSON) as a dict; junk raises ConfigurationError."""
+    import json
+
+    from tpsm_envs.errors import ConfigurationError
+
+    overrides = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigurationError("--override", f"must be KEY=VALUE (VALUE in JSON), got {item!r}")
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            raise ConfigurationError("--override", f"the value of {key!r} is not JSON: {value!r}") from None
+        if isinstance(overrides[key], list):  # JSON has no tuples; the parameter fields take them
+            overrides[key] = tuple(overrides[key])
+    return overrides
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from tpsm_envs.reproduce import reproduce
 
+    overrides = _parse_overrides(args.override)
     names = ["planar", "puma"] if args.scenario == "all" else [args.scenario]
     for name in names:
         out = args.out if len(names) == 1 else f"{args.out}/{name}"
-        m = reproduce(name, out, engine=args.engine, compare=not args.no_compare, progress=not args.quiet)
+        m = reproduce(
+            name, out, engine=args.engine, compare=not args.no_compare, progress=not args.quiet, overrides=overrides
+        )
         passed = sum(c["ok"] for c in m["checks"])
         print(
             f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end t = {m['t_end']} s; "
@@ -36,19 +59,10 @@ def _stress(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from tpsm_envs.errors import ConfigurationError
     from tpsm_envs.stress import StressConfig, format_report, run_stress
 
     sizes = {"env_ids": tuple(args.env), "seed": args.seed, "backend": args.backend, "jobs": args.jobs}
-    overrides = {}
-    for item in args.override:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigurationError("--override", f"must be KEY=VALUE (VALUE in JSON), got {item!r}")
-        try:
-            overrides[key] = json.loads(value)
-        except json.JSONDecodeError:
-            raise ConfigurationError("--override", f"the value of {key!r} is not JSON: {value!r}") from None
+    overrides = _parse_overrides(args.override)
     if overrides:
         sizes["scenario_overrides"] = overrides
     if args.episodes is not None:
@@ -83,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--no-compare", action="store_true", help="skip the runs of the Appendix read literally")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a scenario parameter of the main run, VALUE in JSON (e.g. damping=[0.001,0.2]); repeatable",
+    )
     rep.set_defaults(func=_reproduce)
     st = sub.add_parser(
         "stress",

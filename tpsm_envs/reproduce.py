@@ -23,7 +23,7 @@ from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
 from tpsm_envs.sim import Trajectory, simulate
 
-__all__ = ["VARIANTS", "Check", "checks", "metrics", "reproduce"]
+__all__ = ["SWEEPS", "VARIANTS", "Check", "checks", "metrics", "reproduce", "sweep"]
 
 #: Variants run beside the default: label -> (literal?, overrides).
 VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
@@ -39,6 +39,15 @@ VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
 }
 
 DEFAULT_DURATION = {"planar": 16.0, "puma": 13.0}
+
+#: Sensitivity sweeps run beside the default (``compare=True``): scenario ->
+#: (field, label, values). The PUMA's joint speeds depend on the level-2 damping
+#: more than on anything else the paper leaves open (docs/reproduction.md, "Why
+#: max |qdot_B| is above 2 rad/s"), so its report shows every headline check
+#: against lambda_2 from the paper's 0.01 to the 3R task's 0.3, level 1 at 0.001.
+SWEEPS: dict[str, tuple[str, str, tuple]] = {
+    "puma": ("damping", "lambda_2", tuple((1e-3, lam) for lam in (0.01, 0.03, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3))),
+}
 
 #: Per scenario: (file, title) of the error figure, of the supervisor figure, the
 #: frame-sequence file, and the function drawing the supervisor figure.
@@ -315,6 +324,40 @@ def _run(name: str, literal: bool, overrides: dict, engine: str, progress: bool)
     return tr, float(sc.params.band_limit)
 
 
+def sweep(name: str, *, engine: str = "auto", progress: bool = False) -> list[dict[str, Any]]:
+    """Run the sensitivity sweep of :data:`SWEEPS` for one scenario.
+
+    Args:
+        name: A scenario with a sweep (``"puma"``).
+        engine: ``"auto"``, ``"fast"`` or ``"reference"``.
+        progress: Show progress bars.
+
+    Returns:
+        One dict per value: ``value``, ``passed`` / ``of`` (headline checks),
+        ``failed`` (their names), ``max_abs_qdot`` (per robot, rad/s),
+        ``active_intervals`` (first start and last end per inequality group, s)
+        and ``t_end``.
+    """
+    field, _, values = SWEEPS[name]
+    rows = []
+    for value in values:
+        tr, band_limit = _run(name, False, {field: value}, engine, progress)
+        m = metrics(tr)
+        results = checks(m, band_limit)
+        rows.append(
+            {
+                "value": value,
+                "passed": sum(c.ok for c in results),
+                "of": len(results),
+                "failed": [c.quantity for c in results if not c.ok],
+                "max_abs_qdot": m["max_abs_qdot"],
+                "active_intervals": {g: [iv[0][0], iv[-1][1]] for g, iv in m["active_intervals"].items() if iv},
+                "t_end": m["t_end"],
+            }
+        )
+    return rows
+
+
 def reproduce(
     name: str,
     out: str | Path,
@@ -323,6 +366,7 @@ def reproduce(
     compare: bool = True,
     progress: bool = True,
     frames: Callable[..., Any] | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one of the paper's experiments and write figures, metrics and a report.
 
@@ -335,17 +379,25 @@ def reproduce(
         progress: Show progress bars.
         frames: Optional ``frames(trajectory, scenario, path) -> Path`` that draws
             the frame sequence (Fig. 6 / Fig. 10); default: :mod:`tpsm_envs.render`.
+        overrides: Scenario parameters for the main run (figures, metrics,
+            checks), e.g. ``{"damping": (1e-3, 0.2)}``; the variants and the
+            sweep keep their own. Recorded as ``overrides`` in the metrics.
 
     Returns:
         The metrics dict written to ``DIR/metrics.json``.
+
+    Raises:
+        ConfigurationError: Unknown scenario, or a bad override (named).
     """
     if name not in VARIANTS:
         raise ConfigurationError("scenario", f"unknown scenario {name!r}; known: {sorted(VARIANTS)}")
+    overrides = dict(overrides or {})
+    sc = make(name, **overrides)  # bad overrides fail here, before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sc = make(name)
-    tr, band_limit = _run(name, False, {}, engine, progress)
+    tr, band_limit = _run(name, False, overrides, engine, progress)
     m = metrics(tr)
+    m["overrides"] = overrides
     results = checks(m, band_limit)
     m["checks"] = [c.__dict__ for c in results]
     figs = []
@@ -364,16 +416,16 @@ def reproduce(
     variants: dict[str, Any] = {}
     if compare:
         trajs = {}
-        for label, (literal, overrides) in VARIANTS[name].items():
-            if not literal and not overrides:
+        for label, (literal, changes) in VARIANTS[name].items():
+            if not literal and not changes and not overrides:
                 vt, vb = tr, band_limit
             else:
-                vt, vb = _run(name, literal, overrides, engine, progress)
+                vt, vb = _run(name, literal, changes, engine, progress)
             vm = metrics(vt)
             variants[label] = {
                 "metrics": vm,
                 "checks": [c.__dict__ for c in checks(vm, vb)],
-                "overrides": {"literal": literal, **overrides},
+                "overrides": {"literal": literal, **changes},
             }
             trajs[label] = vt
         figs.append(
@@ -388,6 +440,8 @@ def reproduce(
         }
         for k, v in variants.items()
     }
+    if compare and name in SWEEPS:
+        m["sweep"] = {"field": SWEEPS[name][0], "label": SWEEPS[name][1], "rows": sweep(name, engine=engine)}
     m["figures"] = [p.name for p in figs]
     (out / "metrics.json").write_text(json.dumps(_jsonable(m), indent=2))
     (out / "report.md").write_text(_report(name, m, results, variants))
@@ -413,6 +467,31 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+def _sweep_lines(sw: dict) -> list[str]:
+    rows = sw["rows"]
+    groups = list(rows[0]["active_intervals"])
+    lines = [
+        "",
+        f"## Sensitivity: the headline checks against {sw['label']} (field `{sw['field']}`)",
+        "",
+        f"| {sw['label']} | max abs qdot per robot [rad/s] | "
+        + " | ".join(f"{g} active [s]" for g in groups)
+        + " | path end [s] | checks passed | differs from the paper |",
+        "| --- | --- |" + " --- |" * len(groups) + " --- | --- | --- |",
+    ]
+    for r in rows:
+        value = r["value"][-1] if isinstance(r["value"], (list, tuple)) else r["value"]
+        ivs = [r["active_intervals"].get(g) for g in groups]
+        lines.append(
+            f"| {value:g} | "
+            + ", ".join(f"{x:.2f}" for x in r["max_abs_qdot"])
+            + " | "
+            + " | ".join("never" if iv is None else f"{iv[0]:.2f}-{iv[1]:.2f}" for iv in ivs)
+            + f" | {_fmt(r['t_end'])} | {r['passed']} of {r['of']} | {_md(', '.join(r['failed']) or 'none')} |"
+        )
+    return lines
+
+
 def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
     title = {
         "planar": "Section 7: two planar 3R robots carrying a bar",
@@ -423,6 +502,7 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
         "",
         f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s "
         f"({m['us_per_tick']:.2f} us per tick, supervisor and plant).",
+        *([f"Overrides of the default parameters: `{m['overrides']}`.", ""] if m.get("overrides") else []),
         "Deviations from the literal text of the paper and their reasons: docs/reproduction.md.",
         "",
         "## Headline results (default supervisor)",
@@ -461,5 +541,7 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
             passed = sum(c["ok"] for c in variants[lab]["checks"])
             total = len(variants[lab]["checks"])
             lines.append(f"| {lab} | {_fmt(vm['t_end'])} | {vm['reason'] or 'none'} | {passed} of {total} |")
+    if "sweep" in m:
+        lines += _sweep_lines(m["sweep"])
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in m["figures"]]
     return "\n".join(lines) + "\n"

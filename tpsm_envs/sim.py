@@ -146,6 +146,7 @@ def simulate(
     from tpsm_envs.backends import make_engine
 
     eng = make_engine(scenario, engine) if isinstance(engine, str) else engine
+    eng.run(0)  # the compiled kernel's first-use load (or compilation) is not part of the run's wall time
     eng.reset()
     ts = scenario.sample_time
     if duration is None:
