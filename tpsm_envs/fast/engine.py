@@ -47,7 +47,8 @@ _NOTICE_AFTER_S = 1.0
 #: Ticks per kernel call while recording (the record buffer's rows).
 _RECORD_CHUNK = 2048
 
-_kernel = None
+#: The kernel per variant (:data:`~tpsm_envs.fast.layout.LEAN`, ``SPEED_ROWS``), once ready.
+_kernels: dict[tuple, object] = {}
 _kernel_lock = threading.Lock()
 
 #: Modules whose compiled code ends up in the kernel.
@@ -79,13 +80,14 @@ def _drop_stale_cache(dispatcher) -> None:
         log.debug("tpsm fast path: cannot refresh the kernel cache in %s: %s", cache_dir, err)
 
 
-#: The one signature of :func:`~tpsm_envs.fast.tick.run` (see :mod:`tpsm_envs.fast.layout`).
+#: The signature of :func:`~tpsm_envs.fast.tick.run` (see :mod:`tpsm_envs.fast.layout`)
+#: but its last argument, the variant (whose type is the variant's own).
 _RUN_SIGNATURE = "(f8[:, ::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], i8, b1, b1)"
 #: LLVM's inlining threshold while the kernel compiles, and its -O3 default (restored after).
 _INLINE_THRESHOLD, _DEFAULT_INLINE_THRESHOLD = 100_000, 250
 
 
-def _compile_inlined(dispatcher, signature: str) -> None:
+def _compile_inlined(dispatcher, signature) -> None:
     """Compile (or load from the cache) with every kernel function inlined into the caller.
 
     Numba compiles each ``@kernel`` function separately and LLVM inlines only
@@ -107,28 +109,32 @@ def _compile_inlined(dispatcher, signature: str) -> None:
             llvm.set_option("tpsm_envs", f"-inline-threshold={_DEFAULT_INLINE_THRESHOLD}")
 
 
-def _load_kernel():
-    """:func:`~tpsm_envs.fast.tick.run`, compiled or loaded from the cache; logs
-    :data:`COMPILE_MESSAGE` if that takes long (a compilation, not a cache load)."""
-    global _kernel
+def _load_kernel(variant: tuple):
+    """:func:`~tpsm_envs.fast.tick.run` for one variant, compiled or loaded from the cache
+    (only the variants a process uses); logs :data:`COMPILE_MESSAGE` if that takes long
+    (a compilation, not a cache load)."""
     with _kernel_lock:
-        if _kernel is None:
+        if variant not in _kernels:
             start = time.perf_counter()
             timer = threading.Timer(_NOTICE_AFTER_S, log.warning, (COMPILE_MESSAGE,))
             timer.daemon = True
             timer.start()
             try:
+                from numba import typeof
+                from numba.core.sigutils import normalize_signature
+
                 from tpsm_envs.fast.tick import run
 
                 _drop_stale_cache(run)
-                _compile_inlined(run, _RUN_SIGNATURE)
+                args, _ = normalize_signature(_RUN_SIGNATURE)
+                _compile_inlined(run, (*args, typeof(variant)))
             finally:
                 timer.cancel()
             elapsed = time.perf_counter() - start
             if elapsed > _NOTICE_AFTER_S:
                 log.warning("tpsm fast path ready after %.1f s", elapsed)
-            _kernel = run
-    return _kernel
+            _kernels[variant] = run
+    return _kernels[variant]
 
 
 def _check_ticks(ticks) -> int:
@@ -294,6 +300,8 @@ class BatchEngine:
         self._sl_parts = (slice(0, m), slice(m, 2 * m), slice(4 * m, 4 * m + k), slice(4 * m + k, 4 * m + 2 * k))
         self._sl_m, self._sl_mm = slice(0, m), slice(m, 2 * m)
         self._kernel_args = (self._par, self._ix, self._st, self._cmd, self._out, self._work)
+        self._variant = lay.variant
+        self._kernel = None
         self.reset()
 
     # ------------------------------------------------------------- state
@@ -414,10 +422,10 @@ class BatchEngine:
     # --------------------------------------------------------------- run
     def _advance(self, ticks: int, until_stopped: bool, recorder: Recorder | None) -> None:
         """Run the kernel on the command rows already set; the summaries land in ``self._out``."""
-        kernel = _kernel or _load_kernel()
-        args = self._kernel_args
+        kernel = self._kernel or self._load_kernel()
+        args, variant = self._kernel_args, self._variant
         if recorder is None:
-            kernel(*args, self._no_record, ticks, until_stopped, True)
+            kernel(*args, self._no_record, ticks, until_stopped, True, variant)
             return
         if self.copies != 1:
             raise ConfigurationError("recorder", "records one copy: use it with a single-copy engine")
@@ -431,7 +439,7 @@ class BatchEngine:
         while True:
             chunk = min(left, _RECORD_CHUNK)
             before = int(self._out[0, self._scalar_at[0][1]]) if not fresh else 0
-            kernel(*args, self._record[:chunk], chunk, until_stopped, fresh)
+            kernel(*args, self._record[:chunk], chunk, until_stopped, fresh, variant)
             done = int(self._out[0, self._scalar_at[0][1]]) - before
             self._copy_record(recorder, done)
             left -= done
@@ -464,6 +472,10 @@ class BatchEngine:
             dest = getattr(recorder, name)
             dest[i0:i1] = (src != 0.0) if dest.dtype == bool else src
         recorder.size = i1
+
+    def _load_kernel(self):
+        self._kernel = _load_kernel(self._variant)
+        return self._kernel
 
     def _set_commands(self, speed: ArrayLike, offset: ArrayLike | None) -> None:
         b, k = self.copies, self.k

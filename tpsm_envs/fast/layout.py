@@ -82,6 +82,15 @@ SIZE_PAR, SIZE_ST, SIZE_OUT, SIZE_REC, SIZE_WORK = 93, 94, 95, 96, 97
 X_SPD, M_TASK = 98, 99
 N_INDEX = 100
 
+# ------------------------------------------------------ kernel variants
+#: The kernel variant, the last argument of :func:`tpsm_envs.fast.tick.run`: a tuple
+#: whose length is part of its Numba type, so the kernels test it while compiling
+#: (:func:`tpsm_envs.fast.tick.has_speed_rows`) and the code it rules out compiles
+#: away. One source, two compilations (and cache entries) of it: ``LEAN`` for a
+#: structure without joint-speed rows (the paper runs), ``SPEED_ROWS`` for one with
+#: them (:meth:`Layout.variant`).
+LEAN, SPEED_ROWS = (), (True,)
+
 # ------------------------------------------------- planar geometry (float)
 #: Per robot c: base ``(x, y, angle)`` at ``PL_BASE + 3c``, links at ``PL_LINKS + 3c``.
 PL_BASE, PL_LINKS = 0, 6
@@ -191,6 +200,12 @@ class Layout:
         work += [(W_KIN, KIN_SIZE)]
         ix[SIZE_WORK] = _blocks(ix, work)
         self.ix = ix
+
+    @property
+    def variant(self) -> tuple[bool, ...]:
+        """The kernel variant of this structure: :data:`SPEED_ROWS` if it has
+        joint-speed rows, else :data:`LEAN`."""
+        return SPEED_ROWS if self.ix[M_TASK] < self.m else LEAN
 
     def block(self, name: int, size: int) -> slice:
         """The slice of block ``name`` (an index constant) of ``size`` entries."""

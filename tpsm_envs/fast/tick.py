@@ -70,7 +70,7 @@ from tpsm_envs.fast.layout import (
 from tpsm_envs.fast.linalg import priority_solve
 from tpsm_envs.fast.scenarios import evaluate, path, wrap_angle
 
-__all__ = ["run", "tick"]
+__all__ = ["has_speed_rows", "run", "tick"]
 
 
 @kernel
@@ -89,6 +89,24 @@ def _dot(a, b):
     for j in range(a.shape[0]):
         acc += a[j] * b[j]
     return acc
+
+
+@kernel
+def has_speed_rows(sh):
+    """Whether this kernel variant handles joint-speed rows (level-1 rows ``m_task:m``).
+
+    A compile-time constant (the length of the tuple ``sh.variant`` is part of its
+    Numba type, :data:`~tpsm_envs.fast.layout.LEAN`): in the lean variant the code
+    under it compiles away, and with it the ~4 % it cost a tick with no such rows.
+    """
+    return len(sh.variant) != 0
+
+
+@kernel
+def _own_rows(sh):
+    """How many level-1 rows are the scenario's own (the first ones): ``m_task``, or in
+    the lean variant ``m`` itself, the bound of the tick's other loops over the rows."""
+    return sh.m_task if has_speed_rows(sh) else sh.m
 
 
 @kernel
@@ -130,20 +148,22 @@ def level1_rows(sh, prm, q, qdot, t, w):
     Returns:
         Whether ``phi``, ``L_g phi`` and ``qdot`` are all finite.
     """
-    evaluate(sh.kind, prm.geo, q, t, sh.m_task, w)
+    own = _own_rows(sh)
+    evaluate(sh.kind, prm.geo, q, t, own, w)
     sigma, grad, dsdt, phi, lg, k1, limit = w.sigma, w.grad, w.dsdt, w.phi, w.lg, prm.k1, prm.limit
     n = q.shape[0]
     finite = _all_finite(qdot)
-    for i in range(sh.m_task, sh.m):
-        code = sh.speed[i]
-        j = abs(code) - 1
-        side = 1.0 if code > 0 else -1.0
-        phi[i] = side * qdot[j] - limit[i]
-        sigma[i] = phi[i]
-        for jj in range(n):
-            lg[i, jj] = 0.0
-        lg[i, j] = side
-    for i in range(sh.m_task):
+    if has_speed_rows(sh):
+        for i in range(own, sh.m):
+            code = sh.speed[i]
+            j = abs(code) - 1
+            side = 1.0 if code > 0 else -1.0
+            phi[i] = side * qdot[j] - limit[i]
+            sigma[i] = phi[i]
+            for jj in range(n):
+                lg[i, jj] = 0.0
+            lg[i, j] = side
+    for i in range(own):
         rate = _dot(grad[i], qdot)
         if sh.absolute[i]:
             ahead = sigma[i] + k1[i] * rate
@@ -282,14 +302,15 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
         if not sh.predictive:
             break
         entering = False
-        for i in range(sh.m_task):
+        for i in range(_own_rows(sh)):
             if active[i] == 0.0 and (eq[i] != 0 or not eq_only) and psi[i] + ts * _dot(lg[i], x) > 0.0:
                 active[i] = 1.0
                 entering = True
-        for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
-            if active[i] == 0.0 and not eq_only and psi[i] + ts * _speed_row_dot(sh.speed[i], x) > 0.0:
-                active[i] = 1.0
-                entering = True
+        if has_speed_rows(sh):
+            for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
+                if active[i] == 0.0 and not eq_only and psi[i] + ts * _speed_row_dot(sh.speed[i], x) > 0.0:
+                    active[i] = 1.0
+                    entering = True
         if not entering:
             break
     residual = 0.0
@@ -420,10 +441,11 @@ def tick(sh, prm, st, speed, offset, w):
     st.f_ar[0] = f_ar
     for i in range(sh.m):
         st.phi_prev[i] = phi[i]
-    for i in range(sh.m_task):
+    for i in range(_own_rows(sh)):
         st.lgx_prev[i] = _dot(w.lg[i], qddot) if finite else 0.0
-    for i in range(sh.m_task, sh.m):
-        st.lgx_prev[i] = _speed_row_dot(sh.speed[i], qddot) if finite else 0.0
+    if has_speed_rows(sh):
+        for i in range(sh.m_task, sh.m):
+            st.lgx_prev[i] = _speed_row_dot(sh.speed[i], qddot) if finite else 0.0
     for r in range(sh.k):
         st.v_ref_prev[r] = w.vpath[r]
         st.vdot_ref_prev[r] = w.vdot[r]
@@ -490,15 +512,16 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
     sig_eq = -math.inf
     any_in = False
     any_eq = False
-    for i in range(sh.m_task, sh.m):  # joint-speed rows: inequalities with sigma = phi
-        any_in = True
-        if w.active[i] != 0.0:
-            o.active[i] = 1.0
-            intervened = True
-        pv = w.phi[i]
-        mag = pv if (math.isnan(pv) or math.isnan(mag)) else max(mag, pv)
-    sig_in = mag
-    for i in range(sh.m_task):
+    if has_speed_rows(sh):
+        for i in range(sh.m_task, sh.m):  # joint-speed rows: inequalities with sigma = phi
+            any_in = True
+            if w.active[i] != 0.0:
+                o.active[i] = 1.0
+                intervened = True
+            pv = w.phi[i]
+            mag = pv if (math.isnan(pv) or math.isnan(mag)) else max(mag, pv)
+        sig_in = mag
+    for i in range(_own_rows(sh)):
         act = w.active[i]
         if act != 0.0:
             o.active[i] = 1.0
@@ -621,7 +644,7 @@ def _advance(ix, sh, prm, st, speed, offset, w, o, rec, ticks, until_stopped, fr
 
 
 @kernel
-def run(par, ix, st, cmd, out, buf, rec, ticks, until_stopped, fresh):
+def run(par, ix, st, cmd, out, buf, rec, ticks, until_stopped, fresh, variant):
     """Advance every copy up to ``ticks`` ticks (``ReferenceEngine.run``, per copy).
 
     Args:
@@ -638,8 +661,10 @@ def run(par, ix, st, cmd, out, buf, rec, ticks, until_stopped, fresh):
         until_stopped: Keep braking after a safe stop latches.
         fresh: Start new summaries (else continue those in ``out``, for a
             call split in chunks).
+        variant: The kernel variant (:data:`~tpsm_envs.fast.layout.LEAN`: no
+            joint-speed rows, or ``SPEED_ROWS``); each is its own compilation.
     """
-    sh = views.shared(ix)
+    sh = views.shared(ix, variant)
     w = views.work(buf, ix)
     for c in range(st.shape[0]):
         prm = views.params(par[c], ix)

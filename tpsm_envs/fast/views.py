@@ -19,8 +19,11 @@ __all__ = ["Kinematics", "Params", "Shared", "State", "Summary", "Work", "params
 
 #: What all copies share: kind and switches (bool), sizes, the row masks
 #: ``eq`` (m), ``absolute`` (m), ``ang`` (k) as int64 0/1, the joint-speed row codes
-#: ``speed`` (m, :data:`~tpsm_envs.fast.layout.X_SPD`) and the scenario's own rows ``m_task``.
-Shared = namedtuple("Shared", "kind predictive l2_switching autoreg count_eq n m k eq absolute ang speed m_task")
+#: ``speed`` (m, :data:`~tpsm_envs.fast.layout.X_SPD`) and the scenario's own rows ``m_task``;
+#: ``variant``, the kernel variant (:data:`~tpsm_envs.fast.layout.LEAN`, a compile-time switch).
+Shared = namedtuple(
+    "Shared", "kind predictive l2_switching autoreg count_eq n m k eq absolute ang speed m_task variant"
+)
 
 #: One copy's parameters: the scalars ``sp`` (the whole row, indexed by the
 #: layout's scalar constants), ``k1`` (m), ``limit`` (m), ``w2`` (k), ``dist`` (3, n), ``geo``.
@@ -54,8 +57,8 @@ Work = namedtuple(
 
 
 @kernel
-def shared(ix):
-    """The :class:`Shared` of an index table."""
+def shared(ix, variant):
+    """The :class:`Shared` of an index table, compiled for a kernel variant."""
     m, k = ix[L.M], ix[L.K]
     return Shared(
         ix[L.KIND],
@@ -71,6 +74,7 @@ def shared(ix):
         ix[ix[L.X_ANG] : ix[L.X_ANG] + k],
         ix[ix[L.X_SPD] : ix[L.X_SPD] + m],
         ix[L.M_TASK],
+        variant,
     )
 
 
