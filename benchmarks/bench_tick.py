@@ -12,6 +12,10 @@ For each scenario (the paper's runs, default parameters):
   ``--ref-ticks`` ticks with :class:`~tpsm_envs.engine.ReferenceEngine`;
 * fast us/tick: median over ``--repeats`` runs of the same ticks with
   :class:`~tpsm_envs.fast.FastEngine` (compiled beforehand), and the speed-up;
+* fast whole-run us/tick: median over ``--fast-repeats`` runs of the whole paper
+  run with ``FastEngine.run`` (no recording): the figure the targets of issue 3
+  (<= 1.2 us 3R, <= 5 us PUMA, the paper's compiled-C figures) are checked on,
+  besides the segment;
 * fast full run: median wall time of the whole paper run through
   :func:`tpsm_envs.simulate` (recording every tick), and its us/tick.
 
@@ -38,6 +42,10 @@ from tpsm_envs.fast import FastEngine
 
 #: Ticks of the reference segment per scenario (~1 s of reference time each).
 REF_TICKS = {"planar": 2000, "puma": 1200}
+#: Issue 3's targets [us per tick]: the paper's compiled C-MEX figures (Appendix).
+TARGET_US = {"planar": 1.2, "puma": 5.0}
+#: More ticks than either whole paper run (12,416 and 50,125): run() stops at the path's end.
+WHOLE_RUN = 200_000
 
 
 def _per_tick(engine_cls, sc, ticks: int, repeats: int) -> tuple[float, float]:
@@ -59,6 +67,7 @@ def bench(name: str, repeats: int, fast_repeats: int) -> dict:
     ref_ticks = REF_TICKS[name]
     ref_us, ref_cpu = _per_tick(ReferenceEngine, sc, ref_ticks, repeats)
     fast_us, fast_cpu = _per_tick(FastEngine, sc, ref_ticks, fast_repeats)
+    whole_us, whole_cpu = _per_tick(FastEngine, sc, WHOLE_RUN, fast_repeats)
     walls, cpus = [], []
     for _ in range(fast_repeats):
         cpu_start = time.thread_time()
@@ -72,11 +81,15 @@ def bench(name: str, repeats: int, fast_repeats: int) -> dict:
         "reference_us_per_tick": round(ref_us, 2),
         "fast_us_per_tick": round(fast_us, 3),
         "speedup": round(ref_us / fast_us, 1),
+        "fast_whole_run_us_per_tick": round(whole_us, 3),
+        "target_us_per_tick": TARGET_US[name],
+        "target_met": bool(fast_us <= TARGET_US[name] and whole_us <= TARGET_US[name]),
         "full_run_ticks": len(tr),
         "fast_full_run_s": round(wall, 4),
         "fast_full_run_us_per_tick": round(1e6 * wall / len(tr), 3),
         "cpu_reference_us_per_tick": round(ref_cpu, 2),
         "cpu_fast_us_per_tick": round(fast_cpu, 3),
+        "cpu_fast_whole_run_us_per_tick": round(whole_cpu, 3),
         "cpu_speedup": round(ref_cpu / fast_cpu, 1),
         "cpu_fast_full_run_s": round(cpu, 4),
     }
@@ -96,20 +109,23 @@ def main(argv: list[str] | None = None) -> None:
     load_after = os.getloadavg()
     head = (
         f"{'scenario':<8} {'reference us/tick':>17} {'fast us/tick':>12} {'speed-up':>9} "
-        f"{'full run ticks':>14} {'fast full run s':>15} {'(us/tick)':>9}"
+        f"{'whole run us/tick':>17} {'target':>7} {'full run ticks':>14} {'fast full run s':>15} {'(us/tick)':>9}"
     )
     print(head)
     print("-" * len(head))
     for r in rows:
         print(
             f"{r['scenario']:<8} {r['reference_us_per_tick']:>17.1f} {r['fast_us_per_tick']:>12.2f} "
-            f"{r['speedup']:>8.0f}x {r['full_run_ticks']:>14d} {r['fast_full_run_s']:>15.3f} "
+            f"{r['speedup']:>8.0f}x {r['fast_whole_run_us_per_tick']:>17.3f} "
+            f"{('<= ' if r['target_met'] else '> ') + format(r['target_us_per_tick'], 'g'):>7} "
+            f"{r['full_run_ticks']:>14d} {r['fast_full_run_s']:>15.3f} "
             f"{r['fast_full_run_us_per_tick']:>9.2f}"
         )
     for r in rows:
         print(
             f"CPU time, {r['scenario']}: reference {r['cpu_reference_us_per_tick']:.1f} us/tick, "
-            f"fast {r['cpu_fast_us_per_tick']:.2f} us/tick ({r['cpu_speedup']:.0f}x)"
+            f"fast {r['cpu_fast_us_per_tick']:.2f} us/tick ({r['cpu_speedup']:.0f}x), "
+            f"whole run {r['cpu_fast_whole_run_us_per_tick']:.3f} us/tick"
         )
     print(f"load average (1, 5, 15 min) {load_before} before, {load_after} after")
     args.out.parent.mkdir(parents=True, exist_ok=True)

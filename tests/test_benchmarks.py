@@ -1,0 +1,50 @@
+"""The benchmark scripts run and write the JSON the docs quote (no timing is asserted).
+
+Speed targets are checked by running the benchmarks (docs/performance.md), never by a
+timed test; this only keeps the scripts from rotting.
+"""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def _run(script: str, args: list[str], monkeypatch) -> None:
+    monkeypatch.setattr(sys, "argv", [str(BENCH / script), *args])
+    try:
+        runpy.run_path(str(BENCH / script), run_name="__main__")
+    except SystemExit as exc:  # a script's main() may end in sys.exit(status)
+        assert exc.code in (0, None), f"{script} exited with {exc.code}"
+
+
+def test_bench_tick_writes_every_figure(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "tick.json"
+    _run("bench_tick.py", ["--quick", "--out", str(out)], monkeypatch)
+    rows = {r["scenario"]: r for r in json.loads(out.read_text())["results"]}
+    assert set(rows) == {"planar", "puma"}
+    for name, ticks in (("planar", 12416), ("puma", 50125)):  # the whole paper runs
+        r = rows[name]
+        assert r["full_run_ticks"] == ticks
+        for key in ("reference_us_per_tick", "fast_us_per_tick", "fast_whole_run_us_per_tick", "fast_full_run_s"):
+            assert r[key] > 0.0, key
+        assert r["speedup"] == pytest.approx(r["reference_us_per_tick"] / r["fast_us_per_tick"], rel=0.01)
+        assert r["target_us_per_tick"] == {"planar": 1.2, "puma": 5.0}[name]
+        target = r["target_us_per_tick"]
+        assert r["target_met"] == (r["fast_us_per_tick"] <= target and r["fast_whole_run_us_per_tick"] <= target)
+    table = capsys.readouterr().out
+    assert "whole run us/tick" in table and "written" in table
+
+
+def test_bench_env_writes_every_figure(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "env.json"
+    _run("bench_env.py", ["--seconds", "0.3", "--repeats", "1", "--out", str(out)], monkeypatch)
+    data = json.loads(out.read_text())
+    assert "results" in data and len(data["results"]) == 2
+    assert "steps/s" in capsys.readouterr().out
