@@ -536,6 +536,12 @@ def _level_svd(a, res, m, r, z, ident, lam, thresh, x, ws, basis):
 @kernel
 def _residual(a, b, m, n, x, res):
     """``res = b - A x`` for the first ``m`` rows; returns ``|A|_F`` (the rank tolerance's scale)."""
+    return math.sqrt(_residual_sq(a, b, m, n, x, res))
+
+
+@kernel
+def _residual_sq(a, b, m, n, x, res):
+    """:func:`_residual`, returning ``|A|_F^2``."""
     fro2 = 0.0
     for i in range(m):
         acc = 0.0
@@ -543,7 +549,7 @@ def _residual(a, b, m, n, x, res):
             fro2 += a[i, l] * a[i, l]
             acc += a[i, l] * x[l]
         res[i] = b[i] - acc
-    return math.sqrt(fro2)
+    return fro2
 
 
 @kernel
@@ -810,9 +816,27 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
     if r == 0:
         return 0, 0, True, fuse
     res, g, t, hv, hb = ws.res, ws.g, ws.y, ws.hv, ws.hb
-    thresh = rtol * _residual(a, b, m, n, x, res)
+    fro2 = _residual_sq(a, b, m, n, x, res)
+    thresh = rtol * math.sqrt(fro2)
     wide = m <= r
     p = m if wide else r
+    if m == 1 and off == 0:
+        # One row on the whole space (level 1 at most ticks): c = A_i, read in place,
+        # and |c|^2 is _residual_sq's |A_i|_F^2 (the same sum in the same order).
+        c0 = a[0]
+        nrm = math.sqrt(fro2)
+        if nrm > _LQ_MARGIN * thresh:
+            coef = res[0] / (fro2 + lam * lam)
+            for l in range(n):
+                x[l] += coef * c0[l]
+            if basis and r > 1:
+                gjj = c0[0]
+                alpha = -nrm if gjj >= 0.0 else nrm
+                hb[0] = 1.0 / (nrm * (nrm + abs(gjj)))
+                hv[0, 0] = gjj - alpha
+                for l in range(1, r):
+                    hv[0, l] = c0[l]
+            return 1, r - 1, True, fuse and r == 1
     for i in range(m):
         if off == 0:
             for c in range(n):
@@ -863,7 +887,7 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
                 _reflect(tail, g[j], ws.beta[j], j, r)
         _damped_y(res, m, r, lam, ws, fused, tail, gain)
         _chain_add(x, ws.y, off, ws)
-        if basis and m < r:
+        if basis and m < r and not fused:  # (fused: the identity level below was the last)
             for j in range(m):
                 hb[off + j] = ws.beta[j]
                 for c in range(j, r):
@@ -878,7 +902,7 @@ def _chain_level(a, b, m, off, lam, rtol, x, ws, basis, fuse, tb, gain):
                     _reflect(tail, g[j], ws.beta[j], j, r)
             _damped_y_rank(res, m, r, k, lam, ws, fuse, tail, gain)
             _chain_add(x, ws.y, off, ws)
-            if basis:
+            if basis and not fuse:
                 for j in range(k):
                     hb[off + j] = ws.beta[j]
                     for c in range(j, r):
