@@ -7,8 +7,10 @@ classes of :mod:`tpsm_envs.scenarios.planar_bar` and
 conditions them by eq. 24), the coordination vector ``v`` with ``J_pq``, and
 the reference path ``v_ref(s)``. The rows that are an
 :class:`~tpsm_envs.supervisor.AbsoluteLimit` (the bar angle, eq. 53, and tilt,
-eq. 68) carry ``g`` and ``grad g`` instead, for the tick's two-sided
-conditioning of ``|g| - limit``.
+eq. 68) carry ``g`` and ``grad g`` instead, for the two-sided conditioning of
+``|g| - limit`` (:func:`condition`). The planar rows are conditioned here as
+they are formed (:func:`planar_rows`, which exploits their sparse gradients);
+the PUMA rows by the tick.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from tpsm_envs.fast.layout import (
     PU_VEL,
 )
 
-__all__ = ["evaluate", "path"]
+__all__ = ["condition", "path", "planar_rows", "puma_rows"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -42,45 +44,124 @@ def wrap_angle(a):
 
 
 @kernel
-def _planar(geo, q, w):
-    """Two planar 3R robots (Section 7): rows of eqs. (50)-(53), v of eq. (49)."""
+def condition(absolute, k1, limit, i, rate, dsdt, sigma, phi):
+    """Eq. (24) for level-1 row i: ``phi[i]`` from ``sigma[i]`` and ``rate = grad sigma . qdot``.
+
+    A position constraint gives ``phi = sigma + K (rate + d sigma/dt)``; an
+    AbsoluteLimit row (``sigma[i]`` holds g) gives ``phi = |g + K g_dot| - limit`` and
+    turns ``sigma[i]`` into ``|g| - limit``.
+
+    Returns:
+        The row's gain: ``L_g phi = gain * grad sigma`` (``K``, or ``K sign(g + K g_dot)``).
+    """
+    k = k1[i]
+    if absolute[i]:
+        ahead = sigma[i] + k * rate
+        side = 1.0 if ahead >= 0 else -1.0
+        phi[i] = side * ahead - limit[i]
+        sigma[i] = abs(sigma[i]) - limit[i]
+        return side * k
+    phi[i] = sigma[i] + k * (rate + dsdt)
+    return k
+
+
+@kernel
+def planar_rows(absolute, prm, q, qdot, dense, w):
+    """Two planar 3R robots (Section 7): the level-1 rows of eqs. (50)-(53) conditioned
+    (``sigma``, ``phi``, ``L_g phi``; eq. 24, :func:`condition`), and v, ``J_pq`` of eq. (49).
+
+    Rows 1-12 (``x_i - x_max``, ``y_min - y_i``) have rows of the point Jacobians as
+    gradients, zero on the other robot's joints and on the joints after the point's
+    link: their ``grad sigma . qdot`` sums only the other terms, in the same order
+    (each skipped product is an exact zero for a finite ``qdot``, so the sum is the
+    dense one bit for bit); with ``dense`` (a non-finite ``qdot``) all six, as the
+    reference's NaN propagation needs. ``grad sigma`` itself is not stored: ``L_g phi``
+    is formed from the point Jacobians directly; ``d sigma/dt`` is zero.
+
+    Returns:
+        Whether ``phi`` and ``L_g phi`` are finite.
+    """
+    geo, k1, limit = prm.geo, prm.k1, prm.limit
     pts, pj = w.kin.pts, w.kin.pjac
     for c in range(2):
         planar_chain(geo, c, q, 3 * c, pts, pj)
-    sigma, grad, v, jac = w.sigma, w.grad, w.v, w.jac
-    n = q.shape[0]
+    sigma, phi, lg, v, jac = w.sigma, w.phi, w.lg, w.v, w.jac
     d0 = pts[5, 0] - pts[2, 0]
     d1 = pts[5, 1] - pts[2, 1]
     r2 = d0 * d0 + d1 * d1
     theta = math.atan2(d1, d0)
     length = geo[PL_LBAR]
     sigma[0] = length * length - r2  # (50)
-    for i in range(6):
-        sigma[1 + i] = pts[i, 0] - geo[PL_XMAX]  # (51)
-        sigma[7 + i] = geo[PL_YMIN] - pts[i, 1]  # (52)
     sigma[13] = theta  # (53): g = theta_V of |g| - theta_max
-    for j in range(n):
+    # Rows 0 (bar length) and 13 (bar angle): dense gradients, kept in lg until conditioned.
+    g0, g13 = lg[0], lg[13]
+    rate0 = 0.0
+    rate13 = 0.0
+    for j in range(6):
         jd0 = pj[5, 0, j] - pj[2, 0, j]
         jd1 = pj[5, 1, j] - pj[2, 1, j]
-        grad[0, j] = (-2.0 * d0) * jd0 + (-2.0 * d1) * jd1
-        for i in range(6):
-            grad[1 + i, j] = pj[i, 0, j]
-            grad[7 + i, j] = -pj[i, 1, j]
+        gl = (-2.0 * d0) * jd0 + (-2.0 * d1) * jd1
         gth = (d0 * jd1 - d1 * jd0) / r2
-        grad[13, j] = gth
+        g0[j] = gl
+        g13[j] = gth
+        rate0 += gl * qdot[j]
+        rate13 += gth * qdot[j]
         jac[0, j] = (pj[2, 0, j] + pj[5, 0, j]) / 2
         jac[1, j] = (pj[2, 1, j] + pj[5, 1, j]) / 2
         jac[2, j] = gth
-    for i in range(14):
-        w.dsdt[i] = 0.0
+    gain0 = condition(absolute, k1, limit, 0, rate0, 0.0, sigma, phi)
+    gain13 = condition(absolute, k1, limit, 13, rate13, 0.0, sigma, phi)
+    # chk stays 0 while every phi and L_g phi is finite (0 * inf and 0 * nan are nan).
+    chk = phi[0] * 0.0 + phi[13] * 0.0
+    for j in range(6):
+        a = gain0 * g0[j]
+        b = gain13 * g13[j]
+        lg[0, j] = a
+        lg[13, j] = b
+        chk += a * 0.0 + b * 0.0
+    xmax, ymin = geo[PL_XMAX], geo[PL_YMIN]
+    for p in range(6):
+        lo = 0 if dense else 3 * (p // 3)
+        hi = 6 if dense else 3 * (p // 3) + p % 3 + 1
+        sigma[1 + p] = pts[p, 0] - xmax  # (51)
+        sigma[7 + p] = ymin - pts[p, 1]  # (52)
+        rate_x = 0.0
+        rate_y = 0.0
+        for j in range(lo, hi):
+            rate_x += pj[p, 0, j] * qdot[j]
+            rate_y += (-pj[p, 1, j]) * qdot[j]
+        gx = condition(absolute, k1, limit, 1 + p, rate_x, 0.0, sigma, phi)
+        gy = condition(absolute, k1, limit, 7 + p, rate_y, 0.0, sigma, phi)
+        chk += phi[1 + p] * 0.0 + phi[7 + p] * 0.0
+        for j in range(6):
+            a = gx * pj[p, 0, j]
+            b = gy * (-pj[p, 1, j])
+            lg[1 + p, j] = a
+            lg[7 + p, j] = b
+            chk += a * 0.0 + b * 0.0
     v[0] = (pts[2, 0] + pts[5, 0]) / 2
     v[1] = (pts[2, 1] + pts[5, 1]) / 2
     v[2] = theta
+    return chk == 0.0
 
 
 @kernel
-def _puma(geo, q, t, rows, w):
-    """Two PUMA-762 robots (Section 8): rows of eqs. (58)-(63), (67), (68); v of eq. (57)."""
+def puma_rows(geo, q, t, rows, w):
+    """Two PUMA-762 robots (Section 8): rows of eqs. (58)-(63), (67), (68); v of eq. (57).
+
+    Kinematics, level-1 ``sigma`` / gradient / ``d(sigma)/dt`` and ``(v, J_pq)`` at one
+    state (the tick then conditions them, :func:`condition`).
+
+    Args:
+        geo: The scenario's geometry array, shape (G,).
+        q: Joint angles, shape (n,), [rad].
+        t: Time [s] (moving obstacle, Section 6.4).
+        rows: The scenario's own level-1 rows (the first ``rows`` of m; the
+            joint-speed rows after them are the tick's).
+        w: :class:`~tpsm_envs.fast.layout.Work`; fills rows ``0:rows`` of
+            ``sigma`` (m,), ``grad`` (m, n), ``dsdt`` (m,), and ``v`` (k,),
+            ``jac`` (k, n).
+    """
     kin = w.kin
     fr, tl, rpy, jp, jr, jx = kin.frames, kin.tool, kin.rpy, kin.jpos, kin.jrpy, kin.jaxes
     for c in range(2):
@@ -165,27 +246,6 @@ def _puma(geo, q, t, rows, w):
         for r in range(3):
             jac[r, j] = (jp[0, r, j] if pa else 0.0) + half * jx[2, r, j]
             jac[3 + r, j] = jr[0, r, j] if pa else 0.0
-
-
-@kernel
-def evaluate(kind, geo, q, t, rows, w):
-    """Kinematics, level-1 ``sigma`` / gradient / ``d(sigma)/dt`` and ``(v, J_pq)`` at one state.
-
-    Args:
-        kind: Scenario kind (:data:`~tpsm_envs.fast.layout.PLANAR` or ``PUMA``).
-        geo: The scenario's geometry array, shape (G,).
-        q: Joint angles, shape (n,), [rad].
-        t: Time [s] (moving obstacle, Section 6.4).
-        rows: The scenario's own level-1 rows (the first ``rows`` of m; the
-            joint-speed rows after them are the tick's).
-        w: :class:`~tpsm_envs.fast.layout.Work`; fills rows ``0:rows`` of
-            ``sigma`` (m,), ``grad`` (m, n), ``dsdt`` (m,), and ``v`` (k,),
-            ``jac`` (k, n).
-    """
-    if kind == PLANAR:
-        _planar(geo, q, w)
-    else:
-        _puma(geo, q, t, rows, w)
 
 
 @kernel

@@ -40,6 +40,7 @@ from tpsm_envs.fast.layout import (
     LAM2,
     LAM3,
     MAX_EXC,
+    PLANAR,
     R_ABORTED,
     R_ACTIVE,
     R_E,
@@ -68,7 +69,7 @@ from tpsm_envs.fast.layout import (
     U2P,
 )
 from tpsm_envs.fast.linalg import priority_solve
-from tpsm_envs.fast.scenarios import evaluate, path, wrap_angle
+from tpsm_envs.fast.scenarios import condition, path, planar_rows, puma_rows, wrap_angle
 
 __all__ = ["has_speed_rows", "run", "tick"]
 
@@ -149,8 +150,7 @@ def level1_rows(sh, prm, q, qdot, t, w):
         Whether ``phi``, ``L_g phi`` and ``qdot`` are all finite.
     """
     own = _own_rows(sh)
-    evaluate(sh.kind, prm.geo, q, t, own, w)
-    sigma, grad, dsdt, phi, lg, k1, limit = w.sigma, w.grad, w.dsdt, w.phi, w.lg, prm.k1, prm.limit
+    sigma, phi, lg, limit = w.sigma, w.phi, w.lg, prm.limit
     n = q.shape[0]
     finite = _all_finite(qdot)
     if has_speed_rows(sh):
@@ -163,21 +163,21 @@ def level1_rows(sh, prm, q, qdot, t, w):
             for jj in range(n):
                 lg[i, jj] = 0.0
             lg[i, j] = side
+    if sh.kind == PLANAR:
+        return planar_rows(sh.absolute, prm, q, qdot, not finite, w) and finite
+    puma_rows(prm.geo, q, t, own, w)
+    grad, dsdt, k1 = w.grad, w.dsdt, prm.k1
+    chk = 0.0  # stays 0 while every phi and L_g phi is finite (0 * inf and 0 * nan are nan)
     for i in range(own):
-        rate = _dot(grad[i], qdot)
-        if sh.absolute[i]:
-            ahead = sigma[i] + k1[i] * rate
-            side = 1.0 if ahead >= 0 else -1.0
-            phi[i] = side * ahead - limit[i]
-            sigma[i] = abs(sigma[i]) - limit[i]
-            gain = side * k1[i]
-        else:
-            phi[i] = sigma[i] + k1[i] * (rate + dsdt[i])
-            gain = k1[i]
+        g = grad[i]
+        gain = condition(sh.absolute, k1, limit, i, _dot(g, qdot), dsdt[i], sigma, phi)
+        chk += phi[i] * 0.0
+        li = lg[i]
         for j in range(n):
-            lg[i, j] = gain * grad[i, j]
-        finite = finite and math.isfinite(phi[i]) and _all_finite(lg[i])
-    return finite
+            x = gain * g[j]
+            li[j] = x
+            chk += x * 0.0
+    return finite and chk == 0.0
 
 
 @kernel
