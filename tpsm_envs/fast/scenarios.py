@@ -32,7 +32,7 @@ from tpsm_envs.fast.layout import (
     PU_VEL,
 )
 
-__all__ = ["condition", "path", "planar_rows", "puma_rows"]
+__all__ = ["condition", "path", "planar_row_dots", "planar_rows", "puma_rows"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -143,6 +143,33 @@ def planar_rows(absolute, prm, q, qdot, dense, w):
     v[1] = (pts[2, 1] + pts[5, 1]) / 2
     v[2] = theta
     return chk == 0.0
+
+
+@kernel
+def planar_row_dots(lg, x, dense, out):
+    """``out[i] = L_g phi_i . x`` for the 14 planar rows of :func:`planar_rows`.
+
+    The point rows sum only their nonzero columns, in order: for a finite L_g phi and
+    a finite x each skipped product is an exact zero, so the sums are the dense ones
+    bit for bit; with ``dense`` (a non-finite x) all six columns.
+    """
+    a0 = 0.0
+    a13 = 0.0
+    for j in range(6):
+        a0 += lg[0, j] * x[j]
+        a13 += lg[13, j] * x[j]
+    out[0] = a0
+    out[13] = a13
+    for p in range(6):
+        lo = 0 if dense else 3 * (p // 3)
+        hi = 6 if dense else 3 * (p // 3) + p % 3 + 1
+        ax = 0.0
+        ay = 0.0
+        for j in range(lo, hi):
+            ax += lg[1 + p, j] * x[j]
+            ay += lg[7 + p, j] * x[j]
+        out[1 + p] = ax
+        out[7 + p] = ay
 
 
 @kernel

@@ -69,7 +69,7 @@ from tpsm_envs.fast.layout import (
     U2P,
 )
 from tpsm_envs.fast.linalg import priority_solve
-from tpsm_envs.fast.scenarios import condition, path, planar_rows, puma_rows, wrap_angle
+from tpsm_envs.fast.scenarios import condition, path, planar_row_dots, planar_rows, puma_rows, wrap_angle
 
 __all__ = ["has_speed_rows", "run", "tick"]
 
@@ -441,8 +441,14 @@ def tick(sh, prm, st, speed, offset, w):
     st.f_ar[0] = f_ar
     for i in range(sh.m):
         st.phi_prev[i] = phi[i]
-    for i in range(_own_rows(sh)):
-        st.lgx_prev[i] = _dot(w.lg[i], qddot) if finite else 0.0
+    if not finite:
+        for i in range(_own_rows(sh)):
+            st.lgx_prev[i] = 0.0
+    elif sh.kind == PLANAR:
+        planar_row_dots(w.lg, qddot, not _all_finite(qddot), st.lgx_prev)
+    else:
+        for i in range(_own_rows(sh)):
+            st.lgx_prev[i] = _dot(w.lg[i], qddot)
     if has_speed_rows(sh):
         for i in range(sh.m_task, sh.m):
             st.lgx_prev[i] = _speed_row_dot(sh.speed[i], qddot) if finite else 0.0
