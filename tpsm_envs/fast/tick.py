@@ -207,12 +207,17 @@ def update_speed_factor(f_ar, violated, ceiling, step):
 # ------------------------------------------------------------------ level 2
 @kernel
 def reference_sample(kind, s, ts, st, w):
-    """``v_ref(s)`` and its discrete-time derivatives (Appendix) into ``w.vpath``, ``w.vdot``, ``w.vddot``."""
+    """``v_ref(s)`` and its discrete-time derivatives (Appendix) into ``w.vpath``, ``w.vdot``,
+    ``w.vddot``; stores ``v_ref`` and ``vdot_ref`` as the next tick's memories once used."""
     vpath, vdot, vddot = w.vpath, w.vdot, w.vddot
     path(kind, s, vpath)
     for r in range(vpath.shape[0]):
-        vdot[r] = (vpath[r] - st.v_ref_prev[r]) / ts
-        vddot[r] = (vdot[r] - st.vdot_ref_prev[r]) / ts
+        vr = vpath[r]
+        vd = (vr - st.v_ref_prev[r]) / ts
+        vdot[r] = vd
+        vddot[r] = (vd - st.vdot_ref_prev[r]) / ts
+        st.v_ref_prev[r] = vr
+        st.vdot_ref_prev[r] = vd
 
 
 @kernel
@@ -222,6 +227,7 @@ def level2_rows(sh, prm, qdot, offset, st, w):
     Eq. (39): ``A_2 = W_2 J_pq``, ``b_2 = W_2 (vddot_ref + K_2,v e_dot + K_2,p e - Jdot_pq qdot)``;
     eq. (35): ``A_2 = -K_2,1 W_2 J_pq``, ``b_2 = -W_2 sign(e + K_2,1 e_dot) u_2+``;
     ``e = v_ref + offset - v`` (angles wrapped), ``e_dot = vdot_ref - J_pq qdot``.
+    Stores ``J_pq`` as the next tick's ``jac_prev`` once used.
     """
     sp, w2 = prm.sp, prm.w2
     ts = sp[TS]
@@ -235,12 +241,15 @@ def level2_rows(sh, prm, qdot, offset, st, w):
             scale = -sp[K21] * w2[r]
             for j in range(n):
                 a[m + r, j] = scale * jac[r, j]
+                jp[r, j] = jac[r, j]
             b[m + r] = -w2[r] * _sign(e[r] + sp[K21] * edot[r]) * sp[U2P]
         else:
             jdq = 0.0
             for j in range(n):
-                a[m + r, j] = w2[r] * jac[r, j]
-                jdq += ((jac[r, j] - jp[r, j]) / ts) * qdot[j]
+                jrj = jac[r, j]
+                a[m + r, j] = w2[r] * jrj
+                jdq += ((jrj - jp[r, j]) / ts) * qdot[j]
+                jp[r, j] = jrj
             b[m + r] = w2[r] * ((w.vddot[r] + sp[K2V] * edot[r] + sp[K2P] * e[r]) - jdq)
 
 
@@ -452,11 +461,7 @@ def tick(sh, prm, st, speed, offset, w):
     if has_speed_rows(sh):
         for i in range(sh.m_task, sh.m):
             st.lgx_prev[i] = _speed_row_dot(sh.speed[i], qddot) if finite else 0.0
-    for r in range(sh.k):
-        st.v_ref_prev[r] = w.vpath[r]
-        st.vdot_ref_prev[r] = w.vdot[r]
-        for j in range(sh.n):
-            st.jac_prev[r, j] = w.jac[r, j]
+    # (v_ref_prev, vdot_ref_prev and jac_prev are stored by reference_sample and level2_rows.)
     for j in range(sh.n):
         st.qddot_prev[j] = qddot[j]
     st.t[0] += ts
@@ -555,7 +560,12 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
     for r in range(sh.k):
         esq += prm.w2[r] * (w.e[r] * w.e[r])
     o.e_sq_sum[0] += esq
-    qd = _max_abs(st.qdot) if _all_finite(st.qdot) else math.inf
+    qd = 0.0  # max |qdot|, inf if one is not finite (one pass)
+    for v in st.qdot:
+        if not math.isfinite(v):
+            qd = math.inf
+            break
+        qd = max(qd, abs(v))
     if qd > o.max_abs_qdot[0]:
         o.max_abs_qdot[0] = qd
 
