@@ -40,6 +40,7 @@ from tpsm_envs.fast.layout import (
     LAM2,
     LAM3,
     MAX_EXC,
+    PLANAR,
     R_ABORTED,
     R_ACTIVE,
     R_E,
@@ -68,7 +69,7 @@ from tpsm_envs.fast.layout import (
     U2P,
 )
 from tpsm_envs.fast.linalg import priority_solve
-from tpsm_envs.fast.scenarios import evaluate, path, wrap_angle
+from tpsm_envs.fast.scenarios import condition, path, planar_row_dots, planar_rows, puma_rows, wrap_angle
 
 __all__ = ["has_speed_rows", "run", "tick"]
 
@@ -149,8 +150,7 @@ def level1_rows(sh, prm, q, qdot, t, w):
         Whether ``phi``, ``L_g phi`` and ``qdot`` are all finite.
     """
     own = _own_rows(sh)
-    evaluate(sh.kind, prm.geo, q, t, own, w)
-    sigma, grad, dsdt, phi, lg, k1, limit = w.sigma, w.grad, w.dsdt, w.phi, w.lg, prm.k1, prm.limit
+    sigma, phi, lg, limit = w.sigma, w.phi, w.lg, prm.limit
     n = q.shape[0]
     finite = _all_finite(qdot)
     if has_speed_rows(sh):
@@ -163,21 +163,21 @@ def level1_rows(sh, prm, q, qdot, t, w):
             for jj in range(n):
                 lg[i, jj] = 0.0
             lg[i, j] = side
+    if sh.kind == PLANAR:
+        return planar_rows(sh.absolute, prm, q, qdot, not finite, w) and finite
+    puma_rows(prm.geo, q, t, own, w)
+    grad, dsdt, k1 = w.grad, w.dsdt, prm.k1
+    chk = 0.0  # stays 0 while every phi and L_g phi is finite (0 * inf and 0 * nan are nan)
     for i in range(own):
-        rate = _dot(grad[i], qdot)
-        if sh.absolute[i]:
-            ahead = sigma[i] + k1[i] * rate
-            side = 1.0 if ahead >= 0 else -1.0
-            phi[i] = side * ahead - limit[i]
-            sigma[i] = abs(sigma[i]) - limit[i]
-            gain = side * k1[i]
-        else:
-            phi[i] = sigma[i] + k1[i] * (rate + dsdt[i])
-            gain = k1[i]
+        g = grad[i]
+        gain = condition(sh.absolute, k1, limit, i, _dot(g, qdot), dsdt[i], sigma, phi)
+        chk += phi[i] * 0.0
+        li = lg[i]
         for j in range(n):
-            lg[i, j] = gain * grad[i, j]
-        finite = finite and math.isfinite(phi[i]) and _all_finite(lg[i])
-    return finite
+            x = gain * g[j]
+            li[j] = x
+            chk += x * 0.0
+    return finite and chk == 0.0
 
 
 @kernel
@@ -207,12 +207,17 @@ def update_speed_factor(f_ar, violated, ceiling, step):
 # ------------------------------------------------------------------ level 2
 @kernel
 def reference_sample(kind, s, ts, st, w):
-    """``v_ref(s)`` and its discrete-time derivatives (Appendix) into ``w.vpath``, ``w.vdot``, ``w.vddot``."""
+    """``v_ref(s)`` and its discrete-time derivatives (Appendix) into ``w.vpath``, ``w.vdot``,
+    ``w.vddot``; stores ``v_ref`` and ``vdot_ref`` as the next tick's memories once used."""
     vpath, vdot, vddot = w.vpath, w.vdot, w.vddot
     path(kind, s, vpath)
     for r in range(vpath.shape[0]):
-        vdot[r] = (vpath[r] - st.v_ref_prev[r]) / ts
-        vddot[r] = (vdot[r] - st.vdot_ref_prev[r]) / ts
+        vr = vpath[r]
+        vd = (vr - st.v_ref_prev[r]) / ts
+        vdot[r] = vd
+        vddot[r] = (vd - st.vdot_ref_prev[r]) / ts
+        st.v_ref_prev[r] = vr
+        st.vdot_ref_prev[r] = vd
 
 
 @kernel
@@ -222,6 +227,7 @@ def level2_rows(sh, prm, qdot, offset, st, w):
     Eq. (39): ``A_2 = W_2 J_pq``, ``b_2 = W_2 (vddot_ref + K_2,v e_dot + K_2,p e - Jdot_pq qdot)``;
     eq. (35): ``A_2 = -K_2,1 W_2 J_pq``, ``b_2 = -W_2 sign(e + K_2,1 e_dot) u_2+``;
     ``e = v_ref + offset - v`` (angles wrapped), ``e_dot = vdot_ref - J_pq qdot``.
+    Stores ``J_pq`` as the next tick's ``jac_prev`` once used.
     """
     sp, w2 = prm.sp, prm.w2
     ts = sp[TS]
@@ -235,12 +241,15 @@ def level2_rows(sh, prm, qdot, offset, st, w):
             scale = -sp[K21] * w2[r]
             for j in range(n):
                 a[m + r, j] = scale * jac[r, j]
+                jp[r, j] = jac[r, j]
             b[m + r] = -w2[r] * _sign(e[r] + sp[K21] * edot[r]) * sp[U2P]
         else:
             jdq = 0.0
             for j in range(n):
-                a[m + r, j] = w2[r] * jac[r, j]
-                jdq += ((jac[r, j] - jp[r, j]) / ts) * qdot[j]
+                jrj = jac[r, j]
+                a[m + r, j] = w2[r] * jrj
+                jdq += ((jrj - jp[r, j]) / ts) * qdot[j]
+                jp[r, j] = jrj
             b[m + r] = w2[r] * ((w.vddot[r] + sp[K2V] * edot[r] + sp[K2P] * e[r]) - jdq)
 
 
@@ -441,16 +450,18 @@ def tick(sh, prm, st, speed, offset, w):
     st.f_ar[0] = f_ar
     for i in range(sh.m):
         st.phi_prev[i] = phi[i]
-    for i in range(_own_rows(sh)):
-        st.lgx_prev[i] = _dot(w.lg[i], qddot) if finite else 0.0
+    if not finite:
+        for i in range(_own_rows(sh)):
+            st.lgx_prev[i] = 0.0
+    elif sh.kind == PLANAR:
+        planar_row_dots(w.lg, qddot, not _all_finite(qddot), st.lgx_prev)
+    else:
+        for i in range(_own_rows(sh)):
+            st.lgx_prev[i] = _dot(w.lg[i], qddot)
     if has_speed_rows(sh):
         for i in range(sh.m_task, sh.m):
             st.lgx_prev[i] = _speed_row_dot(sh.speed[i], qddot) if finite else 0.0
-    for r in range(sh.k):
-        st.v_ref_prev[r] = w.vpath[r]
-        st.vdot_ref_prev[r] = w.vdot[r]
-        for j in range(sh.n):
-            st.jac_prev[r, j] = w.jac[r, j]
+    # (v_ref_prev, vdot_ref_prev and jac_prev are stored by reference_sample and level2_rows.)
     for j in range(sh.n):
         st.qddot_prev[j] = qddot[j]
     st.t[0] += ts
@@ -549,7 +560,12 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
     for r in range(sh.k):
         esq += prm.w2[r] * (w.e[r] * w.e[r])
     o.e_sq_sum[0] += esq
-    qd = _max_abs(st.qdot) if _all_finite(st.qdot) else math.inf
+    qd = 0.0  # max |qdot|, inf if one is not finite (one pass)
+    for v in st.qdot:
+        if not math.isfinite(v):
+            qd = math.inf
+            break
+        qd = max(qd, abs(v))
     if qd > o.max_abs_qdot[0]:
         o.max_abs_qdot[0] = qd
 
