@@ -103,9 +103,40 @@ def test_puma_no_level2_damping_meets_every_headline_result():
     assert qa > 5.0 and qb > 2.8
     fast_b = [lam for lam, r in rows.items() if r["max_abs_qdot"][1] >= 2.0]
     slow_b = [lam for lam, r in rows.items() if r["max_abs_qdot"][1] < 2.0]
-    assert max(fast_b) < min(slow_b) and min(slow_b) == 0.2
+    assert max(fast_b) < min(slow_b) and min(slow_b) == 0.19
     for lam in slow_b:
         assert any("constraints active" in f for f in rows[lam]["failed"]), lam
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"f_ar0": 1.0},  # the path starts at full speed (deviation 3 undone)
+        {"count_equalities": False},  # eq. (42) on inequalities only (deviation 4 undone)
+        {"damping": (0.01, 0.1, 0.1)},  # the paper's lambda at level 1
+        {"damping": (1e-3, 0.1, 0.01)},  # the paper's lambda at level 3
+        {"projector_rtol": 1e-6},
+        "q0",  # q(0) anywhere inside the rounding of Section 8.3 v (4 decimals)
+    ],
+    ids=["f_ar0", "count_equalities", "lambda_1", "lambda_3", "projector_rtol", "q0_rounding"],
+)
+def test_puma_qdot_b_peak_depends_on_lambda_2_only(puma, overrides):
+    """docs/reproduction.md, "Why max |qdot_B| is above 2 rad/s": the 2.12 rad/s peak
+    is set by lambda_2. The other choices the paper leaves open, and the rounding of
+    q(0), move it by less than 0.02 rad/s, so none of them gives the paper's < 2.
+    """
+    if overrides == "q0":
+        from tpsm_envs.scenarios.puma_bar import PAPER_QA0, PAPER_QB0
+
+        rng = np.random.default_rng(0)
+        overrides = {
+            "qA0": tuple(np.add(PAPER_QA0, rng.uniform(-5e-5, 5e-5, 6))),
+            "qB0": tuple(np.add(PAPER_QB0, rng.uniform(-5e-5, 5e-5, 6))),
+        }
+    qb_default = puma[2]["max_abs_qdot"][1]
+    qb = metrics(simulate(scenarios.make("puma", **overrides), duration=12.0))["max_abs_qdot"][1]
+    assert 2.0 < qb_default < 2.15
+    assert abs(qb - qb_default) < 0.02, (overrides, qb, qb_default)
 
 
 def test_puma_active_counts(puma):

@@ -46,7 +46,7 @@ DEFAULT_DURATION = {"planar": 16.0, "puma": 13.0}
 #: max |qdot_B| is above 2 rad/s"), so its report shows every headline check
 #: against lambda_2 from the paper's 0.01 to the 3R task's 0.3, level 1 at 0.001.
 SWEEPS: dict[str, tuple[str, str, tuple]] = {
-    "puma": ("damping", "lambda_2", tuple((1e-3, lam) for lam in (0.01, 0.03, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3))),
+    "puma": ("damping", "lambda_2", tuple((1e-3, lam) for lam in (0.01, 0.03, 0.05, 0.1, 0.15, 0.19, 0.2, 0.25, 0.3))),
 }
 
 #: Per scenario: (file, title) of the error figure, of the supervisor figure, the
