@@ -106,6 +106,14 @@ def test_puma_no_level2_damping_meets_every_headline_result():
     assert max(fast_b) < min(slow_b) and min(slow_b) == 0.19
     for lam in slow_b:
         assert any("constraints active" in f for f in rows[lam]["failed"]), lam
+    # Frame 11 (t = 9.09 s): "there is no tracking error". The position error is
+    # gone for every lambda_2; the angles recover exactly with the paper's 0.01,
+    # oscillate with a few hundredths of a rad with our 0.1 (the weak angular
+    # rows of W2 J N1 are damped), and stay off by > 0.1 rad from 0.15 on.
+    assert all(r["max_abs_e_after_obstacle"][0] < 3e-3 for r in rows.values())
+    assert rows[0.01]["max_abs_e_after_obstacle"][1] < 1e-3
+    assert 0.02 < rows[0.1]["max_abs_e_after_obstacle"][1] < 0.05
+    assert all(rows[lam]["max_abs_e_after_obstacle"][1] > 0.1 for lam in rows if lam >= 0.15)
 
 
 @pytest.mark.parametrize(

@@ -40,6 +40,9 @@ VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
 
 DEFAULT_DURATION = {"planar": 16.0, "puma": 13.0}
 
+#: Time of the PUMA's frame 11 [s] (Section 8.4: "there is no tracking error").
+FRAME11_T = 9.09
+
 #: Sensitivity sweeps run beside the default (``compare=True``): scenario ->
 #: (field, label, values). The PUMA's joint speeds depend on the level-2 damping
 #: more than on anything else the paper leaves open (docs/reproduction.md, "Why
@@ -86,7 +89,9 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         [rad/s]), ``max_active_level1`` (rows, equalities included),
         ``max_active_inequalities``, ``active_intervals`` (group -> list of
         [t_start, t_end]), ``band``, ``ticks``, ``wall_time_s``, ``us_per_tick``,
-        ``aborted`` / ``reason``, ``backend``.
+        ``aborted`` / ``reason``, ``backend``; for the PUMA task also
+        ``max_abs_e_gamma`` [rad] and ``max_abs_e_after_obstacle`` (max abs
+        position [m] and angle [rad] error from frame 11, t = 9.09 s, on).
     """
     eq = tr.equality
     ineq = ~eq
@@ -132,6 +137,11 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         }
     else:
         out["max_abs_e_gamma"] = float(np.abs(tr.e[:, 5]).max())
+        # Frame 11 (t = 9.09 s, past the sphere): "there is no tracking error".
+        after = tr.e[_at(tr, FRAME11_T) :]
+        out["max_abs_e_after_obstacle"] = (
+            [float(np.abs(after[:, :3]).max()), float(np.abs(after[:, 3:]).max())] if len(after) else None
+        )
     return out
 
 
@@ -353,6 +363,7 @@ def sweep(name: str, *, engine: str = "auto", progress: bool = False) -> list[di
                 "max_abs_qdot": m["max_abs_qdot"],
                 "active_intervals": {g: [iv[0][0], iv[-1][1]] for g, iv in m["active_intervals"].items() if iv},
                 "t_end": m["t_end"],
+                "max_abs_e_after_obstacle": m.get("max_abs_e_after_obstacle"),
             }
         )
     return rows
@@ -470,23 +481,27 @@ def _jsonable(x: Any) -> Any:
 def _sweep_lines(sw: dict) -> list[str]:
     rows = sw["rows"]
     groups = list(rows[0]["active_intervals"])
+    after = any(r.get("max_abs_e_after_obstacle") for r in rows)
     lines = [
         "",
         f"## Sensitivity: the headline checks against {sw['label']} (field `{sw['field']}`)",
         "",
         f"| {sw['label']} | max abs qdot per robot [rad/s] | "
         + " | ".join(f"{g} active [s]" for g in groups)
+        + (f" | max abs e from t = {FRAME11_T} s: position [mm], angle [rad]" if after else "")
         + " | path end [s] | checks passed | differs from the paper |",
-        "| --- | --- |" + " --- |" * len(groups) + " --- | --- | --- |",
+        "| --- | --- |" + " --- |" * (len(groups) + after) + " --- | --- | --- |",
     ]
     for r in rows:
         value = r["value"][-1] if isinstance(r["value"], (list, tuple)) else r["value"]
         ivs = [r["active_intervals"].get(g) for g in groups]
+        ea = r.get("max_abs_e_after_obstacle")
         lines.append(
             f"| {value:g} | "
             + ", ".join(f"{x:.2f}" for x in r["max_abs_qdot"])
             + " | "
             + " | ".join("never" if iv is None else f"{iv[0]:.2f}-{iv[1]:.2f}" for iv in ivs)
+            + ((" | -" if ea is None else f" | {1e3 * ea[0]:.2f}, {ea[1]:.3f}") if after else "")
             + f" | {_fmt(r['t_end'])} | {r['passed']} of {r['of']} | {_md(', '.join(r['failed']) or 'none')} |"
         )
     return lines
