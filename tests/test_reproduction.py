@@ -147,6 +147,26 @@ def test_puma_qdot_b_peak_depends_on_lambda_2_only(puma, overrides):
     assert abs(qb - qb_default) < 0.02, (overrides, qb, qb_default)
 
 
+def test_puma_literal_appendix_overshoots_at_the_bar_tilt_limit():
+    """docs/reproduction.md, deviation 2: the Appendix as written reproduces the
+    collision rows inside the band, but the bar-tilt row is pushed past zero
+    faster than u1+ takes it back (4.46-6.28 s), the bar tilts beyond theta_max and
+    eq. (42) brakes the path, which ends at 10.41 s instead of 10 s."""
+    sc = scenarios.make("puma", literal=True)
+    tr = simulate(sc, duration=13.0)
+    band = sc.params.band_limit
+    tilt, coll = tr.groups["bar_tilt"], tr.groups["collision"]
+    assert tr.phi[:, tilt].max() > 4 * band  # measured 0.0118, 5.9 bands
+    assert 1e-3 < tr.sigma[:, tilt].max() < 5e-3  # +2.9e-3 rad beyond theta_max
+    over = tr.t[np.flatnonzero(tr.phi[:, tilt].max(axis=1) > band)]
+    assert 4.3 < over[0] < 4.6 and 6.0 < over[-1] < 6.5
+    assert tr.phi[:, coll].max() <= band and tr.sigma[:, coll].max() < 0.0
+    slow = tr.t[np.flatnonzero(tr.f_ar < 1.0)]
+    assert 0.08 < slow.size / tr.t.size < 0.2 and slow[0] > 4.0 and slow[-1] < 6.5
+    assert tr.f_ar.min() < 0.05
+    assert 10.3 < tr.t_end < 10.55
+
+
 def test_puma_active_counts(puma):
     _, _, m = puma
     assert m["max_active_inequalities"] == 3  # "up to three active inequality constraints"
