@@ -212,7 +212,7 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             _interval_check(m, "collision", (1.8, 8.2), 0.15),
             _interval_check(m, "bar_tilt", (4.4, 5.8), 0.15),
             Check(
-                "yaw error stops growing at",
+                "e_gamma (the paper's yaw) stops growing at",
                 "0.5 rad",
                 _fmt(m["max_abs_e_gamma"]),
                 abs(m["max_abs_e_gamma"] - 0.5) <= 0.03,
