@@ -199,9 +199,9 @@ band, ``info[agent]["shield"]["max_excess"] > 0``, or a safe stop latched).
 ``s``, ``progress``, ``tracking_error``, ``ticks``, ``is_success``,
 ``end_error`` (its own, unclipped, (d,) [m]), ``end_offset`` (its own
 ``delta_i`` [m]) and ``command`` (``speed`` and the coordination ``offset``,
-(k,) [m]/[rad], applied in the step). The planar task inherits the known
-eq. (53) limitation of the single-agent manual (a bar angle crossing zero
-fast can leave the band).
+(k,) [m]/[rad], applied in the step). The bar-angle limit of eq. (53) is the
+single-agent environments' smooth pair (:class:`~tpsm_envs.supervisor.AbsoluteLimit`),
+so a bar angle crossing zero fast does not make phi jump.
 
 ## Starting State
 
