@@ -20,8 +20,9 @@ a free-running 3R trajectory tightly everywhere. So:
    CPUs and NumPy/BLAS builds (different summation orders and FMA use).
 2. Free runs: PUMA follows the reference free-running to ~2e-9 rad over all
    50,125 ticks with identical active sets; the 3R run to ~1e-7 rad until
-   t ~ 3.7 s and within ~1e-3 rad to the end, with the same number of ticks
-   and identical s and f_AR. Those are asserted with their own (looser,
+   t ~ 5.5 s and within 7.3e-6 rad to the end (identical active sets on this
+   machine; another CPU may separate it, as above), with the same number of
+   ticks and identical s and f_AR. Those are asserted with their own (looser,
    measured) bounds.
 3. A PUMA run with a sinusoidal disturbance and a moved, moving obstacle,
    windowed as in 1; and both scenarios with joint-speed limits (``qdot_max``)
@@ -53,15 +54,17 @@ from tpsm_envs.supervisor.linalg import priority_solve as reference_priority_sol
 WINDOW = 500
 
 #: Tolerances of the windowed comparison (max over every tick of a run). Measured on
-#: this machine (worst of the two paper runs and the disturbed run): q 1.4e-13 rad,
-#: qdot 1.2e-12 rad/s, qddot 2.1e-9 rad/s^2 (|qddot| up to ~600), phi 1.8e-13, s and
-#: f_AR identical, active sets identical. The tolerances are ~1e4 above: room for
+#: this machine (worst of the two paper runs and the disturbed run, all three the
+#: 3R run's): q 1.7e-14 rad, qdot 4.8e-13 rad/s, qddot 1.0e-9 rad/s^2 (|qddot| up to
+#: ~600), phi 4.6e-14, s and f_AR identical, active sets identical. The tolerances are
+#: 1e4 or more above: room for
 #: other CPUs and NumPy/BLAS builds (summation order, FMA), still far below any
 #: physical scale (the band of eq. 41 is Ts u_1+ = 2e-3 .. 5e-3).
 TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12, "sdot": 1e-12}
 
-#: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad with
-#: identical active sets; 3R q 1.2e-3 rad (565 of 12,416 ticks with another active set).
+#: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad and 3R q
+#: 7.3e-6 rad, both with identical active sets (the 3R bound is loose on purpose: one
+#: ulp of q0 moves the reference's own 3R run by 0.28 rad).
 FREE_PUMA_Q = 1e-6
 FREE_PLANAR_Q = 2e-2
 

@@ -338,6 +338,9 @@ def test_literal_variant_is_the_appendix_as_written():
 
 
 def test_make_accepts_a_parameter_instance_with_overrides():
+    with pytest.raises(ConfigurationError, match=r"literal.*PlanarBarParams\.literal"):
+        scenarios.make(PlanarBarParams(), literal=True)  # not silently ignored
+    assert scenarios.make(PlanarBarParams.literal()).supervisor.config.switching == "current"
     sc = scenarios.make(PlanarBarParams(), K3=20.0)
     assert sc.params.K3 == 20.0 and sc.name == "planar"
     sc = scenarios.make(PumaBarParams(theta_max=0.4))

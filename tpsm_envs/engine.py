@@ -51,8 +51,9 @@ class StepSummary:
     """What happened during one :meth:`Engine.run` call.
 
     Attributes:
-        ticks: Supervisor ticks run (fewer than asked when the path ended or
-            the system came to rest after a safe stop).
+        ticks: Supervisor ticks run (fewer than asked when the path ended, when
+            a safe stop latched (unless ``until_stopped``), or when the system
+            came to rest after a safe stop).
         t: Time after the call [s].
         s: Path parameter after the call; ``ds`` its increase in this call.
         f_ar: Speed factor after the call; ``f_ar_min`` its minimum over the ticks.

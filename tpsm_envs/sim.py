@@ -47,6 +47,7 @@ class Trajectory:
         joints: Slice of each robot's joints in q.
         backend: Engine that produced it ("reference" or "fast").
         wall_time_s: Wall-clock time of the run [s].
+        meta: Free-form extra information about the run (empty by default).
     """
 
     scenario: str

@@ -61,18 +61,27 @@ def make(name: str | SupervisorParams, literal: bool = False, **overrides: Any) 
 
     Args:
         name: ``"planar"`` or ``"puma"``, or a parameter dataclass instance.
-        literal: Use the Appendix-as-written variant (see :func:`params_for`).
+        literal: Use the Appendix-as-written variant (see :func:`params_for`);
+            only with a scenario name (for an instance, build it with
+            ``PlanarBarParams.literal(...)`` / ``PumaBarParams.literal(...)``).
         **overrides: Parameter overrides.
 
     Returns:
         The :class:`Scenario`; its start state is checked against level 1.
 
     Raises:
-        ConfigurationError: Bad name or parameter.
+        ConfigurationError: Bad name or parameter, or ``literal`` with a
+            parameter instance.
         InfeasibleStartError: The start state violates level 1.
     """
     if isinstance(name, SupervisorParams):
-        if overrides or literal:
+        if literal:
+            raise ConfigurationError(
+                "literal",
+                f"applies to a scenario name, not to a {type(name).__name__} instance; "
+                f"build the instance with {type(name).__name__}.literal(...) instead",
+            )
+        if overrides:
             name = name.replace(**overrides)
         params = name
         kind = "planar" if isinstance(params, PlanarBarParams) else "puma"

@@ -230,7 +230,8 @@ class SupervisorParams:
     @classmethod
     def literal(cls, **changes: Any):
         """The Appendix as written: lambda = 0.01 on every level, the literal
-        switching rule on phi(k), and the path starting at full speed (f_AR = 1).
+        switching rule on phi(k), the path starting at full speed (f_AR = 1), and
+        eq. (42) on the level-1 inequalities only (``count_equalities=False``).
 
         This is the variant docs/reproduction.md shows beside the default.
         """
@@ -283,7 +284,7 @@ class Scenario:
         params: The validated parameter dataclass.
         supervisor: The reference (NumPy) supervisor.
         q0, qdot0: Start state, shape (n,).
-        robots: Number of robots; ``joints[i]`` the slice of robot i in q.
+        joints: ``joints[i]`` is the slice of robot i's joints in q (one per robot).
         group_names: Level-1 constraint groups (for reports and plots).
         disturbance: ``d_c(t, q, qdot) -> (n,)`` of eq. (5), or None.
         geometry: Callable giving the drawable geometry at a configuration.

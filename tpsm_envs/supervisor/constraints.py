@@ -81,7 +81,8 @@ class Constraint(ABC):
         size: Number of rows m.
         equality: True for ``phi = 0`` rows (two-sided sliding), False for
             ``phi <= 0``.
-        row_names: Optional label per row; default ``name[i]``.
+        row_names: Optional label per row; default ``name[i]`` (i = 0..m-1),
+            or just ``name`` for a one-row group.
     """
 
     def __init__(self, name: str, size: int, equality: bool = False, row_names: list[str] | None = None) -> None:

@@ -2,10 +2,12 @@
 
 The paper's Appendix uses the damped (regularised) pseudoinverse of eq. (14) for
 the solutions and the exact Moore-Penrose pseudoinverse for the null-space
-projectors of eq. (13). The exact pseudoinverse needs a rank tolerance: singular
-values below ``rtol * s_max`` count as zero (NOTES, "Detail 1": with numpy's
-default tolerance a round-off singular value of A_2 N_1 was inverted and the
-rigid-body constraint broke).
+projectors of eq. (13). The exact pseudoinverse needs a rank tolerance (NOTES,
+"Detail 1": with numpy's default tolerance a round-off singular value of A_2 N_1
+was inverted and the rigid-body constraint broke): :func:`pinv` treats singular
+values at or below ``rtol * s_max`` as zero, :func:`priority_solve` those at or
+below ``rtol * |A_i|_F`` of the level's own matrix, so that a level whose
+projected matrix is all round-off counts as rank 0.
 
 One SVD per level gives both the damped solution and the projector.
 """
