@@ -479,3 +479,17 @@ def test_level_1_holds_under_a_bounded_disturbance():
     ts = sc.sample_time
     applied = (tr.qdot[1:] - tr.qdot[:-1]) / ts - tr.qddot[:-1]
     np.testing.assert_allclose(applied, np.array([dist(t) for t in tr.t[:-1]]), atol=1e-6)
+
+
+def test_simulate_progress_bar_ends_at_the_run_that_happened(capsys):
+    """The bar's total is the time limit; a run that ends earlier (path end, or a
+    safe stop brought to rest) closes it at 100 % with the reason, and the
+    trajectory is the one without a bar."""
+    sc = scenarios.make("planar", literal=True)  # stops at ~0.6 s (excursion)
+    quiet = tpsm_envs.simulate(sc, duration=3.0)
+    shown = tpsm_envs.simulate(sc, duration=3.0, progress=True)
+    np.testing.assert_array_equal(shown.q, quiet.q)
+    assert shown.reason == quiet.reason == "excursion"
+    err = capsys.readouterr().err.replace("\r", "\n")
+    last = [line for line in err.splitlines() if line.strip()][-1]
+    assert f"{shown.ticks}/{shown.ticks}" in last and "100%" in last and "excursion" in last

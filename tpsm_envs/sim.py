@@ -178,6 +178,10 @@ def simulate(
             break
     wall = time.perf_counter() - start
     if bar is not None:
+        if bar.n < n_max:  # the path ended (or the brake came to rest) before the time limit
+            bar.total = bar.n
+            bar.set_postfix_str(eng.reason or "path finished", refresh=False)
+            bar.refresh()
         bar.close()
     sup = scenario.supervisor
     return Trajectory(
