@@ -261,13 +261,15 @@ def test_metrics_json_fields(planar):
     json.dumps(m)
 
 
-def test_cli_reproduce_writes_figures_metrics_report(tmp_path):
+def test_cli_reproduce_writes_figures_metrics_report(tmp_path, capsys):
     from tpsm_envs.cli import main
 
     out = tmp_path / "planar"
     assert main(["reproduce", "planar", "--out", str(out), "--quiet", "--no-compare"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["scenario"] == "planar" and m["ticks"] > 10000
+    summary = capsys.readouterr().out.splitlines()[0]
+    assert f"path end t = {m['t_end']:.3f} s;" in summary and "headline results match the paper" in summary
     report = (out / "report.md").read_text()
     assert "| quantity | paper | ours |" in report
     for name in ("fig4_tracking_error.png", "fig5_supervisor.png"):

@@ -45,8 +45,9 @@ def _reproduce(args: argparse.Namespace) -> int:
             name, out, engine=args.engine, compare=not args.no_compare, progress=not args.quiet, overrides=overrides
         )
         passed = sum(c["ok"] for c in m["checks"])
+        t_end = "not reached" if m["t_end"] is None else f"t = {m['t_end']:.3f} s"
         print(
-            f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end t = {m['t_end']} s; "
+            f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end {t_end}; "
             f"{m['us_per_tick']:.2f} us/tick ({m['backend']}). Report: {out}/report.md"
         )
         for c in m["checks"]:
