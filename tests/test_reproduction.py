@@ -15,6 +15,7 @@ import pytest
 
 from tpsm_envs import scenarios, simulate
 from tpsm_envs.reproduce import metrics
+from tpsm_envs.scenarios.puma_bar import PAPER_QA0, PAPER_QB0
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +117,15 @@ def test_puma_no_level2_damping_meets_every_headline_result():
     assert all(rows[lam]["max_abs_e_after_obstacle"][1] > 0.1 for lam in rows if lam >= 0.15)
 
 
+def _q0_within_rounding(seed: int = 0) -> dict:
+    """A start drawn inside the rounding of Section 8.3 v (4 decimals: +-5e-5 rad per joint)."""
+    rng = np.random.default_rng(seed)
+    return {
+        "qA0": tuple(np.add(PAPER_QA0, rng.uniform(-5e-5, 5e-5, 6))),
+        "qB0": tuple(np.add(PAPER_QB0, rng.uniform(-5e-5, 5e-5, 6))),
+    }
+
+
 @pytest.mark.parametrize(
     "overrides",
     [
@@ -124,7 +134,7 @@ def test_puma_no_level2_damping_meets_every_headline_result():
         {"damping": (0.01, 0.1, 0.1)},  # the paper's lambda at level 1
         {"damping": (1e-3, 0.1, 0.01)},  # the paper's lambda at level 3
         {"projector_rtol": 1e-6},
-        "q0",  # q(0) anywhere inside the rounding of Section 8.3 v (4 decimals)
+        _q0_within_rounding(),
     ],
     ids=["f_ar0", "count_equalities", "lambda_1", "lambda_3", "projector_rtol", "q0_rounding"],
 )
@@ -133,14 +143,6 @@ def test_puma_qdot_b_peak_depends_on_lambda_2_only(puma, overrides):
     is set by lambda_2. The other choices the paper leaves open, and the rounding of
     q(0), move it by less than 0.02 rad/s, so none of them gives the paper's < 2.
     """
-    if overrides == "q0":
-        from tpsm_envs.scenarios.puma_bar import PAPER_QA0, PAPER_QB0
-
-        rng = np.random.default_rng(0)
-        overrides = {
-            "qA0": tuple(np.add(PAPER_QA0, rng.uniform(-5e-5, 5e-5, 6))),
-            "qB0": tuple(np.add(PAPER_QB0, rng.uniform(-5e-5, 5e-5, 6))),
-        }
     qb_default = puma[2]["max_abs_qdot"][1]
     qb = metrics(simulate(scenarios.make("puma", **overrides), duration=12.0))["max_abs_qdot"][1]
     assert 2.0 < qb_default < 2.15
