@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines import configs as _configs
 from baselines.common import (
     ACTION_MODES,
     ENV_IDS,
@@ -57,8 +58,9 @@ from baselines.policies import ALGORITHMS, AnalyticPolicy, algorithm_class, dete
 
 __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "train"]
 
-#: The folder of the YAML hyper-parameter files (``configs/`` of the repository).
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: The folder of the YAML hyper-parameter files: ``configs/`` of the repository, installed
+#: as the package :mod:`baselines.configs`, so a wheel finds the same files as a clone.
+CONFIG_DIR = Path(_configs.__file__).resolve().parent
 
 #: The keys of a training configuration besides the per-environment sections, with their defaults.
 RUN_KEYS: dict[str, Any] = {
@@ -578,7 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", default=None, help=f"one of {', '.join(ALGORITHMS)} (read from the model with --resume)")
     p.add_argument("--env", default=None, help="planar, puma, or a full id (read from run.json with --resume)")
     p.add_argument("--action-mode", choices=ACTION_MODES, default=None, help="default: the config's (speed)")
-    p.add_argument("--config", default=None, help="YAML file (default: configs/ALGO.yaml)")
+    p.add_argument("--config", default=None, help="YAML file (default: configs/ALGO.yaml, shipped in the wheel)")
     p.add_argument(
         "--set",
         nargs="+",

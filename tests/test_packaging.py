@@ -1,0 +1,96 @@
+"""What a user who installs the wheel (not a clone) gets.
+
+``pyproject.toml`` lists its packages by hand, because the repository's top-level
+``configs/`` ships inside the wheel as the package ``baselines.configs`` (the default
+YAML files of ``tpsm-train``). These tests keep that list complete and check the wheel
+itself: built from this tree, it must hold every module, the configs and the licence.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+
+
+def _setuptools_config() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+
+
+def _source_packages() -> set[str]:
+    """Every package (folder with ``__init__.py``) under tpsm_envs/ and baselines/."""
+    found = set()
+    for top in ("tpsm_envs", "baselines"):
+        for init in (ROOT / top).rglob("__init__.py"):
+            found.add(".".join(init.parent.relative_to(ROOT).parts))
+    return found
+
+
+def test_pyproject_lists_every_package():
+    cfg = _setuptools_config()
+    listed, wanted = set(cfg["packages"]), _source_packages() | {"baselines.configs"}
+    assert listed == wanted, (
+        "pyproject.toml [tool.setuptools] packages is out of date: "
+        f"missing {sorted(wanted - listed)}, extra {sorted(listed - wanted)}"
+    )
+    assert cfg["package-dir"] == {"baselines.configs": "configs"}
+
+
+def test_every_config_file_is_package_data():
+    patterns = _setuptools_config()["package-data"]["baselines.configs"]
+    files = [p.name for p in (ROOT / "configs").iterdir() if p.is_file()]
+    left_out = [f for f in files if f != "__init__.py" and not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
+    assert left_out == [], f"configs/ files the wheel would leave out: {left_out}"
+    assert {"ppo.yaml", "sac.yaml", "td3.yaml"} <= set(files)
+
+
+def test_train_reads_its_configs_from_the_installed_package():
+    import baselines.configs
+
+    from baselines.train import CONFIG_DIR
+
+    assert Path(baselines.configs.__file__).resolve().parent == CONFIG_DIR
+    for algo in ("ppo", "sac", "td3"):
+        assert (CONFIG_DIR / f"{algo}.yaml").is_file()
+
+
+#: What the build reads: the wheel is built from a copy of these, never in the working
+#: tree, whose build/ folder (left by earlier builds) would hide a package left out.
+BUILD_INPUTS = ("pyproject.toml", "README.md", "LICENSE", "tpsm_envs", "baselines", "configs")
+
+
+def test_wheel_holds_modules_configs_and_licence(tmp_path):
+    """Build the wheel as pip would (isolated build, setuptools from the index)."""
+    src, dist = tmp_path / "src", tmp_path / "dist"
+    for name in BUILD_INPUTS:
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            src.mkdir(exist_ok=True)
+            shutil.copy2(ROOT / name, src / name)
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "--wheel-dir", str(dist), str(src)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "deprecated" not in out.stderr.lower(), out.stderr[-2000:]
+    (wheel,) = dist.glob("tpsm_envs-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    expected = {str(p.relative_to(ROOT)) for top in ("tpsm_envs", "baselines") for p in (ROOT / top).rglob("*.py")}
+    assert expected - names == set(), f"modules missing from the wheel: {sorted(expected - names)}"
+    for name in ("__init__.py", "ppo.yaml", "sac.yaml", "td3.yaml"):
+        assert f"baselines/configs/{name}" in names
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    assert "tpsm_envs/py.typed" in names
+    metadata = next(zipfile.ZipFile(wheel).read(n).decode() for n in names if n.endswith(".dist-info/METADATA"))
+    assert "License-Expression: MIT" in metadata
