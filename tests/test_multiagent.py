@@ -681,8 +681,9 @@ def test_shared_policy_vec_env_layout_ids_and_autoreset():
         SharedPolicyVecEnv([])
 
 
-def test_shared_policy_ppo_learns_and_drives_both_robots():
+def test_shared_policy_ppo_learns_and_drives_both_robots(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")  # the [rl] extra
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))  # SB3 makes its logger a folder; not /tmp/SB3-*
     from stable_baselines3 import PPO
 
     from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv, joint_action
@@ -698,8 +699,9 @@ def test_shared_policy_ppo_learns_and_drives_both_robots():
     env.step(actions)
 
 
-def test_train_multiagent_script(tmp_path, capsys):
+def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     pytest.importorskip("stable_baselines3")  # the [rl] extra
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # SB3 makes its logger a folder; not /tmp/SB3-*
     from baselines import train_multiagent
 
     out = tmp_path / "run"
