@@ -332,24 +332,40 @@ def test_an_obstacle_placed_on_the_bar_is_refused_at_reset_and_the_episode_goes_
     assert not terminated and info["t"] == pytest.approx(2 * FAST_DT)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="Gymnasium 1.4 PassiveEnvChecker (added by gym.make): when the first reset() raises, its "
-    "_previous_data stays None and the first step() raises TypeError('cannot unpack non-iterable NoneType "
-    "object') in env_data_reuse_passive_checker; upstream, not in tpsm_envs (the bare environment works)",
-)
-def test_gymnasium_checker_after_a_failed_first_reset():
-    bare = PumaBarCarryEnv(backend=BACKEND, control_dt=FAST_DT)
-    with pytest.raises(InfeasibleStartError):
-        bare.reset(options={"obstacle_center": (0.51, 1.11, 0.35)})
-    bare.reset(seed=0)
-    bare.step(neutral(bare))  # fine without the checker
-    env = gym.make(PUMA, backend=BACKEND, control_dt=FAST_DT)
+def _failed_first_reset_then_steps(env) -> None:
     with pytest.raises(InfeasibleStartError):
         env.reset(options={"obstacle_center": (0.51, 1.11, 0.35)})
     env.reset(seed=0)
-    env.step(neutral(env))
+    for k in range(3):
+        _, _, terminated, _, info = env.step(neutral(env))
+        assert not terminated and info["t"] == pytest.approx((k + 1) * FAST_DT)
+
+
+@pytest.mark.parametrize("how", ["bare", "gym.make", "gym.make_vec"])
+def test_a_failed_first_reset_leaves_the_environment_usable(how):
+    """gym.make adds no PassiveEnvChecker (registered with disable_env_checker=True; see below)."""
+    if how == "bare":
+        _failed_first_reset_then_steps(PumaBarCarryEnv(backend=BACKEND, control_dt=FAST_DT))
+    elif how == "gym.make":
+        _failed_first_reset_then_steps(gym.make(PUMA, backend=BACKEND, control_dt=FAST_DT))
+    else:
+        envs = gym.make_vec(PUMA, num_envs=1, vectorization_mode="sync", backend=BACKEND, control_dt=FAST_DT)
+        with pytest.raises(InfeasibleStartError):
+            envs.reset(options={"obstacle_center": (0.51, 1.11, 0.35)})
+        envs.reset(seed=0)
+        for _ in range(3):
+            envs.step(np.zeros(envs.action_space.shape, dtype=np.float32))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=TypeError,
+    reason="Gymnasium 1.4 PassiveEnvChecker (gym.make(..., disable_env_checker=False)): when the first "
+    "reset() raises, its _previous_data stays None and every later step() raises TypeError('cannot unpack "
+    "non-iterable NoneType object') in env_data_reuse_passive_checker; upstream, not in tpsm_envs",
+)
+def test_gymnasium_passive_checker_after_a_failed_first_reset():
+    _failed_first_reset_then_steps(gym.make(PUMA, backend=BACKEND, control_dt=FAST_DT, disable_env_checker=False))
 
 
 # ------------------------------------------------- scenario parameters

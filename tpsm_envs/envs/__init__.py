@@ -12,6 +12,13 @@ points, so no environment module is imported until one is made)::
 
 Each id is also registered without the namespace (``"PlanarBarCarry-v0"``),
 which is what the ``"tpsm_envs:PlanarBarCarry-v0"`` form looks up.
+
+The ids are registered with ``disable_env_checker=True``: Gymnasium's
+``PassiveEnvChecker`` (1.4) breaks for good when the first ``reset`` raises, as ours
+does on a start outside level 1 or a bad option (every later ``step`` raises
+``TypeError`` inside the checker). The environments pass the full
+``gymnasium.utils.env_checker.check_env`` in the test suite instead;
+``gym.make(id, disable_env_checker=False)`` brings the passive checker back.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ ENV_IDS = tuple(f"tpsm_envs/{name}" for name in _ENTRY_POINTS)
 for _name, _entry in _ENTRY_POINTS.items():
     for _id in (f"tpsm_envs/{_name}", _name):
         if _id not in registry:
-            register(id=_id, entry_point=_entry, max_episode_steps=MAX_EPISODE_STEPS)
+            register(id=_id, entry_point=_entry, max_episode_steps=MAX_EPISODE_STEPS, disable_env_checker=True)
 
 _LAZY = {
     "PlanarBarCarryEnv": "tpsm_envs.envs.planar_bar_carry_v0",
