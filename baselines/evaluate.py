@@ -38,6 +38,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import tpsm_envs
 from baselines.common import (
     ACTION_MODES,
     BaselinesError,
@@ -48,6 +49,7 @@ from baselines.common import (
     resolve_env_id,
 )
 from baselines.policies import Policy, SB3Policy, load_policy
+from tpsm_envs._paths import prepare_output_dir
 
 __all__ = [
     "METRICS",
@@ -519,6 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate a policy (the paper's analytic controller, a random policy or a trained "
         "stable-baselines3 model) on a bar-carrying environment.",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {tpsm_envs.__version__}")
     p.add_argument("--env", required=True, help="planar, puma, or a full id such as tpsm_envs/PlanarBarCarry-v0")
     p.add_argument("--policy", default="analytic", help="analytic | random | PATH.zip (PPO, SAC or TD3)")
     p.add_argument("--episodes", type=int, default=5, help="episodes per seed (default: 5)")
@@ -553,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    out = Path(args.out)
+    out = prepare_output_dir(args.out)  # before the episodes, not after them
     result = evaluate(
         args.policy,
         args.env,

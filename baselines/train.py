@@ -32,6 +32,7 @@ import datetime as _dt
 import inspect
 import json
 import re
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -40,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+import tpsm_envs
 from baselines import configs as _configs
 from baselines.common import (
     ACTION_MODES,
@@ -55,6 +57,7 @@ from baselines.common import (
 )
 from baselines.evaluate import aggregate, evaluate_policy
 from baselines.policies import ALGORITHMS, AnalyticPolicy, algorithm_class, detect_algorithm, read_sidecar
+from tpsm_envs._paths import prepare_output_dir
 
 __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "train"]
 
@@ -406,6 +409,7 @@ def train(
     overrides: dict[str, Any] | None = None,
     out: str | Path | None = None,
     resume: str | Path | None = None,
+    force: bool = False,
     progress: bool = True,
     verbose: int = 0,
     command: str = "",
@@ -421,6 +425,8 @@ def train(
         resume: A model ``.zip`` to continue from: its weights, optimiser state,
             timestep count and (SB3 off-policy) replay buffer; training goes on
             until ``total_timesteps`` in all.
+        force: Train into an ``out`` that holds a previous run (its ``model.zip`` or
+            ``run.json``), replacing it; without it, that is an error.
         progress: Show the progress bar.
         verbose: stable-baselines3 verbosity.
         command: The command line, recorded in ``run.json``.
@@ -430,10 +436,11 @@ def train(
 
     Raises:
         BaselinesError: Unknown algorithm / environment / key, a missing file,
-            a resume that disagrees with ``algo`` or ``env``, or nothing left to train.
+            a resume that disagrees with ``algo`` or ``env``, nothing left to train,
+            an ``out`` that holds a previous run (without ``force``), or
+            hyper-parameters that stable-baselines3 refuses.
+        ConfigurationError: ``out`` cannot be created or written.
     """
-    import torch
-
     overrides = dict(overrides or {})
     base = None
     resume_path = None
@@ -468,7 +475,35 @@ def train(
             else Path("runs") / f"{config['algo']}-{name}-{config['action_mode'].replace('+', '-')}-s{config['seed']}"
         )
     run_dir = Path(out)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if resume_path is None and not force:
+        previous = [name for name in ("model.zip", "run.json") if (run_dir / name).is_file()]
+        if previous:
+            raise BaselinesError(
+                f"{run_dir} holds a previous run ({', '.join(previous)}): give another --out, "
+                "--resume to continue it, or --force to replace it"
+            )
+    created = not run_dir.exists()
+    prepare_output_dir(run_dir)
+    try:
+        return _train_into(run_dir, config, overrides, resume_path, progress, verbose, command)
+    except BaselinesError:
+        if created:  # nothing trained: leave no half-made run folder behind
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+
+
+def _train_into(
+    run_dir: Path,
+    config: dict[str, Any],
+    overrides: dict[str, Any],
+    resume_path: Path | None,
+    progress: bool,
+    verbose: int,
+    command: str,
+) -> dict[str, Any]:
+    """The body of :func:`train` once the run folder is there."""
+    import torch
+
     torch.set_num_threads(config["torch_threads"])
     cls = algorithm_class(config["algo"])
     vec_env = _make_vec_env(config, run_dir / "monitor", append=resume_path is not None)
@@ -490,16 +525,20 @@ def train(
         replay_loaded = int(model.replay_buffer.size()) if hasattr(model, "replay_buffer") else None
         start_steps = int(model.num_timesteps)
     else:
-        model = cls(
-            config["policy"],
-            vec_env,
-            tensorboard_log=tb,
-            policy_kwargs=_policy_kwargs(config["policy_kwargs"]),
-            verbose=verbose,
-            seed=config["seed"],
-            device=config["device"],
-            **_hyperparams(config["hyperparams"], action_dim),
-        )
+        try:
+            model = cls(
+                config["policy"],
+                vec_env,
+                tensorboard_log=tb,
+                policy_kwargs=_policy_kwargs(config["policy_kwargs"]),
+                verbose=verbose,
+                seed=config["seed"],
+                device=config["device"],
+                **_hyperparams(config["hyperparams"], action_dim),
+            )
+        except (AssertionError, ValueError, TypeError, RuntimeError) as exc:  # SB3 / torch checks
+            vec_env.close()
+            raise BaselinesError(f"stable-baselines3 refused the {config['algo'].upper()} settings: {exc}") from None
         start_steps = 0
         replay_loaded = None
     remaining = config["total_timesteps"] - start_steps
@@ -577,6 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train a stable-baselines3 agent (PPO, SAC, TD3) on a bar-carrying environment, "
         "evaluated periodically against the paper's analytic controller.",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {tpsm_envs.__version__}")
     p.add_argument("--algo", default=None, help=f"one of {', '.join(ALGORITHMS)} (read from the model with --resume)")
     p.add_argument("--env", default=None, help="planar, puma, or a full id (read from run.json with --resume)")
     p.add_argument("--action-mode", choices=ACTION_MODES, default=None, help="default: the config's (speed)")
@@ -594,6 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("auto", "fast", "reference"), default=None, help="engine (default: auto)")
     p.add_argument("--out", default=None, help="run folder (default: runs/ALGO-ENV-MODE-sSEED)")
     p.add_argument("--resume", default=None, metavar="PATH", help="continue from a model or checkpoint .zip")
+    p.add_argument("--force", action="store_true", help="train into an --out that holds a previous run (replaces it)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=0, help="stable-baselines3 verbosity (0, 1, 2)")
     return p
@@ -618,6 +659,7 @@ def _main(argv: Sequence[str] | None) -> int:
         overrides=overrides,
         out=args.out,
         resume=args.resume,
+        force=args.force,
         progress=not args.no_progress,
         verbose=args.verbose,
         command="tpsm-train " + " ".join(argv_list),

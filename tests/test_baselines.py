@@ -378,6 +378,57 @@ def test_user_errors_one_line_nonzero_exit(module, args, message, tmp_path):
     assert message in lines[0] and lines[0].startswith(("tpsm-eval: error:", "tpsm-train: error:"))
 
 
+def test_train_refuses_a_folder_with_a_previous_run(ppo_run):
+    before = (ppo_run / "model.zip").read_bytes()
+    with pytest.raises(BaselinesError, match=r"holds a previous run \(model.zip, run.json\).*--force"):
+        train("ppo", "planar", overrides=TINY_PPO, out=ppo_run, progress=False)
+    assert (ppo_run / "model.zip").read_bytes() == before  # untouched
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ({"learning_rate": "abc"}, "learning rate schedule must be a float"),
+        ({"n_steps": 0}, "n_steps"),
+        ({"policy_kwargs": {"net_arch": "abc"}}, ""),  # a torch TypeError, worded by the version
+        ({"device": "tpu"}, "tpu"),
+    ],
+)
+def test_train_turns_refused_hyperparameters_into_a_clear_error(setting, message, tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(BaselinesError, match=f"stable-baselines3 refused the PPO settings: .*{message}"):
+        train("ppo", "planar", overrides={**TINY_PPO, **setting}, out=out, progress=False)
+    assert not out.exists()  # no half-made run folder
+    # A folder that was there before stays (with what the failed run put in it); --force
+    # skips the previous-run check, so the error is the same.
+    out.mkdir()
+    (out / "run.json").write_text("{}")
+    with pytest.raises(BaselinesError, match="stable-baselines3 refused"):
+        train("ppo", "planar", overrides={**TINY_PPO, **setting}, out=out, force=True, progress=False)
+    assert (out / "run.json").read_text() == "{}"
+
+
+def test_cli_output_folder_checked_before_any_work(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for module, args in (
+        ("baselines.evaluate", ["--env", "planar", "--policy", "analytic", "--episodes", "1000"]),
+        ("baselines.train", ["--algo", "ppo", "--env", "planar"]),
+    ):
+        proc = run_cli(module, *args, "--out", str(blocker / "sub"), "--no-progress")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert proc.stderr.strip().endswith(f"--out: cannot create the folder '{blocker / 'sub'}': Not a directory")
+        assert "episode" not in proc.stderr  # no progress bar: nothing ran
+
+
+def test_cli_version():
+    import tpsm_envs
+
+    for module in ("baselines.evaluate", "baselines.train"):
+        proc = run_cli(module, "--version")
+        assert proc.returncode == 0 and proc.stdout.split()[-1] == tpsm_envs.__version__
+
+
 # ---------------------------------------------------------------- benchmark
 def test_benchmark_dry_run_prints_every_command(tmp_path, capsys):
     """``--dry-run``: every training of TRAIN (each seed) and every evaluation, nothing written."""

@@ -713,3 +713,11 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     assert set(result["summary"]) == {"ppo (shared)", "neutral (paper)"}
     assert result["summary"]["neutral (paper)"]["violations"] == 0.0 and (out / "model.zip").exists()
     assert train_multiagent.main(["--scenario", "puma", "--timesteps", "64", "--backend", "gpu"]) == 2
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    capsys.readouterr()
+    assert train_multiagent.main([*argv, "--out", str(blocker / "x")]) == 2  # refused before training
+    assert (
+        capsys.readouterr().err.strip()
+        == f"train_multiagent: error: --out: cannot create the folder '{blocker / 'x'}': Not a directory"
+    )

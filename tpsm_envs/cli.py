@@ -58,8 +58,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _stress(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
+    from tpsm_envs._paths import prepare_output_file
     from tpsm_envs.stress import StressConfig, format_report, run_stress
 
     sizes = {"env_ids": tuple(args.env), "seed": args.seed, "backend": args.backend, "jobs": args.jobs}
@@ -71,9 +71,8 @@ def _stress(args: argparse.Namespace) -> int:
     if args.max_steps is not None:
         sizes["max_steps"] = args.max_steps
     config = StressConfig.small(**sizes) if args.small else StressConfig(**sizes)
+    out = prepare_output_file(args.out)  # before the run, which takes minutes
     report = run_stress(config, progress=not args.quiet, command=args.command_line)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(format_report(report))
     print(f"Report: {out}")
@@ -81,9 +80,12 @@ def _stress(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from tpsm_envs import __version__
+
     parser = argparse.ArgumentParser(
         prog="tpsm", description="Task-priority sliding-mode robot coordination (tpsm-envs)."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser(
         "reproduce", help="run one of the paper's experiments and write figures, metrics.json and report.md"

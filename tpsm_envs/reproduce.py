@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from tpsm_envs import plots
+from tpsm_envs._paths import prepare_output_dir
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
 from tpsm_envs.sim import Trajectory, simulate
@@ -398,14 +399,14 @@ def reproduce(
         The metrics dict written to ``DIR/metrics.json``.
 
     Raises:
-        ConfigurationError: Unknown scenario, or a bad override (named).
+        ConfigurationError: Unknown scenario, a bad override (named), or an ``out``
+            that cannot be created or written.
     """
     if name not in VARIANTS:
         raise ConfigurationError("scenario", f"unknown scenario {name!r}; known: {sorted(VARIANTS)}")
     overrides = dict(overrides or {})
     sc = make(name, **overrides)  # bad overrides fail here, before anything is written
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output_dir(out)  # and an unusable folder here, before the runs
     tr, band_limit = _run(name, False, overrides, engine, progress)
     m = metrics(tr)
     m["overrides"] = overrides

@@ -571,11 +571,8 @@ def _env(env_id: str, mode: str, config: StressConfig):
             max_episode_steps=config.steps_for(env_id),
             **({"scenario_overrides": dict(overrides)} if overrides else {}),
         )
-        # Gymnasium 1.4's PassiveEnvChecker (added by gym.make) keeps the first reset's data to
-        # compare with the first step; when that first reset raises (a rejected start), the first
-        # step raises TypeError("cannot unpack non-iterable NoneType object"). A first reset at
-        # the default start (always feasible) keeps that upstream bug out of the measurement
-        # (tests/test_reliability.py, test_gymnasium_checker_after_a_failed_first_reset).
+        # A first reset at the default start: run_stress's pre-flight check. A bad scenario
+        # override or a start outside level 1 raises here, once, before any episode.
         env.reset(seed=0)
         _ENVS[key] = env
     return _ENVS[key]
@@ -784,9 +781,16 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
         exception, a NaN, an observation outside its space, an unreported
         excursion or an unstopped one beyond the limit, and every excursion
         happened under the ``"beyond_eq20"`` disturbance.
+
+    Raises:
+        ConfigurationError: A scenario override is unknown or invalid, or the default
+            start is outside level 1 with them (checked once per environment before
+            the first episode).
     """
     from tqdm.auto import tqdm
 
+    for env_id in config.env_ids:  # pre-flight: a bad override fails now, not in every episode
+        _env(env_id, config.modes[0], config)
     specs = episode_specs(config)
     t0 = time.perf_counter()
     results: list[EpisodeResult] = []

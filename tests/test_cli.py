@@ -1,0 +1,108 @@
+"""The ``tpsm`` command line: its output paths and options are checked before any work.
+
+(``tpsm reproduce`` itself is tested in test_reproduction.py, ``tpsm stress`` in
+test_reliability.py, ``tpsm-eval`` / ``tpsm-train`` in test_baselines.py.)
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+import tpsm_envs
+import tpsm_envs._paths
+import tpsm_envs.stress
+from tpsm_envs._paths import prepare_output_dir, prepare_output_file
+from tpsm_envs.cli import main
+from tpsm_envs.errors import ConfigurationError
+
+
+@pytest.fixture
+def blocker(tmp_path):
+    """A plain file, so that ``blocker / "x"`` can never be created."""
+    path = tmp_path / "file"
+    path.write_text("")
+    return path
+
+
+@pytest.fixture
+def no_run(monkeypatch):
+    """Fail the test if a stress episode or run starts."""
+
+    def boom(*args, **kwargs):
+        raise AssertionError("the stress run started")
+
+    monkeypatch.setattr(tpsm_envs.stress, "run_episode", boom)
+    return boom
+
+
+# ------------------------------------------------------------------ helpers
+def test_prepare_output_dir_creates_parents(tmp_path):
+    out = prepare_output_dir(tmp_path / "a" / "b")
+    assert out.is_dir() and out == tmp_path / "a" / "b"
+    assert prepare_output_dir(out) == out  # an existing folder is fine
+
+
+def test_prepare_output_dir_errors_name_the_option(blocker):
+    with pytest.raises(ConfigurationError, match=r"^--out: '.*file' is a file, not a folder$"):
+        prepare_output_dir(blocker)
+    with pytest.raises(ConfigurationError, match=r"^--runs: cannot create the folder '.*file/x': Not a directory$"):
+        prepare_output_dir(blocker / "x", option="--runs")
+
+
+def test_prepare_output_file(tmp_path, blocker):
+    target = prepare_output_file(tmp_path / "new" / "report.json")
+    assert target.parent.is_dir() and not target.exists()  # the folder now, the file later
+    with pytest.raises(ConfigurationError, match=r"is a folder; give a file name, e\.g\. '.*stress\.json'"):
+        prepare_output_file(tmp_path)
+    with pytest.raises(ConfigurationError, match="file' is a file, not a folder"):
+        prepare_output_file(blocker / "x.json")
+
+
+def test_prepare_output_refuses_read_only_paths(tmp_path, monkeypatch):
+    """os.access stands in for a read-only file system (the tests may run as root, who may write anywhere)."""
+    (tmp_path / "old.json").write_text("{}")
+    monkeypatch.setattr(tpsm_envs._paths.os, "access", lambda path, mode: False)
+    with pytest.raises(ConfigurationError, match=r"the folder '.*' is not writable"):
+        prepare_output_dir(tmp_path)
+    monkeypatch.setattr(tpsm_envs._paths.os, "access", lambda path, mode: os.path.isdir(path))
+    with pytest.raises(ConfigurationError, match=r"the file '.*old\.json' is not writable"):
+        prepare_output_file(tmp_path / "old.json")
+
+
+# ------------------------------------------------------------------ tpsm stress
+def test_stress_out_is_checked_before_the_run(tmp_path, no_run, capsys):
+    assert main(["stress", "--small", "--env", "planar", "--quiet", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("tpsm: error: --out: ") and "is a folder" in err[0]
+
+
+def test_stress_bad_override_fails_once_before_any_episode(tmp_path, no_run, capsys):
+    out = tmp_path / "s.json"
+    assert main(["stress", "--small", "--env", "planar", "--quiet", "--override", "nope=1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0] and err[0].startswith("tpsm: error:"), err
+    assert not out.exists()
+
+
+def test_stress_override_outside_level_1_fails_before_any_episode(tmp_path, no_run, capsys):
+    """An override that puts the default start outside level 1: the sphere on the bar."""
+    argv = ["stress", "--small", "--env", "puma", "--quiet", "--out", str(tmp_path / "s.json")]
+    assert main([*argv, "--override", "obstacle_center=[0.51, 1.11, 0.35]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tpsm: error:") and "\n" not in err
+
+
+# --------------------------------------------------------------- tpsm reproduce
+def test_reproduce_unusable_out_is_one_line(blocker, capsys):
+    assert main(["reproduce", "planar", "--quiet", "--out", str(blocker / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"tpsm: error: --out: cannot create the folder '{blocker / 'x'}': Not a directory"
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"tpsm {tpsm_envs.__version__}"
