@@ -493,3 +493,35 @@ def test_simulate_progress_bar_ends_at_the_run_that_happened(capsys):
     err = capsys.readouterr().err.replace("\r", "\n")
     last = [line for line in err.splitlines() if line.strip()][-1]
     assert f"{shown.ticks}/{shown.ticks}" in last and "100%" in last and "excursion" in last
+
+
+@pytest.mark.parametrize(
+    "name, overrides, shown",
+    [
+        ("puma", {"damping": np.float64(-1.0)}, "got -1.0"),
+        ("puma", {"damping": (0.01, -0.1)}, "got -0.1"),
+        ("planar", {"Ts": np.float32(0.0)}, "got 0.0"),
+        ("planar", {"W2": np.array([1.0, np.nan, 0.1])}, "got [1.0, nan, 0.1]"),
+    ],
+)
+def test_error_messages_show_numpy_values_as_plain_python(name, overrides, shown):
+    with pytest.raises(ConfigurationError) as err:
+        scenarios.make(name, **overrides)
+    assert str(err.value).endswith(shown) and "np." not in str(err.value) and "array(" not in str(err.value)
+
+
+def test_simulate_takes_a_scenario_name_and_checks_its_arguments():
+    from tpsm_envs import simulate
+
+    tr = simulate("planar", 0.01, engine="reference")
+    assert tr.scenario == "planar" and len(tr) == 20  # Ts = 0.5 ms
+    with pytest.raises(ConfigurationError, match=r"^scenario: must be a Scenario .* got int$"):
+        simulate(3)
+    with pytest.raises(ConfigurationError, match="unknown scenario 'mars'"):
+        simulate("mars")
+    with pytest.raises(ConfigurationError, match=r"^duration: 1e\+12 s is 5,000,000,000,000,000 ticks .* memory$"):
+        simulate("puma", 1e12, engine="reference")
+    with pytest.raises(ConfigurationError, match="do not fit in memory"):
+        simulate("puma", 1e300, engine="reference")  # beyond NumPy's largest array
+    with pytest.raises(KeyError, match=r"unknown constraint group 'bogus'; known: \['bar_angle', 'bar_length'"):
+        tr.active_intervals("bogus")

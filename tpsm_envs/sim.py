@@ -97,7 +97,13 @@ class Trajectory:
         return 1e6 * self.wall_time_s / max(len(self), 1)
 
     def group_active(self, name: str) -> NDArray[np.bool_]:
-        """Whether any row of a group is in the active set, shape (T,)."""
+        """Whether any row of a group is in the active set, shape (T,).
+
+        Raises:
+            KeyError: ``name`` is not one of :attr:`groups`.
+        """
+        if name not in self.groups:
+            raise KeyError(f"unknown constraint group {name!r}; known: {sorted(self.groups)}")
         return np.any(self.active[:, self.groups[name]], axis=1)
 
     def active_intervals(self, name: str, min_gap: float = 0.05) -> list[list[float]]:
@@ -105,6 +111,9 @@ class Trajectory:
 
         Gaps shorter than ``min_gap`` (the chattering of the sliding regime)
         are bridged, so an interval is one contact, not one sample.
+
+        Raises:
+            KeyError: ``name`` is not one of :attr:`groups`.
         """
         act = self.group_active(name)
         idx = np.flatnonzero(act)
@@ -118,7 +127,7 @@ class Trajectory:
 
 
 def simulate(
-    scenario: Scenario,
+    scenario: Scenario | str,
     duration: float | None = None,
     *,
     command: Command | None = None,
@@ -128,7 +137,8 @@ def simulate(
     """Run the scenario's supervisor in closed loop with the plant of eq. (5).
 
     Args:
-        scenario: A built scenario (:func:`tpsm_envs.scenarios.make`).
+        scenario: A built scenario (:func:`tpsm_envs.scenarios.make`), or the name
+            of one (``"planar"``, ``"puma"``), built with the paper's parameters.
         duration: Simulated time limit [s]; default twice the time the path
             takes at full speed (``s_end / sdot_max``).
         command: A fixed :class:`~tpsm_envs.supervisor.Command` (default: full
@@ -141,14 +151,24 @@ def simulate(
     Returns:
         The :class:`Trajectory`. The run ends on the tick at which s reaches its
         end, or, after a safe stop, once the brake has brought the joints to rest.
+
+    Raises:
+        ConfigurationError: ``scenario`` is neither a scenario nor a known name;
+            ``duration`` is not a finite number > 0, or its time series would not
+            fit in memory.
     """
     import time
 
     from tpsm_envs.backends import make_engine
 
-    eng = make_engine(scenario, engine) if isinstance(engine, str) else engine
-    eng.run(0)  # the compiled kernel's first-use load (or compilation) is not part of the run's wall time
-    eng.reset()
+    if isinstance(scenario, str):
+        from tpsm_envs.scenarios import make
+
+        scenario = make(scenario)
+    elif not isinstance(scenario, Scenario):
+        raise ConfigurationError(
+            "scenario", f"must be a Scenario (tpsm_envs.scenarios.make) or its name, got {type(scenario).__name__}"
+        )
     ts = scenario.sample_time
     if duration is None:
         duration = 2.0 * scenario.s_end / scenario.supervisor.config.sdot_max
@@ -159,7 +179,15 @@ def simulate(
     if not (np.isfinite(duration) and duration > 0):
         raise ConfigurationError("duration", f"must be finite and > 0, got {duration!r}")
     n_max = int(np.ceil(duration / ts - 1e-9))
-    rec = Recorder(n_max, eng.n, eng.k, eng.m)
+    eng = make_engine(scenario, engine) if isinstance(engine, str) else engine
+    eng.run(0)  # the compiled kernel's first-use load (or compilation) is not part of the run's wall time
+    eng.reset()
+    try:
+        rec = Recorder(n_max, eng.n, eng.k, eng.m)
+    except (MemoryError, ValueError):  # ValueError: beyond NumPy's largest array
+        raise ConfigurationError(
+            "duration", f"{duration:g} s is {n_max:,} ticks of {ts:g} s: their time series do not fit in memory"
+        ) from None
     cmd = command or Command()
     chunk = n_max if not progress else max(1, n_max // 200)
     bar = None

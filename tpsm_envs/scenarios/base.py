@@ -24,14 +24,21 @@ from tpsm_envs.supervisor import (
 __all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
 
+def _shown(value: Any) -> str:
+    """``repr`` of a value in an error message, NumPy scalars and arrays as plain Python."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        value = value.tolist()
+    return repr(value)
+
+
 def check_positive(name: str, value: Any) -> float:
     """``value`` as a float, or :class:`ConfigurationError` unless finite and > 0."""
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+        raise ConfigurationError(name, f"must be a number, got {_shown(value)}") from None
     if not (np.isfinite(v) and v > 0):
-        raise ConfigurationError(name, f"must be finite and > 0, got {value!r}")
+        raise ConfigurationError(name, f"must be finite and > 0, got {_shown(value)}")
     return v
 
 
@@ -40,9 +47,9 @@ def check_nonnegative(name: str, value: Any) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+        raise ConfigurationError(name, f"must be a number, got {_shown(value)}") from None
     if not (np.isfinite(v) and v >= 0):
-        raise ConfigurationError(name, f"must be finite and >= 0, got {value!r}")
+        raise ConfigurationError(name, f"must be finite and >= 0, got {_shown(value)}")
     return v
 
 
@@ -51,9 +58,9 @@ def check_finite(name: str, value: Any) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+        raise ConfigurationError(name, f"must be a number, got {_shown(value)}") from None
     if not np.isfinite(v):
-        raise ConfigurationError(name, f"must be finite, got {value!r}")
+        raise ConfigurationError(name, f"must be finite, got {_shown(value)}")
     return v
 
 
@@ -64,15 +71,15 @@ def check_vector(
     try:
         arr = np.asarray(value, dtype=float).ravel()
     except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be {size} numbers, got {value!r}") from None
+        raise ConfigurationError(name, f"must be {size} numbers, got {_shown(value)}") from None
     if arr.size != size:
         raise ConfigurationError(name, f"must have {size} entries, got {arr.size}")
     if not np.all(np.isfinite(arr)):
-        raise ConfigurationError(name, f"must be finite, got {value!r}")
+        raise ConfigurationError(name, f"must be finite, got {_shown(value)}")
     if positive and np.any(arr <= 0):
-        raise ConfigurationError(name, f"entries must be > 0, got {value!r}")
+        raise ConfigurationError(name, f"entries must be > 0, got {_shown(value)}")
     if nonnegative and np.any(arr < 0):
-        raise ConfigurationError(name, f"entries must be >= 0, got {value!r}")
+        raise ConfigurationError(name, f"entries must be >= 0, got {_shown(value)}")
     return tuple(float(x) for x in arr)
 
 
