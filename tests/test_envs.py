@@ -141,6 +141,16 @@ def test_joint_speed_limits_in_level_1_not_in_the_observation(env_id, task_rows)
     assert err.value.parameter == "qdot_max"
 
 
+@pytest.mark.parametrize("env_id", [PLANAR, PUMA])
+def test_unknown_make_argument_is_named_with_the_known_ones(env_id):
+    with pytest.raises(ConfigurationError) as err:
+        make(env_id, speed_limit=2.0)
+    assert err.value.parameter == "speed_limit"
+    known = str(err.value).split("known: ")[1]
+    assert "'action_mode'" in known and "'scenario_overrides'" in known and "'initial_error'" in known
+    assert ("'obstacle_center'" in known) == (env_id == PUMA)
+
+
 def test_joint_speed_limit_holds_and_counts_as_intervention():
     """A low limit (2 rad/s) meets the paper's start transient: every joint stays within
     ``qdot_max + Ts u1+`` (the band of eq. 41, in rad/s) and the steps it acts in count as intervention."""

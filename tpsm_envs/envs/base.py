@@ -246,7 +246,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 raise ConfigurationError(name, f"must be an integer >= 16 [pixel], got {value!r}")
         unknown = sorted(set(variation) - set(self.variation_defaults))
         if unknown:
-            raise ConfigurationError(unknown[0], f"unknown argument of {type(self).__name__}")
+            known = sorted({k for k in self._init_kwargs if k not in variation} | set(self.variation_defaults))
+            raise ConfigurationError(unknown[0], f"unknown argument of {type(self).__name__}; known: {known}")
         if scenario_overrides is not None and not isinstance(scenario_overrides, dict):
             raise ConfigurationError(
                 "scenario_overrides", f"must be a dict of scenario fields or None, got {scenario_overrides!r}"
