@@ -22,6 +22,9 @@ in :data:`RUN_KEYS`, the algorithm's constructor arguments under
 * ``tb/``: TensorBoard logs (``rollout/ep_cost_mean``, ``eval/*``, ``analytic/*``);
 * ``eval/evaluations.json`` and ``best_model.zip``: the periodic evaluation,
   each against the analytic controller on the same episodes.
+
+A folder that holds a previous run is refused unless ``--resume`` continues it or
+``--force`` replaces it (the files above are removed first; nothing else is touched).
 """
 
 from __future__ import annotations
@@ -60,6 +63,10 @@ from baselines.policies import ALGORITHMS, AnalyticPolicy, algorithm_class, dete
 from tpsm_envs._paths import prepare_output_dir
 
 __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "train"]
+
+#: What a run writes into its folder (the module docstring): ``--force`` removes these.
+RUN_FILES = ("model.zip", "model_replay_buffer.pkl", "run.json", "config.yaml", "best_model.zip")
+RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval")
 
 #: The folder of the YAML hyper-parameter files: ``configs/`` of the repository, installed
 #: as the package :mod:`baselines.configs`, so a wheel finds the same files as a clone.
@@ -426,7 +433,8 @@ def train(
             timestep count and (SB3 off-policy) replay buffer; training goes on
             until ``total_timesteps`` in all.
         force: Train into an ``out`` that holds a previous run (its ``model.zip`` or
-            ``run.json``), replacing it; without it, that is an error.
+            ``run.json``): its files (:data:`RUN_FILES`, :data:`RUN_FOLDERS`) are
+            removed first. Without it, that is an error.
         progress: Show the progress bar.
         verbose: stable-baselines3 verbosity.
         command: The command line, recorded in ``run.json``.
@@ -475,13 +483,17 @@ def train(
             else Path("runs") / f"{config['algo']}-{name}-{config['action_mode'].replace('+', '-')}-s{config['seed']}"
         )
     run_dir = Path(out)
-    if resume_path is None and not force:
-        previous = [name for name in ("model.zip", "run.json") if (run_dir / name).is_file()]
-        if previous:
+    previous = [name for name in ("model.zip", "run.json") if (run_dir / name).is_file()]
+    if previous and resume_path is None:
+        if not force:
             raise BaselinesError(
                 f"{run_dir} holds a previous run ({', '.join(previous)}): give another --out, "
                 "--resume to continue it, or --force to replace it"
             )
+        for name in RUN_FILES:
+            (run_dir / name).unlink(missing_ok=True)
+        for name in RUN_FOLDERS:
+            shutil.rmtree(run_dir / name, ignore_errors=True)
     created = not run_dir.exists()
     prepare_output_dir(run_dir)
     try:

@@ -399,13 +399,27 @@ def test_train_turns_refused_hyperparameters_into_a_clear_error(setting, message
     with pytest.raises(BaselinesError, match=f"stable-baselines3 refused the PPO settings: .*{message}"):
         train("ppo", "planar", overrides={**TINY_PPO, **setting}, out=out, progress=False)
     assert not out.exists()  # no half-made run folder
-    # A folder that was there before stays (with what the failed run put in it); --force
-    # skips the previous-run check, so the error is the same.
+    # A folder that was there before stays; --force gets past the previous-run check
+    # (and removes that run's files), so the error is the same.
     out.mkdir()
     (out / "run.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
     with pytest.raises(BaselinesError, match="stable-baselines3 refused"):
         train("ppo", "planar", overrides={**TINY_PPO, **setting}, out=out, force=True, progress=False)
-    assert (out / "run.json").read_text() == "{}"
+    assert out.is_dir() and not (out / "run.json").exists() and (out / "notes.txt").read_text() == "mine"
+
+
+def test_train_force_replaces_the_previous_run(tmp_path):
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "model_99999_steps.zip").write_bytes(b"old")
+    (out / "model.zip").write_bytes(b"old")
+    (out / "notes.txt").write_text("mine")
+    overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 0, "eval_freq": 0}
+    record = train("ppo", "planar", overrides=overrides, out=out, force=True, progress=False)
+    assert record["num_timesteps"] == 256 and load_policy(out / "model.zip").algo == "ppo"
+    assert not (out / "checkpoints").exists()  # the old run's checkpoints are gone
+    assert (out / "notes.txt").read_text() == "mine"  # anything else is left alone
 
 
 def test_cli_output_folder_checked_before_any_work(tmp_path):
