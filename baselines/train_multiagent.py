@@ -16,7 +16,7 @@ means of the team return (sum of the team reward), the mean of the agents'
 returns, the safety cost (sum of ``info["cost"]``), level-1 violations beyond
 the chattering band (steps with ``info["shield"]["max_excess"] > 0``), safe
 stops, success (path finished) and path progress. ``--out DIR`` writes
-``model.zip`` and ``results.json``.
+``model.zip``, ``results.json`` and the training log ``log/progress.csv``.
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="auto", help="engine: auto, fast or reference")
     p.add_argument("--episodes", type=int, default=3, help="evaluation episodes per policy")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="directory for model.zip and results.json")
+    p.add_argument("--out", type=Path, default=None, help="directory for model.zip, results.json and log/progress.csv")
     return p
 
 
@@ -111,6 +111,7 @@ def _make(args: argparse.Namespace):
 
 def _main(argv: Sequence[str] | None) -> int:
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger, configure
     from stable_baselines3.common.vec_env import VecMonitor
 
     args = build_parser().parse_args(argv)
@@ -126,6 +127,10 @@ def _main(argv: Sequence[str] | None) -> int:
         seed=args.seed,
         device="cpu",
         verbose=0,
+    )
+    # SB3's default logger makes a /tmp/SB3-<date> folder on every run: log to --out instead.
+    model.set_logger(
+        configure(str(args.out / "log"), ["csv"]) if args.out is not None else Logger(folder=None, output_formats=[])
     )
     start = time.perf_counter()
     model.learn(total_timesteps=args.timesteps)

@@ -701,7 +701,7 @@ def test_shared_policy_ppo_learns_and_drives_both_robots(tmp_path, monkeypatch):
 
 def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     pytest.importorskip("stable_baselines3")  # the [rl] extra
-    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # SB3 makes its logger a folder; not /tmp/SB3-*
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # where SB3's default logger would go
     from baselines import train_multiagent
 
     out = tmp_path / "run"
@@ -712,6 +712,7 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     result = json.loads((out / "results.json").read_text())
     assert set(result["summary"]) == {"ppo (shared)", "neutral (paper)"}
     assert result["summary"]["neutral (paper)"]["violations"] == 0.0 and (out / "model.zip").exists()
+    assert (out / "log" / "progress.csv").is_file() and not (tmp_path / "sb3").exists()
     assert train_multiagent.main(["--scenario", "puma", "--timesteps", "64", "--backend", "gpu"]) == 2
     blocker = tmp_path / "file"
     blocker.write_text("")
