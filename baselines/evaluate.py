@@ -324,6 +324,10 @@ def evaluate(
         raise BaselinesError("give at least one seed")
     if episodes < 1:
         raise BaselinesError(f"episodes must be >= 1, got {episodes}")
+    if any(s < 0 for s in seeds):
+        raise BaselinesError(f"seeds must be >= 0, got {[s for s in seeds if s < 0]}")
+    if max_episode_steps is not None and max_episode_steps < 1:
+        raise BaselinesError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
     spec = policy if isinstance(policy, (str, Path)) else None
     loaded: Policy | None = policy if spec is None else None
     if spec is not None:
@@ -346,9 +350,7 @@ def evaluate(
     start = time.perf_counter()
     records: list[dict[str, Any]] = []
     traces = []
-    bar = tqdm(
-        total=len(seeds) * episodes, desc=f"eval {spec or type(policy).__name__}", unit="ep", disable=not progress
-    )
+    bar = None
     try:
         for seed in seeds:
             video = video_dir is not None
@@ -360,13 +362,20 @@ def evaluate(
                 render_mode="rgb_array" if video else None,
                 env_kwargs=env_kwargs,
             )
+            if bar is None:  # after the first environment: a bad env_kwargs fails before the bar
+                bar = tqdm(
+                    total=len(seeds) * episodes,
+                    desc=f"eval {spec or type(policy).__name__}",
+                    unit="ep",
+                    disable=not progress,
+                )
             if video:
                 e = _video_env(e, Path(video_dir), f"{env_id.rsplit('/', 1)[-1]}-seed{seed}")
             try:
                 if spec in ("analytic", "random"):  # built for this environment's action space
                     loaded = load_policy(spec, e, seed=seed)
 
-                def tick(record: dict[str, Any]) -> None:
+                def tick(record: dict[str, Any], bar: Any = bar) -> None:
                     bar.update(1)
                     bar.set_postfix(seed=record["seed"], ret=f"{record['return']:.1f}", cost=f"{record['cost']:.1f}")
 
@@ -379,7 +388,8 @@ def evaluate(
             traces.append({"seed": seed, "t": first.pop("trace_t"), "progress": first.pop("trace_progress")})
             records.extend(recs)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     per_seed = {str(s): aggregate([r for r in records if r["seed"] == s]) for s in seeds}
     return {
         "env": env_id,

@@ -359,6 +359,9 @@ def test_config_layers_and_overrides(tmp_path):
         ("baselines.evaluate", ["--env", "planar", "--policy", "missing.zip", "--out", "x"], "model file not found"),
         ("baselines.evaluate", ["--env", "planar", "--policy", "greedy", "--out", "x"], "unknown policy"),
         ("baselines.evaluate", ["--env", "cartpole", "--out", "x"], "unknown environment 'cartpole'"),
+        ("baselines.evaluate", ["--env", "planar", "--seeds", "-1", "--out", "x"], "seeds must be >= 0, got [-1]"),
+        ("baselines.evaluate", ["--env", "planar", "--max-episode-steps", "0", "--out", "x"], "max_episode_steps"),
+        ("baselines.evaluate", ["--env", "planar", "--env-kwargs", "bogus=1", "--out", "x"], "bogus: unknown argument"),
         ("baselines.train", ["--resume", "missing.zip"], "model file not found"),
         ("baselines.train", ["--algo", "dqn", "--env", "planar"], "unknown algorithm 'dqn'"),
         ("baselines.train", ["--algo", "ppo", "--env", "mars"], "unknown environment 'mars'"),
@@ -371,7 +374,8 @@ def test_user_errors_one_line_nonzero_exit(module, args, message, tmp_path):
     config = tmp_path / "bad.yaml"
     config.write_text("foo: 1\n")
     args = [str(config) if a == "CONFIG" else a for a in args]
-    proc = run_cli(module, *args, "--no-progress")
+    # tpsm-eval with its progress bar on: the error must come before the bar starts.
+    proc = run_cli(module, *args, *([] if module == "baselines.evaluate" else ["--no-progress"]))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
