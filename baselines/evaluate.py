@@ -49,7 +49,7 @@ from baselines.common import (
     resolve_env_id,
 )
 from baselines.policies import Policy, SB3Policy, load_policy
-from tpsm_envs._paths import prepare_output_dir
+from tpsm_envs._paths import check_output_dir
 
 __all__ = [
     "METRICS",
@@ -566,7 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    out = prepare_output_dir(args.out)  # before the episodes, not after them
+    out = check_output_dir(args.out)  # before the episodes, not after them
     result = evaluate(
         args.policy,
         args.env,

@@ -23,8 +23,10 @@ in :data:`RUN_KEYS`, the algorithm's constructor arguments under
 * ``eval/evaluations.json`` and ``best_model.zip``: the periodic evaluation,
   each against the analytic controller on the same episodes.
 
-A folder that holds a previous run is refused unless ``--resume`` continues it or
-``--force`` replaces it (the files above are removed first; nothing else is touched).
+A folder that holds a previous run (one of the files above, or checkpoints of an
+interrupted one) is refused unless ``--resume`` continues it or ``--force`` replaces it:
+the files above are then set aside, deleted when training starts and put back if it
+fails before; nothing else in the folder is touched.
 """
 
 from __future__ import annotations
@@ -45,7 +47,6 @@ from typing import Any
 import numpy as np
 
 import tpsm_envs
-from baselines import configs as _configs
 from baselines.common import (
     ACTION_MODES,
     ENV_IDS,
@@ -61,6 +62,7 @@ from baselines.common import (
 from baselines.evaluate import aggregate, evaluate_policy
 from baselines.policies import ALGORITHMS, AnalyticPolicy, algorithm_class, detect_algorithm, read_sidecar
 from tpsm_envs._paths import prepare_output_dir
+from tpsm_envs.errors import TpsmError
 
 __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "train"]
 
@@ -70,7 +72,13 @@ RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval")
 
 #: The folder of the YAML hyper-parameter files: ``configs/`` of the repository, installed
 #: as the package :mod:`baselines.configs`, so a wheel finds the same files as a clone.
-CONFIG_DIR = Path(_configs.__file__).resolve().parent
+#: (An editable install made before that falls back to the repository's folder.)
+try:
+    from baselines import configs as _configs
+
+    CONFIG_DIR = Path(_configs.__file__).resolve().parent
+except ImportError:  # pip install -e . again to map baselines.configs
+    CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 #: The keys of a training configuration besides the per-environment sections, with their defaults.
 RUN_KEYS: dict[str, Any] = {
@@ -432,9 +440,10 @@ def train(
         resume: A model ``.zip`` to continue from: its weights, optimiser state,
             timestep count and (SB3 off-policy) replay buffer; training goes on
             until ``total_timesteps`` in all.
-        force: Train into an ``out`` that holds a previous run (its ``model.zip`` or
-            ``run.json``): its files (:data:`RUN_FILES`, :data:`RUN_FOLDERS`) are
-            removed first. Without it, that is an error.
+        force: Train into an ``out`` that holds a previous run: its files
+            (:data:`RUN_FILES`, :data:`RUN_FOLDERS`) are set aside, deleted when
+            training starts and put back if it fails before. Without it, that is
+            an error (also when resuming into another run's folder).
         progress: Show the progress bar.
         verbose: stable-baselines3 verbosity.
         command: The command line, recorded in ``run.json``.
@@ -483,25 +492,75 @@ def train(
             else Path("runs") / f"{config['algo']}-{name}-{config['action_mode'].replace('+', '-')}-s{config['seed']}"
         )
     run_dir = Path(out)
-    previous = [name for name in ("model.zip", "run.json") if (run_dir / name).is_file()]
-    if previous and resume_path is None:
-        if not force:
-            raise BaselinesError(
-                f"{run_dir} holds a previous run ({', '.join(previous)}): give another --out, "
-                "--resume to continue it, or --force to replace it"
-            )
-        for name in RUN_FILES:
-            (run_dir / name).unlink(missing_ok=True)
-        for name in RUN_FOLDERS:
-            shutil.rmtree(run_dir / name, ignore_errors=True)
+    continues = resume_path is not None and run_dir.resolve() == _run_dir_of(resume_path).resolve()
+    previous = [] if continues else _previous_run(run_dir)
+    if previous and not force:
+        raise BaselinesError(
+            f"{run_dir} holds a previous run ({', '.join(previous)}): give another --out, "
+            "--resume to continue it, or --force to replace it"
+        )
     created = not run_dir.exists()
     prepare_output_dir(run_dir)
+    # --force: the previous run's files are set aside, put back if nothing gets trained,
+    # and deleted once training starts.
+    aside = _set_aside(run_dir) if previous else None
+    started = False
+
+    def start() -> None:
+        nonlocal started
+        started = True
+        if aside is not None:
+            shutil.rmtree(aside, ignore_errors=True)
+
     try:
-        return _train_into(run_dir, config, overrides, resume_path, progress, verbose, command)
-    except BaselinesError:
-        if created:  # nothing trained: leave no half-made run folder behind
-            shutil.rmtree(run_dir, ignore_errors=True)
+        return _train_into(run_dir, config, overrides, resume_path, progress, verbose, command, start)
+    except BaseException:
+        if not started:
+            if aside is not None:
+                _put_back(run_dir, aside)
+            elif created:  # nothing trained: leave no half-made run folder behind
+                shutil.rmtree(run_dir, ignore_errors=True)
         raise
+
+
+def _previous_run(run_dir: Path) -> list[str]:
+    """What marks ``run_dir`` as holding a run: its files, or checkpoints of an interrupted one."""
+    found = [name for name in ("model.zip", "run.json", "config.yaml") if (run_dir / name).is_file()]
+    if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
+        found.append("checkpoints/")
+    return found
+
+
+#: The folder inside a run folder where ``--force`` keeps the previous run until training starts.
+ASIDE = ".previous-run"
+
+
+def _set_aside(run_dir: Path) -> Path:
+    """Move the run's files (:data:`RUN_FILES`, :data:`RUN_FOLDERS`) into ``run_dir / ASIDE``."""
+    aside = run_dir / ASIDE
+    shutil.rmtree(aside, ignore_errors=True)
+    aside.mkdir()
+    for name in (*RUN_FILES, *RUN_FOLDERS):
+        if (run_dir / name).exists() or (run_dir / name).is_symlink():
+            (run_dir / name).replace(aside / name)
+    return aside
+
+
+def _put_back(run_dir: Path, aside: Path) -> None:
+    """Undo :func:`_set_aside`, dropping what the failed run wrote in their place."""
+    for name in (*RUN_FILES, *RUN_FOLDERS):
+        new = run_dir / name
+        if (aside / name).exists() or (aside / name).is_symlink():
+            if new.is_dir() and not new.is_symlink():
+                shutil.rmtree(new)
+            elif new.exists() or new.is_symlink():
+                new.unlink()
+            (aside / name).replace(new)
+        elif new.is_dir() and not new.is_symlink():
+            shutil.rmtree(new, ignore_errors=True)
+        elif new.exists():
+            new.unlink()
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def _train_into(
@@ -512,8 +571,9 @@ def _train_into(
     progress: bool,
     verbose: int,
     command: str,
+    start: Callable[[], None],
 ) -> dict[str, Any]:
-    """The body of :func:`train` once the run folder is there."""
+    """The body of :func:`train` once the run folder is there; ``start()`` just before learning."""
     import torch
 
     torch.set_num_threads(config["torch_threads"])
@@ -537,20 +597,27 @@ def _train_into(
         replay_loaded = int(model.replay_buffer.size()) if hasattr(model, "replay_buffer") else None
         start_steps = int(model.num_timesteps)
     else:
+        policy_kwargs = _policy_kwargs(config["policy_kwargs"])
+        hyperparams = _hyperparams(config["hyperparams"], action_dim)
         try:
             model = cls(
                 config["policy"],
                 vec_env,
                 tensorboard_log=tb,
-                policy_kwargs=_policy_kwargs(config["policy_kwargs"]),
+                policy_kwargs=policy_kwargs,
                 verbose=verbose,
                 seed=config["seed"],
                 device=config["device"],
-                **_hyperparams(config["hyperparams"], action_dim),
+                **hyperparams,
             )
-        except (AssertionError, ValueError, TypeError, RuntimeError) as exc:  # SB3 / torch checks
+        except TpsmError:  # ours (an environment's), not a refusal of the settings
             vec_env.close()
-            raise BaselinesError(f"stable-baselines3 refused the {config['algo'].upper()} settings: {exc}") from None
+            raise
+        except (AssertionError, ValueError, TypeError, RuntimeError) as exc:  # SB3's and torch's argument checks
+            vec_env.close()
+            raise BaselinesError(
+                f"stable-baselines3 refused the {config['algo'].upper()} settings ({type(exc).__name__}: {exc})"
+            ) from exc
         start_steps = 0
         replay_loaded = None
     remaining = config["total_timesteps"] - start_steps
@@ -561,6 +628,7 @@ def _train_into(
         )
     (run_dir / "config.yaml").write_text(_dump_yaml(config))
     callbacks, evaluator = _callbacks(config, run_dir)
+    start()
     started = time.perf_counter()
     model.learn(
         total_timesteps=remaining,

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from baselines.common import cli_guard
-from tpsm_envs._paths import prepare_output_dir
+from tpsm_envs._paths import check_output_dir
 from tpsm_envs.multiagent import bar_carry_v0
 from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv, joint_action
 
@@ -116,7 +116,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
     args = build_parser().parse_args(argv)
     if args.out is not None:
-        prepare_output_dir(args.out)  # before training, not after it
+        check_output_dir(args.out)  # before training, not after it
     venv = VecMonitor(SharedPolicyVecEnv([_make(args) for _ in range(args.n_envs)]))
     venv.seed(args.seed)
     model = PPO(
@@ -150,6 +150,7 @@ def _main(argv: Sequence[str] | None) -> int:
     for name, agg in summary.items():
         print(f"{name:<16}" + "".join(f"{agg[m]:>13.3f}" for m in METRICS))
     if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
         model.save(args.out / "model.zip")
         payload = {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary, "episodes": results}
         (args.out / "results.json").write_text(json.dumps(payload, indent=2))

@@ -382,35 +382,59 @@ def test_user_errors_one_line_nonzero_exit(module, args, message, tmp_path):
     assert message in lines[0] and lines[0].startswith(("tpsm-eval: error:", "tpsm-train: error:"))
 
 
-def test_train_refuses_a_folder_with_a_previous_run(ppo_run):
+def test_train_refuses_a_folder_with_a_previous_run(ppo_run, tmp_path):
     before = (ppo_run / "model.zip").read_bytes()
-    with pytest.raises(BaselinesError, match=r"holds a previous run \(model.zip, run.json\).*--force"):
+    with pytest.raises(
+        BaselinesError, match=r"holds a previous run \(model.zip, run.json, config.yaml, checkpoints/\).*--force"
+    ):
         train("ppo", "planar", overrides=TINY_PPO, out=ppo_run, progress=False)
     assert (ppo_run / "model.zip").read_bytes() == before  # untouched
+    # Resuming into another folder that holds a run is refused the same way.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "run.json").write_text("{}")
+    with pytest.raises(BaselinesError, match=r"other holds a previous run \(run.json\)"):
+        train(None, None, overrides={"total_timesteps": 4096}, resume=ppo_run / "model.zip", out=other, progress=False)
+    # An interrupted run (checkpoints, no model yet) counts too.
+    interrupted = tmp_path / "interrupted"
+    (interrupted / "checkpoints").mkdir(parents=True)
+    (interrupted / "checkpoints" / "model_512_steps.zip").write_bytes(b"")
+    with pytest.raises(BaselinesError, match=r"holds a previous run \(checkpoints/\)"):
+        train("ppo", "planar", overrides=TINY_PPO, out=interrupted, progress=False)
 
 
 @pytest.mark.parametrize(
     ("setting", "message"),
     [
-        ({"learning_rate": "abc"}, "learning rate schedule must be a float"),
-        ({"n_steps": 0}, "n_steps"),
-        ({"policy_kwargs": {"net_arch": "abc"}}, ""),  # a torch TypeError, worded by the version
-        ({"device": "tpu"}, "tpu"),
+        ({"learning_rate": "abc"}, "AssertionError: The learning rate schedule must be a float"),
+        ({"n_steps": 0}, "AssertionError: .*n_steps"),
+        ({"policy_kwargs": {"net_arch": "abc"}}, "TypeError: "),  # from torch, worded by its version
+        ({"device": "tpu"}, "RuntimeError: .*tpu"),
     ],
 )
 def test_train_turns_refused_hyperparameters_into_a_clear_error(setting, message, tmp_path):
     out = tmp_path / "run"
-    with pytest.raises(BaselinesError, match=f"stable-baselines3 refused the PPO settings: .*{message}"):
+    with pytest.raises(BaselinesError, match=rf"^stable-baselines3 refused the PPO settings \({message}") as err:
         train("ppo", "planar", overrides={**TINY_PPO, **setting}, out=out, progress=False)
+    assert err.value.__cause__ is not None  # SB3's exception, with its traceback, for who wants it
     assert not out.exists()  # no half-made run folder
-    # A folder that was there before stays; --force gets past the previous-run check
-    # (and removes that run's files), so the error is the same.
-    out.mkdir()
+    # --force on a previous run: its files are put back when nothing gets trained.
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "model_512_steps.zip").write_bytes(b"old")
     (out / "run.json").write_text("{}")
     (out / "notes.txt").write_text("mine")
     with pytest.raises(BaselinesError, match="stable-baselines3 refused"):
         train("ppo", "planar", overrides={**TINY_PPO, **setting}, out=out, force=True, progress=False)
-    assert out.is_dir() and not (out / "run.json").exists() and (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoints", "notes.txt", "run.json"]
+    assert (out / "run.json").read_text() == "{}"
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["model_512_steps.zip"]
+
+
+def test_train_leaves_our_own_errors_alone(tmp_path):
+    """A bad value that our code checks is reported as ours, not as a refusal by SB3."""
+    with pytest.raises(BaselinesError, match=r"^policy_kwargs\.activation_fn: unknown 'nope'"):
+        train("ppo", "planar", overrides={**TINY_PPO, "policy_kwargs": {"activation_fn": "nope"}}, out=tmp_path / "r")
+    assert not (tmp_path / "r").exists()
 
 
 def test_train_force_replaces_the_previous_run(tmp_path):
@@ -424,6 +448,7 @@ def test_train_force_replaces_the_previous_run(tmp_path):
     assert record["num_timesteps"] == 256 and load_policy(out / "model.zip").algo == "ppo"
     assert not (out / "checkpoints").exists()  # the old run's checkpoints are gone
     assert (out / "notes.txt").read_text() == "mine"  # anything else is left alone
+    assert not (out / ".previous-run").exists()
 
 
 def test_cli_output_folder_checked_before_any_work(tmp_path):
@@ -431,12 +456,21 @@ def test_cli_output_folder_checked_before_any_work(tmp_path):
     blocker.write_text("")
     for module, args in (
         ("baselines.evaluate", ["--env", "planar", "--policy", "analytic", "--episodes", "1000"]),
-        ("baselines.train", ["--algo", "ppo", "--env", "planar"]),
+        ("baselines.train", ["--algo", "ppo", "--env", "planar", "--no-progress"]),
     ):
-        proc = run_cli(module, *args, "--out", str(blocker / "sub"), "--no-progress")
+        proc = run_cli(module, *args, "--out", str(blocker / "sub"))
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-        assert proc.stderr.strip().endswith(f"--out: cannot create the folder '{blocker / 'sub'}': Not a directory")
-        assert "episode" not in proc.stderr  # no progress bar: nothing ran
+        lines = proc.stderr.strip().splitlines()  # tpsm-eval's progress bar is on: it must not have started
+        assert lines == [
+            f"{module_prog(module)}: error: --out: cannot create the folder '{blocker / 'sub'}': '{blocker}' is a file"
+        ], lines
+    # A command that fails on another argument creates no --out folder.
+    proc = run_cli("baselines.evaluate", "--env", "cartpole", "--out", str(tmp_path / "new" / "sub"))
+    assert proc.returncode == 2 and not (tmp_path / "new").exists()
+
+
+def module_prog(module: str) -> str:
+    return {"baselines.evaluate": "tpsm-eval", "baselines.train": "tpsm-train"}[module]
 
 
 def test_cli_version():

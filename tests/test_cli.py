@@ -13,7 +13,7 @@ import pytest
 import tpsm_envs
 import tpsm_envs._paths
 import tpsm_envs.stress
-from tpsm_envs._paths import prepare_output_dir, prepare_output_file
+from tpsm_envs._paths import check_output_dir, check_output_file, prepare_output_dir
 from tpsm_envs.cli import main
 from tpsm_envs.errors import ConfigurationError
 
@@ -38,37 +38,48 @@ def no_run(monkeypatch):
 
 
 # ------------------------------------------------------------------ helpers
+def test_check_output_dir_creates_nothing(tmp_path):
+    assert check_output_dir(tmp_path / "a" / "b") == tmp_path / "a" / "b"
+    assert not (tmp_path / "a").exists()
+    assert check_output_dir(tmp_path) == tmp_path  # an existing folder is fine
+    assert check_output_dir("relative/sub").as_posix() == "relative/sub"  # under the working directory
+
+
 def test_prepare_output_dir_creates_parents(tmp_path):
     out = prepare_output_dir(tmp_path / "a" / "b")
     assert out.is_dir() and out == tmp_path / "a" / "b"
-    assert prepare_output_dir(out) == out  # an existing folder is fine
+    assert prepare_output_dir(out) == out
 
 
-def test_prepare_output_dir_errors_name_the_option(blocker):
+def test_output_dir_errors_name_the_option(blocker):
     with pytest.raises(ConfigurationError, match=r"^--out: '.*file' is a file, not a folder$"):
-        prepare_output_dir(blocker)
-    with pytest.raises(ConfigurationError, match=r"^--runs: cannot create the folder '.*file/x': Not a directory$"):
-        prepare_output_dir(blocker / "x", option="--runs")
+        check_output_dir(blocker)
+    with pytest.raises(
+        ConfigurationError, match=r"^--runs: cannot create the folder '.*file/x/y': '.*file' is a file$"
+    ):
+        prepare_output_dir(blocker / "x" / "y", option="--runs")
 
 
-def test_prepare_output_file(tmp_path, blocker):
-    target = prepare_output_file(tmp_path / "new" / "report.json")
-    assert target.parent.is_dir() and not target.exists()  # the folder now, the file later
+def test_check_output_file(tmp_path, blocker):
+    assert check_output_file(tmp_path / "new" / "report.json") == tmp_path / "new" / "report.json"
+    assert not (tmp_path / "new").exists()
     with pytest.raises(ConfigurationError, match=r"is a folder; give a file name, e\.g\. '.*stress\.json'"):
-        prepare_output_file(tmp_path)
-    with pytest.raises(ConfigurationError, match="file' is a file, not a folder"):
-        prepare_output_file(blocker / "x.json")
+        check_output_file(tmp_path)
+    with pytest.raises(ConfigurationError, match=r"cannot create the folder '.*file/sub': '.*file' is a file"):
+        check_output_file(blocker / "sub" / "x.json")
 
 
-def test_prepare_output_refuses_read_only_paths(tmp_path, monkeypatch):
+def test_output_checks_refuse_read_only_paths(tmp_path, monkeypatch):
     """os.access stands in for a read-only file system (the tests may run as root, who may write anywhere)."""
     (tmp_path / "old.json").write_text("{}")
     monkeypatch.setattr(tpsm_envs._paths.os, "access", lambda path, mode: False)
     with pytest.raises(ConfigurationError, match=r"the folder '.*' is not writable"):
-        prepare_output_dir(tmp_path)
+        check_output_dir(tmp_path)
+    with pytest.raises(ConfigurationError, match=r"cannot create the folder '.*new': '.*' is not writable"):
+        check_output_dir(tmp_path / "new")
     monkeypatch.setattr(tpsm_envs._paths.os, "access", lambda path, mode: os.path.isdir(path))
     with pytest.raises(ConfigurationError, match=r"the file '.*old\.json' is not writable"):
-        prepare_output_file(tmp_path / "old.json")
+        check_output_file(tmp_path / "old.json")
 
 
 # ------------------------------------------------------------------ tpsm stress
@@ -79,11 +90,11 @@ def test_stress_out_is_checked_before_the_run(tmp_path, no_run, capsys):
 
 
 def test_stress_bad_override_fails_once_before_any_episode(tmp_path, no_run, capsys):
-    out = tmp_path / "s.json"
+    out = tmp_path / "new" / "s.json"
     assert main(["stress", "--small", "--env", "planar", "--quiet", "--override", "nope=1", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope" in err[0] and err[0].startswith("tpsm: error:"), err
-    assert not out.exists()
+    assert not out.parent.exists()  # nothing created for a failed command
 
 
 def test_stress_override_outside_level_1_fails_before_any_episode(tmp_path, no_run, capsys):
@@ -98,7 +109,7 @@ def test_stress_override_outside_level_1_fails_before_any_episode(tmp_path, no_r
 def test_reproduce_unusable_out_is_one_line(blocker, capsys):
     assert main(["reproduce", "planar", "--quiet", "--out", str(blocker / "x")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"tpsm: error: --out: cannot create the folder '{blocker / 'x'}': Not a directory"
+    assert err == f"tpsm: error: --out: cannot create the folder '{blocker / 'x'}': '{blocker}' is a file"
 
 
 def test_version(capsys):

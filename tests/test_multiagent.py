@@ -720,5 +720,5 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     assert train_multiagent.main([*argv, "--out", str(blocker / "x")]) == 2  # refused before training
     assert (
         capsys.readouterr().err.strip()
-        == f"train_multiagent: error: --out: cannot create the folder '{blocker / 'x'}': Not a directory"
+        == f"train_multiagent: error: --out: cannot create the folder '{blocker / 'x'}': '{blocker}' is a file"
     )

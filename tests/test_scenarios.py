@@ -502,6 +502,7 @@ def test_simulate_progress_bar_ends_at_the_run_that_happened(capsys):
         ("puma", {"damping": (0.01, -0.1)}, "got -0.1"),
         ("planar", {"Ts": np.float32(0.0)}, "got 0.0"),
         ("planar", {"W2": np.array([1.0, np.nan, 0.1])}, "got [1.0, nan, 0.1]"),
+        ("planar", {"W2": (np.float64(1.0), np.float64(np.nan), 0.1)}, "got (1.0, nan, 0.1)"),
     ],
 )
 def test_error_messages_show_numpy_values_as_plain_python(name, overrides, shown):

@@ -1,8 +1,9 @@
 """Output paths of the command-line tools, checked before any work is done.
 
 A run that only fails when it writes its results loses them (``tpsm stress`` runs for
-minutes), so each command prepares its output folder first and turns an unusable path
-into a :class:`~tpsm_envs.errors.ConfigurationError` naming the option.
+minutes), so each command checks its output path first and turns an unusable one into a
+:class:`~tpsm_envs.errors.ConfigurationError` naming the option. The checks create
+nothing: a command that then fails on another argument leaves no empty folder behind.
 """
 
 from __future__ import annotations
@@ -12,11 +13,17 @@ from pathlib import Path
 
 from tpsm_envs.errors import ConfigurationError
 
-__all__ = ["prepare_output_dir", "prepare_output_file"]
+__all__ = ["check_output_dir", "check_output_file", "prepare_output_dir"]
 
 
-def prepare_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
-    """Create the folder ``path`` (and its parents) now, and check that it is writable.
+def _writable(p: Path) -> bool:
+    return os.access(p, os.W_OK | os.X_OK)
+
+
+def check_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
+    """Check that the folder ``path`` exists and is writable, or can be created.
+
+    Nothing is created: the nearest existing ancestor must be a writable folder.
 
     Args:
         path: The output folder.
@@ -26,22 +33,28 @@ def prepare_output_dir(path: str | os.PathLike[str], option: str = "--out") -> P
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
-        ConfigurationError: ``path`` is a file, cannot be created, or is not writable.
+        ConfigurationError: ``path`` is a file or not writable, or an ancestor
+            that would hold it is a file or not writable.
     """
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ConfigurationError(option, f"{str(p)!r} is a file, not a folder")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigurationError(option, f"cannot create the folder {str(p)!r}: {exc.strerror or exc}") from None
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise ConfigurationError(option, f"the folder {str(p)!r} is not writable")
+    if p.exists():
+        if not p.is_dir():
+            raise ConfigurationError(option, f"{str(p)!r} is a file, not a folder")
+        if not _writable(p):
+            raise ConfigurationError(option, f"the folder {str(p)!r} is not writable")
+        return p
+    base = p.absolute().parent
+    while not base.exists() and base.parent != base:
+        base = base.parent
+    if not base.is_dir():
+        raise ConfigurationError(option, f"cannot create the folder {str(p)!r}: {str(base)!r} is a file")
+    if not _writable(base):
+        raise ConfigurationError(option, f"cannot create the folder {str(p)!r}: {str(base)!r} is not writable")
     return p
 
 
-def prepare_output_file(path: str | os.PathLike[str], option: str = "--out") -> Path:
-    """Check that the file ``path`` can be written, creating its folder now.
+def check_output_file(path: str | os.PathLike[str], option: str = "--out") -> Path:
+    """Check that the file ``path`` can be written (its folder may not exist yet).
 
     Args:
         path: The output file (an existing file is overwritten later).
@@ -51,13 +64,27 @@ def prepare_output_file(path: str | os.PathLike[str], option: str = "--out") -> 
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
-        ConfigurationError: ``path`` is a folder, or its folder cannot be created or
-            written, or the file exists and is read-only.
+        ConfigurationError: ``path`` is a folder or a read-only file, or its
+            folder cannot be created or written (:func:`check_output_dir`).
     """
     p = Path(path)
     if p.is_dir():
         raise ConfigurationError(option, f"{str(p)!r} is a folder; give a file name, e.g. {str(p / 'stress.json')!r}")
-    prepare_output_dir(p.parent, option)
+    check_output_dir(p.parent, option)
     if p.exists() and not os.access(p, os.W_OK):
         raise ConfigurationError(option, f"the file {str(p)!r} is not writable")
+    return p
+
+
+def prepare_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
+    """:func:`check_output_dir`, then create the folder (and its parents).
+
+    Raises:
+        ConfigurationError: As :func:`check_output_dir`, or the creation failed.
+    """
+    p = check_output_dir(path, option)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(option, f"cannot create the folder {str(p)!r}: {exc.strerror or exc}") from None
     return p

@@ -59,7 +59,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _stress(args: argparse.Namespace) -> int:
     import json
 
-    from tpsm_envs._paths import prepare_output_file
+    from tpsm_envs._paths import check_output_file
     from tpsm_envs.stress import StressConfig, format_report, run_stress
 
     sizes = {"env_ids": tuple(args.env), "seed": args.seed, "backend": args.backend, "jobs": args.jobs}
@@ -71,8 +71,9 @@ def _stress(args: argparse.Namespace) -> int:
     if args.max_steps is not None:
         sizes["max_steps"] = args.max_steps
     config = StressConfig.small(**sizes) if args.small else StressConfig(**sizes)
-    out = prepare_output_file(args.out)  # before the run, which takes minutes
+    out = check_output_file(args.out)  # before the run, which takes minutes
     report = run_stress(config, progress=not args.quiet, command=args.command_line)
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(format_report(report))
     print(f"Report: {out}")

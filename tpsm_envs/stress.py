@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.errors import ConfigurationError, TpsmError
 
 __all__ = [
     "DISTURBANCES",
@@ -785,12 +785,18 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
     Raises:
         ConfigurationError: A scenario override is unknown or invalid, or the default
             start is outside level 1 with them (checked once per environment before
-            the first episode).
+            the first episode). Any other exception there is left to the episodes,
+            which record it.
     """
     from tqdm.auto import tqdm
 
     for env_id in config.env_ids:  # pre-flight: a bad override fails now, not in every episode
-        _env(env_id, config.modes[0], config)
+        try:
+            _env(env_id, config.modes[0], config)
+        except TpsmError:
+            raise
+        except Exception:  # a bug: every episode records it (first_traceback), as before
+            pass
     specs = episode_specs(config)
     t0 = time.perf_counter()
     results: list[EpisodeResult] = []

@@ -24,11 +24,18 @@ from tpsm_envs.supervisor import (
 __all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
 
-def _shown(value: Any) -> str:
-    """``repr`` of a value in an error message, NumPy scalars and arrays as plain Python."""
+def _plain(value: Any) -> Any:
+    """NumPy scalars and arrays as Python numbers and lists, also inside tuples and lists."""
     if isinstance(value, (np.generic, np.ndarray)):
-        value = value.tolist()
-    return repr(value)
+        return value.tolist()
+    if isinstance(value, (tuple, list)):
+        return type(value)(_plain(v) for v in value)
+    return value
+
+
+def _shown(value: Any) -> str:
+    """``repr`` of a value in an error message, with NumPy values as plain Python."""
+    return repr(_plain(value))
 
 
 def check_positive(name: str, value: Any) -> float:
