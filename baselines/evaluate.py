@@ -350,7 +350,12 @@ def evaluate(
     start = time.perf_counter()
     records: list[dict[str, Any]] = []
     traces = []
-    bar = None
+    bar = None  # made after the first environment: a bad env_kwargs fails before the bar
+
+    def tick(record: dict[str, Any]) -> None:
+        bar.update(1)
+        bar.set_postfix(seed=record["seed"], ret=f"{record['return']:.1f}", cost=f"{record['cost']:.1f}")
+
     try:
         for seed in seeds:
             video = video_dir is not None
@@ -362,7 +367,7 @@ def evaluate(
                 render_mode="rgb_array" if video else None,
                 env_kwargs=env_kwargs,
             )
-            if bar is None:  # after the first environment: a bad env_kwargs fails before the bar
+            if bar is None:
                 bar = tqdm(
                     total=len(seeds) * episodes,
                     desc=f"eval {spec or type(policy).__name__}",
@@ -374,11 +379,6 @@ def evaluate(
             try:
                 if spec in ("analytic", "random"):  # built for this environment's action space
                     loaded = load_policy(spec, e, seed=seed)
-
-                def tick(record: dict[str, Any], bar: Any = bar) -> None:
-                    bar.update(1)
-                    bar.set_postfix(seed=record["seed"], ret=f"{record['return']:.1f}", cost=f"{record['cost']:.1f}")
-
                 recs = evaluate_policy(
                     loaded, e, episodes, seed=seed, deterministic=deterministic, trace_first=True, on_episode=tick
                 )

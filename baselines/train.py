@@ -36,6 +36,7 @@ import copy
 import datetime as _dt
 import inspect
 import json
+import os
 import re
 import shutil
 import sys
@@ -541,7 +542,7 @@ def _set_aside(run_dir: Path) -> Path:
     shutil.rmtree(aside, ignore_errors=True)
     aside.mkdir()
     for name in (*RUN_FILES, *RUN_FOLDERS):
-        if (run_dir / name).exists() or (run_dir / name).is_symlink():
+        if os.path.lexists(run_dir / name):
             (run_dir / name).replace(aside / name)
     return aside
 
@@ -550,16 +551,12 @@ def _put_back(run_dir: Path, aside: Path) -> None:
     """Undo :func:`_set_aside`, dropping what the failed run wrote in their place."""
     for name in (*RUN_FILES, *RUN_FOLDERS):
         new = run_dir / name
-        if (aside / name).exists() or (aside / name).is_symlink():
-            if new.is_dir() and not new.is_symlink():
-                shutil.rmtree(new)
-            elif new.exists() or new.is_symlink():
-                new.unlink()
-            (aside / name).replace(new)
-        elif new.is_dir() and not new.is_symlink():
+        if new.is_dir() and not new.is_symlink():
             shutil.rmtree(new, ignore_errors=True)
-        elif new.exists():
+        elif os.path.lexists(new):
             new.unlink()
+        if os.path.lexists(aside / name):
+            (aside / name).replace(new)
     shutil.rmtree(aside, ignore_errors=True)
 
 

@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from tpsm_envs.engine import Engine, Recorder, integrate
 from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.scenarios import make
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.supervisor import Command
 
@@ -162,8 +163,6 @@ def simulate(
     from tpsm_envs.backends import make_engine
 
     if isinstance(scenario, str):
-        from tpsm_envs.scenarios import make
-
         scenario = make(scenario)
     elif not isinstance(scenario, Scenario):
         raise ConfigurationError(
