@@ -131,6 +131,7 @@ def equality_problem(switching, direction):
         kv=20.0,
         switching=switching,
         damping=(0.0, 0.01),
+        max_excursion=np.inf,  # the start is 20 bands off the surface: no excursion stop
     )
     return run_closed_loop(sup, [0.1, 0.0], [0.0, 0.0], 1200, check=False)
 
@@ -334,7 +335,7 @@ def test_f_ar_falls_on_repeated_violations_and_recovers():
     (saturated), then rises back to 1 (saturated) once the sliding regime flips the
     sign of phi every sample. The recorded f_AR follows eqs. (42)-(43) recomputed
     from the recorded phi."""
-    sup = limit_problem("current")
+    sup = limit_problem("current", max_excursion=np.inf)  # phi(0) = 0.3, 60 bands: no excursion stop
     run = run_closed_loop(sup, [0.0], [8.0], 400, check=False, f_ar=1.0)
     phi, f_ar, u_ar = run["phi"][:, 0], run["f_ar"], run["u_ar"]
     phi_prev = np.concatenate([[phi[0]], phi[:-1]])  # initial_state remembers phi(q0, qdot0)

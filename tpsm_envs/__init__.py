@@ -18,7 +18,17 @@ from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-__all__ = ["Trajectory", "__version__", "envs", "errors", "make_engine", "scenarios", "simulate"]
+__all__ = [
+    "Trajectory",
+    "__version__",
+    "envs",
+    "errors",
+    "kinematics",
+    "make_engine",
+    "scenarios",
+    "simulate",
+    "supervisor",
+]
 
 _LAZY = {
     "simulate": ("tpsm_envs.sim", "simulate"),
@@ -34,7 +44,7 @@ _LAZY = {
 from tpsm_envs import envs  # noqa: E402
 
 if TYPE_CHECKING:  # pragma: no cover
-    from tpsm_envs import errors, scenarios
+    from tpsm_envs import errors, kinematics, scenarios, supervisor
     from tpsm_envs.backends import make_engine
     from tpsm_envs.sim import Trajectory, simulate
 

@@ -147,10 +147,9 @@ class Engine(ABC):
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
-        p = scenario.params
         self.sample_time = scenario.sample_time
         self.band = scenario.band
-        self.band_limit = float(getattr(p, "band_limit", self.band))
+        self.band_limit = scenario.band_limit
         sup = scenario.supervisor
         self.n = scenario.n
         self.k = sup.tracking.size
@@ -264,8 +263,7 @@ class ReferenceEngine(Engine):
         sc = self.scenario
         q = sc.q0.copy() if q0 is None else np.asarray(q0, dtype=float).copy()
         qdot = sc.qdot0.copy() if qdot0 is None else np.asarray(qdot0, dtype=float).copy()
-        f_ar0 = float(getattr(sc.params, "f_ar0", 1.0))
-        self._state: SupervisorState = sc.supervisor.initial_state(q, qdot, f_ar=f_ar0)
+        self._state: SupervisorState = sc.supervisor.initial_state(q, qdot, f_ar=sc.f_ar0)
         self._q, self._qdot = q, qdot
         self._phi = self._state.phi_prev.copy()
 

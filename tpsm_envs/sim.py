@@ -156,7 +156,8 @@ def simulate(
     Raises:
         ConfigurationError: ``scenario`` is neither a scenario nor a known name;
             ``duration`` is not a finite number > 0, or its time series would not
-            fit in memory.
+            fit in memory; ``engine`` was built on another scenario; ``command``
+            is not a Command.
     """
     import time
 
@@ -178,7 +179,20 @@ def simulate(
     if not (np.isfinite(duration) and duration > 0):
         raise ConfigurationError("duration", f"must be finite and > 0, got {duration!r}")
     n_max = int(np.ceil(duration / ts - 1e-9))
-    eng = make_engine(scenario, engine) if isinstance(engine, str) else engine
+    if isinstance(engine, str):
+        eng = make_engine(scenario, engine)
+    elif isinstance(engine, Engine):
+        if engine.scenario is not scenario:
+            raise ConfigurationError(
+                "engine",
+                f"was built on another scenario ({engine.scenario.name!r}); build it on this one, "
+                "or pass 'auto', 'fast' or 'reference'",
+            )
+        eng = engine
+    else:
+        raise ConfigurationError(
+            "engine", f"must be 'auto', 'fast', 'reference' or an Engine, got {type(engine).__name__}"
+        )
     eng.run(0)  # the compiled kernel's first-use load (or compilation) is not part of the run's wall time
     eng.reset()
     try:
@@ -187,6 +201,8 @@ def simulate(
         raise ConfigurationError(
             "duration", f"{duration:g} s is {n_max:,} ticks of {ts:g} s: their time series do not fit in memory"
         ) from None
+    if command is not None and not isinstance(command, Command):
+        raise ConfigurationError("command", f"must be a Command or None, got {type(command).__name__}")
     cmd = command or Command()
     chunk = n_max if not progress else max(1, n_max // 200)
     bar = None

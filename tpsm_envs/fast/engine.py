@@ -330,8 +330,7 @@ class BatchEngine:
             sc = self.scenarios[c]
             q = sc.q0.copy() if q0s is None else q0s[j].copy()
             qdot = sc.qdot0.copy() if qd0s is None else qd0s[j].copy()
-            f_ar0 = float(getattr(sc.params, "f_ar0", 1.0))
-            self._put(c, q, qdot, sc.supervisor.initial_state(q, qdot, f_ar=f_ar0), None)
+            self._put(c, q, qdot, sc.supervisor.initial_state(q, qdot, f_ar=sc.f_ar0), None)
 
     def _put(self, c: int, q, qdot, sup: SupervisorState, phi) -> None:
         f = self._fields

@@ -113,9 +113,9 @@ def _scalars(scenario: Scenario, disturbed: bool) -> NDArray[np.float64]:
     sp[L.SDOT_MAX] = cfg.sdot_max
     sp[L.TAU_AR] = cfg.tau_ar
     sp[L.BAND_AR] = sup.band_limit
-    sp[L.BAND_SUMMARY] = float(getattr(scenario.params, "band_limit", scenario.band))
+    sp[L.BAND_SUMMARY] = scenario.band_limit
     sp[L.L1_TOL] = cfg.level1_tolerance
-    sp[L.MAX_EXC] = np.inf if cfg.max_excursion is None else cfg.max_excursion
+    sp[L.MAX_EXC] = sup.excursion_limit
     sp[L.BRAKE] = cfg.brake_gain
     sp[L.STOP_SPEED] = cfg.stop_speed
     sp[L.K3] = sup.lower[0].gain

@@ -38,6 +38,12 @@ class DHLink:
     d: float
     theta_offset: float = 0.0
 
+    def __post_init__(self) -> None:
+        for name in ("alpha", "a", "d", "theta_offset"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.integer, np.floating)) and np.isfinite(value)):
+                raise ConfigurationError(name, f"must be a finite number, got {value!r}")
+
 
 @dataclass(frozen=True)
 class ChainState:

@@ -34,11 +34,15 @@ class PlanarChain:
     def __post_init__(self) -> None:
         lengths = np.asarray(self.link_lengths, dtype=float)
         if lengths.ndim != 1 or lengths.size == 0:
-            raise ConfigurationError("link_lengths", "needs at least one link")
+            raise ConfigurationError(
+                "link_lengths", f"must be a sequence of one length per link (at least one), got {self.link_lengths!r}"
+            )
         if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0.0):
             raise ConfigurationError("link_lengths", f"must be finite and > 0, got {self.link_lengths}")
         if len(self.base) != 2 or not np.all(np.isfinite(self.base)):
             raise ConfigurationError("base", f"must be two finite numbers, got {self.base}")
+        if not (isinstance(self.base_angle, (int, float, np.integer, np.floating)) and np.isfinite(self.base_angle)):
+            raise ConfigurationError("base_angle", f"must be a finite number [rad], got {self.base_angle!r}")
         object.__setattr__(self, "link_lengths", tuple(float(x) for x in lengths))
         object.__setattr__(self, "base", (float(self.base[0]), float(self.base[1])))
 

@@ -293,9 +293,13 @@ class SupervisorParams:
 class Scenario:
     """A built scenario: its parameters, its supervisor and its start state.
 
+    A hand-built system (your own robots, constraints and tasks) is a
+    ``Scenario`` too, with ``params=None``: it then runs with the supervisor's
+    own settings (:attr:`band_limit`, :attr:`f_ar0`).
+
     Attributes:
-        name: ``"planar"`` or ``"puma"``.
-        params: The validated parameter dataclass.
+        name: ``"planar"``, ``"puma"``, or any name for a hand-built system.
+        params: The validated parameter dataclass, or None.
         supervisor: The reference (NumPy) supervisor.
         q0, qdot0: Start state, shape (n,).
         joints: ``joints[i]`` is the slice of robot i's joints in q (one per robot).
@@ -335,6 +339,17 @@ class Scenario:
     def band(self) -> float:
         """Chattering band ``Ts u_1+`` of eq. (41)."""
         return self.supervisor.band
+
+    @property
+    def band_limit(self) -> float:
+        """Largest |phi| counted as inside the band (the parameters', else the supervisor's)."""
+        limit = getattr(self.params, "band_limit", None)
+        return float(self.supervisor.band_limit if limit is None else limit)
+
+    @property
+    def f_ar0(self) -> float:
+        """Speed factor f_AR at t = 0 (the parameters', else 0: the path starts at rest)."""
+        return float(getattr(self.params, "f_ar0", 0.0))
 
 
 def assemble(

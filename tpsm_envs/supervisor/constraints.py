@@ -67,7 +67,10 @@ class ConstraintRows:
 
 
 def _positive_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    try:
+        arr = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    except (TypeError, ValueError):
+        raise ConfigurationError(name, f"must be one number or {size} numbers (one per row), got {value!r}") from None
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0.0):
         raise ConfigurationError(name, f"must be finite and > 0, got {value}")
     return arr
@@ -86,8 +89,8 @@ class Constraint(ABC):
     """
 
     def __init__(self, name: str, size: int, equality: bool = False, row_names: list[str] | None = None) -> None:
-        if size < 1:
-            raise ConfigurationError(f"{name}.size", f"must be >= 1, got {size}")
+        if not isinstance(size, (int, np.integer)) or isinstance(size, bool) or size < 1:
+            raise ConfigurationError(f"{name}.size", f"must be an integer >= 1, got {size!r}")
         self.name = name
         self.size = int(size)
         self.equality = bool(equality)
@@ -167,7 +170,7 @@ class AbsoluteLimit(PositionConstraint):
 
     def __init__(self, name: str, limit: float, approach_time: ArrayLike) -> None:
         super().__init__(name, 1, approach_time)
-        if not (np.isfinite(limit) and limit > 0):
+        if not (isinstance(limit, (int, float, np.integer, np.floating)) and np.isfinite(limit) and limit > 0):
             raise ConfigurationError(f"{name}.limit", f"must be finite and > 0, got {limit!r}")
         self.limit = float(limit)
 
@@ -245,23 +248,38 @@ class JointPositionLimits(PositionConstraint):
     """``lower <= q <= upper`` on selected joints, as ``2k`` inequality rows.
 
     Args:
-        joints: Indices of the limited joints (k of them).
-        lower, upper: Limits, shape (k,), [rad].
+        joints: Indices of the limited joints (k distinct integers >= 0; the
+            supervisor checks them against the system's joint count at the start).
+        lower, upper: Limits, one value or shape (k,), [rad].
         approach_time: ``K`` of eq. (24), [s].
         name: Group name.
     """
 
     def __init__(self, joints, lower, upper, approach_time: ArrayLike = 0.1, name: str = "joint_limits") -> None:
-        self.joints = np.asarray(joints, dtype=int)
+        raw = np.atleast_1d(np.asarray(joints))
+        if raw.ndim != 1 or raw.size == 0 or raw.dtype.kind not in "iu" or np.any(raw < 0):
+            raise ConfigurationError(f"{name}.joints", f"must be distinct joint indices >= 0, got {joints!r}")
+        if np.unique(raw).size != raw.size:
+            raise ConfigurationError(f"{name}.joints", f"must be distinct joint indices >= 0, got {joints!r}")
+        self.joints = raw.astype(int)
         k = self.joints.size
-        self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (k,)).copy()
-        self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (k,)).copy()
+        try:
+            self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (k,)).copy()
+            self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (k,)).copy()
+        except (TypeError, ValueError):
+            raise ConfigurationError(
+                f"{name}.lower", f"lower and upper must be one number or {k} numbers (one per joint)"
+            ) from None
         if np.any(~(self.lower < self.upper)):
             raise ConfigurationError(f"{name}.lower", "every lower limit must be below its upper limit")
         rows = [f"{name}.max[{j}]" for j in self.joints] + [f"{name}.min[{j}]" for j in self.joints]
         super().__init__(name, 2 * k, approach_time, False, rows)
 
     def compute(self, ctx: Context):
+        if self.joints.max() >= ctx.q.size:
+            raise ConfigurationError(
+                f"{self.name}.joints", f"joint {self.joints.max()} does not exist in a system of {ctx.q.size} joints"
+            )
         qj = ctx.q[self.joints]
         sigma = np.concatenate([qj - self.upper, self.lower - qj])
         grad = np.zeros((self.size, ctx.q.size))
@@ -275,20 +293,38 @@ class JointSpeedLimits(SpeedConstraint):
     """``|qdot_j| <= limit_j`` as ``2n`` rows ``phi = +-qdot_j - limit_j`` (Section 2).
 
     Args:
-        limits: Speed limit per joint, shape (n,), [rad/s].
+        limits: Speed limit per joint, shape (n,), or one value for all
+            ``n_joints`` joints, [rad/s].
         name: Group name.
+        n_joints: Number of joints n, needed when ``limits`` is one value.
     """
 
-    def __init__(self, limits: ArrayLike, name: str = "joint_speed") -> None:
-        self.limits = np.asarray(limits, dtype=float).ravel()
+    def __init__(self, limits: ArrayLike, name: str = "joint_speed", n_joints: int | None = None) -> None:
+        try:
+            arr = np.asarray(limits, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigurationError(f"{name}.limits", f"must be numbers, got {limits!r}") from None
+        if arr.ndim == 0:
+            if n_joints is None:
+                raise ConfigurationError(
+                    f"{name}.limits", "one value needs n_joints (the number of joints), or give one limit per joint"
+                )
+            if not isinstance(n_joints, (int, np.integer)) or n_joints < 1:
+                raise ConfigurationError(f"{name}.n_joints", f"must be an integer >= 1, got {n_joints!r}")
+            arr = np.full(int(n_joints), float(arr))
+        elif n_joints is not None and arr.size != n_joints:
+            raise ConfigurationError(f"{name}.limits", f"has {arr.size} values for n_joints = {n_joints}")
+        self.limits = arr.ravel()
         if not np.all(np.isfinite(self.limits)) or np.any(self.limits <= 0):
-            raise ConfigurationError(f"{name}.limits", "must be finite and > 0")
+            raise ConfigurationError(f"{name}.limits", f"must be finite and > 0, got {limits!r}")
         n = self.limits.size
         rows = [f"{name}.max[{j}]" for j in range(n)] + [f"{name}.min[{j}]" for j in range(n)]
         super().__init__(name, 2 * n, False, rows)
 
     def compute(self, ctx: Context):
         n = self.limits.size
+        if ctx.qdot.size != n:
+            raise ConfigurationError(f"{self.name}.limits", f"has {n} limits for a system of {ctx.qdot.size} joints")
         phi = np.concatenate([ctx.qdot - self.limits, -ctx.qdot - self.limits])
         lg = np.vstack([np.eye(n), -np.eye(n)])
         return phi, lg

@@ -100,7 +100,8 @@ class SupervisorConfig:
             met worse than this fraction of ``u_1+`` (``|A_1 x - b_1| > tol u_1+``).
         max_excursion: The safe stop triggers when a level-1 ``phi`` exceeds
             this value (inequalities) or its magnitude does (equalities), in
-            the unit of phi; ``None`` disables this check.
+            the unit of phi. ``None`` (default): ten chattering bands,
+            ``10 T_s u_1+`` (eq. 41); ``math.inf`` disables this check.
         brake_gain: Joint-speed decay rate of the brake manoeuvre after a
             safe stop [1/s]; faster than ``1 / K_1`` keeps the inequalities
             inside while braking (see ``Supervisor._brake``).
@@ -126,8 +127,18 @@ class SupervisorConfig:
 
     def __post_init__(self) -> None:
         _positive("Ts", self.sample_time)
-        for lam in np.atleast_1d(self.damping):
-            _nonnegative("damping", float(lam))
+        try:
+            lams = np.atleast_1d(np.asarray(self.damping, dtype=float))
+        except (TypeError, ValueError):
+            msg = f"must be a number or a sequence of numbers, got {self.damping!r}"
+            raise ConfigurationError("damping", msg) from None
+        if lams.ndim != 1 or lams.size == 0:
+            raise ConfigurationError("damping", f"must be a number or a flat sequence of numbers, got {self.damping!r}")
+        for lam in lams:
+            _nonnegative("damping", lam)
+        for flag in ("autoregulation", "count_equalities"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise ConfigurationError(flag, f"must be True or False, got {getattr(self, flag)!r}")
         _nonnegative("projector_rtol", self.projector_rtol)
         _nonnegative("band_tolerance", self.band_tolerance)
         _positive("sdot_max", self.sdot_max)
@@ -137,7 +148,7 @@ class SupervisorConfig:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {tol}")
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
-        if self.max_excursion is not None:
+        if self.max_excursion is not None and self.max_excursion != np.inf:
             _positive("max_excursion", self.max_excursion)
         _positive("brake_gain", self.brake_gain)
         _positive("stop_speed", self.stop_speed)
@@ -265,9 +276,27 @@ class Supervisor:
     config: SupervisorConfig = field(default_factory=lambda: SupervisorConfig(sample_time=1e-3))
 
     def __post_init__(self) -> None:
+        for name, value, kind in (
+            ("level1", self.level1, SlidingModeTask),
+            ("tracking", self.tracking, TrackingTask),
+            ("config", self.config, SupervisorConfig),
+        ):
+            if not isinstance(value, kind):
+                raise ConfigurationError(name, f"must be a {kind.__name__}, got {type(value).__name__}")
+        if not callable(self.context):
+            kind = type(self.context).__name__
+            raise ConfigurationError("context", f"must be callable (q, qdot, t) -> ctx, got {kind}")
         self.lower = list(self.lower)
+        for task in self.lower:
+            if not isinstance(task, Task):
+                kind = type(task).__name__
+                raise ConfigurationError("lower", f"must be Task objects (e.g. JointDamping), got {kind}")
         lams = np.atleast_1d(np.asarray(self.config.damping, dtype=float))
         n_levels = 2 + len(self.lower)
+        if lams.size > n_levels:
+            raise ConfigurationError(
+                "damping", f"got {lams.size} values for {n_levels} priority levels: give one, or at most one per level"
+            )
         #: lambda per level (a shorter list repeats its last value).
         self.damping = np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)])
         eq = self.level1.equality
@@ -284,6 +313,12 @@ class Supervisor:
         """The band with its tolerance, ``(1 + band_tolerance) T_s u_1+``."""
         return (1.0 + self.config.band_tolerance) * self.band
 
+    @property
+    def excursion_limit(self) -> float:
+        """The level-1 excursion that latches the safe stop (``inf``: never), unit of phi."""
+        limit = self.config.max_excursion
+        return 10.0 * self.band if limit is None else float(limit)
+
     # ------------------------------------------------------------------ start
     def initial_state(
         self,
@@ -291,7 +326,7 @@ class Supervisor:
         qdot: ArrayLike | None = None,
         s: float = 0.0,
         t: float = 0.0,
-        f_ar: float = 1.0,
+        f_ar: float = 0.0,
         check: bool = True,
         sigma_tolerance: float = 1e-3,
         parameter: str = "q0",
@@ -305,17 +340,35 @@ class Supervisor:
         Args:
             q: Start configuration, shape (n,), [rad].
             qdot: Start joint speed (default zero), shape (n,), [rad/s].
-            s: Start path parameter.
+            s: Start path parameter, in ``[0, s_end]``.
             t: Start time [s].
-            f_ar: Start speed factor.
+            f_ar: Start speed factor of eq. (43), in [0, 1]. The default 0
+                starts the path at rest, like the robots; eq. (43) brings it to
+                the commanded speed in ``tau_AR`` (1 jumps to full speed at the
+                first tick, which makes ``vddot_ref`` spike for one sample).
             check: Refuse a start outside level 1 (Section 3.1: "it is assumed
                 that the starting state of the MRS belongs to Phi_1").
             sigma_tolerance: Allowed ``|sigma|`` of equality rows at the start.
             parameter: Name of the start parameter the error should name.
 
         Raises:
+            ConfigurationError: A start value is out of range or not finite, or a
+                constraint, the tracking task or a lower task returns arrays of
+                the wrong shape for this system (the error names which).
             InfeasibleStartError: The start violates a level-1 constraint.
         """
+        for name, value, low, high in (
+            ("f_ar", f_ar, 0.0, 1.0),
+            ("s", s, 0.0, float(self.tracking.path.s_end)),
+            ("t", t, -np.inf, np.inf),
+        ):
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+            if not (np.isfinite(value) and low <= value <= high):
+                where = "finite" if name == "t" else f"in [{low:g}, {high:g}]"
+                raise ConfigurationError(name, f"must be {where}, got {value!r}")
         q = np.asarray(q, dtype=float).copy()
         qdot = np.zeros_like(q) if qdot is None else np.asarray(qdot, dtype=float).copy()
         if q.ndim != 1 or qdot.shape != q.shape:
@@ -323,6 +376,7 @@ class Supervisor:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
             raise ConfigurationError("q0", "start state must be finite")
         ctx = self.context(q, qdot, t)
+        self._check_shapes(ctx, float(s))
         rows = self.level1.rows(ctx)
         if check:
             eq = self.level1.equality
@@ -349,6 +403,46 @@ class Supervisor:
             lgx_prev=np.zeros_like(rows.phi),
         )
 
+    def _check_shapes(self, ctx: Context, s: float) -> None:
+        """Evaluate every constraint and task once; a wrong shape is named, not a NumPy error."""
+        n = ctx.q.size
+
+        def fail(what: str, problem: str) -> None:
+            raise ConfigurationError(what, f"{problem} (system of n = {n} joints)")
+
+        def run(what: str, fn):
+            try:
+                return fn()
+            except ConfigurationError:
+                raise
+            except Exception as exc:
+                raise ConfigurationError(what, f"failed on the start state: {type(exc).__name__}: {exc}") from exc
+
+        for c in self.level1.constraints:
+            what = f"constraint {c.name!r}"
+            r = run(what, lambda c=c: c.evaluate(ctx))
+            for field_name, shape in (("phi", (c.size,)), ("sigma", (c.size,)), ("lg", (c.size, n))):
+                got = np.shape(getattr(r, field_name))
+                if got != shape:
+                    fail(what, f"returned {field_name} of shape {got}, expected {shape} for its {c.size} rows")
+        k = self.tracking.size
+        v_ref = np.asarray(run("path", lambda: self.tracking.path(s)), dtype=float)
+        if v_ref.shape != (k,):
+            fail("path", f"v_ref(s) has shape {v_ref.shape}, expected ({k},) (one entry per weight of W2)")
+        v, jac = run("coordination", lambda: self.tracking.coordination(ctx))
+        if np.shape(v) != (k,) or np.shape(jac) != (k, n):
+            fail(
+                "coordination",
+                f"returned v of shape {np.shape(v)} and J_pq of shape {np.shape(jac)}, "
+                f"expected ({k},) and ({k}, {n}) (k = {k} weights of W2)",
+            )
+        for i, task in enumerate(self.lower):
+            what = f"level {3 + i} task {getattr(task, 'name', type(task).__name__)!r}"
+            a, b = run(what, lambda task=task: task.equations(ctx))
+            if np.ndim(a) != 2 or np.shape(a)[1] != n or np.shape(b) != (np.shape(a)[0],):
+                shapes = f"A of shape {np.shape(a)} and b of shape {np.shape(b)}"
+                fail(what, f"returned {shapes}, expected (m, {n}) and (m,)")
+
     # ------------------------------------------------------------------- tick
     def tick(
         self,
@@ -369,6 +463,14 @@ class Supervisor:
         """
         cfg = self.config
         ts = cfg.sample_time
+        # Refuse bad input before anything in ``state`` changes.
+        q = np.asarray(q, dtype=float)
+        qdot = np.asarray(qdot, dtype=float)
+        n = state.qddot_prev.size
+        if np.shape(q) != (n,) or np.shape(qdot) != (n,):
+            raise ConfigurationError("q", f"q and qdot must have shape ({n},), got {np.shape(q)} and {np.shape(qdot)}")
+        if command.offset is not None and command.offset.shape != state.v_ref_prev.shape:
+            raise ConfigurationError("offset", f"must have shape {state.v_ref_prev.shape}, got {command.offset.shape}")
         ctx = self.context(q, qdot, state.t)
         rows = self.level1.rows(ctx)
         finite = bool(np.all(np.isfinite(rows.phi)) and np.all(np.isfinite(rows.lg)) and np.all(np.isfinite(qdot)))
@@ -387,8 +489,6 @@ class Supervisor:
         v_path = np.asarray(path(state.s), dtype=float)
         vdot_ref = (v_path - state.v_ref_prev) / ts
         vddot_ref = (vdot_ref - state.vdot_ref_prev) / ts
-        if command.offset is not None and command.offset.shape != v_path.shape:
-            raise ConfigurationError("offset", f"must have shape {v_path.shape}, got {command.offset.shape}")
         v_set = v_path if command.offset is None else v_path + command.offset
         ref = ReferenceSample(v_set, vdot_ref, vddot_ref)
         v, jac = self.tracking.coordination(ctx)
@@ -455,10 +555,9 @@ class Supervisor:
             return AbortReason.NONFINITE
         if residual > cfg.level1_tolerance * self.level1.u_plus:
             return AbortReason.LEVEL1_INFEASIBLE
-        if cfg.max_excursion is not None:
-            excess = np.where(rows.equality, np.abs(rows.phi), rows.phi)
-            if np.any(excess > cfg.max_excursion):
-                return AbortReason.EXCURSION
+        excess = np.where(rows.equality, np.abs(rows.phi), rows.phi)
+        if np.any(excess > self.excursion_limit):
+            return AbortReason.EXCURSION
         return AbortReason.NONE
 
     def _joint_brake(self, qdot: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -56,8 +56,8 @@ class JointDamping(Task):
     name = "joint_damping"
 
     def __init__(self, gain: float) -> None:
-        if not (np.isfinite(gain) and gain >= 0):
-            raise ConfigurationError("K3", f"must be finite and >= 0, got {gain}")
+        if not (isinstance(gain, (int, float, np.integer, np.floating)) and np.isfinite(gain) and gain >= 0):
+            raise ConfigurationError("K3", f"must be a finite number >= 0, got {gain!r}")
         self.gain = float(gain)
 
     def equations(self, ctx: Context):
@@ -105,10 +105,13 @@ class SlidingModeTask(Task):
     """
 
     def __init__(self, constraints: Sequence[Constraint], u_plus: float, name: str = "level1") -> None:
-        if len(constraints) == 0:
-            raise ConfigurationError("constraints", "a sliding-mode level needs at least one constraint")
-        if not (np.isfinite(u_plus) and u_plus > 0):
-            raise ConfigurationError("u1_plus", f"must be finite and > 0, got {u_plus}")
+        if isinstance(constraints, Constraint) or len(constraints) == 0:
+            raise ConfigurationError("constraints", "a sliding-mode level needs a list of at least one constraint")
+        bad = [c for c in constraints if not isinstance(c, Constraint)]
+        if bad:
+            raise ConfigurationError("constraints", f"must be Constraint objects, got {type(bad[0]).__name__}")
+        if not (isinstance(u_plus, (int, float, np.integer, np.floating)) and np.isfinite(u_plus) and u_plus > 0):
+            raise ConfigurationError("u1_plus", f"must be a finite number > 0, got {u_plus!r}")
         names = [c.name for c in constraints]
         if len(set(names)) != len(names):
             raise ConfigurationError("constraints", f"group names must be unique, got {names}")

@@ -1,0 +1,270 @@
+"""A hand-built system through the public API: what a user building their own
+supervisor meets first, its defaults and its bad input.
+
+The system: two free joints (double integrators) with ``v = q`` (tests/helpers.py),
+a wall ``q_0 <= 0.5`` at level 1, a set point at level 2, joint damping at level 3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import ConstantPath, RampPath, identity_coordination, simple_context, small_supervisor
+
+import tpsm_envs
+from tpsm_envs.engine import ReferenceEngine
+from tpsm_envs.errors import ConfigurationError
+from tpsm_envs.kinematics import DHLink, PlanarChain
+from tpsm_envs.scenarios.base import Scenario
+from tpsm_envs.supervisor import (
+    Command,
+    FunctionConstraint,
+    JointDamping,
+    JointPositionLimits,
+    JointSpeedLimits,
+    SlidingModeTask,
+    Supervisor,
+    SupervisorConfig,
+    TrackingTask,
+)
+
+TS, U_PLUS, K = 5e-4, 10.0, 0.1
+BAND = TS * U_PLUS
+
+
+def wall(limit: float = 0.5):
+    return JointPositionLimits([0], lower=[-10.0], upper=[limit], approach_time=K, name="wall")
+
+
+def system(constraints=None, path=None, **config) -> Supervisor:
+    return small_supervisor(
+        [wall()] if constraints is None else constraints,
+        RampPath((1.0, 0.5), s_end=1.0) if path is None else path,
+        n=2,
+        u_plus=U_PLUS,
+        sample_time=TS,
+        **config,
+    )
+
+
+def scenario(sup: Supervisor, name: str = "mine") -> Scenario:
+    return Scenario(name, None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),), ("wall",))
+
+
+# ------------------------------------------------------------- defaults
+def test_hand_built_scenario_starts_the_path_at_rest():
+    """With ``params=None`` the path starts at rest as in the paper's scenarios
+    (f_AR(0) = 0, eq. 43 ramps it up). The first command is the feed-forward
+    ``vddot_ref = v' sdot / Ts``: with the ramp ``sdot = Ts / tau_AR`` it is
+    ``v' / tau_AR`` (20 rad/s^2 here); from f_AR(0) = 1 it is ``v' / Ts``, a
+    hundred times more for one tick."""
+    direction = np.array([1.0, 0.5])  # v_ref'(s) of RampPath
+    sc = scenario(system())
+    assert sc.f_ar0 == 0.0
+    tr = tpsm_envs.simulate(sc, 0.2, engine="reference")
+    assert tr.f_ar[0] == pytest.approx(TS / 0.05)
+    np.testing.assert_allclose(tr.qddot[0], direction / 0.05, rtol=0.01)
+    sup = system()
+    assert sup.initial_state(np.zeros(2)).f_ar == 0.0
+    state = sup.initial_state(np.zeros(2), f_ar=1.0)
+    info = sup.tick(state, np.zeros(2), np.zeros(2))
+    np.testing.assert_allclose(info.qddot, direction / TS, rtol=0.01)
+
+
+def test_hand_built_scenario_band_limit_is_the_supervisors():
+    sup = system()
+    sc = scenario(sup)
+    assert sc.band_limit == sup.band_limit == pytest.approx(1.05 * BAND)
+    assert ReferenceEngine(sc).band_limit == sup.band_limit
+
+
+def test_excursion_stop_is_on_by_default_at_ten_bands():
+    """SupervisorConfig(max_excursion=None) latches the safe stop beyond ten bands,
+    as the scenarios do; math.inf turns it off."""
+    assert system().excursion_limit == pytest.approx(10 * BAND)
+    assert system(max_excursion=0.02).excursion_limit == 0.02
+    assert system(max_excursion=np.inf).excursion_limit == np.inf
+    # A start 60 bands past the wall (phi = sigma + K qdot = -0.5 + 0.8; check=False).
+    for limit, stops in ((None, True), (np.inf, False)):
+        sup = system(max_excursion=limit)
+        state = sup.initial_state([0.0, 0.0], [8.0, 0.0], check=False)
+        info = sup.tick(state, np.zeros(2), np.array([8.0, 0.0]))
+        assert info.aborted is stops
+        assert info.reason == ("excursion" if stops else "")
+
+
+# --------------------------------------------------- rejected input changes nothing
+def _memory(state):
+    return (state.t, state.s, state.f_ar, state.ticks, state.phi_prev.copy(), state.v_ref_prev.copy())
+
+
+@pytest.mark.parametrize(
+    "q, qdot, command, parameter",
+    [
+        (np.zeros(2), np.zeros(2), Command(offset=[0.1, 0.2, 0.3]), "offset"),
+        (np.zeros(3), np.zeros(2), Command(), "q"),
+        (np.zeros(2), np.zeros((2, 1)), Command(), "q"),
+    ],
+)
+def test_a_rejected_tick_leaves_the_state_unchanged(q, qdot, command, parameter):
+    sup = system()
+    state = sup.initial_state(np.zeros(2))
+    for _ in range(5):
+        sup.tick(state, np.zeros(2), np.zeros(2))
+    before = _memory(state)
+    with pytest.raises(ConfigurationError) as err:
+        sup.tick(state, q, qdot, command)
+    assert err.value.parameter == parameter
+    after = _memory(state)
+    assert after[:4] == before[:4]
+    np.testing.assert_array_equal(after[4], before[4])
+    np.testing.assert_array_equal(after[5], before[5])
+
+
+def test_engine_run_with_a_bad_offset_leaves_the_engine_unchanged():
+    eng = ReferenceEngine(scenario(system()))
+    eng.run(20)
+    s, t, q = eng.s, eng.t, eng.q
+    with pytest.raises(ConfigurationError, match="offset"):
+        eng.run(10, Command(offset=np.zeros(3)))
+    assert (eng.s, eng.t) == (s, t)
+    np.testing.assert_array_equal(eng.q, q)
+
+
+# ------------------------------------------------------------- start values
+@pytest.mark.parametrize(
+    "kwargs, parameter",
+    [
+        ({"f_ar": 5.0}, "f_ar"),
+        ({"f_ar": -0.1}, "f_ar"),
+        ({"f_ar": np.nan}, "f_ar"),
+        ({"s": 100.0}, "s"),
+        ({"s": -1.0}, "s"),
+        ({"s": np.nan}, "s"),
+        ({"t": np.nan}, "t"),
+        ({"t": "now"}, "t"),
+    ],
+)
+def test_initial_state_refuses_out_of_range_start_values(kwargs, parameter):
+    with pytest.raises(ConfigurationError) as err:
+        system().initial_state(np.zeros(2), **kwargs)
+    assert err.value.parameter == parameter
+
+
+# ------------------------------------------- shapes that do not fit the system
+def _bad_gradient():
+    return FunctionConstraint("plane", lambda q, t: [q[0]], lambda q, t: [1.0, 0.0, 0.0], 1, K)
+
+
+@pytest.mark.parametrize(
+    "build, parameter, words",
+    [
+        (lambda: system([JointSpeedLimits([1.0, 1.0, 1.0])]), "joint_speed.limits", "3 limits for a system of 2"),
+        (lambda: system([JointPositionLimits([7], -1.0, 1.0)]), "joint_limits.joints", "joint 7 does not exist"),
+        (lambda: system([_bad_gradient()]), "constraint 'plane'", "ValueError"),
+        (lambda: system(path=ConstantPath((0.0, 0.0, 0.0))), "path", "shape (3,), expected (2,)"),
+        (lambda: system(weights=np.ones(3)), "path", "expected (3,)"),
+    ],
+)
+def test_shapes_that_do_not_fit_the_system_are_named_at_the_start(build, parameter, words):
+    """Each of these used to pass construction and fail at a tick with a bare NumPy error."""
+    sup = build()
+    with pytest.raises(ConfigurationError) as err:
+        sup.initial_state(np.zeros(2))
+    assert err.value.parameter == parameter
+    assert words in str(err.value)
+
+
+def test_a_constraint_returning_the_wrong_shape_is_named():
+    class Wrong(JointPositionLimits):
+        def evaluate(self, ctx):
+            rows = super().evaluate(ctx)
+            return type(rows)(phi=rows.phi, lg=rows.lg[:, :1], sigma=rows.sigma)
+
+    sup = system([Wrong([0], -1.0, 1.0, name="wrong")])
+    with pytest.raises(ConfigurationError, match=r"returned lg of shape \(2, 1\), expected \(2, 2\)") as err:
+        sup.initial_state(np.zeros(2))
+    assert err.value.parameter == "constraint 'wrong'"
+
+
+def test_joint_speed_limits_take_one_value_with_n_joints():
+    with pytest.raises(ConfigurationError, match="n_joints") as err:
+        JointSpeedLimits(3.0)
+    assert err.value.parameter == "joint_speed.limits"
+    limits = JointSpeedLimits(3.0, n_joints=2)
+    np.testing.assert_array_equal(limits.limits, [3.0, 3.0])
+    sup = system([wall(), limits])
+    state = sup.initial_state(np.zeros(2), [1.0, -2.0])
+    info = sup.tick(state, np.zeros(2), np.array([1.0, -2.0]))
+    np.testing.assert_allclose(info.phi[2:], [1.0 - 3.0, -2.0 - 3.0, -1.0 - 3.0, 2.0 - 3.0])
+    with pytest.raises(ConfigurationError, match="2 values for n_joints = 3"):
+        JointSpeedLimits([1.0, 2.0], n_joints=3)
+
+
+# ------------------------------------------------------------ wrong objects
+@pytest.mark.parametrize(
+    "build, parameter",
+    [
+        (lambda: SlidingModeTask([wall()], "10"), "u1_plus"),
+        (lambda: SlidingModeTask([42], 10.0), "constraints"),
+        (lambda: SlidingModeTask(wall(), 10.0), "constraints"),
+        (lambda: JointDamping("5"), "K3"),
+        (lambda: JointPositionLimits([1.7], -1.0, 1.0), "joint_limits.joints"),
+        (lambda: JointPositionLimits([-1], -1.0, 1.0), "joint_limits.joints"),
+        (lambda: JointPositionLimits([0, 0], -1.0, 1.0), "joint_limits.joints"),
+        (lambda: JointPositionLimits([0, 1], [-1.0, -1.0, -1.0], 1.0), "joint_limits.lower"),
+        (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1.5, K), "f.size"),
+        (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1, [0.1, 0.2]), "f.approach_time"),
+        (lambda: SupervisorConfig(1e-3, damping="a"), "damping"),
+        (lambda: SupervisorConfig(1e-3, autoregulation="no"), "autoregulation"),
+        (lambda: SupervisorConfig(1e-3, count_equalities=None), "count_equalities"),
+        (lambda: system(damping=(0.001, 0.1, 0.1, 0.1)), "damping"),
+        (lambda: PlanarChain(link_lengths=0.5), "link_lengths"),
+        (lambda: PlanarChain((1.0, 1.0), base_angle=np.nan), "base_angle"),
+        (lambda: DHLink(alpha=np.nan, a=0.0, d=0.0), "alpha"),
+        (lambda: DHLink(alpha=0.0, a="0.65", d=0.0), "a"),
+    ],
+)
+def test_wrong_arguments_raise_configuration_errors(build, parameter):
+    with pytest.raises(ConfigurationError) as err:
+        build()
+    assert err.value.parameter == parameter
+
+
+def test_public_subpackages_are_listed():
+    assert {"supervisor", "kinematics", "scenarios", "simulate"} <= set(tpsm_envs.__all__)
+    for name in tpsm_envs.__all__:
+        assert getattr(tpsm_envs, name) is not None
+
+
+def test_supervisor_checks_the_kinds_of_its_parts():
+    level1 = SlidingModeTask([wall()], U_PLUS)
+    tracking = TrackingTask(identity_coordination, ConstantPath((0.0, 0.0)), np.ones(2), 25.0, 10.0)
+    cfg = SupervisorConfig(TS)
+    Supervisor(simple_context, level1, tracking, [JointDamping(1.0)], cfg)
+    for kwargs, parameter in (
+        ({"level1": [wall()]}, "level1"),
+        ({"tracking": identity_coordination}, "tracking"),
+        ({"lower": [np.eye(2)]}, "lower"),
+        ({"config": {"sample_time": TS}}, "config"),
+        ({"context": None}, "context"),
+    ):
+        args = {"context": simple_context, "level1": level1, "tracking": tracking, "config": cfg} | kwargs
+        with pytest.raises(ConfigurationError) as err:
+            Supervisor(**args)
+        assert err.value.parameter == parameter
+
+
+def test_simulate_refuses_an_engine_of_another_scenario_and_a_bad_command():
+    a, b = scenario(system(), "a"), scenario(system(), "b")
+    with pytest.raises(ConfigurationError, match="another scenario") as err:
+        tpsm_envs.simulate(a, 0.01, engine=ReferenceEngine(b))
+    assert err.value.parameter == "engine"
+    with pytest.raises(ConfigurationError) as err:
+        tpsm_envs.simulate(a, 0.01, engine=object())
+    assert err.value.parameter == "engine"
+    with pytest.raises(ConfigurationError) as err:
+        tpsm_envs.simulate(a, 0.01, command=0.5)
+    assert err.value.parameter == "command"
+    tr = tpsm_envs.simulate(a, 0.01, engine=ReferenceEngine(a))
+    assert tr.ticks == 20 and tr.scenario == "a"
