@@ -31,7 +31,7 @@ from pettingzoo.test import (
     state_test,
 )
 
-import tpsm_envs  # noqa: F401
+import tpsm_envs
 from tpsm_envs import scenarios, simulate
 from tpsm_envs.envs import ENV_IDS
 from tpsm_envs.errors import ActionError, ConfigurationError
@@ -172,6 +172,24 @@ def test_factories_metadata_agents_and_spaces(scenario):
     aec = bar_carry_v0.env(scenario, backend="auto")
     assert aec.metadata["name"] == "bar_carry_v0" and aec.unwrapped.scenario_name == scenario
     assert isinstance(bar_carry_v0.raw_env(scenario).unwrapped, bar_carry_v0.BarCarryParallelEnv)
+
+
+def test_an_env_whose_spaces_were_queried_is_collected():
+    """The spaces are per-instance attributes: a method cache (functools.lru_cache)
+    would hold every env whose spaces were ever asked for, and memory would grow
+    with each env a sweep creates."""
+    import gc
+    import weakref
+
+    par = make("planar")
+    par.reset(seed=0)
+    par.step({agent: par.action_space(agent).sample() for agent in par.agents})
+    par.observation_space("robot_0")
+    par.close()
+    ref = weakref.ref(par)
+    del par
+    gc.collect()
+    assert ref() is None
 
 
 def test_bad_arguments_raise():
@@ -699,6 +717,33 @@ def test_shared_policy_ppo_learns_and_drives_both_robots(tmp_path, monkeypatch):
     env.step(actions)
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--episodes", "0"], "--episodes: must be >= 1, got 0"),
+        (["--timesteps", "-5"], "--timesteps: must be >= 1, got -5"),
+        (["--seed", "-1"], "--seed: must be >= 0, got -1"),
+        (["--n-envs", "two"], "--n-envs: must be an integer, got 'two'"),
+    ],
+)
+def test_train_multiagent_refuses_bad_counts_before_anything(args, message, capsys):
+    from baselines import train_multiagent
+
+    with pytest.raises(SystemExit) as exc:
+        train_multiagent.main(args)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_train_multiagent_version(capsys):
+    from baselines import train_multiagent
+
+    with pytest.raises(SystemExit) as exc:
+        train_multiagent.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"train_multiagent {tpsm_envs.__version__}"
+
+
 def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     pytest.importorskip("stable_baselines3")  # the [rl] extra
     monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # where SB3's default logger would go
@@ -713,6 +758,7 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     assert set(result["summary"]) == {"ppo (shared)", "neutral (paper)"}
     assert result["summary"]["neutral (paper)"]["violations"] == 0.0 and (out / "model.zip").exists()
     assert (out / "log" / "progress.csv").is_file() and not (tmp_path / "sb3").exists()
+    assert result["args"]["timesteps"] == 256 and result["args"]["out"] == str(out)  # JSON types, not strings
     assert train_multiagent.main(["--scenario", "puma", "--timesteps", "64", "--backend", "gpu"]) == 2
     blocker = tmp_path / "file"
     blocker.write_text("")

@@ -254,7 +254,6 @@ ignored with a warning (PettingZoo's API tests pass ``{"options": 1}``).
 
 from __future__ import annotations
 
-import functools
 import warnings
 from collections.abc import Mapping
 from typing import Any
@@ -499,13 +498,13 @@ class BarCarryParallelEnv(ParallelEnv):
         if agent not in self._index:
             raise ConfigurationError("agent", f"unknown agent {agent!r}; the agents are {list(AGENTS)}")
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019, UP033  (PettingZoo: one space object per agent)
+    # The spaces are built once per instance in __init__ (PettingZoo: one space object per
+    # agent). Not functools.lru_cache: a cache on the method would keep every instance alive.
     def observation_space(self, agent: str) -> spaces.Box:
         """The agent's observation space (the same object at every call)."""
         self._check_agent(agent)
         return self._obs_spaces[agent]
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019, UP033
     def action_space(self, agent: str) -> spaces.Box:
         """The agent's action space ``Box(-1, 1, (1 + d,), float32)`` (the same object at every call)."""
         self._check_agent(agent)
