@@ -262,8 +262,13 @@ def aggregate(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | 
 
 def _video_env(env: gym.Env, folder: Path, prefix: str) -> gym.Env:
     """Record the first episode of ``env`` (made with ``render_mode="rgb_array"``) to ``folder``."""
+    import importlib.util
+
     from gymnasium.wrappers import RecordVideo
 
+    # Checked first: RecordVideo makes its folder before it finds moviepy missing.
+    if importlib.util.find_spec("moviepy") is None:
+        raise BaselinesError("--video needs moviepy: pip install 'tpsm-envs[video]'")
     try:
         with warnings.catch_warnings():  # one folder for every seed, each with its own file prefix
             warnings.filterwarnings("ignore", message=".*Overwriting existing videos.*")
@@ -271,7 +276,7 @@ def _video_env(env: gym.Env, folder: Path, prefix: str) -> gym.Env:
                 env, str(folder), episode_trigger=lambda i: i == 0, name_prefix=prefix, disable_logger=True
             )
     except gym.error.DependencyNotInstalled as exc:
-        raise BaselinesError(f"--video needs moviepy (pip install 'tpsm-envs[video]'): {exc}") from None
+        raise BaselinesError(f"--video: {exc}") from None
 
 
 def evaluate(

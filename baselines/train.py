@@ -341,6 +341,7 @@ def _callbacks(config: dict[str, Any], run_dir: Path):
             self.best = -np.inf
             self.analytic: dict[str, Any] = {}
             self.last = 0
+            self.updates_at_eval: int | None = None
             self.env = None
 
         def _on_training_start(self) -> None:
@@ -360,17 +361,23 @@ def _callbacks(config: dict[str, Any], run_dir: Path):
             self.last = self.num_timesteps
 
         def _on_step(self) -> bool:
-            if self.freq > 0 and self.num_timesteps - self.last >= self.freq:
+            # On the last step of training the algorithm has one update still to
+            # make (PPO after its last rollout, SAC / TD3 after their last step):
+            # that evaluation is left to _on_training_end, which sees the final model.
+            final = self.num_timesteps >= getattr(self.model, "_total_timesteps", np.inf)
+            if self.freq > 0 and self.num_timesteps - self.last >= self.freq and not final:
                 self.evaluate()
             return True
 
         def _on_training_end(self) -> None:
-            if not self.history or self.history[-1]["timesteps"] != self.num_timesteps:
+            updated = getattr(self.model, "_n_updates", None) != self.updates_at_eval
+            if not self.history or self.history[-1]["timesteps"] != self.num_timesteps or updated:
                 self.evaluate()
             self.env.close()
 
         def evaluate(self) -> None:
             self.last = self.num_timesteps
+            self.updates_at_eval = getattr(self.model, "_n_updates", None)
             agg = aggregate(evaluate_policy(self.model, self.env, self.n, seed=self.seed, deterministic=True))
             for key in ("return", "cost", "success_rate", "violations", "time_to_finish", "rms_tracking_error"):
                 for prefix, src in (("eval", agg), ("analytic", self.analytic)):

@@ -252,6 +252,19 @@ def test_eval_video_and_module_entry(tmp_path):
     assert len(videos) == 1 and videos[0].stat().st_size > 1000  # the first episode only
 
 
+def test_eval_video_without_moviepy_is_one_line_and_makes_no_folder(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "moviepy" else real(name, *a))
+    out = tmp_path / "video"
+    argv = ["--env", "planar", "--policy", "analytic", "--episodes", "1", "--max-episode-steps", "3"]
+    assert eval_main([*argv, "--out", str(out), "--video", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "tpsm-eval: error: --video needs moviepy: pip install 'tpsm-envs[video]'"
+    assert not out.exists()
+
+
 # ----------------------------------------------------------------- training
 def test_training_end_to_end(ppo_run, tmp_path):
     """train -> checkpoints, Monitor cost, TensorBoard, evaluation vs analytic -> resume -> evaluate the model."""
@@ -267,6 +280,16 @@ def test_training_end_to_end(ppo_run, tmp_path):
     assert evals["analytic"]["return"]["mean"] is not None
     assert [h["timesteps"] for h in evals["history"]] == [1024, 2048]
     assert (ppo_run / "best_model.zip").is_file()
+    # The last evaluation is of the saved final model: 2048 is the last step of a
+    # rollout, and PPO's last update comes after it (an evaluation there would
+    # score the model before that update).
+    from stable_baselines3 import PPO
+
+    final = PPO.load(ppo_run / "model.zip", device="cpu")
+    env = make_env("planar", action_mode="speed", max_episode_steps=50, env_kwargs=FAST)
+    again = evaluate_policy(final, env, 1, seed=evals["seed"], deterministic=True)
+    assert again[0]["return"] == pytest.approx(evals["history"][-1]["model"]["return"]["mean"], rel=1e-9)
+    assert run["final_eval"]["return"] == pytest.approx(again[0]["return"], rel=1e-9)
 
     # Resume from the 1024-step checkpoint to 3072 steps in all: the count goes on from 1024.
     rc = subprocess.run(
