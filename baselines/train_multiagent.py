@@ -85,20 +85,36 @@ def aggregate(records: Sequence[dict[str, float]]) -> dict[str, float]:
     return {m: float(np.mean([r[m] for r in records])) for m in METRICS}
 
 
+def _at_least(minimum: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
+    import tpsm_envs
+
     p = argparse.ArgumentParser(
         prog="train_multiagent", description="Shared-policy PPO on bar_carry_v0 against the paper's controller."
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {tpsm_envs.__version__}")
     p.add_argument("--scenario", choices=bar_carry_v0.SCENARIOS, default="planar")
-    p.add_argument("--timesteps", type=int, default=20_000, help="PPO steps (agent steps, summed over agents)")
-    p.add_argument("--n-envs", type=int, default=2, help="copies of the environment (2 agents each)")
-    p.add_argument("--n-steps", type=int, default=256, help="PPO rollout length per sub-environment")
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--max-cycles", type=int, default=1000, help="steps per episode before truncation")
+    p.add_argument("--timesteps", type=_at_least(1), default=20_000, help="PPO steps (agent steps, summed over agents)")
+    p.add_argument("--n-envs", type=_at_least(1), default=2, help="copies of the environment (2 agents each)")
+    p.add_argument("--n-steps", type=_at_least(2), default=256, help="PPO rollout length per sub-environment")
+    p.add_argument("--batch-size", type=_at_least(2), default=64)
+    p.add_argument("--max-cycles", type=_at_least(1), default=1000, help="steps per episode before truncation")
     p.add_argument("--speed-rule", choices=bar_carry_v0.SPEED_RULES, default="min")
     p.add_argument("--backend", default="auto", help="engine: auto, fast or reference")
-    p.add_argument("--episodes", type=int, default=3, help="evaluation episodes per policy")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=_at_least(1), default=3, help="evaluation episodes per policy")
+    p.add_argument("--seed", type=_at_least(0), default=0)
     p.add_argument("--out", type=Path, default=None, help="directory for model.zip, results.json and log/progress.csv")
     return p
 
@@ -152,8 +168,11 @@ def _main(argv: Sequence[str] | None) -> int:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         model.save(args.out / "model.zip")
-        payload = {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary, "episodes": results}
-        (args.out / "results.json").write_text(json.dumps(payload, indent=2))
+        from baselines.evaluate import _json_safe
+
+        settings = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+        payload = {"args": settings, "summary": summary, "episodes": results}
+        (args.out / "results.json").write_text(json.dumps(_json_safe(payload), indent=2, allow_nan=False) + "\n")
     venv.close()
     return 0
 
