@@ -520,6 +520,10 @@ def test_termination_on_path_end():
             break
     assert terminated and not truncated
     assert info["is_success"] and info["s"] == 0.02 and not info["shield"]["abort"]
+    with pytest.raises(gym.error.ResetNeeded, match="terminated"):  # as the PettingZoo env
+        env.step(neutral(env))
+    env.reset()
+    env.step(neutral(env))
 
 
 def test_termination_on_safe_stop():
@@ -533,6 +537,11 @@ def test_termination_on_safe_stop():
     assert info["shield"]["abort"] and info["shield"]["reason"] == "excursion"
     assert info["cost_terms"]["violation"] == 1.0
     assert obs in env.observation_space
+    with pytest.raises(gym.error.ResetNeeded):  # no more cost from a stopped episode
+        env.step(neutral(env))
+    clone = pickle.loads(pickle.dumps(env.unwrapped))
+    with pytest.raises(gym.error.ResetNeeded):
+        clone.step(neutral(env))
 
 
 def test_truncation_by_time_limit():

@@ -312,6 +312,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.default_max_offset[1] if max_offset_angle is None else max_offset_angle,
         )
         self._needs_reset = True
+        self._ended = False  # the episode terminated: step() needs a reset first
         self._was_aborted = False
         self._drawn_active: tuple[str, ...] = ()  # rows active during the last step, highlighted by render()
         self._trace = _Trace(self._trace_dim())
@@ -513,7 +514,9 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Start an episode.
 
         A failed reset changes nothing: the episode, the engine and the random
-        generator are those before the call.
+        generator are those before the call. (Under ``gym.make``, Gymnasium's
+        ``TimeLimit`` wrapper zeroes its own step count before calling this, so
+        reset again rather than step on after a failed reset.)
 
         Args:
             seed: Seed of ``self.np_random`` (used by the random disturbance):
@@ -553,6 +556,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._scenario, self._engine, self._params = scenario, eng, params
         eng.reset(q0=q0)
         self._needs_reset = False
+        self._ended = False
         self._was_aborted = False
         sc = self._scenario
         sup = sc.supervisor
@@ -599,11 +603,15 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
         Raises:
             ActionError: Malformed action (NaN, inf, wrong shape, non-numeric).
-            gymnasium.error.ResetNeeded: Called before :meth:`reset`.
+            gymnasium.error.ResetNeeded: Called before :meth:`reset`, or after
+                the episode terminated (the path finished or a safe stop), as
+                the PettingZoo environment does.
         """
         ceiling, offset = self._speed_offset(action)
         if self._needs_reset:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if self._ended:
+            raise gym.error.ResetNeeded("the episode has terminated (path finished or safe stop): call reset()")
         eng = self._engine
         summary = eng.advance(self._ticks, ceiling, offset, until_stopped=True)
         dt = summary.ticks * self._ts
@@ -658,6 +666,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "is_success": bool(summary.finished),
         }
         terminated = bool(summary.finished or summary.aborted)
+        self._ended = terminated
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), terminated, False, info
@@ -707,6 +716,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "params": self._params,
             "engine": None if self._needs_reset else self._engine.get_state(),
             "was_aborted": self._was_aborted,
+            "ended": self._ended,
             "drawn_active": self._drawn_active,
             "trace": self._trace.view().copy(),
         }
@@ -721,6 +731,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._engine.set_state(state["engine"])
             self._needs_reset = False
         self._was_aborted = state["was_aborted"]
+        self._ended = state.get("ended", False)
         self._drawn_active = state["drawn_active"]
         for point in state["trace"]:
             self._trace.append(point)

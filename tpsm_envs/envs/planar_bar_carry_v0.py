@@ -146,6 +146,9 @@ class PlanarBarCarryEnv(BarCarryEnv):
     2. Safe stop: the supervisor could not meet level 1 and braked
        (Section 5.3.1; ``info["shield"]["abort"]``, with ``reason``).
 
+    After a termination, ``step`` raises ``gymnasium.error.ResetNeeded``
+    until the next ``reset`` (as the PettingZoo environment does).
+
     ### Truncation
     By the ``TimeLimit`` wrapper that ``gymnasium.make`` adds: 1000 steps (20 s
     of simulated time at the default ``control_dt``; pass
