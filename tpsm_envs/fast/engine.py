@@ -40,10 +40,12 @@ assert REASONS[L.REASON_LEVEL1] == AbortReason.LEVEL1_INFEASIBLE
 assert REASONS[L.REASON_EXCURSION] == AbortReason.EXCURSION
 assert REASONS[L.REASON_NONFINITE] == AbortReason.NONFINITE
 
-#: The message of the first, compiling call.
-COMPILE_MESSAGE = "compiling the tpsm fast path (first use only, cached afterwards)..."
-#: A first call still running after this long [s] is compiling, not loading the cache.
-_NOTICE_AFTER_S = 1.0
+#: The message of a slow first call: a compilation (about 1.5 min, once), or a cache
+#: load slowed by other processes on the same cores.
+COMPILE_MESSAGE = "loading the tpsm fast path (it is compiled on first use, about 1.5 min, then cached)..."
+#: A first call still running after this long [s] is most likely compiling: a cache load
+#: takes ~0.3 s alone, and up to ~1-2 s when several processes load at once.
+_NOTICE_AFTER_S = 3.0
 #: Ticks per kernel call while recording (the record buffer's rows).
 _RECORD_CHUNK = 2048
 
