@@ -187,6 +187,12 @@ def test_a_constraint_returning_the_wrong_shape_is_named():
     assert err.value.parameter == "constraint 'wrong'"
 
 
+def test_function_constraint_row_names():
+    con = FunctionConstraint("pair", lambda q, t: q, lambda q, t: np.eye(2), 2, K, row_names=["left", "right"])
+    assert con.row_names == ["left", "right"]
+    assert system([con]).level1.row_names == ["left", "right"]
+
+
 def test_joint_speed_limits_take_one_value_with_n_joints():
     with pytest.raises(ConfigurationError, match="n_joints") as err:
         JointSpeedLimits(3.0)
@@ -215,6 +221,8 @@ def test_joint_speed_limits_take_one_value_with_n_joints():
         (lambda: JointPositionLimits([0, 1], [-1.0, -1.0, -1.0], 1.0), "joint_limits.lower"),
         (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1.5, K), "f.size"),
         (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1, [0.1, 0.2]), "f.approach_time"),
+        (lambda: FunctionConstraint("f", 0.0, lambda q, t: 0, 1, K), "f.sigma"),
+        (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 2, K, row_names=["a"]), "f.row_names"),
         (lambda: SupervisorConfig(1e-3, damping="a"), "damping"),
         (lambda: SupervisorConfig(1e-3, autoregulation="no"), "autoregulation"),
         (lambda: SupervisorConfig(1e-3, count_equalities=None), "count_equalities"),

@@ -222,6 +222,7 @@ class FunctionConstraint(PositionConstraint):
         equality: Equality rows if True.
         time_derivative: Optional ``d(sigma)/dt|_explicit (q, t) -> (m,)`` for
             moving constraints (Section 6.4).
+        row_names: Optional label per row (see :class:`Constraint`).
     """
 
     def __init__(
@@ -233,8 +234,12 @@ class FunctionConstraint(PositionConstraint):
         approach_time: ArrayLike,
         equality: bool = False,
         time_derivative: Callable[[NDArray[np.float64], float], ArrayLike] | None = None,
+        row_names: list[str] | None = None,
     ) -> None:
-        super().__init__(name, size, approach_time, equality)
+        super().__init__(name, size, approach_time, equality, row_names)
+        for label, fn in (("sigma", sigma), ("gradient", gradient), ("time_derivative", time_derivative)):
+            if fn is not None and not callable(fn):
+                raise ConfigurationError(f"{name}.{label}", f"must be a function of (q, t), got {type(fn).__name__}")
         self._sigma, self._gradient, self._dt = sigma, gradient, time_derivative
 
     def compute(self, ctx: Context):
