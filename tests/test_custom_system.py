@@ -103,7 +103,8 @@ def _memory(state):
     [
         (np.zeros(2), np.zeros(2), Command(offset=[0.1, 0.2, 0.3]), "offset"),
         (np.zeros(3), np.zeros(2), Command(), "q"),
-        (np.zeros(2), np.zeros((2, 1)), Command(), "q"),
+        (np.zeros(2), np.zeros((2, 1)), Command(), "qdot"),
+        (np.zeros(2), np.zeros(2), 0.5, "command"),
     ],
 )
 def test_a_rejected_tick_leaves_the_state_unchanged(q, qdot, command, parameter):
@@ -121,14 +122,25 @@ def test_a_rejected_tick_leaves_the_state_unchanged(q, qdot, command, parameter)
     np.testing.assert_array_equal(after[5], before[5])
 
 
-def test_engine_run_with_a_bad_offset_leaves_the_engine_unchanged():
+@pytest.mark.parametrize(
+    "command, parameter", [(Command(offset=np.zeros(3)), "offset"), (0.5, "command"), ({"speed": 0.5}, "command")]
+)
+def test_engine_run_with_a_bad_command_leaves_the_engine_unchanged(command, parameter):
     eng = ReferenceEngine(scenario(system()))
     eng.run(20)
     s, t, q = eng.s, eng.t, eng.q
-    with pytest.raises(ConfigurationError, match="offset"):
-        eng.run(10, Command(offset=np.zeros(3)))
+    with pytest.raises(ConfigurationError) as err:
+        eng.run(10, command)
+    assert err.value.parameter == parameter
     assert (eng.s, eng.t) == (s, t)
     np.testing.assert_array_equal(eng.q, q)
+
+
+def test_fast_engine_refuses_a_non_command():
+    eng = tpsm_envs.make_engine(tpsm_envs.scenarios.make("planar"), "fast")
+    with pytest.raises(ConfigurationError) as err:
+        eng.run(10, 0.5)
+    assert err.value.parameter == "command" and eng.t == 0.0
 
 
 # ------------------------------------------------------------- start values
@@ -187,6 +199,28 @@ def test_a_constraint_returning_the_wrong_shape_is_named():
     assert err.value.parameter == "constraint 'wrong'"
 
 
+def test_plain_forms_of_valid_arguments_are_accepted():
+    """Integral floats as joint indices, 0-d arrays as gains, 0 / 1 as flags, a task
+    that only has ``equations`` (duck typing), lists as the start state."""
+    assert JointPositionLimits([1.0], -1.0, 1.0).joints.tolist() == [1]
+    assert JointDamping(np.array(5.0)).gain == 5.0
+    assert SlidingModeTask([wall()], np.array(10.0)).u_plus == 10.0
+    cfg = SupervisorConfig(1e-3, autoregulation=0, count_equalities=np.True_)
+    assert cfg.autoregulation is False and cfg.count_equalities is True
+    sc = tpsm_envs.scenarios.make("planar", autoregulation=0)
+    assert sc.params.autoregulation is False and sc.supervisor.config.autoregulation is False
+
+    class Still:
+        def equations(self, ctx):
+            return np.eye(ctx.q.size), -ctx.qdot
+
+    sup = small_supervisor([wall()], ConstantPath((0.0, 0.0)), n=2, sample_time=TS)
+    sup = Supervisor(sup.context, sup.level1, sup.tracking, [Still()], sup.config)
+    sup.tick(sup.initial_state([0.0, 0.0]), [0.0, 0.0], [0.0, 0.0])
+    sc = Scenario("x", None, sup, [0.0, 0.0], None, [slice(0, 2)], ())
+    assert sc.q0.dtype == float and sc.qdot0.tolist() == [0.0, 0.0] and sc.joints == (slice(0, 2),)
+
+
 def test_function_constraint_row_names():
     con = FunctionConstraint("pair", lambda q, t: q, lambda q, t: np.eye(2), 2, K, row_names=["left", "right"])
     assert con.row_names == ["left", "right"]
@@ -219,6 +253,17 @@ def test_joint_speed_limits_take_one_value_with_n_joints():
         (lambda: JointPositionLimits([-1], -1.0, 1.0), "joint_limits.joints"),
         (lambda: JointPositionLimits([0, 0], -1.0, 1.0), "joint_limits.joints"),
         (lambda: JointPositionLimits([0, 1], [-1.0, -1.0, -1.0], 1.0), "joint_limits.lower"),
+        (lambda: JointPositionLimits([0, 1], -1.0, [1.0, 1.0, 1.0]), "joint_limits.upper"),
+        (lambda: TrackingTask(identity_coordination, ConstantPath((0.0,)), [1.0], "4", 1.0), "K2p"),
+        (lambda: TrackingTask(None, ConstantPath((0.0,)), [1.0], 4.0, 1.0), "coordination"),
+        (lambda: TrackingTask(identity_coordination, lambda s: np.zeros(1), [1.0], 4.0, 1.0), "path"),
+        (lambda: SupervisorConfig(1e-3, max_excursion=-np.inf), "max_excursion"),
+        (lambda: SupervisorConfig(1e-3, max_excursion=np.nan), "max_excursion"),
+        (lambda: SupervisorConfig(1e-3, autoregulation=2), "autoregulation"),
+        (lambda: Scenario("x", None, system(), [0.0, "a"], None, (slice(0, 2),), ()), "q0"),
+        (lambda: Scenario("x", None, system(), [0.0, 0.0], [0.0], (slice(0, 2),), ()), "qdot0"),
+        (lambda: Scenario("x", None, system(), [0.0, 0.0], None, (slice(2, 4),), ()), "joints"),
+        (lambda: Scenario("x", None, "sup", [0.0, 0.0], None, (slice(0, 2),), ()), "supervisor"),
         (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1.5, K), "f.size"),
         (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1, [0.1, 0.2]), "f.approach_time"),
         (lambda: FunctionConstraint("f", 0.0, lambda q, t: 0, 1, K), "f.sigma"),

@@ -100,9 +100,10 @@ def test_phi_reaches_zero_in_finite_time_from_a_phi_infeasible_start(switching):
     ``phi(t) = 0.3 + (8 - u+) t - u+ t^2 / (2 K)``, zero at t = 0.06 s, and
     ``sigma(t) = -0.5 + 8 t - u+ t^2 / (2 K)`` is still -0.2 there; then phi stays
     in the band and sigma never becomes positive."""
-    sup = limit_problem(switching)
+    sup = limit_problem(switching, max_excursion=np.inf)  # phi(0) is 60 bands: no excursion stop
     run = run_closed_loop(sup, [0.0], [8.0], 400, check=False)
     t, phi, sigma = run["t"], run["phi"][:, 0], run["sigma"][:, 0]
+    assert not run["aborted"].any()
     assert phi[0] == pytest.approx(0.3)
     k_reach = int(np.argmax(phi <= 0.0))
     assert t[k_reach] == pytest.approx(0.06, abs=1.5 * TS)

@@ -46,6 +46,11 @@ def integrate(q: NDArray[np.float64], qdot: NDArray[np.float64], qddot: NDArray[
     return q + ts * qdot + (0.5 * ts * ts) * qddot, qdot + ts * qddot
 
 
+def _check_command(command: object) -> None:
+    if not isinstance(command, Command):
+        raise ConfigurationError("command", f"must be a Command(speed, offset), got {type(command).__name__}")
+
+
 @dataclass(frozen=True)
 class StepSummary:
     """What happened during one :meth:`Engine.run` call.
@@ -314,6 +319,7 @@ class ReferenceEngine(Engine):
     ) -> StepSummary:
         if not isinstance(ticks, (int, np.integer)) or ticks < 0:
             raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
+        _check_command(command)
         if recorder is not None and recorder.size + ticks > recorder.capacity:
             raise ConfigurationError(
                 "recorder", f"has room for {recorder.capacity - recorder.size} more ticks, not {ticks}"

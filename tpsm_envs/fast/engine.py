@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs.engine import Engine, Recorder, StepSummary
+from tpsm_envs.engine import Engine, Recorder, StepSummary, _check_command
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import layout as L
 from tpsm_envs.fast.pack import disturbance_arrays, pack
@@ -594,6 +594,7 @@ class FastEngine(Engine):
     def run(
         self, ticks: int, command: Command = Command(), recorder: Recorder | None = None, until_stopped: bool = False
     ) -> StepSummary:
+        _check_command(command)
         return self._run(ticks, command.speed, command.offset, recorder, until_stopped)
 
     def advance(self, ticks: int, speed: float, offset=None, until_stopped: bool = False) -> StepSummary:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tpsm_envs._checks import is_number
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.rotations import rpy_from_matrix, rpy_rate_matrix
 
@@ -41,7 +42,7 @@ class DHLink:
     def __post_init__(self) -> None:
         for name in ("alpha", "a", "d", "theta_offset"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float, np.integer, np.floating)) and np.isfinite(value)):
+            if not (is_number(value) and np.isfinite(value)):
                 raise ConfigurationError(name, f"must be a finite number, got {value!r}")
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tpsm_envs._checks import is_number
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = ["PlanarChain"]
@@ -41,7 +42,7 @@ class PlanarChain:
             raise ConfigurationError("link_lengths", f"must be finite and > 0, got {self.link_lengths}")
         if len(self.base) != 2 or not np.all(np.isfinite(self.base)):
             raise ConfigurationError("base", f"must be two finite numbers, got {self.base}")
-        if not (isinstance(self.base_angle, (int, float, np.integer, np.floating)) and np.isfinite(self.base_angle)):
+        if not (is_number(self.base_angle) and np.isfinite(self.base_angle)):
             raise ConfigurationError("base_angle", f"must be a finite number [rad], got {self.base_angle!r}")
         object.__setattr__(self, "link_lengths", tuple(float(x) for x in lengths))
         object.__setattr__(self, "base", (float(self.base[0]), float(self.base[1])))

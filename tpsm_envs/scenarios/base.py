@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from tpsm_envs._checks import as_flag
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
@@ -188,6 +189,8 @@ class SupervisorParams:
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
         if self.level2_mode not in ("kinematic", "switching"):
             raise ConfigurationError("level2_mode", f"must be 'kinematic' or 'switching', got {self.level2_mode!r}")
+        for flag in ("autoregulation", "count_equalities"):
+            self._set(flag, as_flag(flag, getattr(self, flag)))
         f_ar0 = check_nonnegative("f_ar0", self.f_ar0)
         if f_ar0 > 1:
             raise ConfigurationError("f_ar0", f"must be in [0, 1], got {self.f_ar0!r}")
@@ -319,6 +322,23 @@ class Scenario:
     disturbance: Callable[[float, NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]] | None = None
     geometry: Callable[..., Any] | None = None
     start_parameter: str = "q0"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.supervisor, Supervisor):
+            raise ConfigurationError("supervisor", f"must be a Supervisor, got {type(self.supervisor).__name__}")
+        try:
+            self.q0 = np.array(self.q0, dtype=float).ravel()
+            self.qdot0 = np.zeros_like(self.q0) if self.qdot0 is None else np.array(self.qdot0, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigurationError(self.start_parameter, "the start state must be numbers") from None
+        if self.qdot0.shape != self.q0.shape:
+            raise ConfigurationError("qdot0", f"must have the shape of q0, {self.q0.shape}, got {self.qdot0.shape}")
+        self.joints = tuple(self.joints)
+        n = self.q0.size
+        if not self.joints or not all(
+            isinstance(j, slice) and j.indices(n)[1] - j.indices(n)[0] > 0 for j in self.joints
+        ):
+            raise ConfigurationError("joints", f"must be one non-empty slice of q per robot, got {self.joints!r}")
 
     @property
     def n(self) -> int:

@@ -24,6 +24,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tpsm_envs._checks import is_number
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = [
@@ -170,7 +171,7 @@ class AbsoluteLimit(PositionConstraint):
 
     def __init__(self, name: str, limit: float, approach_time: ArrayLike) -> None:
         super().__init__(name, 1, approach_time)
-        if not (isinstance(limit, (int, float, np.integer, np.floating)) and np.isfinite(limit) and limit > 0):
+        if not (is_number(limit) and np.isfinite(limit) and limit > 0):
             raise ConfigurationError(f"{name}.limit", f"must be finite and > 0, got {limit!r}")
         self.limit = float(limit)
 
@@ -262,19 +263,20 @@ class JointPositionLimits(PositionConstraint):
 
     def __init__(self, joints, lower, upper, approach_time: ArrayLike = 0.1, name: str = "joint_limits") -> None:
         raw = np.atleast_1d(np.asarray(joints))
-        if raw.ndim != 1 or raw.size == 0 or raw.dtype.kind not in "iu" or np.any(raw < 0):
-            raise ConfigurationError(f"{name}.joints", f"must be distinct joint indices >= 0, got {joints!r}")
-        if np.unique(raw).size != raw.size:
+        integral = raw.dtype.kind in "iu" or (
+            raw.dtype.kind == "f" and np.all(np.isfinite(raw) & (raw == np.round(raw)))
+        )
+        if raw.ndim != 1 or raw.size == 0 or not integral or np.any(raw < 0) or np.unique(raw).size != raw.size:
             raise ConfigurationError(f"{name}.joints", f"must be distinct joint indices >= 0, got {joints!r}")
         self.joints = raw.astype(int)
         k = self.joints.size
-        try:
-            self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (k,)).copy()
-            self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (k,)).copy()
-        except (TypeError, ValueError):
-            raise ConfigurationError(
-                f"{name}.lower", f"lower and upper must be one number or {k} numbers (one per joint)"
-            ) from None
+        for side, value in (("lower", lower), ("upper", upper)):
+            try:
+                setattr(self, side, np.broadcast_to(np.asarray(value, dtype=float), (k,)).copy())
+            except (TypeError, ValueError):
+                raise ConfigurationError(
+                    f"{name}.{side}", f"must be one number or {k} numbers (one per joint), got {value!r}"
+                ) from None
         if np.any(~(self.lower < self.upper)):
             raise ConfigurationError(f"{name}.lower", "every lower limit must be below its upper limit")
         rows = [f"{name}.max[{j}]" for j in self.joints] + [f"{name}.min[{j}]" for j in self.joints]

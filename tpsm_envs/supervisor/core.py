@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tpsm_envs._checks import as_flag, is_number
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
 from tpsm_envs.supervisor.constraints import Context
@@ -58,13 +59,13 @@ class AbortReason:
 
 
 def _positive(name: str, value: float) -> float:
-    if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value > 0):
+    if not (is_number(value) and np.isfinite(value) and value > 0):
         raise ConfigurationError(name, f"must be a finite number > 0, got {value!r}")
     return float(value)
 
 
 def _nonnegative(name: str, value: float) -> float:
-    if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value >= 0):
+    if not (is_number(value) and np.isfinite(value) and value >= 0):
         raise ConfigurationError(name, f"must be a finite number >= 0, got {value!r}")
     return float(value)
 
@@ -137,8 +138,7 @@ class SupervisorConfig:
         for lam in lams:
             _nonnegative("damping", lam)
         for flag in ("autoregulation", "count_equalities"):
-            if not isinstance(getattr(self, flag), (bool, np.bool_)):
-                raise ConfigurationError(flag, f"must be True or False, got {getattr(self, flag)!r}")
+            object.__setattr__(self, flag, as_flag(flag, getattr(self, flag)))
         _nonnegative("projector_rtol", self.projector_rtol)
         _nonnegative("band_tolerance", self.band_tolerance)
         _positive("sdot_max", self.sdot_max)
@@ -148,8 +148,11 @@ class SupervisorConfig:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {tol}")
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
-        if self.max_excursion is not None and self.max_excursion != np.inf:
-            _positive("max_excursion", self.max_excursion)
+        limit = self.max_excursion
+        if limit is not None and not (is_number(limit) and limit > 0 and not np.isnan(limit)):
+            raise ConfigurationError(
+                "max_excursion", f"must be a number > 0 (math.inf: no excursion stop), got {self.max_excursion!r}"
+            )
         _positive("brake_gain", self.brake_gain)
         _positive("stop_speed", self.stop_speed)
 
@@ -288,9 +291,9 @@ class Supervisor:
             raise ConfigurationError("context", f"must be callable (q, qdot, t) -> ctx, got {kind}")
         self.lower = list(self.lower)
         for task in self.lower:
-            if not isinstance(task, Task):
+            if not (isinstance(task, Task) or callable(getattr(task, "equations", None))):
                 kind = type(task).__name__
-                raise ConfigurationError("lower", f"must be Task objects (e.g. JointDamping), got {kind}")
+                raise ConfigurationError("lower", f"must be tasks with equations(ctx) (e.g. JointDamping), got {kind}")
         lams = np.atleast_1d(np.asarray(self.config.damping, dtype=float))
         n_levels = 2 + len(self.lower)
         if lams.size > n_levels:
@@ -464,11 +467,14 @@ class Supervisor:
         cfg = self.config
         ts = cfg.sample_time
         # Refuse bad input before anything in ``state`` changes.
+        if not isinstance(command, Command):
+            raise ConfigurationError("command", f"must be a Command(speed, offset), got {type(command).__name__}")
         q = np.asarray(q, dtype=float)
         qdot = np.asarray(qdot, dtype=float)
         n = state.qddot_prev.size
-        if np.shape(q) != (n,) or np.shape(qdot) != (n,):
-            raise ConfigurationError("q", f"q and qdot must have shape ({n},), got {np.shape(q)} and {np.shape(qdot)}")
+        for name, value in (("q", q), ("qdot", qdot)):
+            if value.shape != (n,):
+                raise ConfigurationError(name, f"must have shape ({n},), got {value.shape}")
         if command.offset is not None and command.offset.shape != state.v_ref_prev.shape:
             raise ConfigurationError("offset", f"must have shape {state.v_ref_prev.shape}, got {command.offset.shape}")
         ctx = self.context(q, qdot, state.t)

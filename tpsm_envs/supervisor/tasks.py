@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tpsm_envs._checks import is_number
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.rotations import wrap_angle
 from tpsm_envs.supervisor.constraints import Constraint, Context
@@ -56,7 +57,7 @@ class JointDamping(Task):
     name = "joint_damping"
 
     def __init__(self, gain: float) -> None:
-        if not (isinstance(gain, (int, float, np.integer, np.floating)) and np.isfinite(gain) and gain >= 0):
+        if not (is_number(gain) and np.isfinite(gain) and gain >= 0):
             raise ConfigurationError("K3", f"must be a finite number >= 0, got {gain!r}")
         self.gain = float(gain)
 
@@ -110,7 +111,7 @@ class SlidingModeTask(Task):
         bad = [c for c in constraints if not isinstance(c, Constraint)]
         if bad:
             raise ConfigurationError("constraints", f"must be Constraint objects, got {type(bad[0]).__name__}")
-        if not (isinstance(u_plus, (int, float, np.integer, np.floating)) and np.isfinite(u_plus) and u_plus > 0):
+        if not (is_number(u_plus) and np.isfinite(u_plus) and u_plus > 0):
             raise ConfigurationError("u1_plus", f"must be a finite number > 0, got {u_plus!r}")
         names = [c.name for c in constraints]
         if len(set(names)) != len(names):
@@ -196,24 +197,32 @@ class TrackingTask:
         u_plus: float = 10.0,
         approach_time: float = 0.1,
     ) -> None:
+        if not callable(coordination):
+            kind = type(coordination).__name__
+            raise ConfigurationError("coordination", f"must be a function ctx -> (v, J_pq), got {kind}")
+        if not callable(path) or not is_number(getattr(path, "s_end", None)):
+            raise ConfigurationError("path", "must be callable, v_ref(s), with a number attribute s_end")
         self.coordination = coordination
         self.path = path
-        self.weights = np.asarray(weights, dtype=float).ravel()
+        try:
+            self.weights = np.asarray(weights, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise ConfigurationError("W2", f"weights must be numbers, got {weights!r}") from None
         k = self.weights.size
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
             raise ConfigurationError("W2", f"weights must be finite and >= 0, got {weights}")
         for name, val in (("K2p", kp), ("K2v", kv)):
-            if not (np.isfinite(val) and val >= 0):
-                raise ConfigurationError(name, f"must be finite and >= 0, got {val}")
+            if not (is_number(val) and np.isfinite(val) and val >= 0):
+                raise ConfigurationError(name, f"must be a finite number >= 0, got {val!r}")
         if mode not in ("kinematic", "switching"):
             raise ConfigurationError(
                 "level2_mode", f"must be 'kinematic' (eq. 39) or 'switching' (eq. 35), got {mode!r}"
             )
         if mode == "switching":
-            if not (np.isfinite(u_plus) and u_plus > 0):
-                raise ConfigurationError("u2_plus", f"must be finite and > 0, got {u_plus}")
-            if not (np.isfinite(approach_time) and approach_time > 0):
-                raise ConfigurationError("K21", f"must be finite and > 0, got {approach_time}")
+            if not (is_number(u_plus) and np.isfinite(u_plus) and u_plus > 0):
+                raise ConfigurationError("u2_plus", f"must be a finite number > 0, got {u_plus!r}")
+            if not (is_number(approach_time) and np.isfinite(approach_time) and approach_time > 0):
+                raise ConfigurationError("K21", f"must be a finite number > 0, got {approach_time!r}")
         self.kp, self.kv = float(kp), float(kv)
         self.angular = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular, dtype=bool).ravel()
         if self.angular.size != k:

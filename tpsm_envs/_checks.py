@@ -1,0 +1,25 @@
+"""Small argument checks shared by the supervisor and the robot models."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tpsm_envs.errors import ConfigurationError
+
+__all__ = ["as_flag", "is_number"]
+
+
+def is_number(value: object) -> bool:
+    """A real scalar: a Python or NumPy number or a 0-d numeric array, not a bool or a string."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or np.ndim(value) != 0:
+        return False
+    return np.issubdtype(np.asarray(value).dtype, np.number) and np.isrealobj(value)
+
+
+def as_flag(name: str, value: object) -> bool:
+    """``value`` as a bool: True, False, NumPy booleans, or the integers 0 and 1."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise ConfigurationError(name, f"must be True or False, got {value!r}")
