@@ -35,6 +35,9 @@ def test_the_guides_run_matches_its_text(guide):
     assert 3.99 < np.abs(tr.qdot).max() <= 4.0 + tr.band
     (limits,) = tr.active_intervals("joint_limits")
     assert limits == pytest.approx([2.40, 3.11], abs=0.01)
+    rows = tr.groups["joint_limits"]
+    ever = [name for name, on in zip(tr.row_names[rows], tr.active[:, rows].any(axis=0), strict=True) if on]
+    assert ever == ["joint_limits.max[1]"]
 
 
 def test_the_moving_ceiling_needs_its_time_derivative(guide):
