@@ -8,6 +8,7 @@ errors a user can cause into one line on stderr and a non-zero exit.
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -173,11 +174,19 @@ def load_yaml(text: str) -> Any:
 def parse_assignments(items: Sequence[str] | None, what: str = "setting") -> dict[str, Any]:
     """``["a=1", "b.c=[64, 64]"]`` -> ``{"a": 1, "b.c": [64, 64]}``; values are read as YAML.
 
+    Without PyYAML (a core install, without the ``rl`` extra) values are read as
+    JSON, which covers numbers, lists, ``true`` / ``false`` and ``null``; a
+    value that parses as neither stays a string.
+
     Raises:
         BaselinesError: An item without ``=`` or with an empty key.
     """
-    import yaml
+    try:
+        import yaml
 
+        parse, errors = load_yaml, (yaml.YAMLError,)
+    except ImportError:
+        parse, errors = json.loads, (ValueError,)
     out: dict[str, Any] = {}
     for item in items or ():
         key, sep, text = str(item).partition("=")
@@ -185,8 +194,8 @@ def parse_assignments(items: Sequence[str] | None, what: str = "setting") -> dic
         if not sep or not key:
             raise BaselinesError(f"{what} {item!r} must look like KEY=VALUE")
         try:
-            out[key] = load_yaml(text) if text.strip() else None
-        except yaml.YAMLError:
+            out[key] = parse(text) if text.strip() else None
+        except errors:
             out[key] = text
     return out
 
@@ -228,20 +237,38 @@ class EpisodeCost(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+#: Top-level modules of the ``rl`` extra (and PyTorch, which stable-baselines3 needs).
+RL_EXTRA = frozenset({"stable_baselines3", "torch", "yaml", "tensorboard"})
+
+
 def cli_guard(prog: str, main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None) -> int:
     """Run a command's ``main``; a user error becomes one line on stderr and exit status 2.
 
     User errors are :class:`~tpsm_envs.errors.TpsmError` (which includes
-    :class:`BaselinesError`), a missing file and a malformed YAML file; any
-    other exception is a bug and keeps its traceback.
+    :class:`BaselinesError`), a missing file, a malformed YAML file and a
+    missing package of the ``rl`` extra (:data:`RL_EXTRA`); any other
+    exception is a bug and keeps its traceback.
     """
-    import yaml
+    try:
+        import yaml
 
+        yaml_errors: tuple[type[BaseException], ...] = (yaml.YAMLError,)
+    except ImportError:  # the rl extra is not installed: only what needs it fails
+        yaml_errors = ()
     try:
         return int(main(argv) or 0)
-    except (TpsmError, FileNotFoundError, yaml.YAMLError) as exc:
+    except (TpsmError, FileNotFoundError, *yaml_errors) as exc:
         message = " ".join(str(exc).split())
         print(f"{prog}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] not in RL_EXTRA:
+            raise
+        print(
+            f"{prog}: error: {exc.name} is not installed; it comes with the rl extra: "
+            "pip install torch --index-url https://download.pytorch.org/whl/cpu && pip install 'tpsm-envs[rl]'",
+            file=sys.stderr,
+        )
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

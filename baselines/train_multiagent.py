@@ -33,7 +33,6 @@ import numpy as np
 from baselines.common import cli_guard
 from tpsm_envs._paths import check_output_dir
 from tpsm_envs.multiagent import bar_carry_v0
-from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv, joint_action
 
 __all__ = ["aggregate", "build_parser", "evaluate_joint_policy", "main", "neutral_joint_action", "run_episode"]
 
@@ -126,13 +125,15 @@ def _make(args: argparse.Namespace):
 
 
 def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.out is not None:
+        check_output_dir(args.out)  # before training, not after it
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger, configure
     from stable_baselines3.common.vec_env import VecMonitor
 
-    args = build_parser().parse_args(argv)
-    if args.out is not None:
-        check_output_dir(args.out)  # before training, not after it
+    from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv, joint_action
+
     venv = VecMonitor(SharedPolicyVecEnv([_make(args) for _ in range(args.n_envs)]))
     venv.seed(args.seed)
     model = PPO(

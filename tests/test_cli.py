@@ -117,3 +117,58 @@ def test_version(capsys):
         main(["--version"])
     assert exc.value.code == 0
     assert capsys.readouterr().out.strip() == f"tpsm {tpsm_envs.__version__}"
+
+
+# ------------------------------------------------------- without the rl extra
+_HIDE_RL = (
+    "import sys\n"
+    "for name in ('stable_baselines3', 'torch', 'yaml', 'tensorboard'):\n"
+    "    sys.modules[name] = None  # import raises ModuleNotFoundError, as in a core install\n"
+)
+
+
+def _run_without_rl(code: str, tmp_path):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-c", _HIDE_RL + code], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+
+
+def test_eval_of_the_analytic_controller_needs_no_rl_extra(tmp_path):
+    """``tpsm-eval --policy analytic`` is part of the core install: no SB3, PyYAML or torch."""
+    out = tmp_path / "eval"
+    code = (
+        "from baselines.evaluate import main\n"
+        f"raise SystemExit(main(['--env', 'planar', '--policy', 'analytic', '--episodes', '1', "
+        f"'--max-episode-steps', '3', '--out', {str(out)!r}, '--no-progress', '--quiet']))\n"
+    )
+    proc = _run_without_rl(code, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "results.json").is_file()
+
+
+@pytest.mark.parametrize(
+    "module, prog, args",
+    [
+        ("baselines.train", "tpsm-train", ["--algo", "ppo", "--env", "planar", "--timesteps", "64"]),
+        ("baselines.train_multiagent", "train_multiagent", ["--timesteps", "64"]),
+        ("baselines.evaluate", "tpsm-eval", ["--env", "planar", "--policy", "missing_model.zip"]),
+    ],
+)
+def test_commands_that_need_the_rl_extra_say_so_in_one_line(module, prog, args, tmp_path):
+    args = [*args, "--out", str(tmp_path / "out")]
+    proc = _run_without_rl(f"from {module} import main\nraise SystemExit(main({args!r}))\n", tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: error: ")
+    assert "pip install 'tpsm-envs[rl]'" in lines[0] or "not found" in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_train_multiagent_argument_errors_and_version_need_no_rl_extra(tmp_path):
+    proc = _run_without_rl("from baselines.train_multiagent import main\nmain(['--version'])\n", tmp_path)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"train_multiagent {tpsm_envs.__version__}"
+    proc = _run_without_rl("from baselines.train_multiagent import main\nmain(['--episodes', '0'])\n", tmp_path)
+    assert proc.returncode == 2 and "--episodes: must be >= 1, got 0" in proc.stderr
