@@ -307,3 +307,14 @@ def test_cli_unknown_scenario_is_a_clear_error(capsys):
         main(["reproduce", "mars", "--out", "x"])
     assert exc.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_e0_is_measured_before_the_first_tick_moves_s():
+    """metrics.json's e0 is v_ref(0) - v(q0) (8.3 v, 7.3 viii), whatever f_AR(0) is:
+    with the literal f_AR(0) = 1 the first tick already moves s by Ts, so e[0] is
+    off by 2 mm and only Trajectory.e0 gives the paper's initial error."""
+
+    tr = simulate(scenarios.make("planar", literal=True), duration=0.01)
+    np.testing.assert_allclose(tr.e0, (-0.1, -0.2, 0.0), atol=1e-4)
+    assert np.abs(tr.e[0] - tr.e0).max() > 1e-3
+    assert metrics(tr)["e0"] == pytest.approx(list(tr.e0))

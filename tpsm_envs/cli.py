@@ -48,7 +48,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         t_end = "not reached" if m["t_end"] is None else f"t = {m['t_end']:.3f} s"
         print(
             f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end {t_end}; "
-            f"{m['us_per_tick']:.2f} us/tick ({m['backend']}). Report: {out}/report.md"
+            f"{m['us_per_tick']:.2f} us/tick with recording ({m['backend']}). Report: {out}/report.md"
         )
         for c in m["checks"]:
             if not c["ok"]:

@@ -54,7 +54,7 @@ def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
     for ax, idx in groups:
         for j, (ls, color) in zip(idx, _ERR_STYLE, strict=False):
             ax.plot(tr.t, tr.e[:, j], ls=ls, color=color, lw=1.2, label=labels[j])
-        ax.legend(loc="upper right", fontsize=8, ncol=3)
+        ax.legend(loc="best", fontsize=8, ncol=3)
         ax.grid(alpha=0.3)
     (axes if k == 3 else axes[-1]).set_xlabel("t [s]")
     fig.suptitle(title, fontsize=10)
@@ -81,6 +81,15 @@ def _active_panel(ax, tr: Trajectory, groups: list[str], frames) -> None:
             j = min(np.searchsorted(tr.t, t), len(tr) - 1)
             if act[max(0, j - window) : j + window].any():
                 ax.plot(tr.t[j], i + 1, "o", mfc="none", mec="k", ms=8)
+    ax.text(
+        0.995,
+        0.02,
+        "o: active within +-0.05 s of a frame (dashed lines)",
+        transform=ax.transAxes,
+        ha="right",
+        va="bottom",
+        fontsize=7,
+    )
     ax.set_yticks(range(1, len(groups) + 1), groups)
     ax.set_ylim(0.4, len(groups) + 0.6)
     _frame_lines(ax, frames)
@@ -143,13 +152,15 @@ def figure_puma_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
     )
     for r, (sl, name) in enumerate(zip(tr.joints, ("A", "B"), strict=False)):
         for j in range(sl.start, sl.stop):
-            ax[r].plot(tr.t, tr.qdot[:, j], lw=0.9)
+            ax[r].plot(tr.t, tr.qdot[:, j], lw=0.9, label=f"joint {j - sl.start + 1}")
         ax[r].set_ylabel(rf"$\dot q_{name}$ [rad/s]")
+        ax[r].legend(fontsize=7, ncol=6, loc="best")
     eq = tr.equality
     ax[2].plot(tr.t, np.abs(tr.phi[:, eq]).max(axis=1), color="c", lw=0.6, label=r"max $|\phi_{1,eq,i}|$")
     ax[2].plot(tr.t, np.abs(tr.sigma[:, eq]).max(axis=1), color="navy", lw=1.0, label=r"max $|\sigma_{1,eq,i}|$")
     ax[2].axhline(tr.band, color="k", lw=0.6, ls="--", label=r"$T_s u_1^+$")
-    ax[2].legend(fontsize=8, loc="upper right")
+    ax[2].legend(fontsize=8, loc="best")
+    ax[2].set_ylabel("[m], [rad]")
     _inequality_and_active_panels(ax[3], ax[4], tr, frames, r"max $\phi_{1,in,i}$")
     return _finish(fig, ax, frames, path, title)
 

@@ -488,6 +488,12 @@ def draw_frame_sequence(
         scene = scene_cls(ax, scenario.params)
         scene.update(geom, followed=followed[: i + 1], active=active, t=float(tr.t[i]))
         ax.set_title(f"frame {f + 1}", fontsize=9)
+    figure = {"planar": "Fig. 6a-b", "puma": "Fig. 10a-b"}.get(kind, "Frames")
+    fig.suptitle(
+        f"{figure}: {len(idx)} frames at t = {tr.t[idx[0]]:.2f}, ..., {tr.t[idx[-1]]:.2f} s; "
+        f"'active': in the active set within +-{window:g} s of the frame (sliding rows chatter)",
+        fontsize=10,
+    )
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)

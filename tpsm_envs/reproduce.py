@@ -99,7 +99,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
     out: dict[str, Any] = {
         "scenario": tr.scenario,
         "t_end": tr.t_end,
-        "e0": [float(x) for x in tr.e[0]],
+        "e0": [float(x) for x in (tr.e[0] if tr.e0 is None else tr.e0)],  # v_ref(0) - v(q0)
         "max_phi_ineq": float(tr.phi[:, ineq].max()),
         "max_abs_phi_eq": float(np.abs(tr.phi[:, eq]).max()),
         "max_abs_sigma_eq": float(np.abs(tr.sigma[:, eq]).max()),
@@ -167,6 +167,12 @@ def _fmt(x: Any, digits: int = 3) -> str:
     return str(x)
 
 
+def _unit(x: Any, unit: str) -> str:
+    """``_fmt(x)`` with its unit (none after "none")."""
+    text = _fmt(x)
+    return text if x is None else f"{text} {unit}"
+
+
 def _interval_check(m: dict, group: str, paper: tuple[float, float], tol: float) -> Check:
     iv = m["active_intervals"].get(group, [])
     ours = [iv[0][0], iv[-1][1]] if iv else None
@@ -206,7 +212,7 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 f"<= Ts*u1+ = {band:g}",
                 _fmt(m["max_abs_phi_eq"], 4),
                 m["max_abs_phi_eq"] <= band_limit,
-                f"within {band_limit / band - 1:.0%} of the band",
+                f"passes up to {band_limit / band - 1:.0%} above the band (the one-step prediction's error)",
             ),
             Check("max abs sigma_1,eq", "~1e-3", _fmt(m["max_abs_sigma_eq"]), m["max_abs_sigma_eq"] <= 1.5e-3),
             *common,
@@ -215,13 +221,13 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             Check(
                 "e_gamma (the paper's yaw) stops growing at",
                 "0.5 rad",
-                _fmt(m["max_abs_e_gamma"]),
+                _fmt(m["max_abs_e_gamma"]) + " rad",
                 abs(m["max_abs_e_gamma"] - 0.5) <= 0.03,
             ),
             Check(
                 "path end (full speed)",
                 "t = 10 s",
-                _fmt(m["t_end"]),
+                _unit(m["t_end"], "s"),
                 m["t_end"] is not None and abs(m["t_end"] - 10.0) <= 0.15,
             ),
             Check(
@@ -231,8 +237,8 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 m["frac_f_ar_below_1"] <= 0.05,
                 "the start ramp is 0.05 s",
             ),
-            Check("max abs qdot_A", "< 4 rad/s", _fmt(qa), qa < 4.0),
-            Check("max abs qdot_B", "< 2 rad/s", _fmt(qb), qb < 2.0),
+            Check("max abs qdot_A", "< 4 rad/s", _unit(qa, "rad/s"), qa < 4.0),
+            Check("max abs qdot_B", "< 2 rad/s", _unit(qb, "rad/s"), qb < 2.0),
             Check(
                 "active inequalities at once",
                 "up to 3",
@@ -273,17 +279,17 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             Check(
                 "y-limit, both end-effectors",
                 "t ~ 5.45 s",
-                _fmt(ev["y_limit_both_end_effectors"]),
+                _unit(ev["y_limit_both_end_effectors"], "s"),
                 _near(ev["y_limit_both_end_effectors"], 5.45, 0.5),
             ),
-            Check("x-limit", "t ~ 6.9 s", _fmt(ev["x_limit"]), _near(ev["x_limit"], 6.9, 0.5)),
+            Check("x-limit", "t ~ 6.9 s", _unit(ev["x_limit"], "s"), _near(ev["x_limit"], 6.9, 0.5)),
             Check(
                 "x-limit and bar angle together",
                 "t ~ 8.7 s",
-                _fmt(ev["x_limit_and_bar_angle"]),
+                _unit(ev["x_limit_and_bar_angle"], "s"),
                 _near(ev["x_limit_and_bar_angle"], 8.7, 0.5),
             ),
-            Check("path end", "t ~ 9.7 s", _fmt(m["t_end"]), _near(m["t_end"], 9.7, 0.5)),
+            Check("path end", "t ~ 9.7 s", _unit(m["t_end"], "s"), _near(m["t_end"], 9.7, 0.5)),
             Check(
                 "f_AR < 1", "most of the time", f"{m['frac_f_ar_below_1']:.1%} of ticks", m["frac_f_ar_below_1"] > 0.5
             ),
@@ -291,16 +297,16 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             *common,
             Check(
                 "bar-length error, abs sigma_1,R",
-                f"<= Ts*u1+ = {band:g}",
+                f"'always zero'; within Ts*u1+ = {band:g} (issue)",
                 _fmt(m["max_abs_sigma_eq"]),
                 m["max_abs_sigma_eq"] <= band,
             ),
             Check(
                 "max abs phi_1,R",
-                f"<= Ts*u1+ = {band:g}",
+                f"'always zero'; within Ts*u1+ = {band:g} (issue)",
                 _fmt(m["max_abs_phi_eq"], 4),
                 m["max_abs_phi_eq"] <= band_limit,
-                f"within {band_limit / band - 1:.0%} of the band",
+                f"passes up to {band_limit / band - 1:.0%} above the band (the one-step prediction's error)",
             ),
             Check(
                 "active inequalities at once",
@@ -517,7 +523,8 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
         f"# Reproduction: {title}",
         "",
         f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s "
-        f"({m['us_per_tick']:.2f} us per tick, supervisor and plant).",
+        f"({m['us_per_tick']:.2f} us per tick: supervisor, plant and recording every tick; one run on a "
+        "shared machine, see docs/performance.md for the benchmarks).",
         *([f"Overrides of the default parameters: `{m['overrides']}`.", ""] if m.get("overrides") else []),
         "Deviations from the literal text of the paper and their reasons: docs/reproduction.md.",
         "",

@@ -49,6 +49,9 @@ class Trajectory:
         backend: Engine that produced it ("reference" or "fast").
         wall_time_s: Wall-clock time of the run [s].
         meta: Free-form extra information about the run (empty by default).
+        e0: The tracking error at the start, ``v_ref(0) - v(q0)``, before the
+            first tick moves s, shape (k,) (``e[0]`` is after it); None when
+            not known.
     """
 
     scenario: str
@@ -77,6 +80,7 @@ class Trajectory:
     backend: str = "reference"
     wall_time_s: float = 0.0
     meta: dict = field(default_factory=dict)
+    e0: NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -227,8 +231,12 @@ def simulate(
             bar.refresh()
         bar.close()
     sup = scenario.supervisor
+    tracking = sup.tracking
+    v0, _ = tracking.coordination(sup.context(scenario.q0, scenario.qdot0, 0.0))
+    e0 = tracking.error(np.asarray(tracking.path(0.0), dtype=float), np.asarray(v0, dtype=float))
     return Trajectory(
         scenario=scenario.name,
+        e0=e0,
         reason=eng.reason,
         row_names=list(sup.level1.row_names),
         groups=dict(sup.level1.groups),
