@@ -24,7 +24,8 @@ in :data:`TRAIN`. Evaluation (:data:`CONDITIONS`): every trained model, the
 analytic controller and the random policy, on the same episodes, under the
 disturbance (``disturbed``) and in the paper's setting (``nominal``: no
 disturbance, the start of the paper; deterministic, so one episode per seed).
-Outputs: ``docs/results/CONDITION/ENV-MODE-POLICY[-sSEED]/results.{json,csv}``,
+Outputs: ``docs/results/CONDITION/ENV-MODE-POLICY/results.{json,csv}`` (analytic, random)
+and ``docs/results/CONDITION/ALGO-ENV-MODE[-60k]-sSEED[-best]/results.{json,csv}`` (agents),
 ``docs/results/train/RUN/{run.json,evaluations.json}``,
 ``docs/results/tables.md``, ``docs/results/headline.md`` (:func:`headline`)
 and ``docs/results/summary.json``; models and
@@ -49,7 +50,9 @@ from typing import Any
 
 import numpy as np
 
+from baselines.common import BaselinesError, cli_guard
 from baselines.evaluate import METRICS
+from tpsm_envs._paths import check_output_dir
 
 __all__ = ["CONDITIONS", "DISTURBANCE", "SEEDS", "TRAIN", "headline", "main", "tabulate"]
 
@@ -343,8 +346,15 @@ def _git_state() -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the benchmark (see the module docstring)."""
+    """Run the benchmark (see the module docstring); a bad argument is one line and exit status 2."""
+    return cli_guard("python -m baselines.benchmark", _main, argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     p = argparse.ArgumentParser(prog="python -m baselines.benchmark", description=__doc__.splitlines()[0])
+    import tpsm_envs
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {tpsm_envs.__version__}")
     p.add_argument("--runs", default="runs/benchmark", help="folder of the models and logs (default: runs/benchmark)")
     p.add_argument("--out", default="docs/results", help="folder of the committed results (default: docs/results)")
     p.add_argument("--only", choices=("planar", "puma"), default=None, help="one environment only")
@@ -360,6 +370,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
     runs, out = Path(args.runs), Path(args.out)
+    if args.tables_only:
+        if not out.is_dir():
+            raise BaselinesError(f"--out: {str(out)!r} is not a folder of results, so there is nothing to tabulate")
+    elif not args.dry_run:  # before the first training or evaluation, not after them
+        check_output_dir(out, "--out")
+        check_output_dir(runs, "--runs")
     log: list[dict[str, Any]] = []
     envs = [args.only] if args.only else ["planar", "puma"]
     started = time.perf_counter()

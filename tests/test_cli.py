@@ -172,3 +172,21 @@ def test_train_multiagent_argument_errors_and_version_need_no_rl_extra(tmp_path)
     assert proc.returncode == 0 and proc.stdout.strip() == f"train_multiagent {tpsm_envs.__version__}"
     proc = _run_without_rl("from baselines.train_multiagent import main\nmain(['--episodes', '0'])\n", tmp_path)
     assert proc.returncode == 2 and "--episodes: must be >= 1, got 0" in proc.stderr
+
+
+def test_benchmark_checks_its_folders_before_any_run(blocker, tmp_path, monkeypatch, capsys):
+    from baselines import benchmark
+
+    def boom(*args, **kwargs):
+        raise AssertionError("a benchmark command ran")
+
+    monkeypatch.setattr(benchmark, "_run", boom)
+    monkeypatch.setattr(benchmark, "_evaluate", boom)
+    argv = ["--skip-train", "--only", "planar", "--mode", "speed"]
+    assert benchmark.main([*argv, "--out", str(blocker / "x"), "--runs", str(tmp_path / "runs")]) == 2
+    assert capsys.readouterr().err.startswith("python -m baselines.benchmark: error: --out: ")
+    assert benchmark.main([*argv, "--out", str(tmp_path / "out"), "--runs", str(blocker / "r")]) == 2
+    assert capsys.readouterr().err.startswith("python -m baselines.benchmark: error: --runs: ")
+    assert benchmark.main(["--tables-only", "--out", str(tmp_path / "none")]) == 2
+    assert "nothing to tabulate" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()

@@ -110,7 +110,10 @@ class PlanarBarCarryEnv(BarCarryEnv):
     step relied on the shield); ``violation`` is 1 when a level-1 row went
     beyond the toleranced chattering band during the step
     (``info["shield"]["max_excess"] > 0``) or a safe stop latched, else 0. With
-    the shield working, ``violation`` is 0 (the bar-angle limit of eq. 53,
+    the shield working and no disturbance, ``violation`` is 0; a bounded
+    disturbance can push a row past the band by its own one-sample term
+    (eq. 41 on the disturbed plant; 77 of 1.13 million stress steps), which is
+    reported as a violation (the bar-angle limit of eq. 53,
     ``|theta| <= theta_max``, is conditioned as the smooth pair
     ``+-theta - theta_max``, :class:`~tpsm_envs.supervisor.AbsoluteLimit`, so a
     bar angle crossing zero fast does not make phi jump; docs/reliability.md
@@ -192,8 +195,9 @@ class PlanarBarCarryEnv(BarCarryEnv):
     drift (its ``K qdot^T H qdot`` part) passes ``u_1+`` (eq. 20) and the bar
     left its band (6 of 2,001 stress episodes within eq. 20). With it, the
     stress run of docs/reliability.md has no step beyond the band within eq.
-    (20); the price is a rare safe stop (``level1_infeasible``) when the limits
-    and the rigid bar cannot all be met. ``scenario_overrides={"qdot_max":
+    (20) but those a bounded disturbance's own one-sample term explains; the
+    price is a rare safe stop (``level1_infeasible``) when the limits and the
+    rigid bar cannot all be met. ``scenario_overrides={"qdot_max":
     None}`` removes the limits; a number or 6 numbers replace them.
 
     ## Version History

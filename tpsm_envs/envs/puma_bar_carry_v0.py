@@ -201,9 +201,10 @@ class PumaBarCarryEnv(BarCarryEnv):
     | `scenario_overrides`      | `None`              | other ``PumaBarParams`` fields (``obstacle_velocity``...) |
 
     The default offsets are the range the shield was measured to hold level 1
-    in: with 0.05 m / 0.05 rad, 3,000 stress episodes (random, bang-bang and
-    adversarial set points, varied spheres, bounded disturbances) had no step
-    beyond the chattering band. With 0.1 m / 0.1 rad, bang-bang set points
+    in: with 0.05 m / 0.05 rad and the joint-speed limits below, the 2,001
+    stress episodes within eq. (20) (random, bang-bang and adversarial set
+    points, varied spheres, bounded disturbances) had no step beyond the
+    chattering band (without the limits, one had two). With 0.1 m / 0.1 rad, bang-bang set points
     (jumps of 0.2 m and 0.2 rad between vertices) drove the joints to 8-15 rad/s
     and the rigid-body rows' drift past ``u_1+`` (eq. 20) in ~5 % of the
     bang-bang episodes, which then stopped safely (docs/reliability.md).
