@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.supervisor import Command, SupervisorState
+from tpsm_envs.supervisor.core import require_command
 
 __all__ = ["Engine", "Recorder", "ReferenceEngine", "StepSummary", "integrate"]
 
@@ -44,11 +45,6 @@ def integrate(q: NDArray[np.float64], qdot: NDArray[np.float64], qddot: NDArray[
         ``(q_next, qdot_next)``.
     """
     return q + ts * qdot + (0.5 * ts * ts) * qddot, qdot + ts * qddot
-
-
-def _check_command(command: object) -> None:
-    if not isinstance(command, Command):
-        raise ConfigurationError("command", f"must be a Command(speed, offset), got {type(command).__name__}")
 
 
 @dataclass(frozen=True)
@@ -319,7 +315,7 @@ class ReferenceEngine(Engine):
     ) -> StepSummary:
         if not isinstance(ticks, (int, np.integer)) or ticks < 0:
             raise ConfigurationError("ticks", f"must be an integer >= 0, got {ticks!r}")
-        _check_command(command)
+        require_command(command)
         if recorder is not None and recorder.size + ticks > recorder.capacity:
             raise ConfigurationError(
                 "recorder", f"has room for {recorder.capacity - recorder.size} more ticks, not {ticks}"

@@ -205,9 +205,7 @@ def simulate(
         raise ConfigurationError(
             "duration", f"{duration:g} s is {n_max:,} ticks of {ts:g} s: their time series do not fit in memory"
         ) from None
-    if command is not None and not isinstance(command, Command):
-        raise ConfigurationError("command", f"must be a Command or None, got {type(command).__name__}")
-    cmd = command or Command()
+    cmd = Command() if command is None else command  # the engine refuses anything but a Command
     chunk = n_max if not progress else max(1, n_max // 200)
     bar = None
     if progress:

@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs.engine import Engine, Recorder, StepSummary, _check_command
+from tpsm_envs.engine import Engine, Recorder, StepSummary
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import layout as L
 from tpsm_envs.fast.pack import disturbance_arrays, pack
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbortReason, Command, SupervisorState
+from tpsm_envs.supervisor.core import require_command
 
 __all__ = ["COMPILE_MESSAGE", "REASONS", "BatchEngine", "BatchSummary", "FastEngine"]
 
@@ -594,7 +595,7 @@ class FastEngine(Engine):
     def run(
         self, ticks: int, command: Command = Command(), recorder: Recorder | None = None, until_stopped: bool = False
     ) -> StepSummary:
-        _check_command(command)
+        require_command(command)
         return self._run(ticks, command.speed, command.offset, recorder, until_stopped)
 
     def advance(self, ticks: int, speed: float, offset=None, until_stopped: bool = False) -> StepSummary:

@@ -21,6 +21,7 @@ from tpsm_envs.supervisor import (
     SupervisorConfig,
     TrackingTask,
 )
+from tpsm_envs.supervisor.core import EXCURSION_BANDS
 
 __all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
@@ -199,7 +200,7 @@ class SupervisorParams:
         if tol >= 1:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {self.level1_tolerance!r}")
         self._set("level1_tolerance", tol)
-        band = 10.0 * self.Ts * self.u1_plus  # the default excursion limit
+        band = EXCURSION_BANDS * self.Ts * self.u1_plus  # the default excursion limit
         if not (np.isfinite(band) and band > 0):
             raise ConfigurationError(
                 "Ts * u1_plus", f"the chattering band of eq. 41 over- or underflows: {self.Ts!r} * {self.u1_plus!r}"
@@ -264,7 +265,7 @@ class SupervisorParams:
     @property
     def excursion_limit(self) -> float:
         """The level-1 excursion beyond which the supervisor stops safely."""
-        return 10.0 * self.band if self.max_excursion is None else float(self.max_excursion)
+        return EXCURSION_BANDS * self.band if self.max_excursion is None else float(self.max_excursion)
 
     def supervisor_config(self) -> SupervisorConfig:
         """The :class:`~tpsm_envs.supervisor.SupervisorConfig` these parameters describe."""
@@ -335,9 +336,7 @@ class Scenario:
             raise ConfigurationError("qdot0", f"must have the shape of q0, {self.q0.shape}, got {self.qdot0.shape}")
         self.joints = tuple(self.joints)
         n = self.q0.size
-        if not self.joints or not all(
-            isinstance(j, slice) and j.indices(n)[1] - j.indices(n)[0] > 0 for j in self.joints
-        ):
+        if not self.joints or not all(isinstance(j, slice) and len(range(n)[j]) > 0 for j in self.joints):
             raise ConfigurationError("joints", f"must be one non-empty slice of q per robot, got {self.joints!r}")
 
     @property

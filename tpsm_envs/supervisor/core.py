@@ -58,6 +58,16 @@ class AbortReason:
     ALL = (LEVEL1_INFEASIBLE, EXCURSION, NONFINITE)
 
 
+#: The default excursion limit of the safe stop, in chattering bands ``T_s u_1+`` (eq. 41).
+EXCURSION_BANDS = 10.0
+
+
+def require_command(command: object) -> None:
+    """Raise ConfigurationError('command') unless ``command`` is a :class:`Command`."""
+    if not isinstance(command, Command):
+        raise ConfigurationError("command", f"must be a Command(speed, offset), got {type(command).__name__}")
+
+
 def _positive(name: str, value: float) -> float:
     if not (is_number(value) and np.isfinite(value) and value > 0):
         raise ConfigurationError(name, f"must be a finite number > 0, got {value!r}")
@@ -320,7 +330,7 @@ class Supervisor:
     def excursion_limit(self) -> float:
         """The level-1 excursion that latches the safe stop (``inf``: never), unit of phi."""
         limit = self.config.max_excursion
-        return 10.0 * self.band if limit is None else float(limit)
+        return EXCURSION_BANDS * self.band if limit is None else float(limit)
 
     # ------------------------------------------------------------------ start
     def initial_state(
@@ -379,8 +389,8 @@ class Supervisor:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
             raise ConfigurationError("q0", "start state must be finite")
         ctx = self.context(q, qdot, t)
-        self._check_shapes(ctx, float(s))
-        rows = self.level1.rows(ctx)
+        evals, v_ref, jac = self._check_shapes(ctx, float(s))
+        rows = self.level1.stack(evals)
         if check:
             eq = self.level1.equality
             bad_eq = eq & (np.abs(rows.sigma) > sigma_tolerance)
@@ -392,22 +402,25 @@ class Supervisor:
                     for i in np.flatnonzero(bad)
                 ]
                 raise InfeasibleStartError(parameter, "start state is outside level 1: " + ", ".join(names))
-        v_ref = self.tracking.path(s)
-        _, jac = self.tracking.coordination(ctx)
         return SupervisorState(
             t=float(t),
             s=float(s),
             f_ar=float(f_ar),
             phi_prev=rows.phi.copy(),
-            v_ref_prev=np.asarray(v_ref, dtype=float).copy(),
+            v_ref_prev=v_ref.copy(),
             vdot_ref_prev=np.zeros_like(v_ref, dtype=float),
-            jac_prev=jac.copy(),
+            jac_prev=np.array(jac, dtype=float),
             qddot_prev=np.zeros_like(q),
             lgx_prev=np.zeros_like(rows.phi),
         )
 
-    def _check_shapes(self, ctx: Context, s: float) -> None:
-        """Evaluate every constraint and task once; a wrong shape is named, not a NumPy error."""
+    def _check_shapes(self, ctx: Context, s: float):
+        """Evaluate every constraint and task once; a wrong shape is named, not a NumPy error.
+
+        Returns:
+            The level-1 constraints' evaluations, ``v_ref(s)`` (k,) and ``J_pq`` (k, n),
+            for :meth:`initial_state` to use instead of evaluating them again.
+        """
         n = ctx.q.size
 
         def fail(what: str, problem: str) -> None:
@@ -421,9 +434,11 @@ class Supervisor:
             except Exception as exc:
                 raise ConfigurationError(what, f"failed on the start state: {type(exc).__name__}: {exc}") from exc
 
+        evals = []
         for c in self.level1.constraints:
             what = f"constraint {c.name!r}"
             r = run(what, lambda c=c: c.evaluate(ctx))
+            evals.append(r)
             for field_name, shape in (("phi", (c.size,)), ("sigma", (c.size,)), ("lg", (c.size, n))):
                 got = np.shape(getattr(r, field_name))
                 if got != shape:
@@ -445,6 +460,7 @@ class Supervisor:
             if np.ndim(a) != 2 or np.shape(a)[1] != n or np.shape(b) != (np.shape(a)[0],):
                 shapes = f"A of shape {np.shape(a)} and b of shape {np.shape(b)}"
                 fail(what, f"returned {shapes}, expected (m, {n}) and (m,)")
+        return evals, v_ref, jac
 
     # ------------------------------------------------------------------- tick
     def tick(
@@ -467,8 +483,7 @@ class Supervisor:
         cfg = self.config
         ts = cfg.sample_time
         # Refuse bad input before anything in ``state`` changes.
-        if not isinstance(command, Command):
-            raise ConfigurationError("command", f"must be a Command(speed, offset), got {type(command).__name__}")
+        require_command(command)
         q = np.asarray(q, dtype=float)
         qdot = np.asarray(qdot, dtype=float)
         n = state.qddot_prev.size

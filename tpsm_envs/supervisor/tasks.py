@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from tpsm_envs._checks import is_number
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.rotations import wrap_angle
-from tpsm_envs.supervisor.constraints import Constraint, Context
+from tpsm_envs.supervisor.constraints import Constraint, ConstraintRows, Context
 
 __all__ = [
     "JointDamping",
@@ -130,7 +130,10 @@ class SlidingModeTask(Task):
 
     def rows(self, ctx: Context) -> LevelRows:
         """Evaluate all rows at the context's state."""
-        evals = [c.evaluate(ctx) for c in self.constraints]
+        return self.stack([c.evaluate(ctx) for c in self.constraints])
+
+    def stack(self, evals: Sequence[ConstraintRows]) -> LevelRows:
+        """The level's rows from its constraints' evaluations, in order."""
         return LevelRows(
             phi=np.concatenate([e.phi for e in evals]),
             sigma=np.concatenate([e.sigma for e in evals]),
