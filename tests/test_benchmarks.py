@@ -48,3 +48,33 @@ def test_bench_env_writes_every_figure(tmp_path, monkeypatch, capsys):
     data = json.loads(out.read_text())
     assert "results" in data and len(data["results"]) == 2
     assert "steps/s" in capsys.readouterr().out
+
+
+def test_puma_readings_grid_scores_each_combination():
+    """The study behind docs/reproduction.md: the default is 14 of 15 (qdot_B), and the
+    paper's damping with the Appendix's switching keeps qdot_B at 2 rad/s but breaks
+    level 1's band and the timeline (two of the 96 rows, pinned)."""
+    mod = runpy.run_path(str(BENCH / "puma_readings.py"))
+    readings = {
+        "lambda_1": (0.001,),
+        "lambda_2": (0.1, 0.01),
+        "switching": ("predictive", "current"),
+        "count_equalities": (True,),
+        "f_ar0": (0.0,),
+    }
+    rows = mod["grid"](readings, progress=False)
+    assert [(r["lambda_2"], r["switching"]) for r in rows] == [
+        (0.1, "predictive"),
+        (0.1, "current"),
+        (0.01, "predictive"),
+        (0.01, "current"),
+    ]
+    default = rows[0]
+    assert (default["passed"], default["of"], default["failed"]) == (14, 15, ["max abs qdot_B"])
+    assert default["max_abs_qdot_B"] == pytest.approx(2.125, abs=0.005)
+    appendix_switching = rows[3]
+    assert appendix_switching["max_abs_qdot_B"] == pytest.approx(1.998, abs=0.01)
+    assert "max phi_1 (inequalities)" in appendix_switching["failed"]
+    assert "path end (full speed)" in appendix_switching["failed"]
+    text = mod["table"](rows)
+    assert text.count("\n") == len(rows) + 1 and "| 0.1 | predictive | counted | 0 | 3.74, 2.125 | 14 of 15 |" in text

@@ -121,3 +121,16 @@ def test_draw_frame_sequence_for_the_reproduction(tmp_path):
     tr = simulate(sc, duration=0.05, engine="reference")
     out = render.draw_frame_sequence(tr, sc, tmp_path / "fig6_frames.png", np.linspace(0, 0.05, 4), columns=2)
     assert out.exists() and out.stat().st_size > 10_000
+
+
+def test_draw_frame_sequence_titles(tmp_path, monkeypatch):
+    sc = scenarios.make("planar")
+    tr = simulate(sc, duration=0.05, engine="reference")
+    seen = []
+    monkeypatch.setattr("matplotlib.axes.Axes.set_title", lambda self, text, **kw: seen.append(text))
+    times = np.linspace(0, 0.05, 2)
+    render.draw_frame_sequence(tr, sc, tmp_path / "a.png", times, columns=2, titles=["first", "second"])
+    assert seen == ["first", "second"]
+    with pytest.raises(ValueError, match="titles: need one per frame"):
+        render.draw_frame_sequence(tr, sc, tmp_path / "b.png", times, titles=["only one"])
+    assert not (tmp_path / "b.png").exists()

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tpsm_envs import scenarios, simulate
-from tpsm_envs.reproduce import metrics
+from tpsm_envs.reproduce import PAPER_FRAMES, checks, frame_times, metrics
 from tpsm_envs.scenarios.puma_bar import PAPER_QA0, PAPER_QB0
 
 
@@ -214,7 +214,7 @@ def test_planar_constraint_events(planar):
     """
     _, _, m = planar
     ev = m["events"]
-    seq = [ev["y_limit_both_end_effectors"], ev["x_limit"], ev["x_limit_and_bar_angle"], m["t_end"]]
+    seq = [ev["y_limit_both_end_effectors"], ev["x_limit_any_link_end"], ev["x_limit_and_bar_angle"], m["t_end"]]
     assert all(x is not None for x in seq)
     assert seq == sorted(seq)
     # Where on the path (s) the events happen: y_ref goes below y_min for
@@ -222,6 +222,50 @@ def test_planar_constraint_events(planar):
     assert 3.36 < ev["s_at_y_limit_both"] < 4.5
     assert m["t_end"] == pytest.approx(6.21, abs=0.05)
     assert m["max_active_inequalities"] == 3
+    # Our measured instants (deviation, above): y-limit 3.75 s, the error zero again
+    # 4.59 s; robot 2's elbow (point 5) reaches x_max at 4.76 s, just before the bar
+    # angle (4.77 s), and an end-effector only at 5.09 s, so the paper's "x-limit for
+    # one end-effector, then x-limit with bar angle" comes in the other order here.
+    assert ev["y_limit_both_end_effectors"] == pytest.approx(3.75, abs=0.05)
+    assert ev["error_zero_after_y_limit"] == pytest.approx(4.59, abs=0.05)
+    assert ev["x_limit_any_link_end"] == pytest.approx(4.76, abs=0.05)
+    assert ev["x_limit"] == pytest.approx(5.09, abs=0.05)
+    assert ev["x_limit_and_bar_angle"] < ev["x_limit"]
+    assert ev["bar_angle_longest_interval"] == pytest.approx([4.77, 5.72], abs=0.05)
+
+
+def test_planar_checks_name_what_differs(planar):
+    """The 3R checks: the event order says which events swap, the bar-angle interval
+    is its own check, and the x-limit check is an end-effector's (frame 10)."""
+    sc, _, m = planar
+    by_name = {c.quantity: c for c in checks(m, sc.band_limit)}
+    assert by_name["event order y -> x -> x+angle -> end"].ours == "different: y -> x+angle -> x -> end"
+    angle = by_name["bar-angle limit hit"]
+    assert angle.paper == "7-9 s" and angle.ours == "4.77-5.72 s" and not angle.ok
+    assert by_name["x-limit, an end-effector"].ours == "5.093 s"
+    assert "any link end: 4.755 s" in by_name["x-limit, an end-effector"].note
+    assert sum(c.ok for c in by_name.values()) == 12 and len(by_name) == 19
+
+
+def test_frame_times_follow_the_paper(planar, puma):
+    """Fig. 10's frames are at the paper's instants; Fig. 6's first seven too, and
+    frames 8-12 at our instants of the events the paper's frames 8-12 show."""
+    _, tr, m = puma
+    times, titles = frame_times(tr, m)
+    assert times == pytest.approx(PAPER_FRAMES["puma"], abs=1e-12)
+    assert titles[10] == "frame 11: t = 9.09 s"
+    _, tr, m = planar
+    times, titles = frame_times(tr, m)
+    ev = m["events"]
+    assert times[:7] == pytest.approx(PAPER_FRAMES["planar"][:7], abs=1e-12)
+    assert times[7] == ev["y_limit_both_end_effectors"]
+    assert times[8] == ev["error_zero_after_y_limit"]
+    assert times[9] == ev["x_limit"]
+    assert times[10] == ev["x_limit_and_bar_angle_last"]  # the end of the x+angle phase
+    assert ev["x_limit"] < times[10] < m["t_end"]
+    assert times[11] == pytest.approx(m["t_end"], abs=tr.sample_time)
+    assert np.all(np.diff(times) >= 0)
+    assert titles[7] == "frame 8: t = 3.75 s (paper 5.45 s)" and titles[6] == "frame 7: t = 3.70 s"
 
 
 def test_planar_joint_speeds_bounded(planar):

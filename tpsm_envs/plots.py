@@ -123,10 +123,13 @@ def _finish(fig, ax, frames, path: Path, title: str) -> Path:
     return path
 
 
-def figure_planar_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
-    """Fig. 5: f_AR, s, joint speeds of robot 1, max inequality phi, active constraints."""
+def figure_planar_supervisor(tr: Trajectory, path: Path, title: str, frames=None) -> Path:
+    """Fig. 5: f_AR, s, joint speeds of robot 1, max inequality phi, active constraints.
+
+    ``frames``: the frame instants [s] marked on the plots (default: :func:`frame_times`).
+    """
     plt = _plt()
-    frames = frame_times(tr)
+    frames = frame_times(tr) if frames is None else np.asarray(frames, dtype=float)
     fig, ax = plt.subplots(5, 1, figsize=(8, 10), sharex=True, gridspec_kw={"height_ratios": [1, 1, 1.3, 1.3, 1.4]})
     ax[0].plot(tr.t, tr.f_ar, color="tab:blue")
     ax[0].set_ylabel(r"$f_{AR}$")
@@ -143,10 +146,13 @@ def figure_planar_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
     return _finish(fig, ax, frames, path, title)
 
 
-def figure_puma_supervisor(tr: Trajectory, path: Path, title: str) -> Path:
-    """Fig. 9: joint speeds of A and B, max |phi_eq| and |sigma_eq|, max inequality phi, active constraints."""
+def figure_puma_supervisor(tr: Trajectory, path: Path, title: str, frames=None) -> Path:
+    """Fig. 9: joint speeds of A and B, max |phi_eq| and |sigma_eq|, max inequality phi, active constraints.
+
+    ``frames``: the frame instants [s] marked on the plots (default: :func:`frame_times`).
+    """
     plt = _plt()
-    frames = frame_times(tr)
+    frames = frame_times(tr) if frames is None else np.asarray(frames, dtype=float)
     fig, ax = plt.subplots(
         5, 1, figsize=(8, 10.5), sharex=True, gridspec_kw={"height_ratios": [1.2, 1.2, 1.2, 1.2, 1.0]}
     )

@@ -447,7 +447,13 @@ def render_rgb(
 
 # ------------------------------------------------------------ frame sequence
 def draw_frame_sequence(
-    trajectory, scenario, path: str | Path, times: Sequence[float], columns: int = 4, window: float = 0.05
+    trajectory,
+    scenario,
+    path: str | Path,
+    times: Sequence[float],
+    columns: int = 4,
+    window: float = 0.05,
+    titles: Sequence[str] | None = None,
 ) -> Path:
     """The paper's frame sequence (Fig. 6a-b, Fig. 10a-b) as one PNG.
 
@@ -460,6 +466,7 @@ def draw_frame_sequence(
         window: A constraint counts as active at a frame when it is in the
             active set at some tick within +-window [s]: in a sliding regime
             a row chatters in and out of the active set every few ticks.
+        titles: One title per frame (default: ``"frame k"``).
 
     Returns:
         The path written.
@@ -470,6 +477,8 @@ def draw_frame_sequence(
     kind = scenario.name
     scene_cls, projection = _SCENES[kind]
     tr = trajectory
+    if titles is not None and len(titles) != len(times):
+        raise ValueError(f"titles: need one per frame ({len(times)}), got {len(titles)}")
     rows = int(np.ceil(len(times) / columns))
     fig = Figure(figsize=(3.4 * columns, 3.2 * rows), dpi=110)
     FigureCanvasAgg(fig)
@@ -487,7 +496,7 @@ def draw_frame_sequence(
         active = list(names[near & ~tr.equality])
         scene = scene_cls(ax, scenario.params)
         scene.update(geom, followed=followed[: i + 1], active=active, t=float(tr.t[i]))
-        ax.set_title(f"frame {f + 1}", fontsize=9)
+        ax.set_title(f"frame {f + 1}" if titles is None else titles[f], fontsize=9)
     figure = {"planar": "Fig. 6a-b", "puma": "Fig. 10a-b"}.get(kind, "Frames")
     fig.suptitle(
         f"{figure}: {len(idx)} frames at t = {tr.t[idx[0]]:.2f}, ..., {tr.t[idx[-1]]:.2f} s; "

@@ -24,7 +24,7 @@ from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
 from tpsm_envs.sim import Trajectory, simulate
 
-__all__ = ["SWEEPS", "VARIANTS", "Check", "checks", "metrics", "reproduce", "sweep"]
+__all__ = ["PAPER_FRAMES", "SWEEPS", "VARIANTS", "Check", "checks", "frame_times", "metrics", "reproduce", "sweep"]
 
 #: Variants run beside the default: label -> (literal?, overrides).
 VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
@@ -43,6 +43,23 @@ DEFAULT_DURATION = {"planar": 16.0, "puma": 13.0}
 
 #: Time of the PUMA's frame 11 [s] (Section 8.4: "there is no tracking error").
 FRAME11_T = 9.09
+
+#: The instants [s] of the paper's twelve frames: Fig. 6a-b (Section 7.4) and
+#: Fig. 10a-b (Section 8.4).
+PAPER_FRAMES: dict[str, tuple[float, ...]] = {
+    "planar": (0.0, 0.35, 0.7, 1.7, 2.3, 3.0, 3.7, 5.45, 6.3, 6.9, 8.7, 9.7),
+    "puma": (0.0, 0.91, 1.82, 2.73, 3.64, 4.55, 5.45, 6.36, 7.27, 8.18, 9.09, 10.0),
+}
+
+#: The events of the 3R frames 8-12 (Section 7.4), as keys of ``metrics()["events"]``
+#: (``None``: the end of the path).
+_PLANAR_FRAME_EVENTS = (
+    "y_limit_both_end_effectors",
+    "error_zero_after_y_limit",
+    "x_limit",
+    "x_limit_and_bar_angle_last",
+    None,
+)
 
 #: Sensitivity sweeps run beside the default (``compare=True``): scenario ->
 #: (field, label, values). The PUMA's joint speeds depend on the level-2 damping
@@ -74,6 +91,11 @@ _FIGURES = {
 def _first(tr: Trajectory, mask: np.ndarray) -> float | None:
     idx = np.flatnonzero(mask)
     return float(tr.t[idx[0]]) if idx.size else None
+
+
+def _last(tr: Trajectory, mask: np.ndarray) -> float | None:
+    idx = np.flatnonzero(mask)
+    return float(tr.t[idx[-1]]) if idx.size else None
 
 
 def _at(tr: Trajectory, t: float) -> int:
@@ -123,19 +145,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "backend": tr.backend,
     }
     if tr.scenario == "planar":
-        ex = np.linalg.norm(tr.e[:, :2], axis=1)
-        ymin = tr.groups["y_min"]
-        both_y = tr.active[:, ymin.start + 2] & tr.active[:, ymin.start + 5]
-        out["events"] = {
-            "error_at_0.35": float(ex[_at(tr, 0.35)]),
-            "error_at_1.0": float(ex[_at(tr, 1.0)]),
-            "error_at_2.5": float(ex[_at(tr, 2.5)]),
-            "error_at_3.7": float(ex[_at(tr, 3.7)]),
-            "y_limit_both_end_effectors": _first(tr, both_y),
-            "x_limit": _first(tr, tr.group_active("x_max")),
-            "x_limit_and_bar_angle": _first(tr, tr.group_active("x_max") & tr.group_active("bar_angle")),
-            "s_at_y_limit_both": None if _first(tr, both_y) is None else float(tr.s[np.flatnonzero(both_y)[0]]),
-        }
+        out["events"] = _planar_events(tr)
     else:
         out["max_abs_e_gamma"] = float(np.abs(tr.e[:, 5]).max())
         # Frame 11 (t = 9.09 s, past the sphere): "there is no tracking error".
@@ -144,6 +154,80 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
             [float(np.abs(after[:, :3]).max()), float(np.abs(after[:, 3:]).max())] if len(after) else None
         )
     return out
+
+
+def _planar_events(tr: Trajectory) -> dict[str, Any]:
+    """The events of Section 7.4's frames, as times [s] (None: did not happen).
+
+    Points 3 and 6 of eqs. (45)-(46) are the end-effectors. Frame 8: the y-limit
+    "simultaneously active for both end-effectors"; frame 9: "the tracking error is
+    zero again" (|e_xy| <= 1 cm, no y-row active); frame 10: the x-limit "active for
+    one end-effector"; frame 11: an x-row and the bar angle "simultaneously active"
+    (first and last instant; the paper's frame 11, 8.7 s, is near the end of its
+    bar-angle interval, 7-9 s).
+    """
+    ex = np.linalg.norm(tr.e[:, :2], axis=1)
+    ymin, xmax = tr.groups["y_min"], tr.groups["x_max"]
+    both_y = tr.active[:, ymin.start + 2] & tr.active[:, ymin.start + 5]
+    x_ee = tr.active[:, xmax.start + 2] | tr.active[:, xmax.start + 5]
+    x_any = tr.group_active("x_max")
+    angle = tr.group_active("bar_angle")
+    t_both = _first(tr, both_y)
+    after = np.zeros(len(tr), dtype=bool)
+    if t_both is not None:
+        after[np.flatnonzero(both_y)[0] :] = True
+    zero_again = after & (ex <= 0.01) & ~tr.group_active("y_min")
+    intervals = tr.active_intervals("bar_angle")
+    longest = max(intervals, key=lambda iv: iv[1] - iv[0]) if intervals else None
+    return {
+        "error_at_0.35": float(ex[_at(tr, 0.35)]),
+        "error_at_1.0": float(ex[_at(tr, 1.0)]),
+        "error_at_2.5": float(ex[_at(tr, 2.5)]),
+        "error_at_3.7": float(ex[_at(tr, 3.7)]),
+        "y_limit_both_end_effectors": t_both,
+        "error_zero_after_y_limit": _first(tr, zero_again),
+        "x_limit": _first(tr, x_ee),
+        "x_limit_any_link_end": _first(tr, x_any),
+        "x_limit_and_bar_angle": _first(tr, x_any & angle),
+        "x_limit_and_bar_angle_last": _last(tr, x_any & angle),
+        "bar_angle_longest_interval": longest,
+        "s_at_y_limit_both": None if t_both is None else float(tr.s[np.flatnonzero(both_y)[0]]),
+    }
+
+
+def frame_times(tr: Trajectory, m: dict[str, Any] | None = None) -> tuple[np.ndarray, list[str]]:
+    """Instants [s] and titles of the twelve frames of Fig. 6a-b / Fig. 10a-b.
+
+    PUMA: the paper's instants (0, 0.91, ..., 10 s). 3R: frames 1-7 at the paper's
+    instants (0-3.7 s, where our timeline agrees with the paper's); frames 8-12 at
+    our instants of the events the paper's frames 8-12 show (y-limit for both
+    end-effectors, error zero again, x-limit for an end-effector, the last instant
+    of x-limit with bar angle, end of the path), which come earlier in our run
+    (docs/reproduction.md). An event that did
+    not happen falls back to the paper's instant. Instants are clipped to the run.
+
+    Args:
+        tr: The run.
+        m: Its :func:`metrics` (computed when not given).
+
+    Returns:
+        ``(times, titles)``: 12 non-decreasing instants, and one title per frame.
+    """
+    paper = np.asarray(PAPER_FRAMES[tr.scenario], dtype=float)
+    times = paper.copy()
+    if tr.scenario == "planar":
+        m = metrics(tr) if m is None else m
+        for k, key in enumerate(_PLANAR_FRAME_EVENTS, start=7):
+            value = m["t_end"] if key is None else m["events"][key]
+            if value is not None:
+                times[k] = value
+    end = float(tr.t[-1])
+    times = np.maximum.accumulate(np.minimum(times, end))
+    titles = []
+    for k, (ours, theirs) in enumerate(zip(times, paper, strict=True), start=1):
+        same = abs(ours - theirs) < 0.05
+        titles.append(f"frame {k}: t = {ours:.2f} s" + ("" if same else f" (paper {theirs:g} s)"))
+    return times, titles
 
 
 @dataclass(frozen=True)
@@ -282,18 +366,31 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 _unit(ev["y_limit_both_end_effectors"], "s"),
                 _near(ev["y_limit_both_end_effectors"], 5.45, 0.5),
             ),
-            Check("x-limit", "t ~ 6.9 s", _unit(ev["x_limit"], "s"), _near(ev["x_limit"], 6.9, 0.5)),
+            Check(
+                "x-limit, an end-effector",
+                "t ~ 6.9 s",
+                _unit(ev["x_limit"], "s"),
+                _near(ev["x_limit"], 6.9, 0.5),
+                f"any link end: {_unit(ev['x_limit_any_link_end'], 's')}",
+            ),
             Check(
                 "x-limit and bar angle together",
                 "t ~ 8.7 s",
                 _unit(ev["x_limit_and_bar_angle"], "s"),
                 _near(ev["x_limit_and_bar_angle"], 8.7, 0.5),
             ),
+            _bar_angle_check(ev["bar_angle_longest_interval"]),
             Check("path end", "t ~ 9.7 s", _unit(m["t_end"], "s"), _near(m["t_end"], 9.7, 0.5)),
             Check(
                 "f_AR < 1", "most of the time", f"{m['frac_f_ar_below_1']:.1%} of ticks", m["frac_f_ar_below_1"] > 0.5
             ),
-            Check("event order y -> x -> x+angle -> end", "as listed", _order(ev, m), _order(ev, m) == "as listed"),
+            Check(
+                "event order y -> x -> x+angle -> end",
+                "as listed",
+                _order(ev, m),
+                _order(ev, m) == "as listed",
+                "x: an end-effector's x-row (frame 10)",
+            ),
             *common,
             Check(
                 "bar-length error, abs sigma_1,R",
@@ -324,6 +421,13 @@ def checks(m: dict, band_limit: float) -> list[Check]:
     return out
 
 
+def _bar_angle_check(longest: list[float] | None) -> Check:
+    """Section 7.4: "the mandatory angle limitation is hit at the time interval 7-9 s"."""
+    ok = longest is not None and _near(longest[0], 7.0, 0.5) and _near(longest[1], 9.0, 0.5)
+    ours = "never" if longest is None else f"{longest[0]:.2f}-{longest[1]:.2f} s"
+    return Check("bar-angle limit hit", "7-9 s", ours, ok, "its longest active interval, +-0.5 s")
+
+
 def _near(x: float | None, target: float, tol: float) -> bool:
     return x is not None and abs(x - target) <= tol
 
@@ -332,7 +436,10 @@ def _order(ev: dict, m: dict) -> str:
     seq = [ev["y_limit_both_end_effectors"], ev["x_limit"], ev["x_limit_and_bar_angle"], m["t_end"]]
     if any(x is None for x in seq):
         return "incomplete"
-    return "as listed" if all(a < b for a, b in itertools.pairwise(seq)) else "different"
+    if all(a < b for a, b in itertools.pairwise(seq)):
+        return "as listed"
+    labels = ("y", "x", "x+angle", "end")
+    return "different: " + " -> ".join(labels[i] for i in np.argsort(seq, kind="stable"))
 
 
 def _run(name: str, literal: bool, overrides: dict, engine: str, progress: bool) -> tuple[Trajectory, float]:
@@ -395,8 +502,9 @@ def reproduce(
         compare: Also run the variants of :data:`VARIANTS` (the Appendix as
             written) and compare them in the report.
         progress: Show progress bars.
-        frames: Optional ``frames(trajectory, scenario, path) -> Path`` that draws
-            the frame sequence (Fig. 6 / Fig. 10); default: :mod:`tpsm_envs.render`.
+        frames: Optional ``frames(trajectory, scenario, path, times, titles=...) -> Path``
+            that draws the frame sequence (Fig. 6 / Fig. 10) at the instants of
+            :func:`frame_times`; default: :func:`tpsm_envs.render.draw_frame_sequence`.
         overrides: Scenario parameters for the main run (figures, metrics,
             checks), e.g. ``{"damping": (1e-3, 0.2)}``; the variants and the
             sweep keep their own. Recorded as ``overrides`` in the metrics.
@@ -421,7 +529,8 @@ def reproduce(
     figs = []
     errors_png, supervisor_png, frames_png, supervisor_figure = _FIGURES[name]
     figs.append(plots.figure_errors(tr, out / errors_png[0], errors_png[1]))
-    figs.append(supervisor_figure(tr, out / supervisor_png[0], supervisor_png[1]))
+    frame_t, frame_titles = frame_times(tr, m)
+    figs.append(supervisor_figure(tr, out / supervisor_png[0], supervisor_png[1], frames=frame_t))
     frame_path = out / frames_png
     draw = frames
     if draw is None:
@@ -430,7 +539,7 @@ def reproduce(
         except ImportError:  # rendering not available
             draw = None
     if draw is not None:
-        figs.append(draw(tr, sc, frame_path, plots.frame_times(tr)))
+        figs.append(draw(tr, sc, frame_path, frame_t, titles=frame_titles))
     variants: dict[str, Any] = {}
     if compare:
         trajs = {}
