@@ -25,8 +25,8 @@ in :data:`RUN_KEYS`, the algorithm's constructor arguments under
 
 A folder that holds a previous run (one of the files above, or checkpoints of an
 interrupted one) is refused unless ``--resume`` continues it or ``--force`` replaces it:
-the files above are then set aside, deleted when training starts and put back if it
-fails before; nothing else in the folder is touched.
+the files above are then set aside, deleted at the first environment step of training
+and put back if anything fails before it; nothing else in the folder is touched.
 """
 
 from __future__ import annotations
@@ -300,9 +300,23 @@ def _make_vec_env(config: dict[str, Any], monitor_dir: Path, append: bool):
     return DummyVecEnv([factory(i) for i in range(config["n_envs"])])
 
 
-def _callbacks(config: dict[str, Any], run_dir: Path):
-    """Checkpoints, cost logging and the evaluation against the analytic controller."""
+def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] | None = None):
+    """Checkpoints, cost logging and the evaluation against the analytic controller.
+
+    ``start()`` is called at the first environment step of training: until then
+    (SB3's and the callbacks' own setup) nothing counts as trained.
+    """
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+    class FirstStep(BaseCallback):
+        """Calls ``start()`` once, at the first environment step."""
+
+        def _on_step(self) -> bool:
+            nonlocal start
+            if start is not None:
+                fn, start = start, None
+                fn()
+            return True
 
     class CostLogger(BaseCallback):
         """Logs ``rollout/ep_cost_mean`` and ``rollout/ep_violations_mean`` from the Monitor's episodes.
@@ -396,7 +410,7 @@ def _callbacks(config: dict[str, Any], run_dir: Path):
 
             self.path.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False) + "\n")
 
-    callbacks: list[BaseCallback] = [CostLogger()]
+    callbacks: list[BaseCallback] = [FirstStep(), CostLogger()]
     if config["checkpoint_freq"] > 0:
         callbacks.append(
             CheckpointCallback(
@@ -409,6 +423,13 @@ def _callbacks(config: dict[str, Any], run_dir: Path):
     evaluator = AnalyticEvalCallback()
     callbacks.append(evaluator)
     return callbacks, evaluator
+
+
+def progress_bar_available() -> bool:
+    """Whether stable-baselines3's progress bar can run (it needs tqdm and rich)."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(name) is not None for name in ("tqdm", "rich"))
 
 
 def _replay_buffer_of(path: Path) -> Path | None:
@@ -449,10 +470,11 @@ def train(
             timestep count and (SB3 off-policy) replay buffer; training goes on
             until ``total_timesteps`` in all.
         force: Train into an ``out`` that holds a previous run: its files
-            (:data:`RUN_FILES`, :data:`RUN_FOLDERS`) are set aside, deleted when
-            training starts and put back if it fails before. Without it, that is
+            (:data:`RUN_FILES`, :data:`RUN_FOLDERS`) are set aside, deleted at the
+            first training step and put back if anything fails before it. Without it, that is
             an error (also when resuming into another run's folder).
-        progress: Show the progress bar.
+        progress: Show stable-baselines3's progress bar (it needs rich; without
+            rich, one line says so and training goes on without the bar).
         verbose: stable-baselines3 verbosity.
         command: The command line, recorded in ``run.json``.
 
@@ -510,7 +532,7 @@ def train(
     created = not run_dir.exists()
     prepare_output_dir(run_dir)
     # --force: the previous run's files are set aside, put back if nothing gets trained,
-    # and deleted once training starts.
+    # and deleted at the first environment step of training.
     aside = _set_aside(run_dir) if previous else None
     started = False
 
@@ -577,7 +599,7 @@ def _train_into(
     command: str,
     start: Callable[[], None],
 ) -> dict[str, Any]:
-    """The body of :func:`train` once the run folder is there; ``start()`` just before learning."""
+    """The body of :func:`train` once the run folder is there; ``start()`` at the first training step."""
     import torch
 
     torch.set_num_threads(config["torch_threads"])
@@ -631,8 +653,14 @@ def _train_into(
             "raise it with --timesteps"
         )
     (run_dir / "config.yaml").write_text(_dump_yaml(config))
-    callbacks, evaluator = _callbacks(config, run_dir)
-    start()
+    callbacks, evaluator = _callbacks(config, run_dir, start)
+    if progress and not progress_bar_available():
+        print(
+            "tpsm-train: no progress bar: stable-baselines3's needs tqdm and rich (pip install rich); "
+            "training without it",
+            file=sys.stderr,
+        )
+        progress = False
     started = time.perf_counter()
     model.learn(
         total_timesteps=remaining,

@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=_at_least(2), default=64)
     p.add_argument("--max-cycles", type=_at_least(1), default=1000, help="steps per episode before truncation")
     p.add_argument("--speed-rule", choices=bar_carry_v0.SPEED_RULES, default="min")
-    p.add_argument("--backend", default="auto", help="engine: auto, fast or reference")
+    p.add_argument("--backend", choices=("auto", "fast", "reference"), default="auto", help="engine (default: auto)")
     p.add_argument("--episodes", type=_at_least(1), default=3, help="evaluation episodes per policy")
     p.add_argument("--seed", type=_at_least(0), default=0)
     p.add_argument("--out", type=Path, default=None, help="directory for model.zip, results.json and log/progress.csv")
@@ -174,6 +174,9 @@ def _main(argv: Sequence[str] | None) -> int:
         settings = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
         payload = {"args": settings, "summary": summary, "episodes": results}
         (args.out / "results.json").write_text(json.dumps(_json_safe(payload), indent=2, allow_nan=False) + "\n")
+        print(f"wrote {args.out / 'model.zip'}, {args.out / 'results.json'}")
+    else:
+        print("model not saved (give --out DIR to keep it)")
     venv.close()
     return 0
 

@@ -567,3 +567,39 @@ def test_benchmark_tables_from_results(models, tmp_path):
     assert f"| PPO {budget}k | speed | 1 x 2 |" in markdown and "| analytic | speed | 1 x 2 |" in markdown
     state = _git_state()
     assert set(state) == {"git_commit", "git_dirty"} and isinstance(state["git_dirty"], list)
+
+
+def test_train_without_rich_runs_without_the_progress_bar(tmp_path, monkeypatch, capsys):
+    """SB3's progress bar needs rich; without it tpsm-train says so and trains without the bar."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rich" else real(name, *a))
+    import baselines.train as train_mod
+
+    assert not train_mod.progress_bar_available()
+    overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 0, "eval_freq": 0}
+    record = train("ppo", "planar", overrides=overrides, out=tmp_path / "run", progress=True)
+    assert record["num_timesteps"] == 256
+    assert "tpsm-train: no progress bar: stable-baselines3's needs tqdm and rich" in capsys.readouterr().err
+
+
+def test_train_force_puts_the_run_back_when_learning_fails_before_its_first_step(tmp_path, monkeypatch):
+    """A failure inside model.learn() before any environment step (SB3's setup, the
+    callbacks' own start) leaves the previous run as it was: --force deletes it only at
+    the first training step."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "model.zip").write_bytes(b"old")
+    (out / "run.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("setup failed")
+
+    monkeypatch.setattr("baselines.train.AnalyticPolicy.from_env", broken)  # the evaluator's _on_training_start
+    overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 0}
+    with pytest.raises(RuntimeError, match="setup failed"):
+        train("ppo", "planar", overrides=overrides, out=out, force=True, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["model.zip", "notes.txt", "run.json"]
+    assert (out / "model.zip").read_bytes() == b"old"

@@ -754,12 +754,17 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     assert train_multiagent.main([*argv, "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "ppo (shared)" in text and "neutral (paper)" in text
+    assert f"wrote {out / 'model.zip'}, {out / 'results.json'}" in text
+    assert train_multiagent.main([*argv[:3], "64", *argv[4:]]) == 0  # no --out: says that nothing is kept
+    assert "model not saved (give --out DIR to keep it)" in capsys.readouterr().out
     result = json.loads((out / "results.json").read_text())
     assert set(result["summary"]) == {"ppo (shared)", "neutral (paper)"}
     assert result["summary"]["neutral (paper)"]["violations"] == 0.0 and (out / "model.zip").exists()
     assert (out / "log" / "progress.csv").is_file() and not (tmp_path / "sb3").exists()
     assert result["args"]["timesteps"] == 256 and result["args"]["out"] == str(out)  # JSON types, not strings
-    assert train_multiagent.main(["--scenario", "puma", "--timesteps", "64", "--backend", "gpu"]) == 2
+    with pytest.raises(SystemExit) as exc:  # refused by argparse, before anything is built
+        train_multiagent.main(["--scenario", "puma", "--timesteps", "64", "--backend", "gpu"])
+    assert exc.value.code == 2 and "--backend: invalid choice: 'gpu'" in capsys.readouterr().err
     blocker = tmp_path / "file"
     blocker.write_text("")
     capsys.readouterr()
