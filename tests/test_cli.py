@@ -7,6 +7,7 @@ test_reliability.py, ``tpsm-eval`` / ``tpsm-train`` in test_baselines.py.)
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -190,3 +191,24 @@ def test_benchmark_checks_its_folders_before_any_run(blocker, tmp_path, monkeypa
     assert benchmark.main(["--tables-only", "--out", str(tmp_path / "none")]) == 2
     assert "nothing to tabulate" in capsys.readouterr().err
     assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
+
+
+def test_stress_records_the_commit_of_its_own_checkout_only(tmp_path, monkeypatch):
+    """machine.git_commit is this checkout's HEAD, and "" for a package installed inside
+    another repository (a project's .venv): that repository's commit is not ours."""
+    import subprocess
+
+    import tpsm_envs.stress as stress
+
+    root = Path(stress.__file__).resolve().parent.parent
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+    if head.strip():  # a checkout (not an sdist)
+        assert stress._checkout_commit() == head.strip()
+    other = tmp_path / "project"
+    package = other / ".venv" / "site-packages" / "tpsm_envs"
+    package.mkdir(parents=True)
+    git = ["git", "-C", str(other), "-c", "user.name=x", "-c", "user.email=x@x"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "theirs"], check=True)
+    monkeypatch.setattr(stress, "__file__", str(package / "stress.py"))
+    assert stress._checkout_commit() == ""

@@ -44,6 +44,8 @@ from tpsm_envs import scenarios
 from tpsm_envs.engine import Recorder, ReferenceEngine, StepSummary
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import BatchEngine, FastEngine, supports
+from tpsm_envs.fast._jit import CACHE_WARNING
+from tpsm_envs.fast.engine import UNCACHED_MESSAGE
 from tpsm_envs.fast.layout import solve_work_size
 from tpsm_envs.fast.linalg import damped_triangular, jacobi_rows, lq_pivoted, solve_stacked
 from tpsm_envs.scenarios import SinusoidalDisturbance
@@ -476,6 +478,31 @@ def test_import_does_not_load_numba():
     code = "import tpsm_envs, tpsm_envs.fast, sys; print('numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_no_writable_cache_folder_compiles_without_the_cache():
+    """A read-only install with a read-only home: Numba has no folder for its cache and
+    refuses cache=True at decoration ("cannot cache function"). The kernels are then
+    compiled without the cache, with one warning, instead of failing the import."""
+    code = (
+        "import logging, numba.core.caching as c\n"
+        "impl = getattr(c, 'CacheImpl', None) or c._CacheImpl  # its name in older Numba\n"
+        "impl._locator_classes = []  # as where no folder can be written\n"
+        "logging.basicConfig(level=logging.WARNING, format='%(message)s')\n"
+        "import tpsm_envs.fast.tick as tick, tpsm_envs.fast._jit as jit, tpsm_envs.fast.engine as eng\n"
+        "assert not jit.caching() and tick.run.stats.cache_path is None\n"
+        "eng._drop_stale_cache(tick.run)  # nothing to refresh\n"
+        "eng._notice()  # the slow-first-call notice says it is not cached\n"
+        "@jit.kernel\n"
+        "def twice(x):\n"
+        "    return 2.0 * x\n"
+        "print(twice(1.5))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "3.0"
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 2 and lines[0].startswith(CACHE_WARNING), out.stderr
+    assert lines[1] == UNCACHED_MESSAGE
 
 
 # ------------------------------------------------------------ linear algebra

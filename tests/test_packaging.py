@@ -12,6 +12,7 @@ import fnmatch
 import shutil
 import subprocess
 import sys
+import tarfile
 import zipfile
 from pathlib import Path
 
@@ -94,3 +95,42 @@ def test_wheel_holds_modules_configs_and_licence(tmp_path):
     assert "tpsm_envs/py.typed" in names
     metadata = next(zipfile.ZipFile(wheel).read(n).decode() for n in names if n.endswith(".dist-info/METADATA"))
     assert "License-Expression: MIT" in metadata
+
+
+def test_sdist_holds_what_its_tests_need(tmp_path):
+    """MANIFEST.in: the sdist can run its own tests (tests/helpers.py, the docs and
+    benchmark scripts they read) and has the CI script, but no caches."""
+    setuptools = pytest.importorskip("setuptools")
+    if tuple(int(x) for x in setuptools.__version__.split(".")[:2]) < (77, 0):
+        pytest.skip("pyproject.toml needs setuptools >= 77")
+    src, dist = tmp_path / "src", tmp_path / "dist"
+    shutil.copytree(
+        ROOT,
+        src,
+        ignore=shutil.ignore_patterns("__pycache__", ".git", "build", "*.egg-info", "runs", "results", ".*cache"),
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", f"from setuptools import build_meta as b; b.build_sdist({str(dist)!r})"],
+        cwd=src,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    (sdist,) = dist.glob("tpsm_envs-*.tar.gz")
+    with tarfile.open(sdist) as tar:
+        names = {n.split("/", 1)[1] for n in tar.getnames() if "/" in n}
+    for name in (
+        "tests/helpers.py",
+        "tests/test_docs.py",
+        "docs/custom-system.md",
+        "docs/multiagent.md",
+        "docs/images/planar_bar_carry_v0.png",
+        "benchmarks/bench_tick.py",
+        "benchmarks/puma_readings.py",
+        "configs/ppo.yaml",
+        ".ci/run",
+        "tpsm_envs/fast/tick.py",
+    ):
+        assert name in names, name
+    assert not [n for n in names if "__pycache__" in n or n.endswith((".pyc", ".nbi", ".nbc"))]

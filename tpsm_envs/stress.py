@@ -735,23 +735,39 @@ def _summarise(results: Iterable[EpisodeResult]) -> dict[str, Any]:
     }
 
 
+def _checkout_commit() -> str:
+    """HEAD of the git checkout this package runs from, or "" for an installed package.
+
+    Only a checkout whose top level holds the ``tpsm_envs`` folder counts: an
+    installed package inside some other repository (a project's ``.venv``) must
+    not record that repository's commit.
+    """
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        out = subprocess.run(
+            ["git", "-C", root, "rev-parse", "--show-toplevel", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        ).stdout.split()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    if len(out) != 2 or os.path.realpath(out[0]) != os.path.realpath(root):
+        return ""
+    return out[1]
+
+
 def _machine() -> dict[str, Any]:
     import gymnasium
     import numpy
 
     import tpsm_envs
 
-    try:
-        import subprocess
-
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        commit = subprocess.run(
-            ["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=False
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        commit = ""
     return {
-        "git_commit": commit,
+        "git_commit": _checkout_commit(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),

@@ -41,9 +41,11 @@ assert REASONS[L.REASON_LEVEL1] == AbortReason.LEVEL1_INFEASIBLE
 assert REASONS[L.REASON_EXCURSION] == AbortReason.EXCURSION
 assert REASONS[L.REASON_NONFINITE] == AbortReason.NONFINITE
 
-#: The message of a slow first call: a compilation (about 1.5 min, once), or a cache
+#: The message of a slow first call: a compilation (about 2 min, once), or a cache
 #: load slowed by other processes on the same cores.
-COMPILE_MESSAGE = "loading the tpsm fast path (it is compiled on first use, about 1.5 min, then cached)..."
+COMPILE_MESSAGE = "loading the tpsm fast path (it is compiled on first use, about 2 min, then cached)..."
+#: The same where Numba has no writable cache folder (:data:`tpsm_envs.fast._jit.CACHE_WARNING`).
+UNCACHED_MESSAGE = "compiling the tpsm fast path (about 2 min; no writable cache folder, see NUMBA_CACHE_DIR)..."
 #: A first call still running after this long [s] is most likely compiling: a cache load
 #: takes ~0.3 s alone, and up to ~1-2 s when several processes load at once.
 _NOTICE_AFTER_S = 3.0
@@ -67,6 +69,8 @@ def _drop_stale_cache(dispatcher) -> None:
     it differs, the cached files of those modules are removed (before the
     first call loads them) and the kernels are compiled again.
     """
+    if dispatcher.stats.cache_path is None:  # compiled without a cache (tpsm_envs.fast._jit.kernel)
+        return
     cache_dir = Path(dispatcher.stats.cache_path)
     sources = [Path(__file__).with_name(f"{name}.py") for name in _KERNEL_MODULES]
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
@@ -112,14 +116,21 @@ def _compile_inlined(dispatcher, signature) -> None:
             llvm.set_option("tpsm_envs", f"-inline-threshold={_DEFAULT_INLINE_THRESHOLD}")
 
 
+def _notice() -> None:
+    """Log :data:`COMPILE_MESSAGE` (or :data:`UNCACHED_MESSAGE` where nothing can be cached)."""
+    from tpsm_envs.fast._jit import caching
+
+    log.warning(COMPILE_MESSAGE if caching() else UNCACHED_MESSAGE)
+
+
 def _load_kernel(variant: tuple):
     """:func:`~tpsm_envs.fast.tick.run` for one variant, compiled or loaded from the cache
-    (only the variants a process uses); logs :data:`COMPILE_MESSAGE` if that takes long
+    (only the variants a process uses); logs :func:`_notice` if that takes long
     (a compilation, not a cache load)."""
     with _kernel_lock:
         if variant not in _kernels:
             start = time.perf_counter()
-            timer = threading.Timer(_NOTICE_AFTER_S, log.warning, (COMPILE_MESSAGE,))
+            timer = threading.Timer(_NOTICE_AFTER_S, _notice)
             timer.daemon = True
             timer.start()
             try:
