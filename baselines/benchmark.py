@@ -351,7 +351,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    p = argparse.ArgumentParser(prog="python -m baselines.benchmark", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.benchmark", description=__doc__.splitlines()[0].replace("``", "")
+    )
     import tpsm_envs
 
     p.add_argument("--version", action="version", version=f"%(prog)s {tpsm_envs.__version__}")

@@ -633,9 +633,9 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
         "",
         f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s "
         f"({m['us_per_tick']:.2f} us per tick: supervisor, plant and recording every tick; one run on a "
-        "shared machine, see docs/performance.md for the benchmarks).",
+        "shared machine, see the repository's docs/performance.md for the benchmarks).",
         *([f"Overrides of the default parameters: `{m['overrides']}`.", ""] if m.get("overrides") else []),
-        "Deviations from the literal text of the paper and their reasons: docs/reproduction.md.",
+        "Deviations from the literal text of the paper and their reasons: the repository's docs/reproduction.md.",
         "",
         "## Headline results (default supervisor)",
         "",
