@@ -153,7 +153,14 @@ def test_puma_literal_appendix_overshoots_at_the_bar_tilt_limit():
     """docs/reproduction.md, deviation 2: the Appendix as written reproduces the
     collision rows inside the band, but the bar-tilt row is pushed past zero
     faster than u1+ takes it back (4.46-6.28 s), the bar tilts beyond theta_max and
-    eq. (42) brakes the path, which ends at 10.41 s instead of 10 s."""
+    eq. (42) brakes the path, which ends at 10.41 s instead of 10 s.
+
+    From t = 4.53 s on, the literal run is one draw of a chaotic spread (a two-sided
+    row's sign at phi ~ 1e-8 decides the rest; docs/reproduction.md): with one joint of
+    q(0) moved by 1e-9 rad, or all by up to 1e-7 rad (21 runs), the path ends at
+    10.16-10.48 s, min f_AR is 0-0.42, the tilt row is beyond the band until
+    6.01-6.34 s. The bounds below hold across that spread, so round-off on another
+    machine does not fail them; the onset (before 4.53 s) is pinned tightly."""
     sc = scenarios.make("puma", literal=True)
     tr = simulate(sc, duration=13.0)
     band = sc.params.band_limit
@@ -161,12 +168,12 @@ def test_puma_literal_appendix_overshoots_at_the_bar_tilt_limit():
     assert tr.phi[:, tilt].max() > 4 * band  # measured 0.0118, 5.9 bands
     assert 1e-3 < tr.sigma[:, tilt].max() < 5e-3  # +2.9e-3 rad beyond theta_max
     over = tr.t[np.flatnonzero(tr.phi[:, tilt].max(axis=1) > band)]
-    assert 4.3 < over[0] < 4.6 and 6.0 < over[-1] < 6.5
+    assert over[0] == pytest.approx(4.46, abs=0.02) and 5.9 < over[-1] < 6.5
     assert tr.phi[:, coll].max() <= band and tr.sigma[:, coll].max() < 0.0
     slow = tr.t[np.flatnonzero(tr.f_ar < 1.0)]
-    assert 0.08 < slow.size / tr.t.size < 0.2 and slow[0] > 4.0 and slow[-1] < 6.5
-    assert tr.f_ar.min() < 0.05
-    assert 10.3 < tr.t_end < 10.55
+    assert 0.08 < slow.size / tr.t.size < 0.2 and slow[0] == pytest.approx(4.45, abs=0.02) and slow[-1] < 6.5
+    assert tr.f_ar.min() < 0.6
+    assert 10.1 < tr.t_end < 10.6
 
 
 def test_puma_active_counts(puma):
