@@ -52,8 +52,8 @@ def test_bench_env_writes_every_figure(tmp_path, monkeypatch, capsys):
 
 def test_puma_readings_grid_scores_each_combination():
     """The study behind docs/reproduction.md: the default is 14 of 15 (qdot_B), and the
-    paper's damping with the Appendix's switching keeps qdot_B at 2 rad/s but breaks
-    level 1's band and the timeline (two of the 96 rows, pinned)."""
+    paper's damping with the Appendix's switching keeps qdot_B near 2 rad/s but breaks
+    level 1's band and the timeline (two of the 96 rows)."""
     mod = runpy.run_path(str(BENCH / "puma_readings.py"))
     readings = {
         "lambda_1": (0.001,),
@@ -73,7 +73,9 @@ def test_puma_readings_grid_scores_each_combination():
     assert (default["passed"], default["of"], default["failed"]) == (14, 15, ["max abs qdot_B"])
     assert default["max_abs_qdot_B"] == pytest.approx(2.125, abs=0.005)
     appendix_switching = rows[3]
-    assert appendix_switching["max_abs_qdot_B"] == pytest.approx(1.998, abs=0.01)
+    # 1.998 rad/s here; 1.998-2.028 with q(0) moved by up to 1e-7 rad (the Appendix's
+    # switching follows round-off, docs/reproduction.md), so the bound is loose.
+    assert 1.99 < appendix_switching["max_abs_qdot_B"] < 2.05
     assert "max phi_1 (inequalities)" in appendix_switching["failed"]
     assert "path end (full speed)" in appendix_switching["failed"]
     text = mod["table"](rows)
