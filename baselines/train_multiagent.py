@@ -32,6 +32,7 @@ import numpy as np
 
 from baselines.common import cli_guard
 from tpsm_envs._paths import check_output_dir
+from tpsm_envs.backends import BACKENDS
 from tpsm_envs.multiagent import bar_carry_v0
 
 __all__ = ["aggregate", "build_parser", "evaluate_joint_policy", "main", "neutral_joint_action", "run_episode"]
@@ -111,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=_at_least(2), default=64)
     p.add_argument("--max-cycles", type=_at_least(1), default=1000, help="steps per episode before truncation")
     p.add_argument("--speed-rule", choices=bar_carry_v0.SPEED_RULES, default="min")
-    p.add_argument("--backend", choices=("auto", "fast", "reference"), default="auto", help="engine (default: auto)")
+    p.add_argument("--backend", choices=BACKENDS, default="auto", help="engine (default: auto)")
     p.add_argument("--episodes", type=_at_least(1), default=3, help="evaluation episodes per policy")
     p.add_argument("--seed", type=_at_least(0), default=0)
     p.add_argument("--out", type=Path, default=None, help="directory for model.zip, results.json and log/progress.csv")

@@ -79,4 +79,6 @@ def test_puma_readings_grid_scores_each_combination():
     assert "max phi_1 (inequalities)" in appendix_switching["failed"]
     assert "path end (full speed)" in appendix_switching["failed"]
     text = mod["table"](rows)
-    assert text.count("\n") == len(rows) + 1 and "| 0.1 | predictive | counted | 0 | 3.74, 2.125 | 14 of 15 |" in text
+    qa, qb = default["max_abs_qdot_A"], default["max_abs_qdot_B"]
+    assert text.count("\n") == len(rows) + 1
+    assert f"| 0.001 | 0.1 | predictive | counted | 0 | {qa:.2f}, {qb:.3f} | 14 of 15 | max abs qdot_B |" in text

@@ -196,10 +196,13 @@ def test_benchmark_checks_its_folders_before_any_run(blocker, tmp_path, monkeypa
 def test_stress_records_the_commit_of_its_own_checkout_only(tmp_path, monkeypatch):
     """machine.git_commit is this checkout's HEAD, and "" for a package installed inside
     another repository (a project's .venv): that repository's commit is not ours."""
+    import shutil
     import subprocess
 
     import tpsm_envs.stress as stress
 
+    if shutil.which("git") is None:
+        pytest.skip("needs git")
     root = Path(stress.__file__).resolve().parent.parent
     head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
     if head.strip():  # a checkout (not an sdist)
@@ -212,3 +215,14 @@ def test_stress_records_the_commit_of_its_own_checkout_only(tmp_path, monkeypatc
     subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "theirs"], check=True)
     monkeypatch.setattr(stress, "__file__", str(package / "stress.py"))
     assert stress._checkout_commit() == ""
+    # A checkout of ours (its top level holds tpsm_envs/) at a path with a space, and
+    # one without commits yet ("HEAD" is not a commit).
+    mine = tmp_path / "my checkout"
+    (mine / "tpsm_envs").mkdir(parents=True)
+    git = ["git", "-C", str(mine), "-c", "user.name=x", "-c", "user.email=x@x"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    monkeypatch.setattr(stress, "__file__", str(mine / "tpsm_envs" / "stress.py"))
+    assert stress._checkout_commit() == ""
+    subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "ours"], check=True)
+    head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    assert len(head) == 40 and stress._checkout_commit() == head

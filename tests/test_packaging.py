@@ -113,7 +113,19 @@ def test_sdist_holds_what_its_tests_need(tmp_path):
     shutil.copytree(
         ROOT,
         src,
-        ignore=shutil.ignore_patterns("__pycache__", ".git", "build", "*.egg-info", "runs", "results", ".*cache"),
+        ignore=shutil.ignore_patterns(
+            "__pycache__",
+            ".git",
+            "build",
+            "dist",
+            "*.egg-info",
+            "runs",
+            "results",
+            ".*cache",
+            ".venv*",
+            "venv",
+            ".hypothesis",
+        ),
     )
     out = subprocess.run(
         [sys.executable, "-c", f"from setuptools import build_meta as b; b.build_sdist({str(dist)!r})"],

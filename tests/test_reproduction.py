@@ -212,8 +212,10 @@ def test_planar_level1_within_band(planar):
 
 
 def test_planar_constraint_events(planar):
-    """The paper's order of events: y-limit (both end-effectors), x-limit, x-limit with
-    bar angle, end of path; up to three active constraints at once.
+    """The paper's events: y-limit (both end-effectors), x-limit, x-limit with bar
+    angle, end of path, in that order when the x-limit is any link end's (robot 2's
+    elbow); an end-effector reaches it only after the bar angle, the one swap
+    (test_planar_checks_name_what_differs). Up to three active constraints at once.
 
     Deviation (docs/reproduction.md): our level 1 never needs the auto-regulation,
     so the path runs at full speed and the events come earlier in time than the
@@ -250,6 +252,8 @@ def test_planar_checks_name_what_differs(planar):
     angle = by_name["bar-angle limit hit"]
     assert angle.paper == "7-9 s" and angle.ours == "4.77-5.72 s" and not angle.ok
     assert by_name["x-limit, an end-effector"].ours == "5.093 s"
+    together = by_name["x-limit and bar angle together"]
+    assert together.ours == "4.77-5.72 s (first-last instant)" and not together.ok
     assert "any link end: 4.755 s" in by_name["x-limit, an end-effector"].note
     assert sum(c.ok for c in by_name.values()) == 12 and len(by_name) == 19
 
@@ -273,6 +277,38 @@ def test_frame_times_follow_the_paper(planar, puma):
     assert times[11] == pytest.approx(m["t_end"], abs=tr.sample_time)
     assert np.all(np.diff(times) >= 0)
     assert titles[7] == "frame 8: t = 3.75 s (paper 5.45 s)" and titles[6] == "frame 7: t = 3.70 s"
+
+
+def test_frame_times_without_an_event_repeat_the_frame_before(planar):
+    """A missing event does not push the later frames off their own events, and an
+    unfinished path puts frame 12 at the run's last tick, each saying so."""
+    _, tr, m = planar
+    m = {**m, "events": {**m["events"], "error_zero_after_y_limit": None}, "t_end": None}
+    times, titles = frame_times(tr, m)
+    ev = m["events"]
+    assert times[8] == times[7] == ev["y_limit_both_end_effectors"]
+    assert times[9] == ev["x_limit"] and times[10] == ev["x_limit_and_bar_angle_last"]
+    assert times[11] == tr.t[-1]
+    assert titles[8] == "frame 9: t = 3.75 s (paper 6.3 s; no such event in this run)"
+    assert titles[11] == f"frame 12: t = {tr.t[-1]:.2f} s (paper 9.7 s; path not finished)"
+
+
+def test_reproduce_passes_titles_only_to_a_frames_callback_that_takes_them(tmp_path):
+    from tpsm_envs.reproduce import reproduce
+
+    seen = {}
+
+    def plain(tr, sc, path, times):
+        seen["plain"] = len(times)
+        return path
+
+    def titled(tr, sc, path, times, titles):
+        seen["titled"] = titles[0]
+        return path
+
+    for fn in (plain, titled):
+        reproduce("planar", tmp_path / fn.__name__, compare=False, progress=False, frames=fn)
+    assert seen == {"plain": 12, "titled": "frame 1: t = 0.00 s"}
 
 
 def test_planar_joint_speeds_bounded(planar):

@@ -27,7 +27,11 @@ def _plt():
 
 
 def frame_times(tr: Trajectory, count: int = 12) -> np.ndarray:
-    """``count`` frame instants spread evenly over the run [s] (the paper's Figs. 6, 10)."""
+    """``count`` frame instants spread evenly over the run [s].
+
+    The default marks of the supervisor figures; ``tpsm reproduce`` passes the
+    paper's instants instead (:func:`tpsm_envs.reproduce.frame_times`).
+    """
     end = tr.t[-1] + tr.sample_time
     return np.linspace(0.0, end, count)
 
@@ -126,7 +130,8 @@ def _finish(fig, ax, frames, path: Path, title: str) -> Path:
 def figure_planar_supervisor(tr: Trajectory, path: Path, title: str, frames=None) -> Path:
     """Fig. 5: f_AR, s, joint speeds of robot 1, max inequality phi, active constraints.
 
-    ``frames``: the frame instants [s] marked on the plots (default: :func:`frame_times`).
+    ``frames``: the frame instants [s] marked on the plots (default: evenly spaced,
+    :func:`frame_times`).
     """
     plt = _plt()
     frames = frame_times(tr) if frames is None else np.asarray(frames, dtype=float)
@@ -149,7 +154,8 @@ def figure_planar_supervisor(tr: Trajectory, path: Path, title: str, frames=None
 def figure_puma_supervisor(tr: Trajectory, path: Path, title: str, frames=None) -> Path:
     """Fig. 9: joint speeds of A and B, max |phi_eq| and |sigma_eq|, max inequality phi, active constraints.
 
-    ``frames``: the frame instants [s] marked on the plots (default: :func:`frame_times`).
+    ``frames``: the frame instants [s] marked on the plots (default: evenly spaced,
+    :func:`frame_times`).
     """
     plt = _plt()
     frames = frame_times(tr) if frames is None else np.asarray(frames, dtype=float)

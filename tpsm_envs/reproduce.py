@@ -203,8 +203,9 @@ def frame_times(tr: Trajectory, m: dict[str, Any] | None = None) -> tuple[np.nda
     our instants of the events the paper's frames 8-12 show (y-limit for both
     end-effectors, error zero again, x-limit for an end-effector, the last instant
     of x-limit with bar angle, end of the path), which come earlier in our run
-    (docs/reproduction.md). An event that did
-    not happen falls back to the paper's instant. Instants are clipped to the run.
+    (docs/reproduction.md). A frame whose event did not happen repeats the frame
+    before it (its title says so; frame 12 of an unfinished path is the run's last
+    tick). Instants are clipped to the run and kept in time order.
 
     Args:
         tr: The run.
@@ -214,19 +215,24 @@ def frame_times(tr: Trajectory, m: dict[str, Any] | None = None) -> tuple[np.nda
         ``(times, titles)``: 12 non-decreasing instants, and one title per frame.
     """
     paper = np.asarray(PAPER_FRAMES[tr.scenario], dtype=float)
-    times = paper.copy()
+    end = float(tr.t[-1])
+    times = np.minimum(paper, end)
+    notes = [""] * len(paper)
     if tr.scenario == "planar":
         m = metrics(tr) if m is None else m
         for k, key in enumerate(_PLANAR_FRAME_EVENTS, start=7):
             value = m["t_end"] if key is None else m["events"][key]
             if value is not None:
-                times[k] = value
-    end = float(tr.t[-1])
-    times = np.maximum.accumulate(np.minimum(times, end))
+                times[k] = min(value, end)
+            elif key is None:
+                times[k], notes[k] = end, "path not finished"
+            else:
+                times[k], notes[k] = times[k - 1], "no such event in this run"
+    times = np.maximum.accumulate(times)
     titles = []
-    for k, (ours, theirs) in enumerate(zip(times, paper, strict=True), start=1):
-        same = abs(ours - theirs) < 0.05
-        titles.append(f"frame {k}: t = {ours:.2f} s" + ("" if same else f" (paper {theirs:g} s)"))
+    for k, (ours, theirs, note) in enumerate(zip(times, paper, notes, strict=True), start=1):
+        extra = [] if abs(ours - theirs) < 0.05 and not note else [f"paper {theirs:g} s", *([note] if note else [])]
+        titles.append(f"frame {k}: t = {ours:.2f} s" + (f" ({'; '.join(extra)})" if extra else ""))
     return times, titles
 
 
@@ -373,12 +379,7 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 _near(ev["x_limit"], 6.9, 0.5),
                 f"any link end: {_unit(ev['x_limit_any_link_end'], 's')}",
             ),
-            Check(
-                "x-limit and bar angle together",
-                "t ~ 8.7 s",
-                _unit(ev["x_limit_and_bar_angle"], "s"),
-                _near(ev["x_limit_and_bar_angle"], 8.7, 0.5),
-            ),
+            _together_check(ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"]),
             _bar_angle_check(ev["bar_angle_longest_interval"]),
             Check("path end", "t ~ 9.7 s", _unit(m["t_end"], "s"), _near(m["t_end"], 9.7, 0.5)),
             Check(
@@ -419,6 +420,14 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             ),
         ]
     return out
+
+
+def _together_check(first: float | None, last: float | None) -> Check:
+    """Frame 11 (8.7 s): an x-row and the bar angle "simultaneously active"; passes
+    when ours are active together at some instant within 8.7 +- 0.5 s."""
+    ok = first is not None and last is not None and first <= 9.2 and last >= 8.2
+    ours = "never" if first is None or last is None else f"{first:.2f}-{last:.2f} s (first-last instant)"
+    return Check("x-limit and bar angle together", "t ~ 8.7 s", ours, ok, "together at some instant within +-0.5 s")
 
 
 def _bar_angle_check(longest: list[float] | None) -> Check:
@@ -502,9 +511,10 @@ def reproduce(
         compare: Also run the variants of :data:`VARIANTS` (the Appendix as
             written) and compare them in the report.
         progress: Show progress bars.
-        frames: Optional ``frames(trajectory, scenario, path, times, titles=...) -> Path``
-            that draws the frame sequence (Fig. 6 / Fig. 10) at the instants of
-            :func:`frame_times`; default: :func:`tpsm_envs.render.draw_frame_sequence`.
+        frames: Optional ``frames(trajectory, scenario, path, times) -> Path`` that
+            draws the frame sequence (Fig. 6 / Fig. 10) at the instants of
+            :func:`frame_times`; it is also given ``titles=`` (one per frame) if it
+            takes that keyword. Default: :func:`tpsm_envs.render.draw_frame_sequence`.
         overrides: Scenario parameters for the main run (figures, metrics,
             checks), e.g. ``{"damping": (1e-3, 0.2)}``; the variants and the
             sweep keep their own. Recorded as ``overrides`` in the metrics.
@@ -539,7 +549,8 @@ def reproduce(
         except ImportError:  # rendering not available
             draw = None
     if draw is not None:
-        figs.append(draw(tr, sc, frame_path, frame_t, titles=frame_titles))
+        titles = {"titles": frame_titles} if _accepts(draw, "titles") else {}
+        figs.append(draw(tr, sc, frame_path, frame_t, **titles))
     variants: dict[str, Any] = {}
     if compare:
         trajs = {}
@@ -573,6 +584,17 @@ def reproduce(
     (out / "metrics.json").write_text(json.dumps(_jsonable(m), indent=2))
     (out / "report.md").write_text(_report(name, m, results, variants))
     return m
+
+
+def _accepts(fn: Callable[..., Any], name: str) -> bool:
+    """Whether ``fn`` takes the keyword argument ``name`` (or ``**kwargs``)."""
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == name or p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
 
 
 def _md(text: str) -> str:

@@ -746,18 +746,23 @@ def _checkout_commit() -> str:
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     try:
-        out = subprocess.run(
+        proc = subprocess.run(
             ["git", "-C", root, "rev-parse", "--show-toplevel", "HEAD"],
             capture_output=True,
             text=True,
             timeout=10,
             check=False,
-        ).stdout.split()
+        )
     except (OSError, subprocess.SubprocessError):
         return ""
-    if len(out) != 2 or os.path.realpath(out[0]) != os.path.realpath(root):
+    out = proc.stdout.splitlines()
+    if proc.returncode != 0 or len(out) != 2:  # not a repository, or one without commits
         return ""
-    return out[1]
+    try:
+        ours = os.path.samefile(out[0], root)
+    except OSError:
+        return ""
+    return out[1] if ours else ""
 
 
 def _machine() -> dict[str, Any]:
