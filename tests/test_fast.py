@@ -21,9 +21,9 @@ a free-running 3R trajectory tightly everywhere. So:
 2. Free runs: PUMA follows the reference free-running to ~2e-9 rad over all
    50,125 ticks with identical active sets; the 3R run to ~1e-7 rad until
    t ~ 5.5 s and within 7.3e-6 rad to the end (identical active sets on this
-   machine; another CPU may separate it, as above), with the same number of
-   ticks and identical s and f_AR. Those are asserted with their own (looser,
-   measured) bounds.
+   machine; another CPU may separate it, as above). The 3R run is asserted
+   tightly until t = 4.5 s only, and after that to finish the path within
+   0.02 s of the reference.
 3. A PUMA run with a sinusoidal disturbance and a moved, moving obstacle,
    windowed as in 1; and both scenarios with joint-speed limits (``qdot_max``)
    low enough to engage, windowed.
@@ -64,11 +64,10 @@ WINDOW = 500
 #: physical scale (the band of eq. 41 is Ts u_1+ = 2e-3 .. 5e-3).
 TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12, "sdot": 1e-12}
 
-#: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad and 3R q
-#: 7.3e-6 rad, both with identical active sets (the 3R bound is loose on purpose: one
-#: ulp of q0 moves the reference's own 3R run by 0.28 rad).
+#: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad over the
+#: whole run, 3R q ~1e-7 rad until t = 4.5 s, both with identical active sets.
 FREE_PUMA_Q = 1e-6
-FREE_PLANAR_Q = 2e-2
+FREE_PLANAR_Q = 1e-5
 
 
 # ---------------------------------------------------------------- fixtures
@@ -194,11 +193,22 @@ def test_puma_free_run(puma, ref_puma):
 
 
 def test_planar_free_run(planar, ref_planar):
-    got, want = _free_run(planar, ref_planar), ref_planar["rec"]
-    assert got["t"].size == want["t"].size
-    np.testing.assert_allclose(got["s"], want["s"], rtol=0, atol=TOL["s"])
-    np.testing.assert_allclose(got["f_ar"], want["f_ar"], rtol=0, atol=TOL["f_ar"])
-    assert np.max(np.abs(got["q"] - want["q"])) <= FREE_PLANAR_Q
+    """Tight until t = 4.5 s, coarse after: from the x-limit phase on, the 3R run's
+    path follows round-off (one ulp of q0 moves the reference itself by 3 rad there,
+    docs/reproduction.md), so another CPU may separate the two engines. Both must
+    finish the path, within 0.02 s of each other."""
+    want = ref_planar["rec"]
+    fast = FastEngine(planar)
+    rec = Recorder(want["t"].size + 2000, fast.n, fast.k, fast.m)
+    fast.run(rec.capacity, recorder=rec, until_stopped=True)
+    got = rec.arrays()
+    n = int(np.sum(want["t"] <= 4.5))
+    np.testing.assert_allclose(got["s"][:n], want["s"][:n], rtol=0, atol=TOL["s"])
+    np.testing.assert_allclose(got["f_ar"][:n], want["f_ar"][:n], rtol=0, atol=TOL["f_ar"])
+    np.testing.assert_array_equal(got["active"][:n], want["active"][:n])
+    assert np.max(np.abs(got["q"][:n] - want["q"][:n])) <= FREE_PLANAR_Q
+    assert got["s"][-1] == want["s"][-1] == planar.supervisor.tracking.path.s_end
+    assert abs(got["t"][-1] - want["t"][-1]) <= 0.02
 
 
 # ------------------------------------------------- engine interface, batch

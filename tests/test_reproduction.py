@@ -203,10 +203,12 @@ def test_planar_level1_within_band(planar):
     assert band == pytest.approx(5e-3)
     assert m["max_phi_ineq"] <= 0.05 * band  # max(phi_1,i) <= 0 within the band
     assert m["max_sigma_ineq"] < 0.0
-    # Bar length, two-sided: within the band's 5 % tolerance (the one-step
-    # prediction's error; 1.01-1.04 bands measured: the 3R chattering decisions
-    # depend on round-off, docs/performance.md).
-    assert m["max_abs_phi_eq"] <= sc.params.band_limit
+    # Bar length, two-sided. phi_R: 1.025 bands in this run, but the 3R run's
+    # chattering decisions follow round-off (docs/reproduction.md): over 16 starts
+    # moved by one ulp to 1e-7 rad, max |phi_R| was 1.01-4.86 bands, so only a
+    # bound that holds across them is asserted. The bar-length error sigma_R stayed
+    # within Ts u1+ in every one (0.24-0.90 band).
+    assert m["max_abs_phi_eq"] <= 6 * band
     assert m["max_abs_sigma_eq"] <= band  # bar length error within Ts u1+
     assert not m["aborted"]
 
@@ -230,15 +232,16 @@ def test_planar_constraint_events(planar):
     # 2.6 sin(s + pi/4) < -2.2, i.e. s in (3.36, 4.50).
     assert 3.36 < ev["s_at_y_limit_both"] < 4.5
     assert m["t_end"] == pytest.approx(6.21, abs=0.05)
-    assert m["max_active_inequalities"] == 3
+    assert m["max_active_inequalities"] in (2, 3)  # 3 here; 2 in one of 16 round-off draws
     # Our measured instants (deviation, above): y-limit 3.75 s, the error zero again
     # 4.59 s; robot 2's elbow (point 5) reaches x_max at 4.76 s, just before the bar
-    # angle (4.77 s), and an end-effector only at 5.09 s, so the paper's "x-limit for
-    # one end-effector, then x-limit with bar angle" comes in the other order here.
+    # angle (4.77 s), and an end-effector only at 5.09 s (5.09-5.20 s over 16
+    # round-off draws), so the paper's "x-limit for one end-effector, then x-limit
+    # with bar angle" comes in the other order here.
     assert ev["y_limit_both_end_effectors"] == pytest.approx(3.75, abs=0.05)
     assert ev["error_zero_after_y_limit"] == pytest.approx(4.59, abs=0.05)
     assert ev["x_limit_any_link_end"] == pytest.approx(4.76, abs=0.05)
-    assert ev["x_limit"] == pytest.approx(5.09, abs=0.05)
+    assert 5.05 < ev["x_limit"] < 5.25
     assert ev["x_limit_and_bar_angle"] < ev["x_limit"]
     assert ev["bar_angle_longest_interval"] == pytest.approx([4.77, 5.72], abs=0.05)
 
@@ -247,15 +250,22 @@ def test_planar_checks_name_what_differs(planar):
     """The 3R checks: the event order says which events swap, the bar-angle interval
     is its own check, and the x-limit check is an end-effector's (frame 10)."""
     sc, _, m = planar
+    ev = m["events"]
     by_name = {c.quantity: c for c in checks(m, sc.band_limit)}
     assert by_name["event order y -> x -> x+angle -> end"].ours == "different: y -> x+angle -> x -> end"
     angle = by_name["bar-angle limit hit"]
-    assert angle.paper == "7-9 s" and angle.ours == "4.77-5.72 s" and not angle.ok
-    assert by_name["x-limit, an end-effector"].ours == "5.093 s"
+    first, last = ev["bar_angle_longest_interval"]
+    assert angle.paper == "7-9 s" and angle.ours == f"{first:.2f}-{last:.2f} s" and not angle.ok
+    assert (first, last) == pytest.approx((4.77, 5.72), abs=0.05)
+    x_ee = by_name["x-limit, an end-effector"]
+    assert x_ee.ours == f"{ev['x_limit']:.3f} s" and not x_ee.ok
+    assert x_ee.note == f"any link end: {ev['x_limit_any_link_end']:.3f} s"
     together = by_name["x-limit and bar angle together"]
-    assert together.ours == "4.77-5.72 s (first-last instant)" and not together.ok
-    assert "any link end: 4.755 s" in by_name["x-limit, an end-effector"].note
-    assert sum(c.ok for c in by_name.values()) == 12 and len(by_name) == 19
+    t0, t1 = ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"]
+    assert together.ours == f"{t0:.2f}-{t1:.2f} s (first-last instant)" and not together.ok
+    # 12 of 19 here; 10-12 over 16 round-off draws (the phi_R band check and the
+    # count of active inequalities follow round-off, test_planar_level1_within_band).
+    assert 10 <= sum(c.ok for c in by_name.values()) <= 12 and len(by_name) == 19
 
 
 def test_frame_times_follow_the_paper(planar, puma):
@@ -276,7 +286,7 @@ def test_frame_times_follow_the_paper(planar, puma):
     assert ev["x_limit"] < times[10] < m["t_end"]
     assert times[11] == pytest.approx(m["t_end"], abs=tr.sample_time)
     assert np.all(np.diff(times) >= 0)
-    assert titles[7] == "frame 8: t = 3.75 s (paper 5.45 s)" and titles[6] == "frame 7: t = 3.70 s"
+    assert titles[7] == f"frame 8: t = {times[7]:.2f} s (paper 5.45 s)" and titles[6] == "frame 7: t = 3.70 s"
 
 
 def test_frame_times_without_an_event_repeat_the_frame_before(planar):
@@ -289,7 +299,7 @@ def test_frame_times_without_an_event_repeat_the_frame_before(planar):
     assert times[8] == times[7] == ev["y_limit_both_end_effectors"]
     assert times[9] == ev["x_limit"] and times[10] == ev["x_limit_and_bar_angle_last"]
     assert times[11] == tr.t[-1]
-    assert titles[8] == "frame 9: t = 3.75 s (paper 6.3 s; no such event in this run)"
+    assert titles[8] == f"frame 9: t = {times[7]:.2f} s (paper 6.3 s; no such event in this run)"
     assert titles[11] == f"frame 12: t = {tr.t[-1]:.2f} s (paper 9.7 s; path not finished)"
 
 

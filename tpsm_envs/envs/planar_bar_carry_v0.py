@@ -189,8 +189,12 @@ class PlanarBarCarryEnv(BarCarryEnv):
     ``env.unwrapped.row_names``; not in the observation, which has the joint
     speeds already). The default, ``qdot_max = (4.5, 7.9, 6.4, 7.6, 8.7, 6.8)``
     rad/s, is the paper run's fastest speed of each joint (4.24, 7.50, 6.01,
-    7.21, 8.27, 6.41 rad/s) plus 5 %: the neutral action never meets it (the
-    episode is the paper's run, bit for bit). Without it, hostile set points
+    7.21, 8.27, 6.41 rad/s) plus 5 %: the neutral action does not meet it from
+    the paper's start (the episode is the paper's run, bit for bit). The run's
+    last phase follows round-off, though: from a start moved by one ulp to
+    1e-7 rad, robot 2 can reach 12 rad/s, and the neutral episode ended in a
+    ``level1_infeasible`` safe stop at ~5.17 s in 2 of 13 such starts
+    (docs/reproduction.md). Without it, hostile set points
     at the stretched arms drove the joints to ~11 rad/s, where the rigid bar's
     drift (its ``K qdot^T H qdot`` part) passes ``u_1+`` (eq. 20) and the bar
     left its band (6 of 2,001 stress episodes within eq. 20). With it, the
