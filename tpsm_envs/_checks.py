@@ -6,7 +6,7 @@ import numpy as np
 
 from tpsm_envs.errors import ConfigurationError
 
-__all__ = ["as_flag", "is_number"]
+__all__ = ["as_flag", "is_number", "nonnegative", "positive"]
 
 
 def is_number(value: object) -> bool:
@@ -23,3 +23,17 @@ def as_flag(name: str, value: object) -> bool:
     if isinstance(value, (int, np.integer)) and value in (0, 1):
         return bool(value)
     raise ConfigurationError(name, f"must be True or False, got {value!r}")
+
+
+def positive(name: str, value: object) -> float:
+    """``value`` as a float; ConfigurationError(name) unless it is a finite number > 0."""
+    if not (is_number(value) and np.isfinite(value) and value > 0):
+        raise ConfigurationError(name, f"must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def nonnegative(name: str, value: object) -> float:
+    """``value`` as a float; ConfigurationError(name) unless it is a finite number >= 0."""
+    if not (is_number(value) and np.isfinite(value) and value >= 0):
+        raise ConfigurationError(name, f"must be a finite number >= 0, got {value!r}")
+    return float(value)

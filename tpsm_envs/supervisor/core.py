@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import as_flag, is_number
+from tpsm_envs._checks import as_flag, is_number, nonnegative, positive
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
 from tpsm_envs.supervisor.constraints import Context
@@ -66,18 +66,6 @@ def require_command(command: object) -> None:
     """Raise ConfigurationError('command') unless ``command`` is a :class:`Command`."""
     if not isinstance(command, Command):
         raise ConfigurationError("command", f"must be a Command(speed, offset), got {type(command).__name__}")
-
-
-def _positive(name: str, value: float) -> float:
-    if not (is_number(value) and np.isfinite(value) and value > 0):
-        raise ConfigurationError(name, f"must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
-def _nonnegative(name: str, value: float) -> float:
-    if not (is_number(value) and np.isfinite(value) and value >= 0):
-        raise ConfigurationError(name, f"must be a finite number >= 0, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -137,7 +125,7 @@ class SupervisorConfig:
     stop_speed: float = 0.05
 
     def __post_init__(self) -> None:
-        _positive("Ts", self.sample_time)
+        positive("Ts", self.sample_time)
         try:
             lams = np.atleast_1d(np.asarray(self.damping, dtype=float))
         except (TypeError, ValueError):
@@ -146,14 +134,14 @@ class SupervisorConfig:
         if lams.ndim != 1 or lams.size == 0:
             raise ConfigurationError("damping", f"must be a number or a flat sequence of numbers, got {self.damping!r}")
         for lam in lams:
-            _nonnegative("damping", lam)
+            nonnegative("damping", lam)
         for flag in ("autoregulation", "count_equalities"):
             object.__setattr__(self, flag, as_flag(flag, getattr(self, flag)))
-        _nonnegative("projector_rtol", self.projector_rtol)
-        _nonnegative("band_tolerance", self.band_tolerance)
-        _positive("sdot_max", self.sdot_max)
-        _positive("tau_ar", self.tau_ar)
-        tol = _positive("level1_tolerance", self.level1_tolerance)
+        nonnegative("projector_rtol", self.projector_rtol)
+        nonnegative("band_tolerance", self.band_tolerance)
+        positive("sdot_max", self.sdot_max)
+        positive("tau_ar", self.tau_ar)
+        tol = positive("level1_tolerance", self.level1_tolerance)
         if tol >= 1.0:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {tol}")
         if self.switching not in ("current", "predictive"):
@@ -163,8 +151,8 @@ class SupervisorConfig:
             raise ConfigurationError(
                 "max_excursion", f"must be a number > 0 (math.inf: no excursion stop), got {self.max_excursion!r}"
             )
-        _positive("brake_gain", self.brake_gain)
-        _positive("stop_speed", self.stop_speed)
+        positive("brake_gain", self.brake_gain)
+        positive("stop_speed", self.stop_speed)
 
 
 @dataclass

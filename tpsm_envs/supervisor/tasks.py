@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import is_number
+from tpsm_envs._checks import is_number, nonnegative, positive
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.rotations import wrap_angle
 from tpsm_envs.supervisor.constraints import Constraint, ConstraintRows, Context
@@ -57,9 +57,7 @@ class JointDamping(Task):
     name = "joint_damping"
 
     def __init__(self, gain: float) -> None:
-        if not (is_number(gain) and np.isfinite(gain) and gain >= 0):
-            raise ConfigurationError("K3", f"must be a finite number >= 0, got {gain!r}")
-        self.gain = float(gain)
+        self.gain = nonnegative("K3", gain)
 
     def equations(self, ctx: Context):
         n = ctx.q.size
@@ -111,8 +109,7 @@ class SlidingModeTask(Task):
         bad = [c for c in constraints if not isinstance(c, Constraint)]
         if bad:
             raise ConfigurationError("constraints", f"must be Constraint objects, got {type(bad[0]).__name__}")
-        if not (is_number(u_plus) and np.isfinite(u_plus) and u_plus > 0):
-            raise ConfigurationError("u1_plus", f"must be a finite number > 0, got {u_plus!r}")
+        u_plus = positive("u1_plus", u_plus)
         names = [c.name for c in constraints]
         if len(set(names)) != len(names):
             raise ConfigurationError("constraints", f"group names must be unique, got {names}")
@@ -215,17 +212,14 @@ class TrackingTask:
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
             raise ConfigurationError("W2", f"weights must be finite and >= 0, got {weights}")
         for name, val in (("K2p", kp), ("K2v", kv)):
-            if not (is_number(val) and np.isfinite(val) and val >= 0):
-                raise ConfigurationError(name, f"must be a finite number >= 0, got {val!r}")
+            nonnegative(name, val)
         if mode not in ("kinematic", "switching"):
             raise ConfigurationError(
                 "level2_mode", f"must be 'kinematic' (eq. 39) or 'switching' (eq. 35), got {mode!r}"
             )
         if mode == "switching":
-            if not (is_number(u_plus) and np.isfinite(u_plus) and u_plus > 0):
-                raise ConfigurationError("u2_plus", f"must be a finite number > 0, got {u_plus!r}")
-            if not (is_number(approach_time) and np.isfinite(approach_time) and approach_time > 0):
-                raise ConfigurationError("K21", f"must be a finite number > 0, got {approach_time!r}")
+            positive("u2_plus", u_plus)
+            positive("K21", approach_time)
         self.kp, self.kv = float(kp), float(kv)
         self.angular = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular, dtype=bool).ravel()
         if self.angular.size != k:
