@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tpsm_envs import scenarios, simulate
-from tpsm_envs.reproduce import PAPER_FRAMES, checks, frame_times, metrics
+from tpsm_envs.reproduce import PAPER_FRAMES, checks, metrics, paper_frame_times
 from tpsm_envs.scenarios.puma_bar import PAPER_QA0, PAPER_QB0
 
 
@@ -272,11 +272,11 @@ def test_frame_times_follow_the_paper(planar, puma):
     """Fig. 10's frames are at the paper's instants; Fig. 6's first seven too, and
     frames 8-12 at our instants of the events the paper's frames 8-12 show."""
     _, tr, m = puma
-    times, titles = frame_times(tr, m)
+    times, titles = paper_frame_times(tr, m)
     assert times == pytest.approx(PAPER_FRAMES["puma"], abs=1e-12)
     assert titles[10] == "frame 11: t = 9.09 s"
     _, tr, m = planar
-    times, titles = frame_times(tr, m)
+    times, titles = paper_frame_times(tr, m)
     ev = m["events"]
     assert times[:7] == pytest.approx(PAPER_FRAMES["planar"][:7], abs=1e-12)
     assert times[7] == ev["y_limit_both_end_effectors"]
@@ -294,7 +294,7 @@ def test_frame_times_without_an_event_repeat_the_frame_before(planar):
     unfinished path puts frame 12 at the run's last tick, each saying so."""
     _, tr, m = planar
     m = {**m, "events": {**m["events"], "error_zero_after_y_limit": None}, "t_end": None}
-    times, titles = frame_times(tr, m)
+    times, titles = paper_frame_times(tr, m)
     ev = m["events"]
     assert times[8] == times[7] == ev["y_limit_both_end_effectors"]
     assert times[9] == ev["x_limit"] and times[10] == ev["x_limit_and_bar_angle_last"]

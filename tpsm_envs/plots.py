@@ -30,7 +30,7 @@ def frame_times(tr: Trajectory, count: int = 12) -> np.ndarray:
     """``count`` frame instants spread evenly over the run [s].
 
     The default marks of the supervisor figures; ``tpsm reproduce`` passes the
-    paper's instants instead (:func:`tpsm_envs.reproduce.frame_times`).
+    paper's instants instead (:func:`tpsm_envs.reproduce.paper_frame_times`).
     """
     end = tr.t[-1] + tr.sample_time
     return np.linspace(0.0, end, count)

@@ -24,7 +24,17 @@ from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
 from tpsm_envs.sim import Trajectory, simulate
 
-__all__ = ["PAPER_FRAMES", "SWEEPS", "VARIANTS", "Check", "checks", "frame_times", "metrics", "reproduce", "sweep"]
+__all__ = [
+    "PAPER_FRAMES",
+    "SWEEPS",
+    "VARIANTS",
+    "Check",
+    "checks",
+    "metrics",
+    "paper_frame_times",
+    "reproduce",
+    "sweep",
+]
 
 #: Variants run beside the default: label -> (literal?, overrides).
 VARIANTS: dict[str, dict[str, tuple[bool, dict]]] = {
@@ -172,10 +182,12 @@ def _planar_events(tr: Trajectory) -> dict[str, Any]:
     x_ee = tr.active[:, xmax.start + 2] | tr.active[:, xmax.start + 5]
     x_any = tr.group_active("x_max")
     angle = tr.group_active("bar_angle")
-    t_both = _first(tr, both_y)
+    ticks_both = np.flatnonzero(both_y)
+    i_both = int(ticks_both[0]) if ticks_both.size else None
+    t_both = None if i_both is None else float(tr.t[i_both])
     after = np.zeros(len(tr), dtype=bool)
-    if t_both is not None:
-        after[np.flatnonzero(both_y)[0] :] = True
+    if i_both is not None:
+        after[i_both:] = True
     zero_again = after & (ex <= 0.01) & ~tr.group_active("y_min")
     intervals = tr.active_intervals("bar_angle")
     longest = max(intervals, key=lambda iv: iv[1] - iv[0]) if intervals else None
@@ -191,11 +203,11 @@ def _planar_events(tr: Trajectory) -> dict[str, Any]:
         "x_limit_and_bar_angle": _first(tr, x_any & angle),
         "x_limit_and_bar_angle_last": _last(tr, x_any & angle),
         "bar_angle_longest_interval": longest,
-        "s_at_y_limit_both": None if t_both is None else float(tr.s[np.flatnonzero(both_y)[0]]),
+        "s_at_y_limit_both": None if i_both is None else float(tr.s[i_both]),
     }
 
 
-def frame_times(tr: Trajectory, m: dict[str, Any] | None = None) -> tuple[np.ndarray, list[str]]:
+def paper_frame_times(tr: Trajectory, m: dict[str, Any] | None = None) -> tuple[np.ndarray, list[str]]:
     """Instants [s] and titles of the twelve frames of Fig. 6a-b / Fig. 10a-b.
 
     PUMA: the paper's instants (0, 0.91, ..., 10 s). 3R: frames 1-7 at the paper's
@@ -513,7 +525,7 @@ def reproduce(
         progress: Show progress bars.
         frames: Optional ``frames(trajectory, scenario, path, times) -> Path`` that
             draws the frame sequence (Fig. 6 / Fig. 10) at the instants of
-            :func:`frame_times`; it is also given ``titles=`` (one per frame) if it
+            :func:`paper_frame_times`; it is also given ``titles=`` (one per frame) if it
             takes that keyword. Default: :func:`tpsm_envs.render.draw_frame_sequence`.
         overrides: Scenario parameters for the main run (figures, metrics,
             checks), e.g. ``{"damping": (1e-3, 0.2)}``; the variants and the
@@ -539,7 +551,7 @@ def reproduce(
     figs = []
     errors_png, supervisor_png, frames_png, supervisor_figure = _FIGURES[name]
     figs.append(plots.figure_errors(tr, out / errors_png[0], errors_png[1]))
-    frame_t, frame_titles = frame_times(tr, m)
+    frame_t, frame_titles = paper_frame_times(tr, m)
     figs.append(supervisor_figure(tr, out / supervisor_png[0], supervisor_png[1], frames=frame_t))
     frame_path = out / frames_png
     draw = frames
