@@ -106,6 +106,10 @@ def action_mode_from_dim(env_id: str, dim: int) -> str:
     raise BaselinesError(f"no action mode of {resolve_env_id(env_id)} has {dim} action entries (modes: {dims})")
 
 
+#: Arguments of :func:`make_env` that ``env_kwargs`` must not repeat.
+OWN_ARGUMENTS = ("action_mode", "max_episode_steps", "backend", "render_mode")
+
+
 def make_env(
     env: str,
     *,
@@ -128,11 +132,18 @@ def make_env(
             ``disturbance_amplitude`` [rad/s^2], ...).
 
     Raises:
-        BaselinesError: Unknown environment or action mode.
+        BaselinesError: Unknown environment or action mode; ``env_kwargs`` sets
+            one of :data:`OWN_ARGUMENTS`.
         tpsm_envs.errors.ConfigurationError: An invalid constructor argument.
     """
     env_id = resolve_env_id(env)
     kwargs = dict(env_kwargs or {})
+    own = [k for k in OWN_ARGUMENTS if k in kwargs]
+    if own:  # the argument would override it (or clash with it), and records would say otherwise
+        raise BaselinesError(
+            f"env_kwargs must not set {', '.join(own)}: each has its own option "
+            "(--action-mode, --max-episode-steps, --backend) or training-config key"
+        )
     if action_mode is not None:
         if action_mode not in ACTION_MODES:
             raise BaselinesError(f"unknown action mode {action_mode!r}; choose one of {', '.join(ACTION_MODES)}")

@@ -265,6 +265,20 @@ def test_eval_video_without_moviepy_is_one_line_and_makes_no_folder(tmp_path, mo
     assert not out.exists()
 
 
+@pytest.mark.parametrize("key", ["action_mode", "max_episode_steps", "backend", "render_mode"])
+def test_env_kwargs_must_not_repeat_an_own_argument(key, tmp_path, capsys):
+    """``--env-kwargs action_mode=...`` was overridden by --action-mode's default and
+    ``max_episode_steps=...`` was applied but recorded as null: both are refused, naming the key."""
+    value = {"action_mode": "reference", "max_episode_steps": 5, "backend": "fast", "render_mode": "rgb_array"}[key]
+    with pytest.raises(BaselinesError, match=rf"^env_kwargs must not set {key}: each has its own option"):
+        make_env("planar", env_kwargs={key: value})
+    out = tmp_path / "eval"
+    argv = ["--env", "planar", "--policy", "analytic", "--episodes", "1", "--env-kwargs", f"{key}={value}"]
+    assert eval_main([*argv, "--out", str(out), "--no-progress", "--quiet"]) == 2
+    assert f"env_kwargs must not set {key}" in capsys.readouterr().err
+    assert not (out / "results.json").exists()
+
+
 # ----------------------------------------------------------------- training
 def test_training_end_to_end(ppo_run, tmp_path):
     """train -> checkpoints, Monitor cost, TensorBoard, evaluation vs analytic -> resume -> evaluate the model."""

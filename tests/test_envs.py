@@ -25,6 +25,7 @@ from helpers import neutral
 import tpsm_envs
 from tpsm_envs.engine import Recorder
 from tpsm_envs.envs import ENV_IDS, SafetyGymnasiumWrapper
+from tpsm_envs.envs.base import COST_TERMS, REWARD_TERMS
 from tpsm_envs.envs.planar_bar_carry_v0 import PlanarBarCarryEnv
 from tpsm_envs.envs.puma_bar_carry_v0 import PumaBarCarryEnv
 from tpsm_envs.errors import ActionError, ConfigurationError
@@ -337,6 +338,32 @@ def test_unknown_reset_option_and_bad_arguments_raise():
         make(PUMA, obstacle_center=(0.51, 1.11, 0.35))  # the sphere swallows the start
 
 
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"control_dt": 1e30}, r"^control_dt: is too long: 1e\+30 s is more than 10,000,000 supervisor ticks"),
+        ({"control_dt": True}, r"^control_dt: must be a number, got True"),
+        ({"control_dt": "0.02"}, r"^control_dt: must be a number, got '0.02'"),
+        ({"disturbance_amplitude": "1"}, r"^disturbance_amplitude: must be a number"),
+        ({"tracking_weight": np.True_}, r"^tracking_weight: must be a number"),
+        ({"initial_error": [5.0, 5.0, 5.0]}, r"^initial_error: \[5.0, 5.0, 5.0\] is not reachable"),
+        ({"initial_error": [True, False, True]}, r"^initial_error: must be 3 numbers"),
+    ],
+)
+def test_bad_arguments_are_refused_at_construction(kwargs, match):
+    """Found by an audit: a huge control_dt overflowed on the first step, bools and numeric strings passed
+    as numbers, and an unreachable initial_error was accepted and then failed every reset."""
+    with pytest.raises(ConfigurationError, match=match):
+        make(PLANAR, **kwargs)
+
+
+def test_a_bool_seed_is_refused():
+    env = make(PLANAR)
+    with pytest.raises(ConfigurationError, match=r"^seed: must be None or an integer >= 0, got True"):
+        env.reset(seed=True)
+    env.reset(seed=np.int64(3))  # NumPy integers are seeds
+
+
 def test_puma_obstacle_variation_by_argument_and_option():
     env = make(PUMA, obstacle_radius=0.2).unwrapped
     names = env.observation_names
@@ -489,6 +516,12 @@ def test_info_reports_the_shield(env_id):
     assert {"t", "s", "progress", "tracking_error", "reward_terms", "cost", "cost_terms", "ticks", "is_success"} <= set(
         step_info
     )
+    # reset's info has the same keys (a wrapper reading info["cost"] after reset got a KeyError), all zero
+    assert set(info) == set(step_info)
+    assert set(info["reward_terms"]) == set(step_info["reward_terms"]) == set(REWARD_TERMS)
+    assert set(info["cost_terms"]) == set(step_info["cost_terms"]) == set(COST_TERMS)
+    assert info["cost"] == 0.0 and info["ticks"] == 0 and not any(info["reward_terms"].values())
+    assert not any(info["cost_terms"].values()) and step_info["ticks"] == env.unwrapped.ticks_per_step
 
 
 def test_tracking_error_is_to_the_path_not_to_the_offset_set_point():

@@ -205,6 +205,12 @@ def test_bad_arguments_raise():
         bar_carry_v0.parallel_env(own_tracking_weight=-1.0)
     with pytest.raises(ConfigurationError, match="obstacle_center"):
         bar_carry_v0.parallel_env("planar", obstacle_center=(0, 0, 0))  # a PUMA argument
+    # the known arguments listed are this environment's, not the single-agent one's (action_mode is fixed here)
+    with pytest.raises(ConfigurationError, match=r"^foo: unknown argument of bar_carry_v0; known: \[") as err:
+        bar_carry_v0.parallel_env("puma", foo=1)
+    listed = set(str(err.value).split("known: ")[1].strip("[]").replace("'", "").split(", "))
+    assert {"max_cycles", "speed_rule", "obstacle_center", "control_dt", "scenario_overrides"} <= listed
+    assert not listed & {"action_mode", "max_offset_angle", "self", "kwargs", "variation"}
 
 
 def test_reset_options_vary_the_episode_and_unknown_keys_warn():
@@ -524,6 +530,23 @@ def test_aec_form_checks_each_action_when_given():
     with pytest.raises(ActionError, match=r"agent 'robot_0' must have shape \(3,\)"):
         aec.step(np.zeros(4, dtype=np.float32))
     aec.step(np.array([1.0, 0.0, 0.0], dtype=np.float32))
+    assert aec.agent_selection == "robot_1"
+
+
+def test_aec_form_step_before_reset_or_after_the_end_says_reset():
+    """It raised AttributeError before reset and a bare KeyError after the episode (the parallel form: ResetNeeded)."""
+    aec = bar_carry_v0.env("planar", backend="auto", control_dt=FAST_DT, max_cycles=2)
+    with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        aec.step(np.zeros(3, dtype=np.float32))
+    aec.reset(seed=0)
+    for agent in aec.agent_iter():
+        _, _, terminated, truncated, _ = aec.last()
+        aec.step(None if terminated or truncated else np.ones(3, dtype=np.float32))
+    assert aec.agents == []
+    with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        aec.step(np.zeros(3, dtype=np.float32))
+    aec.reset(seed=0)  # and it goes on
+    aec.step(np.ones(3, dtype=np.float32))
     assert aec.agent_selection == "robot_1"
 
 

@@ -39,6 +39,14 @@ _START_MAX_STEP = 0.2  # largest joint change per Gauss-Newton step [rad]
 _TWO_PI = 2.0 * np.pi
 
 
+#: Keys of ``info["reward_terms"]`` and ``info["cost_terms"]``.
+REWARD_TERMS = ("progress", "tracking", "intervention", "time")
+COST_TERMS = ("intervention", "violation")
+
+#: Longest agent period, in supervisor ticks (``control_dt / Ts``).
+MAX_TICKS_PER_STEP = 10_000_000
+
+
 def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) -> NDArray[np.float64]:
     """A start configuration at rest whose tracking error is ``initial_error``.
 
@@ -95,7 +103,7 @@ def _check_seed(seed: Any) -> int | None:
         return None
     if isinstance(seed, np.integer):
         seed = int(seed)
-    if not isinstance(seed, int):
+    if not isinstance(seed, int) or isinstance(seed, bool):
         raise ConfigurationError("seed", f"must be None or an integer >= 0, got {seed!r} ({type(seed).__name__})")
     if seed < 0:
         raise ConfigurationError("seed", f"must be >= 0, got {seed}")
@@ -163,7 +171,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     Args:
         action_mode: ``"speed"``, ``"reference"`` or ``"speed+reference"``.
-        control_dt: Agent period [s]; a whole multiple of the supervisor period.
+        control_dt: Agent period [s]; a whole multiple of the supervisor period, at most
+            ``MAX_TICKS_PER_STEP`` (10^7) of them.
         autoregulation: The speed auto-regulation of Section 5.7.
         max_offset_position: Offset of a position entry at action 1 [m];
             None: the subclass's :attr:`default_max_offset`.
@@ -272,8 +281,12 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._base_params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
         self._ts = float(self._base_params.Ts)
         dt = check_positive("control_dt", control_dt)
-        if not np.isfinite(dt / self._ts):
-            raise ConfigurationError("control_dt", f"is too long: {control_dt!r} s / Ts overflows")
+        if not dt / self._ts <= MAX_TICKS_PER_STEP:
+            raise ConfigurationError(
+                "control_dt",
+                f"is too long: {control_dt!r} s is more than {MAX_TICKS_PER_STEP:,} supervisor ticks "
+                f"(Ts = {self._ts} s) per step",
+            )
         ticks = round(dt / self._ts)
         if ticks < 1 or abs(ticks * self._ts - dt) > 1e-9 * max(dt, 1.0):
             raise ConfigurationError(
@@ -292,6 +305,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._engine: Engine | None = None
         self._params: SupervisorParams | None = None
         self._use(self._episode_params(self._defaults, randomize=False))
+        if self._defaults["initial_error"] is not None:  # refused here rather than by every reset
+            start_configuration(self._scenario, self._defaults["initial_error"])
         eng = self._engine
         sup = self._scenario.supervisor
         self.n, self.k, self.m = eng.n, eng.k, eng.m
@@ -591,7 +606,12 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "s": float(eng.s),
             "progress": float(eng.s / self._s_end),
             "tracking_error": np.array(e, dtype=float),
+            # The keys of a step's info, for wrappers that read them after reset too: nothing has run yet.
+            "reward_terms": dict.fromkeys(REWARD_TERMS, 0.0),
+            "cost": 0.0,
+            "cost_terms": dict.fromkeys(COST_TERMS, 0.0),
             "shield": shield,
+            "ticks": 0,
             "is_success": False,
         }
         if self.render_mode == "human":

@@ -126,7 +126,8 @@ class PlanarBarCarryEnv(BarCarryEnv):
     ``intervention``, ``regulated`` (eq. 42 asked to slow down), ``f_ar``,
     ``f_ar_min``, ``max_sigma_ineq``, ``max_abs_sigma_eq``, ``abort`` and
     ``reason``. ``info`` also has ``t``, ``s``, ``progress``, ``tracking_error``
-    (unclipped), ``ticks`` and ``is_success``.
+    (unclipped), ``ticks`` and ``is_success``; ``reset`` returns the same keys
+    (reward and cost terms, ``cost`` and ``ticks`` 0).
 
     ## Starting State
 

@@ -254,6 +254,7 @@ ignored with a warning (PettingZoo's API tests pass ``{"options": 1}``).
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from collections.abc import Mapping
 from typing import Any
@@ -436,13 +437,20 @@ class BarCarryParallelEnv(ParallelEnv):
             raise ConfigurationError(
                 fixed[0], "is set by the multi-agent environment (each agent offsets its own end instead)"
             )
+        inner_class = _env_class(scenario)
+        passed_on = set(inspect.signature(inner_class.__init__).parameters) | set(inner_class.variation_defaults)
+        passed_on -= {"self", "variation", "action_mode", "max_offset_position", "max_offset_angle", "render_mode"}
+        unknown = sorted(set(kwargs) - passed_on)
+        if unknown:
+            own = set(inspect.signature(type(self).__init__).parameters) - {"self", "kwargs"}
+            raise ConfigurationError(unknown[0], f"unknown argument of bar_carry_v0; known: {sorted(own | passed_on)}")
         self.scenario_name = scenario
         self.max_cycles = int(max_cycles)
         self.speed_rule = speed_rule
         self.own_tracking_weight = check_nonnegative("own_tracking_weight", own_tracking_weight)
         self.max_offset_position = check_positive("max_offset_position", max_offset_position)
         # max_offset_angle = pi: every wrapped angle offset is an action in [-1, 1] (never clipped).
-        self._env = _env_class(scenario)(
+        self._env = inner_class(
             action_mode="speed+reference",
             max_offset_position=self.max_offset_position,
             max_offset_angle=np.pi,
@@ -677,11 +685,15 @@ class AgentActionChecker(BaseWrapper):
     :func:`pettingzoo.utils.parallel_to_aec` buffers the actions until the
     last agent of the cycle acts; this wrapper raises the
     :class:`~tpsm_envs.errors.ActionError` at the step of the agent that
-    gave the bad action, which then still has to act.
+    gave the bad action, which then still has to act. Stepping before
+    :meth:`reset` or after every agent is done raises
+    :class:`gymnasium.error.ResetNeeded`, as the parallel form does.
     """
 
     def step(self, action: Any) -> None:
-        agent = self.agent_selection
+        agent = getattr(self, "agent_selection", None) if getattr(self, "agents", None) else None  # None: no reset yet
+        if agent is None:
+            raise gym.error.ResetNeeded("call reset() before step() (the episode has ended or not started)")
         if self.terminations[agent] or self.truncations[agent]:
             if action is not None:
                 raise ActionError(f"agent {agent!r} is done: its action must be None, got {action!r}")

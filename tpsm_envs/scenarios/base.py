@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import as_flag
+from tpsm_envs._checks import as_flag, is_number
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
@@ -40,34 +40,32 @@ def _shown(value: Any) -> str:
     return repr(_plain(value))
 
 
+def _number(name: str, value: Any) -> float:
+    """``value`` as a float, or :class:`ConfigurationError` unless it is a real number (not a bool or a string)."""
+    if not is_number(value):
+        raise ConfigurationError(name, f"must be a number, got {_shown(value)}")
+    return float(value)
+
+
 def check_positive(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless finite and > 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be a number, got {_shown(value)}") from None
+    """``value`` as a float, or :class:`ConfigurationError` unless a finite number > 0."""
+    v = _number(name, value)
     if not (np.isfinite(v) and v > 0):
         raise ConfigurationError(name, f"must be finite and > 0, got {_shown(value)}")
     return v
 
 
 def check_nonnegative(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless finite and >= 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be a number, got {_shown(value)}") from None
+    """``value`` as a float, or :class:`ConfigurationError` unless a finite number >= 0."""
+    v = _number(name, value)
     if not (np.isfinite(v) and v >= 0):
         raise ConfigurationError(name, f"must be finite and >= 0, got {_shown(value)}")
     return v
 
 
 def check_finite(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless finite."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be a number, got {_shown(value)}") from None
+    """``value`` as a float, or :class:`ConfigurationError` unless a finite number."""
+    v = _number(name, value)
     if not np.isfinite(v):
         raise ConfigurationError(name, f"must be finite, got {_shown(value)}")
     return v
@@ -78,7 +76,10 @@ def check_vector(
 ) -> tuple[float, ...]:
     """``value`` as a tuple of ``size`` finite floats (optionally > 0 or >= 0)."""
     try:
-        arr = np.asarray(value, dtype=float).ravel()
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "iuf":  # not bools, strings, complex or objects
+            raise TypeError
+        arr = raw.astype(float).ravel()
     except (TypeError, ValueError):
         raise ConfigurationError(name, f"must be {size} numbers, got {_shown(value)}") from None
     if arr.size != size:
