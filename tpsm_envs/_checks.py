@@ -6,7 +6,21 @@ import numpy as np
 
 from tpsm_envs.errors import ConfigurationError
 
-__all__ = ["as_flag", "is_number", "nonnegative", "positive"]
+__all__ = ["as_flag", "is_number", "nonnegative", "positive", "shown"]
+
+
+def _plain(value: object) -> object:
+    """NumPy scalars and arrays as Python numbers and lists, also inside tuples and lists."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    if isinstance(value, (tuple, list)):
+        return type(value)(_plain(v) for v in value)
+    return value
+
+
+def shown(value: object) -> str:
+    """``repr`` of a value in an error message, with NumPy values as plain Python."""
+    return repr(_plain(value))
 
 
 def is_number(value: object) -> bool:
@@ -28,12 +42,12 @@ def as_flag(name: str, value: object) -> bool:
 def positive(name: str, value: object) -> float:
     """``value`` as a float; ConfigurationError(name) unless it is a finite number > 0."""
     if not (is_number(value) and np.isfinite(value) and value > 0):
-        raise ConfigurationError(name, f"must be a finite number > 0, got {value!r}")
+        raise ConfigurationError(name, f"must be a finite number > 0, got {shown(value)}")
     return float(value)
 
 
 def nonnegative(name: str, value: object) -> float:
     """``value`` as a float; ConfigurationError(name) unless it is a finite number >= 0."""
     if not (is_number(value) and np.isfinite(value) and value >= 0):
-        raise ConfigurationError(name, f"must be a finite number >= 0, got {value!r}")
+        raise ConfigurationError(name, f"must be a finite number >= 0, got {shown(value)}")
     return float(value)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import as_flag, is_number
+from tpsm_envs._checks import as_flag, is_number, nonnegative, positive, shown
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
@@ -26,49 +26,16 @@ from tpsm_envs.supervisor.core import EXCURSION_BANDS
 __all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
 
-def _plain(value: Any) -> Any:
-    """NumPy scalars and arrays as Python numbers and lists, also inside tuples and lists."""
-    if isinstance(value, (np.generic, np.ndarray)):
-        return value.tolist()
-    if isinstance(value, (tuple, list)):
-        return type(value)(_plain(v) for v in value)
-    return value
-
-
-def _shown(value: Any) -> str:
-    """``repr`` of a value in an error message, with NumPy values as plain Python."""
-    return repr(_plain(value))
-
-
-def _number(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless it is a real number (not a bool or a string)."""
-    if not is_number(value):
-        raise ConfigurationError(name, f"must be a number, got {_shown(value)}")
-    return float(value)
-
-
-def check_positive(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless a finite number > 0."""
-    v = _number(name, value)
-    if not (np.isfinite(v) and v > 0):
-        raise ConfigurationError(name, f"must be finite and > 0, got {_shown(value)}")
-    return v
-
-
-def check_nonnegative(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless a finite number >= 0."""
-    v = _number(name, value)
-    if not (np.isfinite(v) and v >= 0):
-        raise ConfigurationError(name, f"must be finite and >= 0, got {_shown(value)}")
-    return v
+#: The shared checks under the names this module has always exported.
+check_positive = positive
+check_nonnegative = nonnegative
 
 
 def check_finite(name: str, value: Any) -> float:
-    """``value`` as a float, or :class:`ConfigurationError` unless a finite number."""
-    v = _number(name, value)
-    if not np.isfinite(v):
-        raise ConfigurationError(name, f"must be finite, got {_shown(value)}")
-    return v
+    """``value`` as a float, or :class:`ConfigurationError` unless a finite number (not a bool or a string)."""
+    if not (is_number(value) and np.isfinite(value)):
+        raise ConfigurationError(name, f"must be a finite number, got {shown(value)}")
+    return float(value)
 
 
 def check_vector(
@@ -81,15 +48,15 @@ def check_vector(
             raise TypeError
         arr = raw.astype(float).ravel()
     except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be {size} numbers, got {_shown(value)}") from None
+        raise ConfigurationError(name, f"must be {size} numbers, got {shown(value)}") from None
     if arr.size != size:
         raise ConfigurationError(name, f"must have {size} entries, got {arr.size}")
     if not np.all(np.isfinite(arr)):
-        raise ConfigurationError(name, f"must be finite, got {_shown(value)}")
+        raise ConfigurationError(name, f"must be finite, got {shown(value)}")
     if positive and np.any(arr <= 0):
-        raise ConfigurationError(name, f"entries must be > 0, got {_shown(value)}")
+        raise ConfigurationError(name, f"entries must be > 0, got {shown(value)}")
     if nonnegative and np.any(arr < 0):
-        raise ConfigurationError(name, f"entries must be >= 0, got {_shown(value)}")
+        raise ConfigurationError(name, f"entries must be >= 0, got {shown(value)}")
     return tuple(float(x) for x in arr)
 
 
