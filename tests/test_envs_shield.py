@@ -20,6 +20,8 @@ from tpsm_envs.envs import ENV_IDS
 
 PLANAR, PUMA = ENV_IDS
 BACKEND = "reference"
+#: The quick shield tests run on both engines: the fast one (the default users get) has its own safe stop.
+ENGINES = ("reference", "fast")
 SCENARIO = {PLANAR: "planar", PUMA: "puma"}
 MODES = ("speed", "reference", "speed+reference")
 
@@ -145,10 +147,10 @@ def _assert_within_band(infos: list[dict]) -> None:
 NEAR_PUMA = {"obstacle_center": (0.51, 1.11, 0.03), "obstacle_radius": 0.2, "control_dt": 0.01}
 
 
-@pytest.fixture(scope="module")
-def planar_mid_path():
+@pytest.fixture(scope="module", params=ENGINES)
+def planar_mid_path(request):
     """The planar task after 1.5 s of the paper's controller: arms stretched, the bar-angle row in play."""
-    env = gym.make(PLANAR, backend=BACKEND)
+    env = gym.make(PLANAR, backend=request.param)
     env.reset()
     for _ in range(75):
         env.step(neutral(env))
@@ -168,13 +170,15 @@ def _continue(snapshot: bytes, policy, steps: int, seed: int) -> list[dict]:
     return infos
 
 
-def test_random_actions_never_leave_the_band_puma():
-    env = gym.make(PUMA, backend=BACKEND, **NEAR_PUMA)
+@pytest.mark.parametrize("backend", ENGINES)
+def test_random_actions_never_leave_the_band_puma(backend):
+    env = gym.make(PUMA, backend=backend, **NEAR_PUMA)
     _assert_within_band(_run_episodes(env, random_policy, episodes=2, steps=40, seed=1))
 
 
-def test_bang_bang_actions_never_leave_the_band_puma():
-    env = gym.make(PUMA, backend=BACKEND, max_offset_position=0.3, max_offset_angle=0.3, **NEAR_PUMA)
+@pytest.mark.parametrize("backend", ENGINES)
+def test_bang_bang_actions_never_leave_the_band_puma(backend):
+    env = gym.make(PUMA, backend=backend, max_offset_position=0.3, max_offset_angle=0.3, **NEAR_PUMA)
     _assert_within_band(_run_episodes(env, bang_bang_policy, episodes=2, steps=12, seed=1))
 
 
@@ -186,12 +190,13 @@ def test_bang_bang_actions_never_leave_the_band_planar(planar_mid_path):
     _assert_within_band(_continue(planar_mid_path, bang_bang_policy, steps=40, seed=0))
 
 
-def test_an_excursion_is_reported_as_cost_and_safe_stop():
+@pytest.mark.parametrize("backend", ENGINES)
+def test_an_excursion_is_reported_as_cost_and_safe_stop(backend):
     """When level 1 does leave the band, info says so: cost, excess, abort, reason.
 
     A joint disturbance of 200 rad/s^2 is far beyond what eq. (20) lets u1+ = 10 dominate.
     """
-    env = gym.make(PLANAR, backend=BACKEND)
+    env = gym.make(PLANAR, backend=backend)
     env.reset(seed=0, options={"disturbance_amplitude": 200.0})
     infos, terminated, _ = run_until_terminated(env, 100)
     bad = [i for i in infos if i["shield"]["max_excess"] > 0]

@@ -176,6 +176,36 @@ def test_joint_speed_limits_windowed(name, limit, ticks):
     _assert_within(_windowed(sc, ref))
 
 
+def test_level_3_damping_windowed():
+    """lambda_3 apart from lambda_2 (the defaults damp levels 2 and 3 alike, so an engine that took one
+    for the other would pass every other test): the planar task has two joints left for level 3, and
+    the two orders move it apart by tenths of a radian in 1.5 s; the fast tick follows the reference in each."""
+    ends = []
+    for damping in ((1e-3, 0.1, 0.01), (1e-3, 0.01, 0.1)):
+        sc = scenarios.make("planar", damping=damping)
+        ref = _reference_windows(sc, ticks=3_000)
+        _assert_within(_windowed(sc, ref))
+        ends.append(ref["rec"]["q"][-1])
+    assert np.max(np.abs(ends[0] - ends[1])) > 0.1
+
+
+def test_eq42_with_and_without_the_equalities_windowed():
+    """``count_equalities`` (eq. 42 counting the two-sided rows or not, the literal reading): a joint
+    disturbance of 10 rad/s^2 (beyond eq. 20) pushes the bar-length row out of its band on
+    consecutive samples, so the flag changes f_AR (by up to 0.8 before the excursion stop at
+    ~0.65 s); the fast tick follows the reference with the flag on and off."""
+    f_ar = []
+    for flag in (True, False):
+        dist = SinusoidalDisturbance.random(6, amplitude=10.0, rng=np.random.default_rng(3), max_frequency=3.0)
+        sc = scenarios.make("planar", count_equalities=flag, disturbance=dist)
+        ref = _reference_windows(sc, ticks=1_400)
+        assert ref["summaries"][-1].reason == "excursion"
+        _assert_within(_windowed(sc, ref))
+        f_ar.append(ref["rec"]["f_ar"])
+    n = min(f_ar[0].size, f_ar[1].size)
+    assert np.max(np.abs(f_ar[0][:n] - f_ar[1][:n])) > 0.5
+
+
 def _free_run(sc, ref):
     fast = FastEngine(sc)
     rec = Recorder(ref["rec"]["t"].size, fast.n, fast.k, fast.m)

@@ -42,6 +42,7 @@ from hypothesis import strategies as st
 
 import tpsm_envs  # noqa: F401  (registration)
 from tpsm_envs import scenarios
+from tpsm_envs.backends import make_engine
 from tpsm_envs.engine import Recorder, ReferenceEngine
 from tpsm_envs.envs import ENV_IDS
 from tpsm_envs.envs.planar_bar_carry_v0 import PlanarBarCarryEnv
@@ -526,8 +527,9 @@ def test_nonfinite_engine_state_never_gives_a_nonfinite_command(name, field, ind
 
 
 # ===================================================== infeasible situations
+@pytest.mark.parametrize("engine", ["reference", "fast"])
 @pytest.mark.parametrize("u1_plus", [0.5, 1.0, 2.0])
-def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excursion_limit(u1_plus):
+def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excursion_limit(u1_plus, engine):
     """The paper's planar run with u1+ = 0.5..2 instead of 10: the initial-error transient (u1+ = 0.5,
     stop at t ~ 0.72 s) or the stretched arms (t ~ 3.2 s) move the joints fast enough that the rigid bar
     (eq. 50) needs more than u1+ to stay in its band (eq. 20).
@@ -536,14 +538,18 @@ def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excurs
     ticks after the crossing, the check runs every tick), within the paper run (12,416 ticks); no
     command is non-finite; the brake brings every joint below ``stop_speed`` within
     :func:`rest_ticks` of the speed at the stop; the inequality constraints themselves (sigma <= 0)
-    hold while braking.
+    hold while braking. With u1+ = 2 the bar-length row leaves its band on the negative side
+    (phi < -10 Ts u1+), so an engine that checked phi instead of |phi| for equalities would not stop.
+    Both engines (the fast one's safe stop is its own code).
     """
     sc = scenarios.make("planar", u1_plus=u1_plus)
-    eng = ReferenceEngine(sc)
+    eng = make_engine(sc, engine)
     rec = Recorder(12_416, eng.n, eng.k, eng.m)
     summary = eng.run(12_416, recorder=rec)
     arr = rec.arrays()
     assert summary.aborted and summary.reason == AbortReason.EXCURSION
+    if u1_plus == 2.0:
+        assert arr["phi"][-1][eng.equality].min() < -sc.params.excursion_limit
     assert np.all(np.isfinite(arr["qddot"]))
     beyond = np.flatnonzero(limit_excess(eng, arr["phi"]) > sc.params.excursion_limit)
     latched = np.flatnonzero(arr["aborted"])
@@ -553,6 +559,24 @@ def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excurs
     ticks, _, sigma, stopped = brake_to_rest(eng, limit)
     assert stopped and ticks <= limit and np.max(np.abs(eng.qdot)) < cfg.stop_speed
     assert sigma <= 0.0
+
+
+@pytest.mark.parametrize("engine", ["reference", "fast"])
+@pytest.mark.parametrize(("tolerance", "latch_tick"), [(0.5, 0), (0.65, 0), (0.7, 8), (0.75, 48), (0.8, None)])
+def test_level1_tolerance_sets_how_much_of_u1_plus_a_row_may_miss(engine, tolerance, latch_tick):
+    """PUMA with lambda = 0.1 on level 1 (docs/reproduction.md): the weakest directions of the rigid-body
+    rows get only 29-40 % of u1+, so a row misses 60-71 % of it from the first tick on. The safe stop
+    latches on the first tick whose miss exceeds ``level1_tolerance * u1+``: at once up to 0.65, a few
+    ticks later at 0.7 and 0.75 (the miss grows), not within 200 ticks at 0.8. Both engines."""
+    sc = scenarios.make("puma", damping=(0.1, 0.1, 0.1), level1_tolerance=tolerance)
+    eng = make_engine(sc, engine)
+    rec = Recorder(200, eng.n, eng.k, eng.m)
+    summary = eng.run(200, recorder=rec)
+    latched = np.flatnonzero(rec.arrays()["aborted"])
+    if latch_tick is None:
+        assert not summary.aborted and latched.size == 0
+    else:
+        assert summary.reason == AbortReason.LEVEL1_INFEASIBLE and latched[0] == latch_tick
 
 
 def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_safe_stop():
@@ -666,6 +690,8 @@ def test_nan_in_the_state_ends_the_episode_in_a_nonfinite_stop_with_finite_outpu
         obs, reward, terminated, _, info = env.step(neutral(env))
     assert terminated and info["shield"]["abort"] and info["shield"]["reason"] == "nonfinite"
     assert np.all(np.isfinite(obs)) and obs in env.observation_space and np.isfinite(reward)
+    # a safe stop is a violation even when no row was measured beyond the band
+    assert info["shield"]["max_excess"] == 0.0 and info["cost_terms"]["violation"] == 1.0
     if where == "q":
         cfg = u.scenario.supervisor.config
         limit = rest_ticks(float(np.max(np.abs(state["qdot"]))), u.scenario.sample_time, cfg.brake_gain, cfg.stop_speed)
@@ -787,7 +813,6 @@ def _multi_agent_rollout(scenario: str, seed: int, steps: int = 1000) -> list:
 
 @pytest.mark.parametrize("scenario", ["planar", "puma"])
 def test_same_seed_gives_bit_identical_1000_step_multi_agent_rollouts(scenario):
-    pytest.importorskip("tpsm_envs.multiagent.bar_carry_v0", reason="the PettingZoo environment is not there yet")
     first = _multi_agent_rollout(scenario, seed=7)
     second = _multi_agent_rollout(scenario, seed=7)
     assert sum(len(x) == 5 for x in first) >= 1000

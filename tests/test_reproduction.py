@@ -322,8 +322,12 @@ def test_reproduce_passes_titles_only_to_a_frames_callback_that_takes_them(tmp_p
 
 
 def test_planar_joint_speeds_bounded(planar):
+    """The paper's planar run peaks at 8.3 rad/s (robot 2; robot 1: 7.5 rad/s); its last phase follows
+    round-off, and over 16 starts moved by one ulp to 1e-7 rad the peak was 8.2-12.0 rad/s
+    (docs/reproduction.md). The bound leaves a little room above that spread, no more."""
     _, _, m = planar
-    assert max(m["max_abs_qdot"]) < 20.0
+    assert 8.0 < max(m["max_abs_qdot"]) < 13.0
+    assert 4.0 < m["max_abs_qdot"][0] < 13.0
 
 
 def test_planar_literal_appendix_breaks_at_full_stretch():

@@ -211,6 +211,32 @@ def test_level_2_never_disturbs_level_1_in_a_tick(switching, damping):
     assert np.linalg.norm(commands[2] - commands[0]) > 1.0
 
 
+@pytest.mark.parametrize("damping", [(0.0, 0.0, 0.0), (1e-3, 0.1, 0.1), (1e-3, 0.1, 0.01)])
+def test_level_3_never_disturbs_levels_1_and_2_in_a_tick(damping):
+    """Level 3 (eq. 40, ``qddot = -K3 qdot``) acts only in the null space of levels 1 and 2 (eq. 13):
+    with K3 = 0, 50 (the paper's) or 500 the realised level-1 rows ``L_g phi_1 qddot`` and the
+    coordination acceleration ``J qddot`` of level 2 are the same, while qddot changes. The planar
+    state has two active level-1 rows and three tracking rows on six joints: one joint is left, and
+    the joints move along it too (else level 3 has nothing to brake)."""
+    ticks = []
+    for k3 in (0.0, 50.0, 500.0):
+        sc = scenarios.make("planar", damping=damping, K3=k3)
+        sup = sc.supervisor
+        qd, rows = planar_state_with_active_rows(sup, sc.q0)
+        active = rows.phi > 0.0
+        _, jac = sup.tracking.coordination(sup.context(sc.q0, qd, 0.0))
+        free = np.linalg.svd(np.vstack([rows.lg[active], jac]))[2][-1]  # the joint left to level 3
+        qd = qd + 0.5 * free  # leaves the active rows' phi and v as they were
+        info = sup.tick(sup.initial_state(sc.q0, qd, check=False), sc.q0, qd, Command())
+        assert info.reason == "" and np.array_equal(info.active, active)
+        ticks.append((rows.lg[active] @ info.qddot, jac @ info.qddot, info.qddot))
+    (l1, l2, qddot), others = ticks[0], ticks[1:]
+    for o1, o2, o_qddot in others:
+        np.testing.assert_allclose(o1, l1, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(o2, l2, rtol=1e-9, atol=1e-9)
+        assert np.linalg.norm(o_qddot - qddot) > 1.0  # level 3 did act
+
+
 # ----------------------------------------------------------------- safe stop
 def contradictory_problem():
     """Two joints; two *equalities* on joint 0 that cannot both hold
@@ -424,6 +450,8 @@ def test_initial_state_refuses_a_start_outside_level_1():
     with pytest.raises(InfeasibleStartError) as err:
         sup.initial_state([0.0], [8.0])  # sigma < 0 but phi > 0
     assert err.value.parameter == "q0"
+    with pytest.raises(InfeasibleStartError, match=r"joint_limits.max\[0\] \(sigma=0.1, phi=-0.7\)"):
+        sup.initial_state([0.6], [-8.0])  # sigma > 0 although phi < 0 (moving back inside): still outside
     assert isinstance(err.value, ConfigurationError) and isinstance(err.value, ValueError)
     state = sup.initial_state([0.0], [1.0])  # inside: phi = -0.4
     np.testing.assert_allclose(state.phi_prev, [-0.5 + 0.1, -10.0 - 0.1])
