@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import ConstantPath, RampPath, identity_coordination, simple_context, small_supervisor
+from helpers import ConstantPath, RampPath, identity_coordination, run_closed_loop, simple_context, small_supervisor
 
 import tpsm_envs
 from tpsm_envs.engine import ReferenceEngine
@@ -321,3 +321,43 @@ def test_simulate_refuses_an_engine_of_another_scenario_and_a_bad_command():
     assert err.value.parameter == "command"
     tr = tpsm_envs.simulate(a, 0.01, engine=ReferenceEngine(a))
     assert tr.ticks == 20 and tr.scenario == "a"
+
+
+def four_levels(wall_at: float) -> Supervisor:
+    """Three free joints, four levels: (1) the wall q0 <= ``wall_at``; (2) v = q0 + q1 tracks 1.0;
+    (3) a sliding-mode level of its own, q1 <= 0.2 (eqs. 18-19 at a lower priority); (4) damping."""
+    soft = JointPositionLimits([1], lower=[-10.0], upper=[0.2], approach_time=K, name="soft")
+    tracking = TrackingTask(
+        lambda ctx: (np.array([ctx.q[0] + ctx.q[1]]), np.array([[1.0, 1.0, 0.0]])),
+        ConstantPath((1.0,)),
+        np.ones(1),
+        25.0,
+        10.0,
+    )
+    return Supervisor(
+        simple_context,
+        SlidingModeTask([wall(wall_at)], U_PLUS),
+        tracking,
+        [SlidingModeTask([soft], U_PLUS), JointDamping(1.0)],
+        SupervisorConfig(TS, damping=0.0),
+    )
+
+
+@pytest.mark.parametrize("wall_at", [0.5, 5.0])
+def test_four_levels_with_a_lower_sliding_mode_level_in_closed_loop(wall_at):
+    """More than three levels, one of them a sliding-mode task below the tracking (eq. 13 for any
+    number of levels). With the wall far (5.0) every level is met: q1 stops at its limit 0.2
+    (within the band) and q0 >= 0.8 makes v = 1. With the wall at 0.5, levels 1 and 2 need
+    q1 = 0.5: the lower sliding-mode level gives way (q1 > 0.2) and never pushes q0 past the wall
+    or v off the reference. Level 4 never moves the third joint, which no level above asks for."""
+    run = run_closed_loop(four_levels(wall_at), [0.0, 0.0, 0.0], [0.0, 0.0, 0.3], 8_000)  # 4 s
+    q, last = run["q"], run["q"][-1]
+    assert np.max(q[:, 0]) <= wall_at + BAND and not any(run["aborted"])
+    assert last[0] + last[1] == pytest.approx(1.0, abs=1e-3)  # level 2 met
+    if wall_at == 5.0:  # q1 rises to its limit and is held there, then drifts back inside (damped)
+        assert 0.15 < np.max(q[:, 1]) <= 0.2 + BAND and last[1] <= 0.2 and last[0] >= 0.8 - 1e-3
+    else:  # level 3 presses q0 against the wall, which holds it within its chattering (~0.007 rad)
+        assert 0.49 <= last[0] <= 0.5 and last[1] > 0.45
+    # the third joint only has level 4: qddot = -K3 qdot exactly, so qdot(4 s) = 0.3 e^-4
+    assert np.all(np.abs(run["qddot"][:, 2] + run["qdot"][:, 2]) < 1e-9)
+    assert run["qdot"][-1][2] == pytest.approx(0.3 * np.exp(-4.0), rel=1e-3)
