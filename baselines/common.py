@@ -106,8 +106,13 @@ def action_mode_from_dim(env_id: str, dim: int) -> str:
     raise BaselinesError(f"no action mode of {resolve_env_id(env_id)} has {dim} action entries (modes: {dims})")
 
 
-#: Arguments of :func:`make_env` that ``env_kwargs`` must not repeat.
-OWN_ARGUMENTS = ("action_mode", "max_episode_steps", "backend", "render_mode")
+#: Arguments of :func:`make_env` that ``env_kwargs`` must not repeat, and where to set them instead.
+OWN_ARGUMENTS = {
+    "action_mode": "--action-mode, or a training config's action_mode",
+    "max_episode_steps": "tpsm-eval --max-episode-steps, or a training config's max_episode_steps",
+    "backend": "--backend",
+    "render_mode": "tpsm-eval --video",
+}
 
 
 def make_env(
@@ -140,10 +145,8 @@ def make_env(
     kwargs = dict(env_kwargs or {})
     own = [k for k in OWN_ARGUMENTS if k in kwargs]
     if own:  # the argument would override it (or clash with it), and records would say otherwise
-        raise BaselinesError(
-            f"env_kwargs must not set {', '.join(own)}: each has its own option "
-            "(--action-mode, --max-episode-steps, --backend) or training-config key"
-        )
+        key = own[0]
+        raise BaselinesError(f"env_kwargs must not set {key}: it has its own option ({OWN_ARGUMENTS[key]})")
     if action_mode is not None:
         if action_mode not in ACTION_MODES:
             raise BaselinesError(f"unknown action mode {action_mode!r}; choose one of {', '.join(ACTION_MODES)}")
@@ -182,12 +185,20 @@ def load_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_yaml_loader())  # a SafeLoader subclass
 
 
+def _json_or_number(text: str) -> Any:
+    """JSON, or a number JSON does not spell (``.04``, ``2.``, ``1e3``... as YAML reads them)."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return float(text)
+
+
 def parse_assignments(items: Sequence[str] | None, what: str = "setting") -> dict[str, Any]:
     """``["a=1", "b.c=[64, 64]"]`` -> ``{"a": 1, "b.c": [64, 64]}``; values are read as YAML.
 
     Without PyYAML (a core install, without the ``rl`` extra) values are read as
-    JSON, which covers numbers, lists, ``true`` / ``false`` and ``null``; a
-    value that parses as neither stays a string.
+    JSON, which covers numbers, lists, ``true`` / ``false`` and ``null``, or as
+    a Python float (``.04``, ``2.``); a value that parses as neither stays a string.
 
     Raises:
         BaselinesError: An item without ``=`` or with an empty key.
@@ -197,7 +208,7 @@ def parse_assignments(items: Sequence[str] | None, what: str = "setting") -> dic
 
         parse, errors = load_yaml, (yaml.YAMLError,)
     except ImportError:
-        parse, errors = json.loads, (ValueError,)
+        parse, errors = _json_or_number, (ValueError,)
     out: dict[str, Any] = {}
     for item in items or ():
         key, sep, text = str(item).partition("=")

@@ -562,8 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=[],
         metavar="KEY=VALUE",
-        help="environment arguments, e.g. disturbance_amplitude=2.0 (action_mode, max_episode_steps "
-        "and backend have their own options)",
+        help="environment arguments, e.g. disturbance_amplitude=2.0 (action_mode, max_episode_steps, "
+        "backend and render_mode have their own options)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--quiet", action="store_true", help="do not print the table")

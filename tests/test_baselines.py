@@ -20,7 +20,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from baselines.common import BaselinesError, make_env, resolve_env_id
+from baselines.common import BaselinesError, make_env, parse_assignments, resolve_env_id
 from baselines.evaluate import METRICS, evaluate_policy
 from baselines.evaluate import main as eval_main
 from baselines.policies import AnalyticPolicy, RandomPolicy, SB3Policy, detect_algorithm, load_policy
@@ -265,12 +265,27 @@ def test_eval_video_without_moviepy_is_one_line_and_makes_no_folder(tmp_path, mo
     assert not out.exists()
 
 
+@pytest.mark.parametrize("yaml_installed", [True, False])
+def test_parse_assignments_reads_numbers_lists_and_flags(yaml_installed, monkeypatch):
+    """``--env-kwargs`` / ``--set`` values: YAML, or without PyYAML (a core install) JSON plus the
+    numbers JSON does not spell (``.04`` and ``2.`` were refused as strings by the number checks)."""
+    if not yaml_installed:
+        monkeypatch.setitem(sys.modules, "yaml", None)  # import yaml raises ImportError
+    items = ["a=.04", "b=2.", "c=3e-4", "d=[64, 64]", "e=true", "f=null", "g=speed", "h=", "i.j=1"]
+    got = parse_assignments(items)
+    want = {"a": 0.04, "b": 2.0, "c": 3e-4, "d": [64, 64], "e": True, "f": None, "g": "speed", "h": None, "i.j": 1}
+    assert got == want
+    assert type(got["i.j"]) is int and type(got["a"]) is float
+    with pytest.raises(BaselinesError, match="must look like KEY=VALUE"):
+        parse_assignments(["novalue"])
+
+
 @pytest.mark.parametrize("key", ["action_mode", "max_episode_steps", "backend", "render_mode"])
 def test_env_kwargs_must_not_repeat_an_own_argument(key, tmp_path, capsys):
     """``--env-kwargs action_mode=...`` was overridden by --action-mode's default and
     ``max_episode_steps=...`` was applied but recorded as null: both are refused, naming the key."""
     value = {"action_mode": "reference", "max_episode_steps": 5, "backend": "fast", "render_mode": "rgb_array"}[key]
-    with pytest.raises(BaselinesError, match=rf"^env_kwargs must not set {key}: each has its own option"):
+    with pytest.raises(BaselinesError, match=rf"^env_kwargs must not set {key}: it has its own option \("):
         make_env("planar", env_kwargs={key: value})
     out = tmp_path / "eval"
     argv = ["--env", "planar", "--policy", "analytic", "--episodes", "1", "--env-kwargs", f"{key}={value}"]

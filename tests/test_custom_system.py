@@ -361,3 +361,37 @@ def test_four_levels_with_a_lower_sliding_mode_level_in_closed_loop(wall_at):
     # the third joint only has level 4: qddot = -K3 qdot exactly, so qdot(4 s) = 0.3 e^-4
     assert np.all(np.abs(run["qddot"][:, 2] + run["qdot"][:, 2]) < 1e-9)
     assert run["qdot"][-1][2] == pytest.approx(0.3 * np.exp(-4.0), rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("build", "parameter"),
+    [
+        (lambda: tpsm_envs.scenarios.make("planar", damping=True), "damping"),
+        (lambda: tpsm_envs.scenarios.make("planar", damping=("1e-3", "0.3", "0.3")), "damping"),
+        (lambda: tpsm_envs.scenarios.make("planar", damping=[True, 0.1]), "damping"),
+        (lambda: tpsm_envs.scenarios.make("planar", initial_error=[True, -0.2, 0.0]), "initial_error"),
+        (lambda: SupervisorConfig(TS, damping="0.1"), "damping"),
+        (lambda: tpsm_envs.simulate("planar", True), "duration"),
+        (lambda: JointSpeedLimits([True, 1.0]), "joint_speed.limits"),
+        (lambda: JointPositionLimits([0], [-1.0], [1.0], approach_time=True), "joint_limits.approach_time"),
+        (lambda: TrackingTask(identity_coordination, ConstantPath((0.0,)), [True], 25.0, 10.0), "W2"),
+        (lambda: system().initial_state([0.0, 0.0], [0.0, 0.0], f_ar=True), "f_ar"),
+        (lambda: system().initial_state([0.0, "0.1"], [0.0, 0.0]), "q0"),
+    ],
+)
+def test_bools_and_strings_are_not_numbers(build, parameter):
+    """``True`` read as 1.0 and ``"0.1"`` read as a number passed silently (an audit): refused, named."""
+    with pytest.raises(ConfigurationError) as err:
+        build()
+    assert err.value.parameter == parameter
+
+
+def test_stress_and_disturbance_settings_refuse_bools():
+    from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
+    from tpsm_envs.stress import StressConfig
+
+    with pytest.raises(ConfigurationError, match="bounded_amplitude: must be a finite number > 0, got True"):
+        StressConfig(bounded_amplitude=True)
+    assert StressConfig(control_dt=np.float32(0.02)).control_dt == pytest.approx(0.02)  # NumPy numbers are numbers
+    with pytest.raises(ConfigurationError, match=r"disturbance\.amplitude"):
+        SinusoidalDisturbance((True,) * 2, (1.0,) * 2, (0.0,) * 2)

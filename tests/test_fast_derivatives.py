@@ -85,7 +85,10 @@ class Fast:
         self.raw = self.sh._replace(absolute=np.zeros_like(self.sh.absolute))  # AbsoluteLimit rows as g
         self.m_task = int(ix[L.M_TASK])
         names = {**vars(views), "solve_views": solve_views.py_func, "_kinematics": views._kinematics.py_func}
-        cut = types.FunctionType(views.work.py_func.__code__, names)
+        code = views.work.py_func.__code__
+        compiled = [n for n in code.co_names if hasattr(names.get(n), "py_func")]
+        assert not compiled, f"views.work calls compiled {compiled}: their Python versions must be given here"
+        cut = types.FunctionType(code, names)
         self.w = cut(np.zeros(self.layout.sizes["work"]), ix)
 
     def set_obstacle(self, center):

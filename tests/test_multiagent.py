@@ -441,13 +441,19 @@ def test_rewards_are_team_plus_own_share(scenario):
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_infos_per_agent_cost_and_shield(scenario):
     env = make(scenario, control_dt=FAST_DT)
-    _, infos = env.reset()
-    assert set(infos) == set(AGENTS) and all("shield" in i and "end_error" in i for i in infos.values())
+    _, reset_infos = env.reset()
+    assert set(reset_infos) == set(AGENTS)
     _, _, _, _, infos = env.step(sample(env))
     a, b = infos["robot_0"], infos["robot_1"]
     keys = {"t", "s", "progress", "tracking_error", "cost", "cost_terms", "shield", "ticks", "is_success"}
     keys |= {"reward_terms", "team_reward_terms", "end_error", "end_offset", "command"}
     assert set(a) == set(b) == keys
+    for r in reset_infos.values():  # reset's infos have the step's keys, nothing run yet
+        assert set(r) == keys and set(r["reward_terms"]) == {"team", "own"} and r["cost"] == 0.0 == r["ticks"]
+        assert set(r["team_reward_terms"]) == set(a["team_reward_terms"]) and not any(r["team_reward_terms"].values())
+        assert r["command"]["speed"] == 1.0 and not np.any(r["command"]["offset"]) and not np.any(r["end_offset"])
+        assert r["end_offset"].shape == a["end_offset"].shape
+        assert r["command"]["offset"].shape == a["command"]["offset"].shape
     assert a["cost"] == b["cost"] == sum(a["cost_terms"].values())
     assert data_equivalence(a["shield"], b["shield"], exact=True)
     assert a["shield"] is not b["shield"] and a["shield"]["phi"] is not b["shield"]["phi"]  # each agent's own dict

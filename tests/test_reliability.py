@@ -236,7 +236,7 @@ INVALID_SEEDS = st.one_of(
     st.integers(-(2**63), -1).map(np.int64),
     st.floats(allow_nan=True, allow_infinity=True),
     st.integers(0, 10).map(np.float64),
-    st.sampled_from(["0", b"1", [1], (1,), np.array([1]), 1j, {}]),
+    st.sampled_from(["0", b"1", [1], (1,), np.array([1]), 1j, {}, True, False, np.True_]),
 )
 
 

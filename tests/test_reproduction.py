@@ -322,12 +322,14 @@ def test_reproduce_passes_titles_only_to_a_frames_callback_that_takes_them(tmp_p
 
 
 def test_planar_joint_speeds_bounded(planar):
-    """The paper's planar run peaks at 8.3 rad/s (robot 2; robot 1: 7.5 rad/s); its last phase follows
-    round-off, and over 16 starts moved by one ulp to 1e-7 rad the peak was 8.2-12.0 rad/s
-    (docs/reproduction.md). The bound leaves a little room above that spread, no more."""
+    """The paper's planar run peaks at 7.5 rad/s on robot 1 and 8.3 rad/s on robot 2. Robot 2's
+    peak is in the last phase, which follows round-off: over 400 starts moved by up to 1e-7 rad
+    it was 7.50-12.94 rad/s (99 % within 7.50-12.74; a reviewer's 1,500 draws: 7.26-13.5), while
+    robot 1's was 7.497 rad/s in every one. The bounds hold across that spread."""
     _, _, m = planar
-    assert 8.0 < max(m["max_abs_qdot"]) < 13.0
-    assert 4.0 < m["max_abs_qdot"][0] < 13.0
+    qa, qb = m["max_abs_qdot"]
+    assert 7.3 < qa < 7.7
+    assert 7.0 < qb < 15.0
 
 
 def test_planar_literal_appendix_breaks_at_full_stretch():

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
 
-__all__ = ["as_flag", "is_number", "nonnegative", "positive", "shown"]
+__all__ = ["as_flag", "is_number", "nonnegative", "positive", "real_array", "shown"]
 
 
 def _plain(value: object) -> object:
@@ -28,6 +29,31 @@ def is_number(value: object) -> bool:
     if isinstance(value, (bool, np.bool_, str, bytes)) or np.ndim(value) != 0:
         return False
     return np.issubdtype(np.asarray(value).dtype, np.number) and np.isrealobj(value)
+
+
+def _has_bool(value: object) -> bool:
+    """A bool anywhere in nested lists and tuples."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    return isinstance(value, (list, tuple)) and any(_has_bool(v) for v in value)
+
+
+def real_array(value: object) -> NDArray[np.float64] | None:
+    """``value`` as a float array if it holds real numbers only, else None.
+
+    A number, or nested lists, tuples and arrays of them; not bools (also one in a
+    list of numbers, which NumPy would read as 1.0 or 0.0), strings, complex
+    numbers, None or other objects.
+    """
+    if isinstance(value, (str, bytes)) or _has_bool(value):
+        return None
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # ragged
+        return None
+    if raw.dtype.kind not in "iuf":
+        return None
+    return raw.astype(float)
 
 
 def as_flag(name: str, value: object) -> bool:

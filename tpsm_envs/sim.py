@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from tpsm_envs._checks import positive
 from tpsm_envs.engine import Engine, Recorder, integrate
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
@@ -176,12 +177,7 @@ def simulate(
     ts = scenario.sample_time
     if duration is None:
         duration = 2.0 * scenario.s_end / scenario.supervisor.config.sdot_max
-    try:
-        duration = float(duration)
-    except (TypeError, ValueError):
-        raise ConfigurationError("duration", f"must be a number, got {duration!r}") from None
-    if not (np.isfinite(duration) and duration > 0):
-        raise ConfigurationError("duration", f"must be finite and > 0, got {duration!r}")
+    duration = positive("duration", duration)
     n_max = int(np.ceil(duration / ts - 1e-9))
     if isinstance(engine, str):
         eng = make_engine(scenario, engine)

@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from tpsm_envs._checks import positive
 from tpsm_envs.errors import ConfigurationError, TpsmError
 
 __all__ = [
@@ -168,9 +169,7 @@ class StressConfig:
                 "scenario_overrides", f"must be a dict of scenario fields, got {self.scenario_overrides!r}"
             )
         for name in ("control_dt", "stop_seconds", "bounded_amplitude", "beyond_amplitude"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigurationError(name, f"must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, positive(name, getattr(self, name)))  # a float (JSON-ready)
 
     @classmethod
     def small(cls, **changes: Any) -> StressConfig:

@@ -20,6 +20,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from tpsm_envs import scenarios
+from tpsm_envs._checks import shown
 from tpsm_envs.backends import BACKENDS, make_engine
 from tpsm_envs.engine import Engine
 from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
@@ -178,7 +179,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             None: the subclass's :attr:`default_max_offset`.
         max_offset_angle: Offset of an angle entry at action 1 [rad]; None:
             the subclass's :attr:`default_max_offset`.
-        initial_error: ``e(0)`` (k,) to start with, or None for the paper's start.
+        initial_error: ``e(0)`` (k,) to start with, or None for the paper's start;
+            checked against the default episode (its obstacle) at construction.
         disturbance_amplitude: Amplitude of a random sinusoidal ``d_c`` [rad/s^2].
         progress_weight, tracking_weight, intervention_weight, time_weight:
             Reward weights (see the subclass docstring).
@@ -284,13 +286,14 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if not dt / self._ts <= MAX_TICKS_PER_STEP:
             raise ConfigurationError(
                 "control_dt",
-                f"is too long: {control_dt!r} s is more than {MAX_TICKS_PER_STEP:,} supervisor ticks "
+                f"is too long: {shown(control_dt)} s is more than {MAX_TICKS_PER_STEP:,} supervisor ticks "
                 f"(Ts = {self._ts} s) per step",
             )
         ticks = round(dt / self._ts)
         if ticks < 1 or abs(ticks * self._ts - dt) > 1e-9 * max(dt, 1.0):
             raise ConfigurationError(
-                "control_dt", f"must be a whole multiple of the supervisor period Ts = {self._ts} s, got {control_dt!r}"
+                "control_dt",
+                f"must be a whole multiple of the supervisor period Ts = {self._ts} s, got {shown(control_dt)}",
             )
         self._ticks = int(ticks)
         #: Agent period [s], ``ticks_per_step * Ts``.

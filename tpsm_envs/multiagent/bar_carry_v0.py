@@ -600,7 +600,20 @@ class BarCarryParallelEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self._cycles = 0
         observations = self._observe(obs, info)
-        infos = {agent: {**_fresh(info), "end_error": self._end_error[i].copy()} for i, agent in enumerate(AGENTS)}
+        # The keys of a step's info, all zero (nothing has run yet; the command is the neutral one).
+        team_terms = info.pop("reward_terms")
+        command = {"speed": 1.0, "offset": np.zeros(self._env.k)}
+        infos = {
+            agent: {
+                **_fresh(info),
+                "reward_terms": {"team": 0.0, "own": 0.0},
+                "team_reward_terms": dict(team_terms),
+                "end_error": self._end_error[i].copy(),
+                "end_offset": np.zeros(self._d),
+                "command": _fresh(command),
+            }
+            for i, agent in enumerate(AGENTS)
+        }
         return observations, infos
 
     def step(self, actions: dict[str, Any]):

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import as_flag, is_number, nonnegative, positive, shown
+from tpsm_envs._checks import as_flag, is_number, nonnegative, positive, real_array, shown
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
@@ -42,13 +42,10 @@ def check_vector(
     name: str, value: Any, size: int, positive: bool = False, nonnegative: bool = False
 ) -> tuple[float, ...]:
     """``value`` as a tuple of ``size`` finite floats (optionally > 0 or >= 0)."""
-    try:
-        raw = np.asarray(value)
-        if raw.dtype.kind not in "iuf":  # not bools, strings, complex or objects
-            raise TypeError
-        arr = raw.astype(float).ravel()
-    except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be {size} numbers, got {shown(value)}") from None
+    arr = real_array(value)
+    if arr is None:  # not bools, strings, complex or objects
+        raise ConfigurationError(name, f"must be {size} numbers, got {shown(value)}")
+    arr = arr.ravel()
     if arr.size != size:
         raise ConfigurationError(name, f"must have {size} entries, got {arr.size}")
     if not np.all(np.isfinite(arr)):
@@ -143,12 +140,10 @@ class SupervisorParams:
             self._set(name, check_positive(name, getattr(self, name)))
         for name in ("K2p", "K2v", "K3", "projector_rtol", "band_tolerance"):
             self._set(name, check_nonnegative(name, getattr(self, name)))
-        try:
-            lams = np.atleast_1d(np.asarray(self.damping, dtype=float))
-        except (TypeError, ValueError):
-            raise ConfigurationError(
-                "damping", f"must be a number or a tuple of numbers, got {self.damping!r}"
-            ) from None
+        lams = real_array(self.damping)
+        if lams is None:
+            raise ConfigurationError("damping", f"must be a number or a tuple of numbers, got {shown(self.damping)}")
+        lams = np.atleast_1d(lams)
         if lams.ndim != 1 or len(lams) not in (1, 2, 3):
             raise ConfigurationError("damping", f"needs 1 value or one per level (up to 3), got {self.damping!r}")
         for lam in lams:

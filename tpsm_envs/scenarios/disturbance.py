@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tpsm_envs._checks import real_array
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = ["SinusoidalDisturbance"]
@@ -32,7 +33,8 @@ class SinusoidalDisturbance:
     def __post_init__(self) -> None:
         n = len(self.amplitude)
         for name in ("amplitude", "frequency", "phase"):
-            arr = np.asarray(getattr(self, name), dtype=float).ravel()
+            arr = real_array(getattr(self, name))
+            arr = np.full(n + 1, np.nan) if arr is None else arr.ravel()  # junk fails the test below
             if arr.size != n or not np.all(np.isfinite(arr)):
                 raise ConfigurationError(f"disturbance.{name}", f"must be {n} finite numbers")
             if name != "phase" and np.any(arr < 0):

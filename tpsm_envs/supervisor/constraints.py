@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import is_number
+from tpsm_envs._checks import is_number, real_array, shown
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = [
@@ -68,12 +68,12 @@ class ConstraintRows:
 
 
 def _positive_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
-    try:
-        arr = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
-    except (TypeError, ValueError):
-        raise ConfigurationError(name, f"must be one number or {size} numbers (one per row), got {value!r}") from None
+    arr = real_array(value)
+    if arr is None or arr.size not in (1, size) or arr.ndim > 1:
+        raise ConfigurationError(name, f"must be one number or {size} numbers (one per row), got {shown(value)}")
+    arr = np.broadcast_to(arr.ravel(), (size,)).copy()
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0.0):
-        raise ConfigurationError(name, f"must be finite and > 0, got {value}")
+        raise ConfigurationError(name, f"must be finite and > 0, got {shown(value)}")
     return arr
 
 
@@ -307,10 +307,9 @@ class JointSpeedLimits(SpeedConstraint):
     """
 
     def __init__(self, limits: ArrayLike, name: str = "joint_speed", n_joints: int | None = None) -> None:
-        try:
-            arr = np.asarray(limits, dtype=float)
-        except (TypeError, ValueError):
-            raise ConfigurationError(f"{name}.limits", f"must be numbers, got {limits!r}") from None
+        arr = real_array(limits)
+        if arr is None:
+            raise ConfigurationError(f"{name}.limits", f"must be numbers, got {shown(limits)}")
         if arr.ndim == 0:
             if n_joints is None:
                 raise ConfigurationError(

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import as_flag, is_number, nonnegative, positive
+from tpsm_envs._checks import as_flag, is_number, nonnegative, positive, real_array, shown
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
 from tpsm_envs.supervisor.constraints import Context
@@ -126,11 +126,10 @@ class SupervisorConfig:
 
     def __post_init__(self) -> None:
         positive("Ts", self.sample_time)
-        try:
-            lams = np.atleast_1d(np.asarray(self.damping, dtype=float))
-        except (TypeError, ValueError):
-            msg = f"must be a number or a sequence of numbers, got {self.damping!r}"
-            raise ConfigurationError("damping", msg) from None
+        lams = real_array(self.damping)
+        if lams is None:
+            raise ConfigurationError("damping", f"must be a number or a sequence of numbers, got {shown(self.damping)}")
+        lams = np.atleast_1d(lams)
         if lams.ndim != 1 or lams.size == 0:
             raise ConfigurationError("damping", f"must be a number or a flat sequence of numbers, got {self.damping!r}")
         for lam in lams:
@@ -363,15 +362,16 @@ class Supervisor:
             ("s", s, 0.0, float(self.tracking.path.s_end)),
             ("t", t, -np.inf, np.inf),
         ):
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ConfigurationError(name, f"must be a number, got {value!r}") from None
+            if not is_number(value):
+                raise ConfigurationError(name, f"must be a number, got {shown(value)}")
             if not (np.isfinite(value) and low <= value <= high):
                 where = "finite" if name == "t" else f"in [{low:g}, {high:g}]"
-                raise ConfigurationError(name, f"must be {where}, got {value!r}")
-        q = np.asarray(q, dtype=float).copy()
-        qdot = np.zeros_like(q) if qdot is None else np.asarray(qdot, dtype=float).copy()
+                raise ConfigurationError(name, f"must be {where}, got {shown(value)}")
+        q_arr = real_array(q)
+        qdot_arr = np.zeros_like(q_arr) if qdot is None or q_arr is None else real_array(qdot)
+        if q_arr is None or qdot_arr is None:
+            raise ConfigurationError("q0", f"q0 and qdot0 must be numbers, got {shown(q)}, {shown(qdot)}")
+        q, qdot = q_arr, qdot_arr
         if q.ndim != 1 or qdot.shape != q.shape:
             raise ConfigurationError("q0", f"q0 and qdot0 must be vectors of one length, got {q.shape}, {qdot.shape}")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):

@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import is_number, nonnegative, positive
+from tpsm_envs._checks import is_number, nonnegative, positive, real_array, shown
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.rotations import wrap_angle
 from tpsm_envs.supervisor.constraints import Constraint, ConstraintRows, Context
@@ -204,10 +204,10 @@ class TrackingTask:
             raise ConfigurationError("path", "must be callable, v_ref(s), with a number attribute s_end")
         self.coordination = coordination
         self.path = path
-        try:
-            self.weights = np.asarray(weights, dtype=float).ravel()
-        except (TypeError, ValueError):
-            raise ConfigurationError("W2", f"weights must be numbers, got {weights!r}") from None
+        arr = real_array(weights)
+        if arr is None:
+            raise ConfigurationError("W2", f"weights must be numbers, got {shown(weights)}")
+        self.weights = arr.ravel()
         k = self.weights.size
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
             raise ConfigurationError("W2", f"weights must be finite and >= 0, got {weights}")
