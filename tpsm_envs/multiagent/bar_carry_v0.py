@@ -182,7 +182,8 @@ Each agent's reward is the team reward plus its own share:
 
 ``info[agent]["reward_terms"]`` holds ``{"team", "own"}`` (they add up to the
 agent's reward) and ``info[agent]["team_reward_terms"]`` the four team terms
-(they add up to ``team``).
+(they add up to ``team``). ``reset``'s infos have the same keys as a step's (terms
+and cost 0, the neutral command, no end offset).
 
 ## Cost
 
