@@ -7,7 +7,7 @@ from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
 
-__all__ = ["as_flag", "is_number", "nonnegative", "positive", "real_array", "shown"]
+__all__ = ["as_flag", "damping_levels", "is_number", "nonnegative", "positive", "real_array", "shown"]
 
 
 def _plain(value: object) -> object:
@@ -77,3 +77,18 @@ def nonnegative(name: str, value: object) -> float:
     if not (is_number(value) and np.isfinite(value) and value >= 0):
         raise ConfigurationError(name, f"must be a finite number >= 0, got {shown(value)}")
     return float(value)
+
+
+def damping_levels(value: object) -> NDArray[np.float64]:
+    """The damping lambda of eq. (14) as a flat array of one or more numbers >= 0.
+
+    Raises:
+        ConfigurationError: ``damping``: not a number or a flat sequence of numbers, or one < 0.
+    """
+    lams = real_array(value)
+    if lams is None or np.ndim(lams) > 1 or np.size(lams) == 0:
+        raise ConfigurationError("damping", f"must be a number or a flat sequence of numbers, got {shown(value)}")
+    lams = np.atleast_1d(lams)
+    for lam in lams:
+        nonnegative("damping", lam)
+    return lams

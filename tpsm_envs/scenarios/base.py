@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import as_flag, is_number, nonnegative, positive, real_array, shown
+from tpsm_envs._checks import as_flag, damping_levels, is_number, nonnegative, positive, real_array, shown
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
@@ -140,14 +140,9 @@ class SupervisorParams:
             self._set(name, check_positive(name, getattr(self, name)))
         for name in ("K2p", "K2v", "K3", "projector_rtol", "band_tolerance"):
             self._set(name, check_nonnegative(name, getattr(self, name)))
-        lams = real_array(self.damping)
-        if lams is None:
-            raise ConfigurationError("damping", f"must be a number or a tuple of numbers, got {shown(self.damping)}")
-        lams = np.atleast_1d(lams)
-        if lams.ndim != 1 or len(lams) not in (1, 2, 3):
-            raise ConfigurationError("damping", f"needs 1 value or one per level (up to 3), got {self.damping!r}")
-        for lam in lams:
-            check_nonnegative("damping", lam)
+        lams = damping_levels(self.damping)
+        if len(lams) > 3:
+            raise ConfigurationError("damping", f"needs 1 value or one per level (up to 3), got {shown(self.damping)}")
         self._set("damping", float(lams[0]) if np.ndim(self.damping) == 0 else tuple(float(x) for x in lams))
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")

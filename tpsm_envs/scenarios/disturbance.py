@@ -34,9 +34,9 @@ class SinusoidalDisturbance:
         n = len(self.amplitude)
         for name in ("amplitude", "frequency", "phase"):
             arr = real_array(getattr(self, name))
-            arr = np.full(n + 1, np.nan) if arr is None else arr.ravel()  # junk fails the test below
-            if arr.size != n or not np.all(np.isfinite(arr)):
+            if arr is None or arr.size != n or not np.all(np.isfinite(arr)):
                 raise ConfigurationError(f"disturbance.{name}", f"must be {n} finite numbers")
+            arr = arr.ravel()
             if name != "phase" and np.any(arr < 0):
                 raise ConfigurationError(f"disturbance.{name}", "must be >= 0")
             object.__setattr__(self, name, tuple(float(x) for x in arr))

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import as_flag, is_number, nonnegative, positive, real_array, shown
+from tpsm_envs._checks import as_flag, damping_levels, is_number, nonnegative, positive, real_array, shown
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
 from tpsm_envs.supervisor.constraints import Context
@@ -126,14 +126,7 @@ class SupervisorConfig:
 
     def __post_init__(self) -> None:
         positive("Ts", self.sample_time)
-        lams = real_array(self.damping)
-        if lams is None:
-            raise ConfigurationError("damping", f"must be a number or a sequence of numbers, got {shown(self.damping)}")
-        lams = np.atleast_1d(lams)
-        if lams.ndim != 1 or lams.size == 0:
-            raise ConfigurationError("damping", f"must be a number or a flat sequence of numbers, got {self.damping!r}")
-        for lam in lams:
-            nonnegative("damping", lam)
+        damping_levels(self.damping)
         for flag in ("autoregulation", "count_equalities"):
             object.__setattr__(self, flag, as_flag(flag, getattr(self, flag)))
         nonnegative("projector_rtol", self.projector_rtol)
@@ -368,10 +361,10 @@ class Supervisor:
                 where = "finite" if name == "t" else f"in [{low:g}, {high:g}]"
                 raise ConfigurationError(name, f"must be {where}, got {shown(value)}")
         q_arr = real_array(q)
-        qdot_arr = np.zeros_like(q_arr) if qdot is None or q_arr is None else real_array(qdot)
-        if q_arr is None or qdot_arr is None:
+        qdot_arr = None if qdot is None else real_array(qdot)
+        if q_arr is None or (qdot is not None and qdot_arr is None):
             raise ConfigurationError("q0", f"q0 and qdot0 must be numbers, got {shown(q)}, {shown(qdot)}")
-        q, qdot = q_arr, qdot_arr
+        q, qdot = q_arr, np.zeros_like(q_arr) if qdot_arr is None else qdot_arr
         if q.ndim != 1 or qdot.shape != q.shape:
             raise ConfigurationError("q0", f"q0 and qdot0 must be vectors of one length, got {q.shape}, {qdot.shape}")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
