@@ -257,7 +257,7 @@ from __future__ import annotations
 
 import inspect
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -440,7 +440,7 @@ class BarCarryParallelEnv(ParallelEnv):
             )
         inner_class = _env_class(scenario)
         passed_on = set(inspect.signature(inner_class.__init__).parameters) | set(inner_class.variation_defaults)
-        passed_on -= {"self", "variation", "action_mode", "max_offset_position", "max_offset_angle", "render_mode"}
+        passed_on -= {"self", "variation", *_FIXED, "max_offset_position", "render_mode"}  # set here
         unknown = sorted(set(kwargs) - passed_on)
         if unknown:
             own = set(inspect.signature(type(self).__init__).parameters) - {"self", "kwargs"}
@@ -601,21 +601,10 @@ class BarCarryParallelEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self._cycles = 0
         observations = self._observe(obs, info)
-        # The keys of a step's info, all zero (nothing has run yet; the command is the neutral one).
-        team_terms = info.pop("reward_terms")
+        # A step's keys, all zero: nothing has run yet, and the command is the neutral one.
+        offsets = {agent: np.zeros(self._d) for agent in AGENTS}
         command = {"speed": 1.0, "offset": np.zeros(self._env.k)}
-        infos = {
-            agent: {
-                **_fresh(info),
-                "reward_terms": {"team": 0.0, "own": 0.0},
-                "team_reward_terms": dict(team_terms),
-                "end_error": self._end_error[i].copy(),
-                "end_offset": np.zeros(self._d),
-                "command": _fresh(command),
-            }
-            for i, agent in enumerate(AGENTS)
-        }
-        return observations, infos
+        return observations, self._agent_infos(info, 0.0, (0.0, 0.0), offsets, command)
 
     def step(self, actions: dict[str, Any]):
         """Run the supervisor for ``control_dt`` with the command the joint action sets.
@@ -638,26 +627,38 @@ class BarCarryParallelEnv(ParallelEnv):
         truncated = not terminated and self._cycles >= self.max_cycles
         observations = self._observe(obs, info)
         dt = info["ticks"] * self._ts
-        team_terms = info.pop("reward_terms")
         command = {"speed": float(action[0] + 1.0) / 2.0, "offset": offset}
-        rewards, infos = {}, {}
-        for i, agent in enumerate(AGENTS):
-            e = self._end_error[i]
-            own = -self.own_tracking_weight * float(e @ e) * dt
-            rewards[agent] = team + own
-            infos[agent] = {
-                **_fresh(info),
-                "reward_terms": {"team": team, "own": own},
-                "team_reward_terms": dict(team_terms),
-                "end_error": e.copy(),
-                "end_offset": offsets[agent],
-                "command": _fresh(command),
-            }
+        owns = [-self.own_tracking_weight * float(e @ e) * dt for e in self._end_error]
+        rewards = {agent: team + own for agent, own in zip(AGENTS, owns, strict=True)}
+        infos = self._agent_infos(info, team, owns, offsets, command)
         terminations = dict.fromkeys(AGENTS, bool(terminated))
         truncations = dict.fromkeys(AGENTS, bool(truncated))
         if terminated or truncated:
             self.agents = []
         return observations, rewards, terminations, truncations, infos
+
+    def _agent_infos(
+        self,
+        info: dict[str, Any],
+        team: float,
+        owns: Sequence[float],
+        offsets: dict[str, NDArray[np.float64]],
+        command: dict[str, Any],
+    ) -> dict[str, dict[str, Any]]:
+        """Each agent's info: the single-agent ``info`` (its reward terms as ``team_reward_terms``), the
+        ``{"team", "own"}`` reward terms, the agent's end error and end offset, and the joint command."""
+        team_terms = info.pop("reward_terms")
+        return {
+            agent: {
+                **_fresh(info),
+                "reward_terms": {"team": team, "own": own},
+                "team_reward_terms": dict(team_terms),
+                "end_error": self._end_error[i].copy(),
+                "end_offset": offsets[agent],
+                "command": _fresh(command),
+            }
+            for i, (agent, own) in enumerate(zip(AGENTS, owns, strict=True))
+        }
 
     def state(self) -> NDArray[np.float32]:
         """The global state (see ``state_space`` and ``state_names``), a new float32 array.
