@@ -281,6 +281,72 @@ def test_after_an_infeasible_level_1_the_brake_stops_every_joint():
     assert np.max(np.abs(run["qdot_final"])) < 0.1 * 1.0
 
 
+def circle_and_contradictory_limits(switching="predictive"):
+    """Three joints. Level 1: the equality ``sigma = |(q0, q1)| - 1 = 0`` (a point held on the
+    unit circle) and, on joint 2, the inequalities ``q2 <= 0.1`` and ``q2 >= 0.2``, which
+    cannot both hold. From ``q2 = 0.15`` both are violated, so level 1 as a whole is
+    infeasible at the first tick, but its equality alone is not."""
+
+    def radius(q, t):
+        return [np.hypot(q[0], q[1]) - 1.0]
+
+    def radius_gradient(q, t):
+        r = np.hypot(q[0], q[1])
+        return [[q[0] / r, q[1] / r, 0.0]]
+
+    rows = [
+        FunctionConstraint("circle", radius, radius_gradient, 1, K, equality=True),
+        FunctionConstraint("below", lambda q, t: [q[2] - 0.1], lambda q, t: [[0.0, 0.0, 1.0]], 1, K),
+        FunctionConstraint("above", lambda q, t: [0.2 - q[2]], lambda q, t: [[0.0, 0.0, -1.0]], 1, K),
+    ]
+    return small_supervisor(
+        rows, ConstantPath((1.0, 0.0, 0.0)), n=3, u_plus=U_PLUS, sample_time=TS, switching=switching
+    )
+
+
+@pytest.mark.parametrize("switching", SWITCHING)
+def test_the_brake_keeps_the_equalities_when_only_the_inequalities_are_infeasible(switching):
+    """Section 5.3.1's brake keeps what level 1 can still meet: here the equality.
+
+    The point moves along the circle at 10 rad/s. A plain joint brake ``qddot = -k qdot``
+    would stop it on a straight tangent, 10 / k = 0.2 further, off the circle by
+    ``sqrt(1 + 0.2^2) - 1 = 0.02``, four bands. The brake keeps the equality's sliding mode
+    instead, so the point stops on the circle, and drops only the contradictory pair."""
+    sup = circle_and_contradictory_limits(switching)
+    run = run_closed_loop(sup, [1.0, 0.0, 0.15], [0.0, 10.0, 0.0], 400, check=False)
+    assert run["reason"][0] == "level1_infeasible" and np.all(run["aborted"])
+    # Every tick after the stop meets the equality row (residual of the rows kept).
+    assert np.max(run["level1_residual"][1:]) <= sup.config.level1_tolerance * U_PLUS
+    assert np.all(run["active"][1:, 0]) and not np.any(run["active"][1:, 1:])
+    # The point stays on the circle while it stops (switching on phi(k) lets phi drift one
+    # more tick, Ts K |qdot|^2 = one band at the start) ...
+    assert np.max(np.abs(run["phi"][:, 0])) <= BAND * (BAND_SLACK if switching == "predictive" else 2.0)
+    assert np.max(np.abs(run["sigma"][:, 0])) <= BAND
+    assert np.hypot(*run["qdot_final"][:2]) < 0.05 * 10.0
+    # ... and the free joint 2 is braked: it never moves.
+    assert np.max(np.abs(run["q"][:, 2] - 0.15)) == 0.0
+
+
+def test_predictive_switching_adds_a_row_that_the_command_would_push_across():
+    """The predictive rule (Section 6.1's one-step prediction, SupervisorConfig.switching) adds a row when the
+    *commanded* step would make ``phi(k+1) > 0``, not only when its drift would.
+
+    At rest 1e-4 below the limit ``q <= 0.5``, level 2 asks qddot = K2p (1.5 - q) = 25,
+    which in one tick moves phi by ``Ts K qddot = 1.25e-3``: across. With the prediction
+    the row is active at once (``K qddot = -u+``) and phi(k+1) stays below zero; with
+    switching on phi(k) it enters a tick late, with phi(k+1) > 0."""
+    ticks = {}
+    for switching in SWITCHING:
+        run = run_closed_loop(limit_problem(switching), [0.5 - 1e-4], [0.0], 2)
+        assert run["phi"][0, 0] == pytest.approx(-1e-4)
+        ticks[switching] = run
+    pred, cur = ticks["predictive"], ticks["current"]
+    assert pred["active"][0, 0] and pred["qddot"][0, 0] == pytest.approx(-U_PLUS / K)
+    assert pred["phi"][1, 0] < 0.0
+    assert not cur["active"][0, 0] and cur["qddot"][0, 0] == pytest.approx(25.0, rel=1e-3)
+    assert cur["phi"][1, 0] > 0.0 and cur["active"][1, 0]
+
+
 @pytest.mark.parametrize("where", ["q", "qdot"])
 def test_nonfinite_state_gives_reason_nonfinite_and_a_finite_brake_command(where):
     sc = scenarios.make("planar")
