@@ -747,7 +747,11 @@ UNLIMITED_EXCURSIONS += [(PUMA, 2758)]
 def test_the_joint_speed_limits_keep_the_flagged_stress_episodes_in_the_band():
     """The episodes where the stretched planar arms (or PUMA bang-bang set points) drove the joints so
     fast that the rigid bar's drift passed u1+ (eq. 20): with the environments' default joint-speed
-    limits (eqs. 22-23) none leaves the band; without them (``qdot_max=None``) the worst one does."""
+    limits (eqs. 22-23) none leaves the band; without them (``qdot_max=None``) they do.
+
+    Without the limits, episode 2002 (bang-bang set points, no disturbance) is the one checked:
+    it left the band by 3.50-3.84 bands in each of 30 starts moved by up to 1e-7 rad, where
+    1871, the worst in the full run, stayed inside in 7 of 7 such starts."""
     from tpsm_envs.stress import StressConfig, episode_specs, run_episode
 
     config = StressConfig(episodes=3000)
@@ -759,8 +763,8 @@ def test_the_joint_speed_limits_keep_the_flagged_stress_episodes_in_the_band():
         assert res.exception is None, res.exception
         assert res.excursion_steps == 0 and res.abort is None, (key, res.excursions, res.abort)
     unlimited = dataclasses.replace(config, scenario_overrides={"qdot_max": None})
-    res = run_episode(specs[(PLANAR, 1871)], unlimited)
-    assert res.excursion_steps >= 1 and res.worst_excess > unlimited_band(), res.excursions
+    res = run_episode(specs[(PLANAR, 2002)], unlimited)
+    assert res.excursion_steps >= 1 and res.worst_excess > 2.0 * unlimited_band(), res.excursions
     assert {x["row"] for x in res.excursions} == {"bar_length"}
 
 
