@@ -11,7 +11,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import pytest
 from numpy.typing import NDArray
 
 #: Step of the central differences.
@@ -230,21 +229,3 @@ def run_until_terminated(env, steps: int, policy: Callable = neutral) -> tuple[l
         if terminated or truncated:
             break
     return infos, terminated, truncated
-
-
-#: The planar run's last phase follows round-off (docs/reproduction.md): with the environments'
-#: joint-speed limits, 2 of 13 starts moved by one ulp to 1e-7 rad ended in a level1_infeasible
-#: safe stop at 5.16-5.18 s instead of finishing. This machine's draw finishes; another CPU or
-#: BLAS may draw the stop.
-PLANAR_ROUND_OFF_STOP = (5.1, 5.3)
-
-
-def xfail_if_planar_round_off_stop(reason: str, t: float) -> None:
-    """Mark the test xfail when a neutral planar episode ended in the documented round-off stop.
-
-    Only that stop (``level1_infeasible`` at 5.1-5.3 s) is excused; any other end is left to the
-    test's own assertions, which then fail.
-    """
-    lo, hi = PLANAR_ROUND_OFF_STOP
-    if reason == "level1_infeasible" and lo <= t <= hi:
-        pytest.xfail(f"this machine's round-off draws the documented planar safe stop at t = {t:.3f} s")

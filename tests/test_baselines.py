@@ -20,7 +20,6 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from helpers import xfail_if_planar_round_off_stop
 
 from baselines.common import BaselinesError, make_env, parse_assignments, resolve_env_id
 from baselines.evaluate import METRICS, evaluate_policy
@@ -215,7 +214,6 @@ def test_eval_metrics_of_a_finished_path():
     """On the paper's run (analytic, planar, full path) the metrics say what the paper says."""
     env = make_env("planar", action_mode="speed")
     (rec,) = evaluate_policy(AnalyticPolicy.from_env(env), env, 1, seed=0)
-    xfail_if_planar_round_off_stop(rec["reason"], rec["t_end"])
     assert rec["success"] == 1 and rec["abort"] == 0 and rec["violations"] == 0
     t_end = rec["time_to_finish"]
     # s_end = 2 pi - 0.1 at sdot_max = 1 /s, plus the start from rest (f_AR rises from 0).

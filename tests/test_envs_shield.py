@@ -12,7 +12,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import neutral, run_until_terminated, xfail_if_planar_round_off_stop
+from helpers import neutral, run_until_terminated
 
 import tpsm_envs  # noqa: F401
 from tpsm_envs import scenarios, simulate
@@ -102,11 +102,30 @@ def test_neutral_full_episode_is_the_paper_run(env_id):
         total_cost += info["cost"]
         if terminated or truncated:
             break
-    if env_id == PLANAR:
-        xfail_if_planar_round_off_stop(info["shield"]["reason"], info["t"])
     assert terminated and info["is_success"] and not info["shield"]["abort"]
     assert info["t"] == pytest.approx(tr.t_end, abs=1e-9)
     assert total_cost > 0  # the path pushes into level 1 (Figs. 5, 9): the shield intervenes
+
+
+def test_neutral_planar_episodes_finish_from_round_off_moved_starts():
+    """The planar run's last phase follows round-off (docs/reproduction.md). With the
+    joint-speed limits, several of these 24 starts (moved by up to 1e-7 rad) used to end in a
+    ``level1_infeasible`` safe stop at ~5.14 s: dependent rows entering together (x_max[5]
+    with the speed rows of the joints it moves), which level 1 now adds one at a time
+    (``SupervisorConfig.switching``). Every one finishes the path, in the band."""
+    q0 = np.array(scenarios.params_for("planar").q0)
+    rng = np.random.default_rng(21)
+    ends = []
+    for _ in range(24):
+        start = tuple(q0 + rng.uniform(-1e-7, 1e-7, q0.size))
+        env = gym.make(PLANAR, action_mode="speed", scenario_overrides={"q0": start})
+        env.reset(seed=0)
+        infos, terminated, _ = run_until_terminated(env, 400)
+        info = infos[-1]
+        ends.append((info["t"], info["shield"]["reason"]))
+        assert terminated and info["is_success"], ends[-1]
+        assert max(i["shield"]["max_excess"] for i in infos) == 0.0
+    assert all(6.2 < t < 6.25 for t, _ in ends)
 
 
 # ---------------------------------------------- random and bang-bang actions

@@ -21,7 +21,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from helpers import xfail_if_planar_round_off_stop
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -273,8 +272,6 @@ def test_neutral_joint_action_is_the_single_agent_env_and_the_paper(scenario, t_
             assert mine["shield"]["max_excess"] == 0.0
         assert same_state(env.single_agent_env.engine.get_state(), single.engine.get_state())
         total_cost += infos["robot_0"]["cost"]
-    if scenario == "planar":
-        xfail_if_planar_round_off_stop(info["shield"]["reason"], info["t"])
     assert terminated and info["is_success"] and not info["shield"]["abort"]
     assert env.agents == [] and all(terms.values())
     assert info["t"] == pytest.approx(t_end, abs=0.05)  # Sections 7.4, 8.4: the path at full speed

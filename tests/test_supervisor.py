@@ -556,3 +556,75 @@ def test_supervisor_config_validation(kwargs, parameter):
     with pytest.raises(ConfigurationError) as err:
         SupervisorConfig(**args)
     assert err.value.parameter == parameter
+
+
+# ------------------------------------------- dependent rows entering together
+def _dependent_rows_case(**overrides):
+    """The planar task with PlanarBarCarry-v0's joint-speed limits, and the engine state of
+    ``tests/data/planar_dependent_rows.json``: one tick before the predictive switching
+    adds five rows at once that are linearly dependent (x_max[5], robot 2's elbow, moves with
+    joints 3 and 4 only, and both of their speed rows join it) with conflicting targets."""
+    import json
+    from pathlib import Path
+
+    from tpsm_envs.supervisor import SupervisorState
+
+    data = json.loads((Path(__file__).parent / "data" / "planar_dependent_rows.json").read_text())
+    sc = scenarios.make("planar", qdot_max=tuple(data["qdot_max"]), **overrides)
+    sup = {k: np.array(v) if isinstance(v, list) else v for k, v in data["supervisor"].items()}
+    state = {
+        "q": np.array(data["q"]),
+        "qdot": np.array(data["qdot"]),
+        "phi": np.array(data["phi"]),
+        "supervisor": SupervisorState(**sup),
+    }
+    return sc, state
+
+
+DEPENDENT = ["bar_length", "x_max[5]", "bar_angle", "joint_speed.max[3]", "joint_speed.min[4]"]
+
+
+def test_rows_entering_together_that_cannot_all_be_met_are_added_one_at_a_time():
+    """Accepting the all-at-once active set (a tolerance that lets it pass) shows it misses
+    level 1 by ~0.98 u1+; by default the second pass adds the rows one at a time and meets
+    level 1 (to the damping's 3e-4 u1+), with joint_speed.max[3] left out: the rows added
+    before it already bring joint 3 back from its limit."""
+    rows_of = {}
+    for tol in (0.99, 0.5):
+        sc, st = _dependent_rows_case(level1_tolerance=tol)
+        state = st["supervisor"].copy()
+        info = sc.supervisor.tick(state, st["q"], st["qdot"])
+        names = sc.supervisor.level1.row_names
+        rows_of[tol] = [names[i] for i in np.flatnonzero(info.active)]
+        assert not info.aborted, (tol, info.reason)
+        if tol == 0.99:
+            assert 0.9 * 10.0 < info.level1_residual < 0.99 * 10.0
+        else:
+            assert info.level1_residual < 1e-3 * 10.0
+    assert rows_of[0.99] == DEPENDENT
+    assert rows_of[0.5] == ["bar_length", "x_max[5]", "bar_angle", "joint_speed.min[4]"]
+
+
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_dependent_rows_entering_together_do_not_stop_the_planar_run(backend):
+    """Before the second pass, this state latched a ``level1_infeasible`` safe stop (the
+    neutral planar episode ended at ~5.14 s in some round-off draws). Both engines now go on,
+    with every level-1 row within the band, and pick the same rows."""
+    from tpsm_envs.engine import ReferenceEngine
+    from tpsm_envs.fast import FastEngine
+
+    sc, st = _dependent_rows_case()
+    eng = (ReferenceEngine if backend == "reference" else FastEngine)(sc)
+    eng.set_state(st)
+    first = eng.run(1)
+    names = sc.supervisor.level1.row_names
+    assert [names[i] for i in np.flatnonzero(first.active_last)] == [
+        "bar_length",
+        "x_max[5]",
+        "bar_angle",
+        "joint_speed.min[4]",
+    ]
+    out = eng.run(400)
+    assert not first.aborted and not out.aborted, eng.reason
+    assert first.max_excess == 0.0 and out.max_excess == 0.0
+    assert out.max_abs_qdot <= 8.7 * 1.001

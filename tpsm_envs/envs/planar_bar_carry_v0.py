@@ -193,9 +193,9 @@ class PlanarBarCarryEnv(BarCarryEnv):
     7.21, 8.27, 6.41 rad/s) plus 5 %: the neutral action does not meet it from
     the paper's start (the episode is the paper's run, bit for bit). The run's
     last phase follows round-off, though: from a start moved by one ulp to
-    1e-7 rad, robot 2 can reach 12 rad/s, and the neutral episode ended in a
-    ``level1_infeasible`` safe stop at ~5.17 s in 2 of 13 such starts
-    (docs/reproduction.md). Without it, hostile set points
+    1e-7 rad, robot 2 can reach 12 rad/s without the limits, and with them it
+    meets them; the neutral episode still finishes (docs/reproduction.md).
+    Without the limits, hostile set points
     at the stretched arms drove the joints to ~11 rad/s, where the rigid bar's
     drift (its ``K qdot^T H qdot`` part) passes ``u_1+`` (eq. 20) and the bar
     left its band (6 of 2,001 stress episodes within eq. 20). With it, the

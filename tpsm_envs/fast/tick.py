@@ -262,7 +262,9 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
     (eqs. 18, 27); with "predictive" switching, equality signs come from
     ``psi`` (``w.psi``, phi(k+1) predicted with no command along the row) and
     rows whose prediction ``psi + Ts L_g phi x`` would pass zero join the
-    active set until none does. The lower levels are level 2 (rows
+    active set until none does; if the rows so added are not met, they are
+    added again one at a time, the largest prediction first (as the
+    reference). The lower levels are level 2 (rows
     ``m:m + k``) and level 3 (eq. 40), or with ``brake_levels`` the brake
     ``qddot = -k qdot``; with ``eq_only`` only the equality rows may be active.
 
@@ -274,8 +276,6 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
     m, n, k = sh.m, sh.n, sh.k
     phi, psi, sgn, active, lg, a, b = w.phi, w.psi, w.sgn, w.active, w.lg, w.a, w.b
     for i in range(m):
-        allowed = eq[i] != 0 or not eq_only
-        active[i] = 1.0 if allowed and (eq[i] != 0 or phi[i] > 0.0) else 0.0
         if eq[i] == 0:
             sgn[i] = 1.0
         else:
@@ -298,33 +298,57 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
         nlev = 3
     x = w.qddot
     u1p, ts = sp[U1P], sp[TS]
-    while True:
-        m1 = 0
-        for i in range(m):  # A_1 = L_g phi, b_1 = -u_1+ sign (eqs. 19, 27)
-            if active[i] != 0.0:
-                for j in range(n):
-                    a[m1, j] = lg[i, j]
-                b[m1] = -u1p * sgn[i]
-                m1 += 1
-        lev[0, 0], lev[0, 1], lev[0, 2] = 0, m1, 0
-        priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False, True)
-        if not sh.predictive:
-            break
-        entering = False
-        for i in range(_own_rows(sh)):
-            if active[i] == 0.0 and (eq[i] != 0 or not eq_only) and psi[i] + ts * _dot(lg[i], x) > 0.0:
-                active[i] = 1.0
-                entering = True
-        if has_speed_rows(sh):
-            for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
-                if active[i] == 0.0 and not eq_only and psi[i] + ts * _speed_row_dot(sh.speed[i], x) > 0.0:
-                    active[i] = 1.0
-                    entering = True
-        if not entering:
-            break
+    # Predictive switching: a first pass adds every entering row at once; if that set is
+    # not met, a second pass adds them one at a time, the largest prediction first.
     residual = 0.0
-    for i in range(m1):
-        residual = max(residual, abs(_dot(a[i], x) - b[i]))
+    for one_at_a_time in (False, True):
+        for i in range(m):
+            allowed = eq[i] != 0 or not eq_only
+            active[i] = 1.0 if allowed and (eq[i] != 0 or phi[i] > 0.0) else 0.0
+        while True:
+            m1 = 0
+            for i in range(m):  # A_1 = L_g phi, b_1 = -u_1+ sign (eqs. 19, 27)
+                if active[i] != 0.0:
+                    for j in range(n):
+                        a[m1, j] = lg[i, j]
+                    b[m1] = -u1p * sgn[i]
+                    m1 += 1
+            lev[0, 0], lev[0, 1], lev[0, 2] = 0, m1, 0
+            priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False, True)
+            if not sh.predictive:
+                break
+            entering = False
+            best, best_i = 0.0, -1
+            for i in range(_own_rows(sh)):
+                if active[i] == 0.0 and (eq[i] != 0 or not eq_only):
+                    pred = psi[i] + ts * _dot(lg[i], x)
+                    if pred > 0.0:
+                        entering = True
+                        if one_at_a_time:
+                            if pred > best:
+                                best, best_i = pred, i
+                        else:
+                            active[i] = 1.0
+            if has_speed_rows(sh):
+                for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
+                    if active[i] == 0.0 and not eq_only:
+                        pred = psi[i] + ts * _speed_row_dot(sh.speed[i], x)
+                        if pred > 0.0:
+                            entering = True
+                            if one_at_a_time:
+                                if pred > best:
+                                    best, best_i = pred, i
+                            else:
+                                active[i] = 1.0
+            if not entering:
+                break
+            if one_at_a_time:
+                active[best_i] = 1.0
+        residual = 0.0
+        for i in range(m1):
+            residual = max(residual, abs(_dot(a[i], x) - b[i]))
+        if not sh.predictive or residual <= sp[L1_TOL] * u1p:
+            break
     return residual
 
 

@@ -94,6 +94,10 @@ class SupervisorConfig:
             qddot_c(k-1)] + T_s L_g phi qddot_c``: an inequality joins the active
             set as soon as the tentative command would carry it past zero, and
             an equality switches on the sign the drift alone would give it.
+            When the rows so added cannot all be met (dependent rows with
+            conflicting targets, as a joint-speed row and a position row of the
+            same joints), they are added again one at a time, the largest
+            predicted phi(k+1) first, before level 1 counts as infeasible.
             See docs/reproduction.md for why and for the two side by side.
         level1_tolerance: The safe stop triggers when an active level-1 row is
             met worse than this fraction of ``u_1+`` (``|A_1 x - b_1| > tol u_1+``).
@@ -613,14 +617,26 @@ class Supervisor:
         lams = (
             self.damping[: 1 + len(lower)] if len(lower) < self.damping.size else self.damping[[0] + [-1] * len(lower)]
         )
-        while True:
-            a1, b1 = rows.equations(active, sign, u_plus)
-            sol = priority_solve([(a1, b1), *list(lower)], lams, cfg.projector_rtol)
-            if cfg.switching != "predictive":
+        base = active
+        # With predictive switching, a first pass adds every entering row at once. If that
+        # set cannot be met (its rows dependent, with conflicting targets), a second pass adds
+        # them one at a time, the largest predicted phi(k+1) first, before level 1 counts as
+        # infeasible: an inequality the others already carry back needs no row of its own.
+        for one_at_a_time in (False, True):
+            active = base
+            while True:
+                a1, b1 = rows.equations(active, sign, u_plus)
+                sol = priority_solve([(a1, b1), *list(lower)], lams, cfg.projector_rtol)
+                if cfg.switching != "predictive":
+                    break
+                pred = np.where(allowed & ~active, psi + cfg.sample_time * (rows.lg @ sol.x), -np.inf)
+                entering = pred > 0.0
+                if not np.any(entering):
+                    break
+                if one_at_a_time:
+                    entering = np.arange(pred.size) == np.argmax(pred)
+                active = active | entering
+            residual = float(np.max(np.abs(sol.residuals[0]))) if b1.size else 0.0
+            if cfg.switching != "predictive" or residual <= cfg.level1_tolerance * u_plus:
                 break
-            entering = allowed & ~active & (psi + cfg.sample_time * (rows.lg @ sol.x) > 0.0)
-            if not np.any(entering):
-                break
-            active = active | entering
-        residual = float(np.max(np.abs(sol.residuals[0]))) if b1.size else 0.0
         return sol.x, active, residual
