@@ -255,6 +255,23 @@ def level2_rows(sh, prm, qdot, offset, st, w):
 
 # -------------------------------------------------------------- the solve
 @kernel
+def _enter(active, i, pred, one_at_a_time, best, best_i):
+    """The entering test of row i with prediction ``pred = phi(k+1)``: if it passes zero, the
+    row joins at once, or, one at a time, competes with ``(best, best_i)`` for the next place.
+
+    Returns:
+        ``(entering, best, best_i)``.
+    """
+    if not pred > 0.0:
+        return False, best, best_i
+    if not one_at_a_time:
+        active[i] = 1.0
+    elif pred > best:
+        return True, pred, i
+    return True, best, best_i
+
+
+@kernel
 def solve(sh, prm, qdot, brake_levels, eq_only, w):
     """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13): ``Supervisor._solve``.
 
@@ -321,25 +338,14 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
             best, best_i = 0.0, -1
             for i in range(_own_rows(sh)):
                 if active[i] == 0.0 and (eq[i] != 0 or not eq_only):
-                    pred = psi[i] + ts * _dot(lg[i], x)
-                    if pred > 0.0:
-                        entering = True
-                        if one_at_a_time:
-                            if pred > best:
-                                best, best_i = pred, i
-                        else:
-                            active[i] = 1.0
+                    hit, best, best_i = _enter(active, i, psi[i] + ts * _dot(lg[i], x), one_at_a_time, best, best_i)
+                    entering = entering or hit
             if has_speed_rows(sh):
                 for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
                     if active[i] == 0.0 and not eq_only:
                         pred = psi[i] + ts * _speed_row_dot(sh.speed[i], x)
-                        if pred > 0.0:
-                            entering = True
-                            if one_at_a_time:
-                                if pred > best:
-                                    best, best_i = pred, i
-                            else:
-                                active[i] = 1.0
+                        hit, best, best_i = _enter(active, i, pred, one_at_a_time, best, best_i)
+                        entering = entering or hit
             if not entering:
                 break
             if one_at_a_time:
