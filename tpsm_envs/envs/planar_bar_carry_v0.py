@@ -200,9 +200,8 @@ class PlanarBarCarryEnv(BarCarryEnv):
     drift (its ``K qdot^T H qdot`` part) passes ``u_1+`` (eq. 20) and the bar
     left its band (6 of 2,001 stress episodes within eq. 20). With it, the
     stress run of docs/reliability.md has no step beyond the band within eq.
-    (20) but those a bounded disturbance's own one-sample term explains; the
-    price is a rare safe stop (``level1_infeasible``) when the limits and the
-    rigid bar cannot all be met. ``scenario_overrides={"qdot_max":
+    (20) but those a bounded disturbance's own one-sample term explains, and
+    no safe stop. ``scenario_overrides={"qdot_max":
     None}`` removes the limits; a number or 6 numbers replace them.
 
     ## Version History
