@@ -628,3 +628,59 @@ def test_dependent_rows_entering_together_do_not_stop_the_planar_run(backend):
     assert not first.aborted and not out.aborted, eng.reason
     assert first.max_excess == 0.0 and out.max_excess == 0.0
     assert out.max_abs_qdot <= 8.7 * 1.001
+
+
+def test_the_second_pass_adds_the_largest_prediction_first():
+    """Two joints at rest 1e-4 below ``q0 <= 0.5``, ``q0 + q1 <= 1`` and ``q1 <= 0.5`` (in that
+    order), level 2 pushing both to 1.5 (qddot = 25 each). All three would cross within a tick
+    (predictions 1.15e-3, 2.3e-3, 1.15e-3); together they ask ``K qddot = -u+`` of q0, q1 and
+    their sum, which least squares misses by u+/3, beyond a tolerance of 0.25 u+. One at a
+    time, the sum row (the largest, neither first nor last) goes first, and alone it brings
+    both joints back (qddot = -50 each), so the others never enter; taking the first or the
+    last candidate instead would end with the two joint rows."""
+    rows = [
+        FunctionConstraint("q0_max", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0, 0.0]], 1, K),
+        FunctionConstraint("sum_max", lambda q, t: [q[0] + q[1] - 1.0], lambda q, t: [[1.0, 1.0]], 1, K),
+        FunctionConstraint("q1_max", lambda q, t: [q[1] - 0.5], lambda q, t: [[0.0, 1.0]], 1, K),
+    ]
+    out = {}
+    for tol in (0.4, 0.25):
+        sup = small_supervisor(
+            rows,
+            ConstantPath((1.5, 1.5)),
+            n=2,
+            u_plus=U_PLUS,
+            sample_time=TS,
+            damping=(0.0, 0.01),
+            level1_tolerance=tol,
+        )
+        run = run_closed_loop(sup, [0.5 - 1e-4] * 2, [0.0, 0.0], 1)
+        assert not run["aborted"][0]
+        out[tol] = (run["active"][0].tolist(), run["qddot"][0], run["level1_residual"][0])
+    # All at once (accepted under 0.4): the three rows, missed by u+/3.
+    assert out[0.4][0] == [True, True, True]
+    assert out[0.4][2] == pytest.approx(U_PLUS / 3, rel=1e-6)
+    # One at a time (0.25): the sum row alone, met exactly.
+    assert out[0.25][0] == [False, True, False]
+    np.testing.assert_allclose(out[0.25][1], [-50.0, -50.0], rtol=1e-9)
+    assert out[0.25][2] < 1e-9
+
+
+@pytest.mark.parametrize("row", [1, 7, 14, 20, 25])
+def test_a_nan_prediction_never_enters_and_both_engines_agree(row):
+    """A restored memory with NaN in ``lgx_prev`` makes that row's prediction NaN: it never
+    joins the active set, in either pass, on either engine (the row is far inside its limit)."""
+    from tpsm_envs.engine import ReferenceEngine
+    from tpsm_envs.fast import FastEngine
+
+    got = []
+    for engine in (ReferenceEngine, FastEngine):
+        sc, st = _dependent_rows_case()
+        st["supervisor"].lgx_prev[row] = np.nan
+        eng = engine(sc)
+        eng.set_state(st)
+        out = eng.run(1)
+        names = sc.supervisor.level1.row_names
+        got.append([names[i] for i in np.flatnonzero(out.active_last)])
+        assert not out.aborted
+    assert got[0] == got[1] == ["bar_length", "x_max[5]", "bar_angle", "joint_speed.min[4]"]

@@ -260,15 +260,15 @@ def _enter(active, i, pred, one_at_a_time, best, best_i):
     row joins at once, or, one at a time, competes with ``(best, best_i)`` for the next place.
 
     Returns:
-        ``(entering, best, best_i)``.
+        ``(entering, best, best_i)``, entering 1 or 0 (a NaN prediction never enters).
     """
     if not pred > 0.0:
-        return False, best, best_i
+        return 0, best, best_i
     if not one_at_a_time:
         active[i] = 1.0
     elif pred > best:
-        return True, pred, i
-    return True, best, best_i
+        return 1, pred, i
+    return 1, best, best_i
 
 
 @kernel
@@ -318,6 +318,7 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
     # Predictive switching: a first pass adds every entering row at once; if that set is
     # not met, a second pass adds them one at a time, the largest prediction first.
     residual = 0.0
+    several = False  # the first pass added two rows at once (else the second would repeat it)
     for one_at_a_time in (False, True):
         for i in range(m):
             allowed = eq[i] != 0 or not eq_only
@@ -334,26 +335,27 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
             priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False, True)
             if not sh.predictive:
                 break
-            entering = False
+            entering = 0
             best, best_i = 0.0, -1
             for i in range(_own_rows(sh)):
                 if active[i] == 0.0 and (eq[i] != 0 or not eq_only):
                     hit, best, best_i = _enter(active, i, psi[i] + ts * _dot(lg[i], x), one_at_a_time, best, best_i)
-                    entering = entering or hit
+                    entering += hit
             if has_speed_rows(sh):
                 for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
                     if active[i] == 0.0 and not eq_only:
                         pred = psi[i] + ts * _speed_row_dot(sh.speed[i], x)
                         hit, best, best_i = _enter(active, i, pred, one_at_a_time, best, best_i)
-                        entering = entering or hit
-            if not entering:
+                        entering += hit
+            if entering == 0:
                 break
+            several = several or entering > 1
             if one_at_a_time:
                 active[best_i] = 1.0
         residual = 0.0
         for i in range(m1):
             residual = max(residual, abs(_dot(a[i], x) - b[i]))
-        if not sh.predictive or residual <= sp[L1_TOL] * u1p:
+        if not sh.predictive or residual <= sp[L1_TOL] * u1p or not several:
             break
     return residual
 

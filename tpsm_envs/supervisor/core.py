@@ -574,7 +574,10 @@ class Supervisor:
         """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
 
         Keeps as much of level 1 as can still be met: all of it; else its
-        equalities only; else none (a pure joint-space brake). Dropping the
+        equalities only; else none (a pure joint-space brake). Each of these
+        solves is :meth:`_solve`, with its second, one-row-at-a-time pass; a
+        brake rarely makes rows enter by prediction, so there it is a safety
+        net that the tests do not reach. Dropping the
         inequalities is safe while braking: with ``phi = sigma + K sigma_dot <= 0``
         at the stop, a brake of rate k > 1/K ends, to first order, at
         ``sigma <= sigma(0) (1 - 1/(k K))``, still inside (Section 5.3.1: "we have
@@ -622,6 +625,8 @@ class Supervisor:
         # set cannot be met (its rows dependent, with conflicting targets), a second pass adds
         # them one at a time, the largest predicted phi(k+1) first, before level 1 counts as
         # infeasible: an inequality the others already carry back needs no row of its own.
+        # (If the first pass never added two rows at once, the second would repeat it.)
+        several = False
         for one_at_a_time in (False, True):
             active = base
             while True:
@@ -630,13 +635,14 @@ class Supervisor:
                 if cfg.switching != "predictive":
                     break
                 pred = np.where(allowed & ~active, psi + cfg.sample_time * (rows.lg @ sol.x), -np.inf)
-                entering = pred > 0.0
+                entering = pred > 0.0  # a NaN prediction (a non-finite memory) never enters
                 if not np.any(entering):
                     break
+                several |= int(np.count_nonzero(entering)) > 1
                 if one_at_a_time:
-                    entering = np.arange(pred.size) == np.argmax(pred)
+                    entering = np.arange(pred.size) == np.argmax(np.where(entering, pred, -np.inf))
                 active = active | entering
             residual = float(np.max(np.abs(sol.residuals[0]))) if b1.size else 0.0
-            if cfg.switching != "predictive" or residual <= cfg.level1_tolerance * u_plus:
+            if cfg.switching != "predictive" or residual <= cfg.level1_tolerance * u_plus or not several:
                 break
         return sol.x, active, residual
