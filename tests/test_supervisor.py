@@ -17,6 +17,7 @@ import pytest
 from helpers import ConstantPath, RampPath, run_closed_loop, small_supervisor
 
 from tpsm_envs import scenarios
+from tpsm_envs.backends import make_engine
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor import (
     AbortReason,
@@ -581,7 +582,15 @@ def _dependent_rows_case(**overrides):
     return sc, state
 
 
+#: The rows entering together in that state, and those the one-at-a-time pass keeps.
 DEPENDENT = ["bar_length", "x_max[5]", "bar_angle", "joint_speed.max[3]", "joint_speed.min[4]"]
+ONE_AT_A_TIME = ["bar_length", "x_max[5]", "bar_angle", "joint_speed.min[4]"]
+
+
+def _row_names(sc, mask) -> list[str]:
+    """The level-1 row names where ``mask`` is true."""
+    names = sc.supervisor.level1.row_names
+    return [names[i] for i in np.flatnonzero(mask)]
 
 
 def test_rows_entering_together_that_cannot_all_be_met_are_added_one_at_a_time():
@@ -594,15 +603,14 @@ def test_rows_entering_together_that_cannot_all_be_met_are_added_one_at_a_time()
         sc, st = _dependent_rows_case(level1_tolerance=tol)
         state = st["supervisor"].copy()
         info = sc.supervisor.tick(state, st["q"], st["qdot"])
-        names = sc.supervisor.level1.row_names
-        rows_of[tol] = [names[i] for i in np.flatnonzero(info.active)]
+        rows_of[tol] = _row_names(sc, info.active)
         assert not info.aborted, (tol, info.reason)
         if tol == 0.99:
             assert 0.9 * 10.0 < info.level1_residual < 0.99 * 10.0
         else:
             assert info.level1_residual < 1e-3 * 10.0
     assert rows_of[0.99] == DEPENDENT
-    assert rows_of[0.5] == ["bar_length", "x_max[5]", "bar_angle", "joint_speed.min[4]"]
+    assert rows_of[0.5] == ONE_AT_A_TIME
 
 
 @pytest.mark.parametrize("backend", ["reference", "fast"])
@@ -610,20 +618,11 @@ def test_dependent_rows_entering_together_do_not_stop_the_planar_run(backend):
     """Before the second pass, this state latched a ``level1_infeasible`` safe stop (the
     neutral planar episode ended at ~5.14 s in some round-off draws). Both engines now go on,
     with every level-1 row within the band, and pick the same rows."""
-    from tpsm_envs.engine import ReferenceEngine
-    from tpsm_envs.fast import FastEngine
-
     sc, st = _dependent_rows_case()
-    eng = (ReferenceEngine if backend == "reference" else FastEngine)(sc)
+    eng = make_engine(sc, backend)
     eng.set_state(st)
     first = eng.run(1)
-    names = sc.supervisor.level1.row_names
-    assert [names[i] for i in np.flatnonzero(first.active_last)] == [
-        "bar_length",
-        "x_max[5]",
-        "bar_angle",
-        "joint_speed.min[4]",
-    ]
+    assert _row_names(sc, first.active_last) == ONE_AT_A_TIME
     out = eng.run(400)
     assert not first.aborted and not out.aborted, eng.reason
     assert first.max_excess == 0.0 and out.max_excess == 0.0
@@ -670,17 +669,13 @@ def test_the_second_pass_adds_the_largest_prediction_first():
 def test_a_nan_prediction_never_enters_and_both_engines_agree(row):
     """A restored memory with NaN in ``lgx_prev`` makes that row's prediction NaN: it never
     joins the active set, in either pass, on either engine (the row is far inside its limit)."""
-    from tpsm_envs.engine import ReferenceEngine
-    from tpsm_envs.fast import FastEngine
-
     got = []
-    for engine in (ReferenceEngine, FastEngine):
+    for backend in ("reference", "fast"):
         sc, st = _dependent_rows_case()
         st["supervisor"].lgx_prev[row] = np.nan
-        eng = engine(sc)
+        eng = make_engine(sc, backend)
         eng.set_state(st)
         out = eng.run(1)
-        names = sc.supervisor.level1.row_names
-        got.append([names[i] for i in np.flatnonzero(out.active_last)])
+        got.append(_row_names(sc, out.active_last))
         assert not out.aborted
-    assert got[0] == got[1] == ["bar_length", "x_max[5]", "bar_angle", "joint_speed.min[4]"]
+    assert got[0] == got[1] == ONE_AT_A_TIME
