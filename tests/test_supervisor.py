@@ -629,6 +629,25 @@ def test_dependent_rows_entering_together_do_not_stop_the_planar_run(backend):
     assert out.max_abs_qdot <= 8.7 * 1.001
 
 
+def _two_joint_limits(level1_tolerance: float):
+    """Two joints, level 1 ``q0 <= 0.5``, ``q0 + q1 <= 1`` and ``q1 <= 0.5`` (in that order),
+    level 2 driving both joints to 1.5."""
+    rows = [
+        FunctionConstraint("q0_max", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0, 0.0]], 1, K),
+        FunctionConstraint("sum_max", lambda q, t: [q[0] + q[1] - 1.0], lambda q, t: [[1.0, 1.0]], 1, K),
+        FunctionConstraint("q1_max", lambda q, t: [q[1] - 0.5], lambda q, t: [[0.0, 1.0]], 1, K),
+    ]
+    return small_supervisor(
+        rows,
+        ConstantPath((1.5, 1.5)),
+        n=2,
+        u_plus=U_PLUS,
+        sample_time=TS,
+        damping=(0.0, 0.01),
+        level1_tolerance=level1_tolerance,
+    )
+
+
 def test_the_second_pass_adds_the_largest_prediction_first():
     """Two joints at rest 1e-4 below ``q0 <= 0.5``, ``q0 + q1 <= 1`` and ``q1 <= 0.5`` (in that
     order), level 2 pushing both to 1.5 (qddot = 25 each). All three would cross within a tick
@@ -637,22 +656,9 @@ def test_the_second_pass_adds_the_largest_prediction_first():
     time, the sum row (the largest, neither first nor last) goes first, and alone it brings
     both joints back (qddot = -50 each), so the others never enter; taking the first or the
     last candidate instead would end with the two joint rows."""
-    rows = [
-        FunctionConstraint("q0_max", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0, 0.0]], 1, K),
-        FunctionConstraint("sum_max", lambda q, t: [q[0] + q[1] - 1.0], lambda q, t: [[1.0, 1.0]], 1, K),
-        FunctionConstraint("q1_max", lambda q, t: [q[1] - 0.5], lambda q, t: [[0.0, 1.0]], 1, K),
-    ]
     out = {}
     for tol in (0.4, 0.25):
-        sup = small_supervisor(
-            rows,
-            ConstantPath((1.5, 1.5)),
-            n=2,
-            u_plus=U_PLUS,
-            sample_time=TS,
-            damping=(0.0, 0.01),
-            level1_tolerance=tol,
-        )
+        sup = _two_joint_limits(tol)
         run = run_closed_loop(sup, [0.5 - 1e-4] * 2, [0.0, 0.0], 1)
         assert not run["aborted"][0]
         out[tol] = (run["active"][0].tolist(), run["qddot"][0], run["level1_residual"][0])
@@ -663,6 +669,37 @@ def test_the_second_pass_adds_the_largest_prediction_first():
     assert out[0.25][0] == [False, True, False]
     np.testing.assert_allclose(out[0.25][1], [-50.0, -50.0], rtol=1e-9)
     assert out[0.25][2] < 1e-9
+
+
+def test_the_brake_uses_the_second_pass_before_dropping_the_inequalities():
+    """After a safe stop, the brake (Supervisor._brake) solves level 1 with the same two
+    passes before it gives up the inequalities.
+
+    The three rows of the test above, the joints at rest 1e-4 below them and the supervisor
+    already braking. The memory holds a drift over the last sample, as a push on both
+    joints (a disturbance, eq. 5) leaves it: 2e-4 on each joint row, 4e-4 on the sum row.
+    So all three would cross within a tick (predictions 1e-4, 2e-4, 1e-4), although the
+    brake itself asks for nothing (qdot = 0). All at once they are
+    missed by u+/3, beyond the tolerance of 0.25 u+. One at a time, the sum row goes first
+    and alone brings both joints back (qddot = -50 each). Without the second pass the brake
+    would drop every inequality (its fallback) and command qddot = 0, letting the push carry
+    the joints over their limits."""
+    sup = _two_joint_limits(0.25)
+    q, qdot = np.array([0.5 - 1e-4] * 2), np.zeros(2)
+    state = sup.initial_state(q, qdot)
+    phi = state.phi_prev.copy()
+    np.testing.assert_allclose(phi, [-1e-4, -2e-4, -1e-4], atol=1e-15)
+    pushed = phi - np.array([2e-4, 4e-4, 2e-4])  # phi(k-1): the push, as the drift measures it
+    state.phi_prev = pushed
+    state.aborted, state.reason = True, "excursion"
+    info = sup.tick(state, q, qdot)
+    assert info.aborted and info.reason == "excursion"
+    assert info.active.tolist() == [False, True, False]
+    np.testing.assert_allclose(info.qddot, [-U_PLUS / (2 * K)] * 2, rtol=1e-9)
+    assert info.level1_residual < 1e-9
+    # Each row's predicted phi(k+1) with this command is below zero: the push is taken back.
+    pred = phi + (phi - pushed) + TS * np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]) @ (K * info.qddot)
+    assert np.all(pred < 0.0), pred
 
 
 @pytest.mark.parametrize("row", [1, 7, 14, 20, 25])

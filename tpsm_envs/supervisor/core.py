@@ -575,9 +575,10 @@ class Supervisor:
 
         Keeps as much of level 1 as can still be met: all of it; else its
         equalities only; else none (a pure joint-space brake). Each of these
-        solves is :meth:`_solve`, with its second, one-row-at-a-time pass; a
-        brake rarely makes rows enter by prediction, so there it is a safety
-        net that the tests do not reach. Dropping the
+        solves is :meth:`_solve`, with its second, one-row-at-a-time pass: rows
+        that a disturbance pushes across together while the joints brake, and
+        that cannot all be met, are kept one at a time before the inequalities
+        are given up. Dropping the
         inequalities is safe while braking: with ``phi = sigma + K sigma_dot <= 0``
         at the stop, a brake of rate k > 1/K ends, to first order, at
         ``sigma <= sigma(0) (1 - 1/(k K))``, still inside (Section 5.3.1: "we have
