@@ -560,7 +560,8 @@ def test_termination_on_path_end():
 
 
 def test_termination_on_safe_stop():
-    env = make(PLANAR, scenario_overrides={"u1_plus": 0.05})  # far too weak to hold level 1 (eq. 20)
+    # Far too weak to hold level 1 (eq. 20), with eq. (27) as written (no amplitude beyond u1+).
+    env = make(PLANAR, scenario_overrides={"u1_plus": 0.05, "max_amplitude": 1.0})
     obs, _ = env.reset()
     for _ in range(200):
         obs, _, terminated, _, info = env.step(neutral(env))

@@ -112,10 +112,10 @@ def test_neutral_planar_episodes_finish_from_round_off_moved_starts():
     joint-speed limits, several of these 24 starts (moved by up to 1e-7 rad) used to end in a
     ``level1_infeasible`` safe stop at ~5.14 s: dependent rows entering together (x_max[5]
     with the speed rows of the joints it moves), which level 1 now adds one at a time
-    (``SupervisorConfig.switching``). Every one finishes the path without a stop. (These 24
-    stay in the band; a reviewer found, in 1 of 2,000 other starts, the bar-length row 4
-    bands out for 0.06 s at ~5.3 s, with or without the limits and the change: the round-off
-    spread of docs/reproduction.md. The bound below allows that.)"""
+    (``SupervisorConfig.switching``). Every one finishes the path without a stop, within a
+    band of the band. (Over 2,000 such starts with these limits, eq. 27 as written left the
+    band by up to 12.6 bands and stopped 4 of them; with the amplitude ceiling, at most
+    0.33 band and none: docs/reproduction.md, benchmarks/results/roundoff.json.)"""
     q0 = np.array(scenarios.params_for("planar").q0)
     rng = np.random.default_rng(21)
     ends = []
@@ -127,7 +127,7 @@ def test_neutral_planar_episodes_finish_from_round_off_moved_starts():
         info = infos[-1]
         ends.append((info["t"], info["shield"]["reason"]))
         assert terminated and info["is_success"] and not info["shield"]["abort"], ends[-1]
-        assert max(i["shield"]["max_excess"] for i in infos) < 6 * scenarios.params_for("planar").band
+        assert max(i["shield"]["max_excess"] for i in infos) < scenarios.params_for("planar").band
     assert all(6.2 < t < 6.3 for t, _ in ends)
 
 

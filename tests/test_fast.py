@@ -191,13 +191,14 @@ def test_level_3_damping_windowed():
 
 def test_eq42_with_and_without_the_equalities_windowed():
     """``count_equalities`` (eq. 42 counting the two-sided rows or not, the literal reading): a joint
-    disturbance of 10 rad/s^2 (beyond eq. 20) pushes the bar-length row out of its band on
-    consecutive samples, so the flag changes f_AR (by up to 0.8 before the excursion stop at
-    ~0.65 s); the fast tick follows the reference with the flag on and off."""
+    disturbance of 10 rad/s^2 (beyond eq. 20, with eq. 27 as written: ``max_amplitude=1``) pushes
+    the bar-length row out of its band on consecutive samples, so the flag changes f_AR (by up to
+    0.8 before the excursion stop at ~0.65 s); the fast tick follows the reference with the flag on
+    and off."""
     f_ar = []
     for flag in (True, False):
         dist = SinusoidalDisturbance.random(6, amplitude=10.0, rng=np.random.default_rng(3), max_frequency=3.0)
-        sc = scenarios.make("planar", count_equalities=flag, disturbance=dist)
+        sc = scenarios.make("planar", count_equalities=flag, disturbance=dist, max_amplitude=1.0)
         ref = _reference_windows(sc, ticks=1_400)
         assert ref["summaries"][-1].reason == "excursion"
         _assert_within(_windowed(sc, ref))
@@ -354,11 +355,12 @@ def _brake_stages(sc, rec):
 
 
 def test_safe_stop_brake_cascade_matches_reference():
-    """A disturbance beyond what u_1+ dominates (eq. 20) trips the safe stop; the brake then
+    """A disturbance beyond what u_1+ dominates (eq. 20; eq. 27 as written, ``max_amplitude=1``)
+    trips the safe stop; the brake then
     keeps all of level 1, its equalities only, or none (Supervisor._brake): every stage
     occurs here, and the fast engine follows the reference through them, windowed."""
     dist = SinusoidalDisturbance(amplitude=(100.0,) * 12, frequency=(1.0,) * 12, phase=(0.0,) * 12)
-    sc = scenarios.make("puma", disturbance=dist)
+    sc = scenarios.make("puma", disturbance=dist, max_amplitude=1.0)
     with np.errstate(all="ignore"):
         ref = _reference_windows(sc, ticks=4_000)
     assert ref["summaries"][-1].reason == AbortReason.EXCURSION
@@ -367,9 +369,9 @@ def test_safe_stop_brake_cascade_matches_reference():
 
 
 def test_safe_stop_until_stopped_matches_reference():
-    """A stop that brakes to rest: the same abort tick, reason, stop and trajectory."""
+    """A stop that brakes to rest (eq. 27 as written): the same abort tick, reason, stop and trajectory."""
     dist = SinusoidalDisturbance(amplitude=(400.0,) * 12, frequency=(1.0,) * 12, phase=(3.0,) * 12)
-    sc = scenarios.make("puma", disturbance=dist)
+    sc = scenarios.make("puma", disturbance=dist, max_amplitude=1.0)
     ref, fast = ReferenceEngine(sc), FastEngine(sc)
     ra, fa = Recorder(1000, 12, 6, 14), Recorder(1000, 12, 6, 14)
     a = ref.run(1000, recorder=ra, until_stopped=True)

@@ -540,9 +540,11 @@ def test_u1_plus_too_small_for_the_speed_stops_on_the_tick_phi_passes_the_excurs
     :func:`rest_ticks` of the speed at the stop; the inequality constraints themselves (sigma <= 0)
     hold while braking. With u1+ = 2 the bar-length row leaves its band on the negative side
     (phi < -10 Ts u1+), so an engine that checked phi instead of |phi| for equalities would not stop.
-    Both engines (the fast one's safe stop is its own code).
+    Both engines (the fast one's safe stop is its own code). Eq. (27) as written
+    (``max_amplitude=1``): the default ceiling would hold the band longer (see
+    test_the_amplitude_ceiling_holds_what_u1_plus_alone_cannot).
     """
-    sc = scenarios.make("planar", u1_plus=u1_plus)
+    sc = scenarios.make("planar", u1_plus=u1_plus, max_amplitude=1.0)
     eng = make_engine(sc, engine)
     rec = Recorder(12_416, eng.n, eng.k, eng.m)
     summary = eng.run(12_416, recorder=rec)
@@ -579,8 +581,119 @@ def test_level1_tolerance_sets_how_much_of_u1_plus_a_row_may_miss(engine, tolera
         assert summary.reason == AbortReason.LEVEL1_INFEASIBLE and latched[0] == latch_tick
 
 
+#: A start of the paper's planar run moved by up to 1e-7 rad per joint (one of 2,000 draws) where
+#: the rigid bar's drift passes u1+ at ~5.15 s: with eq. (27) as written it ends in a safe stop.
+ROUND_OFF_STOP_Q0 = (
+    1.5707962453432784,
+    0.49299999022158336,
+    -1.905599996752266,
+    1.570796388562536,
+    -1.4125999244779697,
+    1.9055999305318454,
+)
+
+
+def _pushed_joint(max_amplitude: float, push: float, ticks: int = 400):
+    """One joint at rest at q = 0.4, level 2 holding it there, the limit ``q <= 0.5`` (eq. 24,
+    K = 0.1 s) and a constant joint disturbance ``push`` [rad/s^2] (eq. 5) driving it into the
+    limit. The row's drift, ``K push`` per second, exceeds u1+ = 10 (eq. 20) for push > 100.
+    Returns the largest phi / band and whether the safe stop latched."""
+    from tpsm_envs.supervisor import JointPositionLimits
+
+    limit = JointPositionLimits([0], lower=[-10.0], upper=[0.5], approach_time=0.1)
+    sup = small_supervisor(
+        [limit],
+        ConstantPath((0.4,)),
+        n=1,
+        u_plus=10.0,
+        sample_time=5e-4,
+        damping=(0.0, 0.01),  # an exact level 1: the ceiling holds phi, a damped one would let it creep
+        max_amplitude=max_amplitude,
+    )
+    ts = sup.config.sample_time
+    q, qdot = np.array([0.4]), np.array([0.0])
+    state = sup.initial_state(q, qdot, f_ar=1.0)
+    worst = -np.inf
+    for _ in range(ticks):
+        info = sup.tick(state, q, qdot)
+        worst = max(worst, float(info.phi[0]))
+        acc = info.qddot + push  # the zero-order hold of the command, plus the disturbance
+        q, qdot = q + ts * qdot + 0.5 * ts**2 * acc, qdot + ts * acc
+    return worst / sup.band, state.aborted
+
+
+@pytest.mark.parametrize(
+    ("max_amplitude", "push", "held"),
+    [(1.0, 80.0, True), (1.0, 150.0, False), (2.0, 150.0, True), (2.0, 250.0, False), (5.0, 450.0, True)],
+)
+def test_the_amplitude_ceiling_holds_a_row_whose_drift_outruns_u1_plus(max_amplitude, push, held):
+    """SupervisorConfig.max_amplitude: a row whose drift pushes it faster than u1+ takes back
+    (eq. 20 fails) gets the amplitude that cancels the drift, up to ``max_amplitude u1+``. A push of
+    K d = 8 per second is held by u1+ = 10 alone; 15 needs the ceiling (2: up to 20), 25 passes a
+    ceiling of 20 and leaves the band (up to the excursion stop), 45 is held by the default 5."""
+    worst, aborted = _pushed_joint(max_amplitude, push)
+    if held:
+        assert worst <= 1.05 and not aborted, worst
+    else:
+        assert worst > 1.5 or aborted, worst
+
+
+def test_the_amplitude_ceiling_holds_what_u1_plus_alone_cannot():
+    """The paper's planar run from a start moved by round-off (ROUND_OFF_STOP_Q0): in the x-limit
+    and bar-angle phase the joints move fast enough that the rigid bar's drift needs up to ~2.8 u1+
+    (eq. 20). Eq. (27) as written (``max_amplitude=1``) lets the bar-length row leave its band and
+    ends in an ``excursion`` safe stop at ~5.15 s; with the default ceiling (5 u1+) the path is
+    finished with every row in the band. Both engines."""
+    for engine in ("reference", "fast"):
+        ends = {}
+        for amp in (1.0, 5.0):
+            sc = scenarios.make("planar", q0=ROUND_OFF_STOP_Q0, max_amplitude=amp)
+            eng = make_engine(sc, engine)
+            summary = eng.run(12_500)
+            ends[amp] = (summary.aborted, summary.reason, summary.finished, summary.max_excess / sc.params.band)
+        assert ends[1.0][:2] == (True, AbortReason.EXCURSION), (engine, ends)
+        assert ends[5.0][:3] == (False, AbortReason.NONE, True) and ends[5.0][3] < 0.5, (engine, ends)
+
+
+def test_round_off_moved_paper_runs_finish_in_the_band():
+    """100 starts of the paper's planar run moved by up to 1e-7 rad per joint (fast batch engine).
+    Its last phase follows round-off (docs/reproduction.md), and with eq. (27) as written some
+    draws' bar-length row leaves the band by up to 9 bands (one ends in a safe stop); with the
+    default amplitude ceiling every draw finishes the path within half a band of it."""
+    from tpsm_envs.fast.engine import BatchEngine
+
+    q0 = np.array(scenarios.params_for("planar").q0)
+    rng = np.random.default_rng(11)
+    starts = [tuple(q0 + rng.uniform(-1e-7, 1e-7, q0.size)) for _ in range(100)]
+    band = scenarios.params_for("planar").band
+    worst = {}
+    for amp in (1.0, 5.0):
+        eng = BatchEngine([scenarios.make("planar", q0=s, max_amplitude=amp) for s in starts])
+        out = eng.run(12_500)
+        worst[amp] = float(np.max(out.max_excess)) / band
+        if amp == 5.0:
+            assert not np.any(out.aborted) and np.all(out.finished)
+    assert worst[1.0] > 3.0 and worst[5.0] < 0.5, worst
+
+
+def test_the_paper_runs_never_raise_the_amplitude():
+    """In both paper runs every active row's drift stays below u1+ (at most 0.57 u1+ in the 3R run,
+    0.07 in the PUMA run), so the ceiling never acts: the runs are the same bit for bit with
+    ``max_amplitude=1`` (eq. 27 as written). Fast engine, the whole runs."""
+    for name, ticks in (("planar", 12_500), ("puma", 50_200)):
+        recs = []
+        for amp in (1.0, 5.0):
+            sc = scenarios.make(name, max_amplitude=amp)
+            eng = make_engine(sc, "fast")
+            rec = Recorder(ticks, eng.n, eng.k, eng.m)
+            eng.run(ticks, recorder=rec)
+            recs.append(rec.arrays())
+        for key in ("q", "qdot", "qddot", "phi", "f_ar"):
+            np.testing.assert_array_equal(recs[0][key], recs[1][key], err_msg=f"{name} {key}")
+
+
 def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_safe_stop():
-    env = gym.make(PLANAR, backend=BACKEND, scenario_overrides={"u1_plus": 2.0})
+    env = gym.make(PLANAR, backend=BACKEND, scenario_overrides={"u1_plus": 2.0, "max_amplitude": 1.0})
     env.reset(seed=0)
     infos, terminated, truncated = run_until_terminated(env, 200)  # the stop latches at t ~ 3.2 s (step 161)
     info = infos[-1]
@@ -590,15 +703,22 @@ def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_saf
 
 def test_a_sphere_moving_into_the_bar_stops_before_contact():
     """PUMA, the path held still (speed 0), a sphere (R = 0.1 m + 0.1 m margin) rising at 3 m/s from
-    0.65 m under the bar: the shield lifts the bar out of its way until the joints move too fast for
-    the rigid-body rows, and then stops.
+    0.65 m under the bar: the shield lifts the bar out of its way. With eq. (27) as written
+    (``max_amplitude=1``) it does so until the joints move too fast for the rigid-body rows (their
+    drift passes u1+, eq. 20), and then stops; with the default ceiling (5 u1+) it holds every row
+    in the band for the whole 0.4 s, without a stop.
 
     Bounds: the stop latches no later than the first tick whose phi passes the excursion limit
     (N = 0), within 0.4 s (2,000 ticks; the sphere needs 0.15 s to reach the still bar's margin);
     no collision row's sigma is ever > 0 (no contact, before or while braking); the joints come to
     rest within :func:`rest_ticks`.
     """
-    sc = scenarios.make("puma", obstacle_center=(0.51, 1.11, -0.3), obstacle_velocity=(0.0, 0.0, 3.0), R_so=0.1)
+    kwargs = {"obstacle_center": (0.51, 1.11, -0.3), "obstacle_velocity": (0.0, 0.0, 3.0), "R_so": 0.1}
+    held = scenarios.make("puma", **kwargs)
+    eng = make_engine(held, "fast")
+    summary = eng.run(2000, Command(speed=0.0))
+    assert not summary.aborted and summary.max_excess == 0.0 and summary.max_sigma_ineq < 0.0
+    sc = scenarios.make("puma", max_amplitude=1.0, **kwargs)
     eng = ReferenceEngine(sc)
     rec = Recorder(2000, eng.n, eng.k, eng.m)
     summary = eng.run(2000, Command(speed=0.0), recorder=rec)
@@ -747,7 +867,9 @@ UNLIMITED_EXCURSIONS += [(PUMA, 2758)]
 def test_the_joint_speed_limits_keep_the_flagged_stress_episodes_in_the_band():
     """The episodes where the stretched planar arms (or PUMA bang-bang set points) drove the joints so
     fast that the rigid bar's drift passed u1+ (eq. 20): with the environments' default joint-speed
-    limits (eqs. 22-23) none leaves the band; without them (``qdot_max=None``) they do.
+    limits (eqs. 22-23) none leaves the band; without them (``qdot_max=None``) and with eq. (27) as
+    written (``max_amplitude=1``) they do. Without the limits, the default amplitude ceiling alone
+    keeps the episode checked within one band.
 
     Without the limits, episode 2002 (bang-bang set points, no disturbance) is the one checked:
     it left the band by 3.50-3.84 bands in each of 30 starts moved by up to 1e-7 rad, where
@@ -762,10 +884,13 @@ def test_the_joint_speed_limits_keep_the_flagged_stress_episodes_in_the_band():
         res = run_episode(spec, config)
         assert res.exception is None, res.exception
         assert res.excursion_steps == 0 and res.abort is None, (key, res.excursions, res.abort)
-    unlimited = dataclasses.replace(config, scenario_overrides={"qdot_max": None})
+    unlimited = dataclasses.replace(config, scenario_overrides={"qdot_max": None, "max_amplitude": 1.0})
     res = run_episode(specs[(PLANAR, 2002)], unlimited)
     assert res.excursion_steps >= 1 and res.worst_excess > 2.0 * unlimited_band(), res.excursions
     assert {x["row"] for x in res.excursions} == {"bar_length"}
+    ceiling_only = dataclasses.replace(config, scenario_overrides={"qdot_max": None})
+    res = run_episode(specs[(PLANAR, 2002)], ceiling_only)
+    assert res.abort is None and res.worst_excess < unlimited_band(), res.excursions
 
 
 def unlimited_band() -> float:

@@ -204,11 +204,10 @@ def test_planar_level1_within_band(planar):
     assert m["max_phi_ineq"] <= 0.05 * band  # max(phi_1,i) <= 0 within the band
     assert m["max_sigma_ineq"] < 0.0
     # Bar length, two-sided. phi_R: 1.025 bands in this run, but the 3R run's
-    # chattering decisions follow round-off (docs/reproduction.md): over 16 starts
-    # moved by one ulp to 1e-7 rad, max |phi_R| was 1.01-4.86 bands, so only a
-    # bound that holds across them is asserted. The bar-length error sigma_R stayed
-    # within Ts u1+ in every one (0.24-0.90 band).
-    assert m["max_abs_phi_eq"] <= 6 * band
+    # chattering decisions follow round-off (docs/reproduction.md): over 2,000 starts
+    # moved by up to 1e-7 rad, level 1 left the toleranced band by at most 1.01 bands
+    # (benchmarks/results/roundoff.json), so a bound that holds across them is asserted.
+    assert m["max_abs_phi_eq"] <= 2.5 * band
     assert m["max_abs_sigma_eq"] <= band  # bar length error within Ts u1+
     assert not m["aborted"]
 
@@ -325,11 +324,13 @@ def test_planar_joint_speeds_bounded(planar):
     """The paper's planar run peaks at 7.5 rad/s on robot 1 and 8.3 rad/s on robot 2. Robot 2's
     peak is in the last phase, which follows round-off: over 400 starts moved by up to 1e-7 rad
     it was 7.50-12.94 rad/s (99 % within 7.50-12.74; a reviewer's 1,500 draws: 7.26-13.5), while
-    robot 1's was 7.497 rad/s in every one. The bounds hold across that spread."""
+    robot 1's was 7.497 rad/s in every one. Over 2,000 draws the fastest joint peaked at up to
+    15.11 rad/s (99 % below 13.94; benchmarks/results/roundoff.json): where the amplitude ceiling
+    holds the rigid bar, the literal law would have stopped. The bounds hold across that spread."""
     _, _, m = planar
     qa, qb = m["max_abs_qdot"]
     assert 7.3 < qa < 7.7
-    assert 7.0 < qb < 15.0
+    assert 7.0 < qb < 16.0
 
 
 def test_planar_literal_appendix_breaks_at_full_stretch():

@@ -37,7 +37,9 @@ K3, K2P, K2V, U2P, K21 = 10, 11, 12, 13, 14
 RTOL, LAM1, LAM2, LAM3, S_END = 15, 16, 17, 18, 19
 #: 1.0 when the copy has a disturbance d_c.
 HAS_DIST = 20
-N_SCALARS = 21
+#: Ceiling of the level-1 switching amplitude, multiples of u_1+ (SupervisorConfig.max_amplitude).
+MAX_AMP = 21
+N_SCALARS = 22
 
 # --------------------------------------------------- the index table ix
 #: Scenario kind and switches (0/1).

@@ -127,6 +127,7 @@ def _scalars(scenario: Scenario, disturbed: bool) -> NDArray[np.float64]:
     sp[L.LAM1 : L.LAM3 + 1] = sup.damping[:3]
     sp[L.S_END] = tr.path.s_end
     sp[L.HAS_DIST] = float(disturbed)
+    sp[L.MAX_AMP] = cfg.max_amplitude
     return sp
 
 

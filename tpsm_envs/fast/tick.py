@@ -39,6 +39,7 @@ from tpsm_envs.fast.layout import (
     LAM1,
     LAM2,
     LAM3,
+    MAX_AMP,
     MAX_EXC,
     PLANAR,
     R_ABORTED,
@@ -272,6 +273,18 @@ def _enter(active, i, pred, one_at_a_time, best, best_i):
 
 
 @kernel
+def _amplitude(sp, sgn, drift):
+    """The switching amplitude of a level-1 row (``Supervisor._amplitude``): ``u_1+``, or
+    the rate ``sgn drift / Ts`` at which the drift pushes against the command where that
+    is larger, up to ``max_amplitude u_1+`` (a NaN drift keeps ``u_1+``)."""
+    u1p = sp[U1P]
+    need = sgn * drift / sp[TS]
+    if need > u1p:
+        return min(need, sp[MAX_AMP] * u1p)
+    return u1p
+
+
+@kernel
 def solve(sh, prm, qdot, brake_levels, eq_only, w):
     """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13): ``Supervisor._solve``.
 
@@ -329,7 +342,7 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
                 if active[i] != 0.0:
                     for j in range(n):
                         a[m1, j] = lg[i, j]
-                    b[m1] = -u1p * sgn[i]
+                    b[m1] = -_amplitude(sp, sgn[i], psi[i] - phi[i]) * sgn[i]
                     m1 += 1
             lev[0, 0], lev[0, 1], lev[0, 2] = 0, m1, 0
             priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False, True)

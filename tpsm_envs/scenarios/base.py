@@ -81,6 +81,9 @@ class SupervisorParams:
         switching: Level-1 switching rule: ``"predictive"`` (default) or
             ``"current"`` (the literal eqs. 18-19); see
             :class:`~tpsm_envs.supervisor.SupervisorConfig` and docs/reproduction.md.
+        max_amplitude: Ceiling of a level-1 row's switching amplitude where its
+            drift outruns ``u1_plus`` (eq. 20), in multiples of ``u1_plus``; 1
+            is eq. (27) as written (``SupervisorConfig.max_amplitude``).
         projector_rtol: Rank tolerance of the exact pseudoinverse of the
             null-space projectors (NOTES, Detail 1).
         autoregulation: Enable the speed auto-regulation of Section 5.7.
@@ -125,6 +128,7 @@ class SupervisorParams:
     f_ar0: float = 0.0
     count_equalities: bool = True
     switching: str = "predictive"
+    max_amplitude: float = 5.0
     level2_mode: str = "kinematic"
     u2_plus: float = 10.0
     K21: float = 0.1
@@ -146,6 +150,12 @@ class SupervisorParams:
         self._set("damping", float(lams[0]) if np.ndim(self.damping) == 0 else tuple(float(x) for x in lams))
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
+        amp = check_positive("max_amplitude", self.max_amplitude)
+        if not (np.isfinite(amp) and amp >= 1):
+            raise ConfigurationError(
+                "max_amplitude", f"must be a finite number >= 1 (multiples of u1_plus), got {amp!r}"
+            )
+        self._set("max_amplitude", amp)
         if self.level2_mode not in ("kinematic", "switching"):
             raise ConfigurationError("level2_mode", f"must be 'kinematic' or 'switching', got {self.level2_mode!r}")
         for flag in ("autoregulation", "count_equalities"):
@@ -211,7 +221,7 @@ class SupervisorParams:
 
         This is the variant docs/reproduction.md shows beside the default.
         """
-        base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0, "count_equalities": False}
+        base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0, "count_equalities": False, "max_amplitude": 1.0}
         base.update(changes)
         return cls(**base)
 
@@ -237,6 +247,7 @@ class SupervisorParams:
             count_equalities=self.count_equalities,
             band_tolerance=self.band_tolerance,
             switching=self.switching,
+            max_amplitude=self.max_amplitude,
             level1_tolerance=self.level1_tolerance,
             max_excursion=self.excursion_limit,
             brake_gain=self.brake_gain,

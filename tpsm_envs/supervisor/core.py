@@ -99,6 +99,16 @@ class SupervisorConfig:
             same joints), they are added again one at a time, the largest
             predicted phi(k+1) first, before level 1 counts as infeasible.
             See docs/reproduction.md for why and for the two side by side.
+        max_amplitude: Ceiling of the level-1 switching amplitude, in multiples
+            of ``u_1+`` (>= 1). An active row asks ``L_g phi qddot_c = -sign
+            u``, with ``u = u_1+`` (eq. 27) unless its drift over the last sample
+            (the measured ``phi(k) - phi(k-1) - T_s L_g phi qddot_c(k-1)``, the
+            ``L_f phi`` of eq. 20 plus any disturbance) pushes it the other way
+            faster than ``u_1+`` takes back: then ``u = sign drift / T_s``, which
+            holds phi where it is, up to ``max_amplitude u_1+``. Eq. (20) is then
+            violated and the literal law would let the row leave the band (an
+            ``excursion`` safe stop); 1 is the law as written. See
+            docs/reproduction.md.
         level1_tolerance: The safe stop triggers when an active level-1 row is
             met worse than this fraction of ``u_1+`` (``|A_1 x - b_1| > tol u_1+``).
         max_excursion: The safe stop triggers when a level-1 ``phi`` exceeds
@@ -123,6 +133,7 @@ class SupervisorConfig:
     count_equalities: bool = True
     band_tolerance: float = 0.05
     switching: str = "predictive"
+    max_amplitude: float = 5.0
     level1_tolerance: float = 0.5
     max_excursion: float | None = None
     brake_gain: float = 50.0
@@ -142,6 +153,10 @@ class SupervisorConfig:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {tol}")
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
+        amp = self.max_amplitude
+        if not (is_number(amp) and np.isfinite(amp) and amp >= 1.0):
+            raise ConfigurationError("max_amplitude", f"must be a finite number >= 1 (multiples of u1+), got {amp!r}")
+        object.__setattr__(self, "max_amplitude", float(amp))
         limit = self.max_excursion
         if limit is not None and not (is_number(limit) and limit > 0 and not np.isnan(limit)):
             raise ConfigurationError(
@@ -596,6 +611,18 @@ class Supervisor:
                 return qddot, active, residual
         return -self.config.brake_gain * ctx.qdot, rows.equality | (rows.phi > 0.0), residual
 
+    def _amplitude(self, drift: NDArray[np.float64], sign: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The switching amplitude of each level-1 row (``SupervisorConfig.max_amplitude``).
+
+        ``u_1+`` (eq. 27), or, where the row's drift per sample pushes against
+        its command faster than that (eq. 20 fails), that rate, up to
+        ``max_amplitude u_1+``. A NaN drift keeps ``u_1+``.
+        """
+        u_plus = self.level1.u_plus
+        need = sign * drift / self.config.sample_time
+        with np.errstate(invalid="ignore"):
+            return np.where(need > u_plus, np.minimum(need, self.config.max_amplitude * u_plus), u_plus)
+
     def _solve(self, rows, drift, lower, keep=None) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
         """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13).
 
@@ -618,6 +645,7 @@ class Supervisor:
             sign = np.where(eq, np.sign(psi), 1.0)
         else:
             sign = np.where(eq, np.sign(rows.phi), 1.0)
+        amplitude = self._amplitude(drift, sign)
         lams = (
             self.damping[: 1 + len(lower)] if len(lower) < self.damping.size else self.damping[[0] + [-1] * len(lower)]
         )
@@ -631,7 +659,7 @@ class Supervisor:
         for one_at_a_time in (False, True):
             active = base
             while True:
-                a1, b1 = rows.equations(active, sign, u_plus)
+                a1, b1 = rows.equations(active, sign, amplitude)
                 sol = priority_solve([(a1, b1), *list(lower)], lams, cfg.projector_rtol)
                 if cfg.switching != "predictive":
                     break

@@ -81,10 +81,12 @@ class LevelRows:
     equality: NDArray[np.bool_]
 
     def equations(
-        self, active: NDArray[np.bool_], sign: NDArray[np.float64], u_plus: float
+        self, active: NDArray[np.bool_], sign: NDArray[np.float64], u_plus: float | NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``A = L_g phi`` and ``b = -u+ * sign`` of the active rows, eqs. (19), (27)."""
-        return self.lg[active], -u_plus * sign[active]
+        """``A = L_g phi`` and ``b = -u+ * sign`` of the active rows, eqs. (19), (27);
+        ``u_plus`` is one amplitude or one per row, shape (m,)."""
+        amplitude = np.broadcast_to(np.asarray(u_plus, dtype=float), sign.shape)
+        return self.lg[active], -(amplitude * sign)[active]
 
 
 class SlidingModeTask(Task):
