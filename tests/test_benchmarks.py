@@ -82,3 +82,18 @@ def test_puma_readings_grid_scores_each_combination():
     qa, qb = default["max_abs_qdot_A"], default["max_abs_qdot_B"]
     assert text.count("\n") == len(rows) + 1
     assert f"| 0.001 | 0.1 | predictive | counted | 0 | {qa:.2f}, {qb:.3f} | 14 of 15 | max abs qdot_B |" in text
+
+
+def test_planar_roundoff_study_reports_every_setting(tmp_path, monkeypatch, capsys):
+    """benchmarks/planar_roundoff.py (docs/reproduction.md, the 3R round-off table) on 3 draws:
+    four settings, each with its counts; the default settings finish every draw."""
+    out = tmp_path / "roundoff.json"
+    _run("planar_roundoff.py", ["--draws", "3", "--out", str(out)], monkeypatch)
+    data = json.loads(out.read_text())
+    assert data["draws"] == 3 and len(data["settings"]) == 4
+    for name, s in data["settings"].items():
+        assert s["draws"] == 3 and set(s["beyond_band"]) == {"> 0 bands", "> 1 bands", "> 3 bands"}
+        if "default" in name:
+            assert s["safe_stops"] == {} and s["finished"] == 3
+            assert 6.2 < s["t_end_range"][0] <= s["t_end_range"][1] < 6.3
+    assert "starts of the paper's 3R run" in capsys.readouterr().out
