@@ -207,6 +207,26 @@ def test_eq42_with_and_without_the_equalities_windowed():
     assert np.max(np.abs(f_ar[0][:n] - f_ar[1][:n])) > 0.5
 
 
+@pytest.mark.parametrize("switching", ["predictive", "current"])
+def test_amplitude_ceiling_windowed(switching):
+    """The switching-amplitude ceiling (``max_amplitude``, default 5) where it acts: the joint
+    disturbance of the test above (10 rad/s^2, beyond eq. 20), with either switching rule. The
+    run differs from eq. (27) as written (``max_amplitude=1``; with the predictive rule that one
+    ends in an ``excursion`` stop, the default holds every row in the band), and the fast tick
+    follows the reference."""
+    dist = SinusoidalDisturbance.random(6, amplitude=10.0, rng=np.random.default_rng(3), max_frequency=3.0)
+    sc = scenarios.make("planar", disturbance=dist, switching=switching)
+    ref = _reference_windows(sc, ticks=1_400)
+    _assert_within(_windowed(sc, ref))
+    as_written = scenarios.make("planar", disturbance=dist, switching=switching, max_amplitude=1.0)
+    literal = _reference_windows(as_written, ticks=1_400)
+    n = min(ref["rec"]["t"].size, literal["rec"]["t"].size)
+    assert np.max(np.abs(ref["rec"]["q"][:n] - literal["rec"]["q"][:n])) > 1e-3
+    if switching == "predictive":
+        assert literal["summaries"][-1].reason == "excursion" and not ref["summaries"][-1].aborted
+        assert max(s.max_excess for s in ref["summaries"]) == 0.0
+
+
 def _free_run(sc, ref):
     fast = FastEngine(sc)
     rec = Recorder(ref["rec"]["t"].size, fast.n, fast.k, fast.m)

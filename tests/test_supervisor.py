@@ -706,6 +706,46 @@ def test_the_brake_uses_the_second_pass_before_dropping_the_inequalities():
     assert np.all(pred < 0.0), pred
 
 
+def test_the_brake_raises_the_amplitude_where_the_drift_outruns_u1_plus():
+    """The brake (Supervisor._brake) uses the same per-row amplitude as a normal tick
+    (SupervisorConfig.max_amplitude). One joint at rest 1e-4 past ``q0 <= 0.5`` (phi > 0,
+    active), braking, with a drift of 2 bands per sample in its memory: the row asks
+    ``K qddot = -2 u1+`` (qddot = -200), which holds phi; eq. (27) as written asks -u1+."""
+    got = {}
+    for amp in (1.0, 5.0):
+        limit = FunctionConstraint("q0_max", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K)
+        sup = small_supervisor(
+            [limit], ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, damping=(0.0, 0.01), max_amplitude=amp
+        )
+        q, qdot = np.array([0.5 + 1e-4]), np.zeros(1)
+        state = sup.initial_state(q, qdot, check=False)
+        state.phi_prev = state.phi_prev - 2 * BAND
+        state.aborted, state.reason = True, "excursion"
+        got[amp] = sup.tick(state, q, qdot).qddot[0]
+    assert got[1.0] == pytest.approx(-U_PLUS / K, rel=1e-9)
+    assert got[5.0] == pytest.approx(-2 * U_PLUS / K, rel=1e-6)
+
+
+def test_a_nan_drift_keeps_an_active_row_at_u1_plus_on_both_engines():
+    """SupervisorConfig.max_amplitude reads each row's drift; a NaN one (a restored memory with
+    NaN in ``lgx_prev``) must leave the row's amplitude at u1+, not make the command NaN. The
+    speed row of joint 4 is put 1e-4 rad/s past its limit, so it is active by phi alone, and
+    its memory made NaN: both engines go on, with the same active set."""
+    got = []
+    for backend in ("reference", "fast"):
+        sc, st = _dependent_rows_case()
+        row = sc.supervisor.level1.row_names.index("joint_speed.min[4]")
+        st["qdot"] = st["qdot"].copy()
+        st["qdot"][4] = -8.7 - 1e-4
+        st["supervisor"].lgx_prev[row] = np.nan
+        eng = make_engine(sc, backend)
+        eng.set_state(st)
+        out = eng.run(1)
+        assert not out.aborted, (backend, out.reason)
+        got.append(_row_names(sc, out.active_last))
+    assert got[0] == got[1] and "joint_speed.min[4]" in got[0]
+
+
 @pytest.mark.parametrize("row", [1, 7, 14, 20, 25])
 def test_a_nan_prediction_never_enters_and_both_engines_agree(row):
     """A restored memory with NaN in ``lgx_prev`` makes that row's prediction NaN: it never
