@@ -26,6 +26,7 @@ import argparse
 import json
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -58,11 +59,11 @@ def settings(default_amplitude: float) -> dict[str, dict]:
 def run_setting(starts: list[tuple[float, ...]], overrides: dict) -> dict:
     """Every start in one setting: the per-run results, as lists."""
     band = scenarios.params_for("planar").band
-    s_end = scenarios.make("planar").supervisor.tracking.path.s_end
     out = {"reason": [], "excess_bands": [], "t_end": [], "max_abs_qdot": []}
     for i in range(0, len(starts), BATCH):
         chunk = starts[i : i + BATCH]
         eng = BatchEngine([scenarios.make("planar", q0=q0, **overrides) for q0 in chunk])
+        s_end = eng.scenarios[0].supervisor.tracking.path.s_end
         first = eng.run(FINE_FROM)
         excess, qdot = np.asarray(first.max_excess), np.asarray(first.max_abs_qdot)
         t_end = np.full(len(chunk), np.nan)
@@ -83,13 +84,9 @@ def summarise(res: dict) -> dict:
     """Counts and ranges of one setting."""
     ex = np.array(res["excess_bands"])
     ends = np.array([t for t in res["t_end"] if t is not None])
-    reasons: dict[str, int] = {}
-    for r in res["reason"]:
-        if r:
-            reasons[r] = reasons.get(r, 0) + 1
     return {
         "draws": ex.size,
-        "safe_stops": reasons,
+        "safe_stops": dict(Counter(r for r in res["reason"] if r)),
         "finished": int(ends.size),
         "t_end_range": [float(ends.min()), float(ends.max())] if ends.size else None,
         "beyond_band": {f"> {k} bands": int(np.sum(ex > k)) for k in (0, 1, 3)},

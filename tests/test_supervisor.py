@@ -713,10 +713,7 @@ def test_the_brake_raises_the_amplitude_where_the_drift_outruns_u1_plus():
     ``K qddot = -2 u1+`` (qddot = -200), which holds phi; eq. (27) as written asks -u1+."""
     got = {}
     for amp in (1.0, 5.0):
-        limit = FunctionConstraint("q0_max", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K)
-        sup = small_supervisor(
-            [limit], ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, damping=(0.0, 0.01), max_amplitude=amp
-        )
+        sup = limit_problem("predictive", max_amplitude=amp)
         q, qdot = np.array([0.5 + 1e-4]), np.zeros(1)
         state = sup.initial_state(q, qdot, check=False)
         state.phi_prev = state.phi_prev - 2 * BAND

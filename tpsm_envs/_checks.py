@@ -79,6 +79,19 @@ def nonnegative(name: str, value: object) -> float:
     return float(value)
 
 
+def amplitude_ceiling(value: object) -> float:
+    """``max_amplitude`` (``SupervisorConfig``, ``SupervisorParams``) as a float: a finite number >= 1.
+
+    Raises:
+        ConfigurationError: ``max_amplitude``: not a finite number >= 1 (multiples of u1+).
+    """
+    if not (is_number(value) and np.isfinite(value) and value >= 1):
+        raise ConfigurationError(
+            "max_amplitude", f"must be a finite number >= 1 (multiples of u1+), got {shown(value)}"
+        )
+    return float(value)
+
+
 def damping_levels(value: object) -> NDArray[np.float64]:
     """The damping lambda of eq. (14) as a flat array of one or more numbers >= 0.
 

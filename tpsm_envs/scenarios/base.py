@@ -10,7 +10,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import as_flag, damping_levels, is_number, nonnegative, positive, real_array, shown
+from tpsm_envs._checks import (
+    amplitude_ceiling,
+    as_flag,
+    damping_levels,
+    is_number,
+    nonnegative,
+    positive,
+    real_array,
+    shown,
+)
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import (
@@ -150,12 +159,7 @@ class SupervisorParams:
         self._set("damping", float(lams[0]) if np.ndim(self.damping) == 0 else tuple(float(x) for x in lams))
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
-        amp = check_positive("max_amplitude", self.max_amplitude)
-        if not (np.isfinite(amp) and amp >= 1):
-            raise ConfigurationError(
-                "max_amplitude", f"must be a finite number >= 1 (multiples of u1_plus), got {amp!r}"
-            )
-        self._set("max_amplitude", amp)
+        self._set("max_amplitude", amplitude_ceiling(self.max_amplitude))
         if self.level2_mode not in ("kinematic", "switching"):
             raise ConfigurationError("level2_mode", f"must be 'kinematic' or 'switching', got {self.level2_mode!r}")
         for flag in ("autoregulation", "count_equalities"):

@@ -27,7 +27,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import as_flag, damping_levels, is_number, nonnegative, positive, real_array, shown
+from tpsm_envs._checks import (
+    amplitude_ceiling,
+    as_flag,
+    damping_levels,
+    is_number,
+    nonnegative,
+    positive,
+    real_array,
+    shown,
+)
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
 from tpsm_envs.supervisor.constraints import Context
@@ -153,10 +162,7 @@ class SupervisorConfig:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {tol}")
         if self.switching not in ("current", "predictive"):
             raise ConfigurationError("switching", f"must be 'current' or 'predictive', got {self.switching!r}")
-        amp = self.max_amplitude
-        if not (is_number(amp) and np.isfinite(amp) and amp >= 1.0):
-            raise ConfigurationError("max_amplitude", f"must be a finite number >= 1 (multiples of u1+), got {amp!r}")
-        object.__setattr__(self, "max_amplitude", float(amp))
+        object.__setattr__(self, "max_amplitude", amplitude_ceiling(self.max_amplitude))
         limit = self.max_excursion
         if limit is not None and not (is_number(limit) and limit > 0 and not np.isnan(limit)):
             raise ConfigurationError(
