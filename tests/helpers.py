@@ -118,13 +118,23 @@ def identity_coordination(ctx):
     return ctx.q.copy(), np.eye(ctx.q.size)
 
 
+def moved_starts(q0, count: int, seed: int, spread: float = 1e-7) -> list[tuple[float, ...]]:
+    """``count`` starts ``q0 + U(-spread, spread)`` per joint [rad] (round-off-sized moves), seeded."""
+    q0 = np.asarray(q0, dtype=float)
+    rng = np.random.default_rng(seed)
+    return [tuple(q0 + rng.uniform(-spread, spread, q0.size)) for _ in range(count)]
+
+
 def double_integrator_step(q, qdot, qddot, ts):
     """Exact zero-order-hold step of ``qddot = u`` (written here, not imported)."""
     return q + ts * qdot + 0.5 * ts * ts * qddot, qdot + ts * qddot
 
 
-def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, command=None, **state_kwargs):
-    """Run ``ticks`` supervisor ticks on the double integrator.
+def run_closed_loop(
+    supervisor, q0, qdot0, ticks: int, check: bool = True, command=None, disturbance=0.0, **state_kwargs
+):
+    """Run ``ticks`` supervisor ticks on the double integrator (plus a constant joint
+    acceleration ``disturbance`` [rad/s^2], eq. 5; default none).
 
     Returns:
         A dict of arrays: ``t`` (T,), ``q``, ``qdot``, ``qddot`` (T, n), ``phi``,
@@ -166,7 +176,7 @@ def run_closed_loop(supervisor, q0, qdot0, ticks: int, check: bool = True, comma
             rec[key].append(np.array(val, copy=True))
         rec["reason"].append(info.reason)
         rec["aborted"].append(info.aborted)
-        q, qdot = double_integrator_step(q, qdot, info.qddot, ts)
+        q, qdot = double_integrator_step(q, qdot, info.qddot + disturbance, ts)
     out = {k: np.array(v) for k, v in rec.items() if k != "reason"}
     out["reason"] = rec["reason"]
     out["state"] = state

@@ -12,7 +12,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import neutral, run_until_terminated
+from helpers import moved_starts, neutral, run_until_terminated
 
 import tpsm_envs  # noqa: F401
 from tpsm_envs import scenarios, simulate
@@ -116,11 +116,8 @@ def test_neutral_planar_episodes_finish_from_round_off_moved_starts():
     band of the band. (Over 2,000 such starts with these limits, eq. 27 as written left the
     band by up to 12.6 bands and stopped 4 of them; with the amplitude ceiling, at most
     0.33 band and none: docs/reproduction.md, benchmarks/results/roundoff.json.)"""
-    q0 = np.array(scenarios.params_for("planar").q0)
-    rng = np.random.default_rng(21)
     ends = []
-    for _ in range(24):
-        start = tuple(q0 + rng.uniform(-1e-7, 1e-7, q0.size))
+    for start in moved_starts(scenarios.params_for("planar").q0, 24, seed=21):
         env = gym.make(PLANAR, action_mode="speed", scenario_overrides={"q0": start})
         env.reset(seed=0)
         infos, terminated, _ = run_until_terminated(env, 400)

@@ -36,7 +36,7 @@ import hypothesis.extra.numpy as hnp
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from helpers import ConstantPath, neutral, run_closed_loop, run_until_terminated, small_supervisor
+from helpers import ConstantPath, moved_starts, neutral, run_closed_loop, run_until_terminated, small_supervisor
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -610,16 +610,8 @@ def _pushed_joint(max_amplitude: float, push: float, ticks: int = 400):
         damping=(0.0, 0.01),  # an exact level 1: the ceiling holds phi, a damped one would let it creep
         max_amplitude=max_amplitude,
     )
-    ts = sup.config.sample_time
-    q, qdot = np.array([0.4]), np.array([0.0])
-    state = sup.initial_state(q, qdot, f_ar=1.0)
-    worst = -np.inf
-    for _ in range(ticks):
-        info = sup.tick(state, q, qdot)
-        worst = max(worst, float(info.phi[0]))
-        acc = info.qddot + push  # the zero-order hold of the command, plus the disturbance
-        q, qdot = q + ts * qdot + 0.5 * ts**2 * acc, qdot + ts * acc
-    return worst / sup.band, state.aborted
+    run = run_closed_loop(sup, [0.4], [0.0], ticks, disturbance=push, f_ar=1.0)
+    return float(np.max(run["phi"][:, 0])) / sup.band, bool(run["aborted"][-1])
 
 
 @pytest.mark.parametrize(
@@ -662,9 +654,7 @@ def test_round_off_moved_paper_runs_finish_in_the_band():
     default amplitude ceiling every draw finishes the path within half a band of it."""
     from tpsm_envs.fast.engine import BatchEngine
 
-    q0 = np.array(scenarios.params_for("planar").q0)
-    rng = np.random.default_rng(11)
-    starts = [tuple(q0 + rng.uniform(-1e-7, 1e-7, q0.size)) for _ in range(100)]
+    starts = moved_starts(scenarios.params_for("planar").q0, 100, seed=11)
     band = scenarios.params_for("planar").band
     worst = {}
     for amp in (1.0, 5.0):
