@@ -757,3 +757,36 @@ def test_a_nan_prediction_never_enters_and_both_engines_agree(row):
         got.append(_row_names(sc, out.active_last))
         assert not out.aborted
     assert got[0] == got[1] == ONE_AT_A_TIME
+
+
+def _twin_limits(max_amplitude: float):
+    """One joint with two rows of the same gradient, ``q0 <= 0.5`` and ``q0 <= 0.5 + 1e-5``,
+    both active at ``q0 = 0.5 + 2e-5`` (at rest), the first with a drift of 3 bands per
+    sample in its memory, the second none. Returns one tick's :class:`TickInfo`."""
+    rows = [
+        FunctionConstraint("a", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K),
+        FunctionConstraint("b", lambda q, t: [q[0] - 0.5 - 1e-5], lambda q, t: [[1.0]], 1, K),
+    ]
+    sup = small_supervisor(
+        rows, ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, damping=(0.0, 0.01), max_amplitude=max_amplitude
+    )
+    q, qdot = np.array([0.5 + 2e-5]), np.zeros(1)
+    state = sup.initial_state(q, qdot, check=False)
+    state.phi_prev = state.phi_prev - np.array([3 * BAND, 0.0])
+    return sup.tick(state, q, qdot)
+
+
+def test_raised_targets_that_cannot_all_be_met_stop_the_supervisor():
+    """SupervisorConfig.max_amplitude: level 1 is judged against the raised targets, not
+    against u1+. Two active rows of the same gradient, one with a drift of 3 u1+: the ceiling
+    asks ``K qddot = -3 u1+`` of one and ``-u1+`` of the other, which no command meets (least
+    squares misses each by u1+, beyond the 0.25 u1+ tolerance), so the safe stop latches now,
+    while the drifting row is still in its band. Eq. (27) as written (``max_amplitude=1``)
+    meets both targets and lets that row drift on. (Solving such a tick again with u1+ was
+    measured and rejected, docs/reliability.md: in the stress run's beyond_eq20 stops it
+    turned 6 early stops into later ``excursion`` stops 10-50 times further out.)"""
+    literal, ceiling = _twin_limits(1.0), _twin_limits(5.0)
+    assert not literal.aborted and literal.active.tolist() == [True, True]
+    assert literal.level1_residual < 1e-9
+    assert literal.qddot[0] == pytest.approx(-U_PLUS / K, rel=1e-9)
+    assert ceiling.aborted and ceiling.reason == AbortReason.LEVEL1_INFEASIBLE
