@@ -139,7 +139,7 @@ def run_closed_loop(
     Returns:
         A dict of arrays: ``t`` (T,), ``q``, ``qdot``, ``qddot`` (T, n), ``phi``,
         ``sigma``, ``active`` (T, m), ``e``, ``edot`` (T, k), ``f_ar``, ``u_ar``,
-        ``s``, ``sdot``, ``level1_residual`` (T,),
+        ``s``, ``sdot``, ``level1_residual``, ``amplitude`` (T,),
         ``reason`` (list of str), ``aborted`` (T,), and ``state`` (the final
         supervisor state). Row k is the state at the start of tick k and what
         tick k computed from it.
@@ -152,7 +152,7 @@ def run_closed_loop(
     ts = supervisor.config.sample_time
     state = supervisor.initial_state(q, qdot, check=check, **state_kwargs)
     keys = ("t", "q", "qdot", "qddot", "phi", "sigma", "active", "e", "edot", "f_ar", "u_ar", "s", "sdot")
-    rec = {k: [] for k in (*keys, "level1_residual")}
+    rec = {k: [] for k in (*keys, "level1_residual", "amplitude")}
     rec["reason"], rec["aborted"] = [], []
     for _ in range(ticks):
         t = state.t
@@ -168,6 +168,7 @@ def run_closed_loop(
             ("e", info.e),
             ("edot", info.edot),
             ("level1_residual", info.level1_residual),
+            ("amplitude", info.amplitude),
             ("f_ar", info.f_ar),
             ("u_ar", info.u_ar),
             ("s", info.s),

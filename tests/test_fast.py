@@ -62,7 +62,7 @@ WINDOW = 500
 #: 1e4 or more above: room for
 #: other CPUs and NumPy/BLAS builds (summation order, FMA), still far below any
 #: physical scale (the band of eq. 41 is Ts u_1+ = 2e-3 .. 5e-3).
-TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12, "sdot": 1e-12}
+TOL = {"q": 1e-9, "qdot": 1e-8, "qddot": 1e-5, "phi": 1e-9, "s": 1e-12, "f_ar": 1e-12, "sdot": 1e-12, "amplitude": 1e-6}
 
 #: Free-run bounds (see the module docstring). Measured: PUMA q 2.0e-9 rad over the
 #: whole run, 3R q ~1e-7 rad until t = 4.5 s, both with identical active sets.
@@ -135,6 +135,7 @@ def _windowed(sc, ref):
         assert summary.finished == ref_summary.finished
         assert summary.reason == ref_summary.reason
         np.testing.assert_array_equal(summary.active, ref_summary.active)
+        assert summary.peak_amplitude == pytest.approx(ref_summary.peak_amplitude, rel=0, abs=TOL["amplitude"])
     got = rec.arrays()
     np.testing.assert_array_equal(got["active"], ref["rec"]["active"], err_msg="active sets differ")
     np.testing.assert_array_equal(got["aborted"], ref["rec"]["aborted"])
@@ -213,7 +214,7 @@ def test_amplitude_ceiling_windowed(switching):
     disturbance of the test above (10 rad/s^2, beyond eq. 20), with either switching rule. The
     run differs from eq. (27) as written (``max_amplitude=1``; with the predictive rule that one
     ends in an ``excursion`` stop, the default holds every row in the band), and the fast tick
-    follows the reference."""
+    follows the reference, the reported amplitude (``TickInfo.amplitude``) included."""
     dist = SinusoidalDisturbance.random(6, amplitude=10.0, rng=np.random.default_rng(3), max_frequency=3.0)
     sc = scenarios.make("planar", disturbance=dist, switching=switching)
     ref = _reference_windows(sc, ticks=1_400)
@@ -222,6 +223,10 @@ def test_amplitude_ceiling_windowed(switching):
     literal = _reference_windows(as_written, ticks=1_400)
     n = min(ref["rec"]["t"].size, literal["rec"]["t"].size)
     assert np.max(np.abs(ref["rec"]["q"][:n] - literal["rec"]["q"][:n])) > 1e-3
+    # TickInfo.amplitude reports it: above 1 (and within the ceiling) where it acts, 1 as written.
+    assert 1.0 < np.max(ref["rec"]["amplitude"]) <= 5.0
+    assert max(s.peak_amplitude for s in ref["summaries"]) == np.max(ref["rec"]["amplitude"])
+    assert np.all(literal["rec"]["amplitude"] == 1.0)
     if switching == "predictive":
         assert literal["summaries"][-1].reason == "excursion" and not ref["summaries"][-1].aborted
         assert max(s.max_excess for s in ref["summaries"]) == 0.0

@@ -597,7 +597,8 @@ def _pushed_joint(max_amplitude: float, push: float, ticks: int = 400):
     """One joint at rest at q = 0.4, level 2 holding it there, the limit ``q <= 0.5`` (eq. 24,
     K = 0.1 s) and a constant joint disturbance ``push`` [rad/s^2] (eq. 5) driving it into the
     limit. The row's drift, ``K push`` per second, exceeds u1+ = 10 (eq. 20) for push > 100.
-    Returns the largest phi / band and whether the safe stop latched."""
+    Returns the largest phi / band, whether the safe stop latched, and the switching
+    amplitude reported (``TickInfo.amplitude``, multiples of u1+): largest and last."""
     from tpsm_envs.supervisor import JointPositionLimits
 
     limit = JointPositionLimits([0], lower=[-10.0], upper=[0.5], approach_time=0.1)
@@ -611,7 +612,8 @@ def _pushed_joint(max_amplitude: float, push: float, ticks: int = 400):
         max_amplitude=max_amplitude,
     )
     run = run_closed_loop(sup, [0.4], [0.0], ticks, disturbance=push, f_ar=1.0)
-    return float(np.max(run["phi"][:, 0])) / sup.band, bool(run["aborted"][-1])
+    amplitude = run["amplitude"]
+    return float(np.max(run["phi"][:, 0])) / sup.band, bool(run["aborted"][-1]), amplitude.max(), amplitude[-1]
 
 
 @pytest.mark.parametrize(
@@ -622,12 +624,17 @@ def test_the_amplitude_ceiling_holds_a_row_whose_drift_outruns_u1_plus(max_ampli
     """SupervisorConfig.max_amplitude: a row whose drift pushes it faster than u1+ takes back
     (eq. 20 fails) gets the amplitude that cancels the drift, up to ``max_amplitude u1+``. A push of
     K d = 8 per second is held by u1+ = 10 alone; 15 needs the ceiling (2: up to 20), 25 passes a
-    ceiling of 20 and leaves the band (up to the excursion stop), 45 is held by the default 5."""
-    worst, aborted = _pushed_joint(max_amplitude, push)
+    ceiling of 20 and leaves the band (up to the excursion stop), 45 is held by the default 5.
+    ``TickInfo.amplitude`` reports the amplitude used: ``K d / u1+`` in the hold (1 for K d = 8;
+    more while the joint still arrives), the ceiling where the push passes it."""
+    worst, aborted, peak, last = _pushed_joint(max_amplitude, push)
     if held:
         assert worst <= 1.05 and not aborted, worst
+        assert last == pytest.approx(max(1.0, 0.1 * push / 10.0), rel=0.02), last
+        assert last <= peak <= max_amplitude, peak
     else:
         assert worst > 1.5 or aborted, worst
+        assert peak == max_amplitude, peak
 
 
 def test_the_amplitude_ceiling_holds_what_u1_plus_alone_cannot():
@@ -643,8 +650,12 @@ def test_the_amplitude_ceiling_holds_what_u1_plus_alone_cannot():
             eng = make_engine(sc, engine)
             summary = eng.run(12_500)
             ends[amp] = (summary.aborted, summary.reason, summary.finished, summary.max_excess / sc.params.band)
+            ends[amp] += (summary.peak_amplitude,)
         assert ends[1.0][:2] == (True, AbortReason.EXCURSION), (engine, ends)
         assert ends[5.0][:3] == (False, AbortReason.NONE, True) and ends[5.0][3] < 0.5, (engine, ends)
+        # StepSummary.peak_amplitude reports the ceiling's work: 1 as written; 1.61 u1+ here
+        # (held from the start, the drift stays below the ~2.8 u1+ it reaches as written).
+        assert ends[1.0][4] == 1.0 and 1.3 < ends[5.0][4] < 2.0, (engine, ends)
 
 
 def test_round_off_moved_paper_runs_finish_in_the_band():
@@ -663,6 +674,9 @@ def test_round_off_moved_paper_runs_finish_in_the_band():
         worst[amp] = float(np.max(out.max_excess)) / band
         if amp == 5.0:
             assert not np.any(out.aborted) and np.all(out.finished)
+            assert np.all(out.peak_amplitude <= 5.0) and np.any(out.peak_amplitude > 1.0)
+        else:
+            assert np.all(out.peak_amplitude == 1.0)
     assert worst[1.0] > 3.0 and worst[5.0] < 0.5, worst
 
 
@@ -680,6 +694,7 @@ def test_the_paper_runs_never_raise_the_amplitude():
             recs.append(rec.arrays())
         for key in ("q", "qdot", "qddot", "phi", "f_ar"):
             np.testing.assert_array_equal(recs[0][key], recs[1][key], err_msg=f"{name} {key}")
+        assert np.all(recs[1]["amplitude"] == 1.0), name  # TickInfo.amplitude: never raised
 
 
 def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_safe_stop():
@@ -689,6 +704,20 @@ def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_saf
     info = infos[-1]
     assert terminated and not truncated and not info["is_success"]
     assert info["shield"]["abort"] and info["shield"]["reason"] == "excursion" and info["cost"] >= 1.0
+    assert all(i["shield"]["amplitude"] == 1.0 for i in infos)  # eq. (27) as written
+
+
+def test_the_environment_reports_the_raised_amplitude():
+    """``info["shield"]["amplitude"]``: the same u1+ = 2 with the default ceiling (5 u1+). The
+    rows the drift outruns get up to 5 u1+, the step reports it (1 < amplitude <= 5), and the
+    episode runs on past the step where eq. (27) as written stops (161)."""
+    env = gym.make(PLANAR, backend=BACKEND, scenario_overrides={"u1_plus": 2.0})
+    _, info0 = env.reset(seed=0)
+    assert info0["shield"]["amplitude"] == 1.0
+    infos, _, _ = run_until_terminated(env, 200)
+    amplitudes = np.array([i["shield"]["amplitude"] for i in infos])
+    assert not any(i["shield"]["abort"] for i in infos) and len(infos) == 200
+    assert 1.0 < amplitudes.max() <= 5.0 and np.all(amplitudes >= 1.0)
 
 
 def test_a_sphere_moving_into_the_bar_stops_before_contact():
@@ -982,12 +1011,18 @@ def test_disturbed_band_is_the_disturbance_one_sample_term():
     np.testing.assert_allclose(allowance, expected, rtol=1e-12)
     assert np.all(allowance > 0) and allowance.shape == arr["phi"].shape
 
-    # Episode 42 of the full run: the first tick of a disturbed start overshoots by ~1e-4 (2 % of
-    # the band), within its ~1e-3 allowance; not an excursion.
+    # The first bounded-disturbance planar episode of the full run in which a step overshoots the
+    # band within its allowance (the first tick of a disturbed start overshoots by ~1e-4, 2 % of the
+    # band, within its ~1e-3 allowance): not an excursion. Which episode it is follows round-off
+    # (42 on the machine of the recorded run, 16 on another), so the test looks for it; 21 of the
+    # first 300 bounded ones had one on the 2026-12-23 machine.
     config = StressConfig(episodes=3000)
-    spec = next(s for s in episode_specs(config) if s.env_id == PLANAR and s.episode == 42)
-    assert spec.disturbance == "bounded"
-    res = run_episode(spec, config)
-    assert res.exception is None
+    bounded = [s for s in episode_specs(config) if s.env_id == PLANAR and s.disturbance == "bounded"]
+    res = None
+    for spec in bounded[:300]:
+        res = run_episode(spec, config)
+        assert res.exception is None
+        if res.disturbed_band_steps:
+            break
     assert res.disturbed_band_steps >= 1 and res.excursion_steps == 0
     assert 0 < res.worst_disturbed_band_excess < 0.1 * u.scenario.params.band

@@ -75,6 +75,11 @@ class StepSummary:
         aborted: A safe stop is latched; ``reason`` says why.
         finished: The path parameter reached its end.
         stopped: After a safe stop, the joints have come to rest.
+        peak_amplitude: Largest level-1 switching amplitude over the ticks, in
+            multiples of ``u_1+`` (:attr:`~tpsm_envs.supervisor.TickInfo.amplitude`):
+            1 where eq. (27) as written was enough, up to
+            ``SupervisorConfig.max_amplitude`` where the ceiling raised it
+            (1 when no tick ran).
     """
 
     ticks: int
@@ -100,6 +105,7 @@ class StepSummary:
     reason: str
     finished: bool
     stopped: bool
+    peak_amplitude: float
 
 
 class Recorder:
@@ -110,7 +116,23 @@ class Recorder:
         n, k, m: Joints, coordination-vector size and level-1 rows.
     """
 
-    FIELDS = ("t", "q", "qdot", "qddot", "s", "sdot", "f_ar", "u_ar", "e", "edot", "phi", "sigma", "active", "aborted")
+    FIELDS = (
+        "t",
+        "q",
+        "qdot",
+        "qddot",
+        "s",
+        "sdot",
+        "f_ar",
+        "u_ar",
+        "e",
+        "edot",
+        "phi",
+        "sigma",
+        "active",
+        "aborted",
+        "amplitude",
+    )
 
     def __init__(self, capacity: int, n: int, k: int, m: int) -> None:
         self.capacity = int(capacity)
@@ -129,6 +151,7 @@ class Recorder:
         self.sigma = np.empty((c, m))
         self.active = np.empty((c, m), dtype=bool)
         self.aborted = np.empty(c, dtype=bool)
+        self.amplitude = np.empty(c)
         self.size = 0
 
     def arrays(self) -> dict[str, NDArray]:
@@ -339,6 +362,7 @@ class ReferenceEngine(Engine):
         edot = np.zeros(self.k)
         e_sq = 0.0
         max_qd = 0.0
+        peak_amp = 1.0
         phi = self._phi
         sigma = np.zeros(self.m)
         done = 0
@@ -366,6 +390,7 @@ class ReferenceEngine(Engine):
                 recorder.sigma[i] = info.sigma
                 recorder.active[i] = info.active
                 recorder.aborted[i] = info.aborted
+                recorder.amplitude[i] = info.amplitude
                 recorder.size = i + 1
             acc = info.qddot if dist is None else info.qddot + dist(t, q, qdot)
             q, qdot = integrate(q, qdot, acc, ts)
@@ -383,6 +408,7 @@ class ReferenceEngine(Engine):
                 max_sig_eq = max(max_sig_eq, float(np.max(np.abs(sigma[eq]))))
             e_sq += float(self.weights @ (e * e))
             max_qd = max(max_qd, float(np.max(np.abs(qdot))) if np.all(np.isfinite(qdot)) else np.inf)
+            peak_amp = max(peak_amp, info.amplitude)
             finished = info.s >= self.s_end
             if info.aborted:
                 finite = bool(np.all(np.isfinite(qdot)))
@@ -414,4 +440,5 @@ class ReferenceEngine(Engine):
             reason=st.reason,
             finished=bool(finished),
             stopped=bool(stopped),
+            peak_amplitude=float(peak_amp),
         )

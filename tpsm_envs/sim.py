@@ -39,6 +39,9 @@ class Trajectory:
         phi, sigma: Level-1 rows, shape (T, m1).
         active: Level-1 active set, shape (T, m1).
         aborted: Safe-stop flag after each tick, shape (T,).
+        amplitude: The tick's largest level-1 switching amplitude, in multiples
+            of ``u_1+`` (:attr:`~tpsm_envs.supervisor.TickInfo.amplitude`; > 1
+            where ``max_amplitude`` raised it), shape (T,).
         reason: Safe-stop reason ('' when none).
         row_names: Level-1 row labels, length m1.
         groups: Group name to row slice.
@@ -70,6 +73,7 @@ class Trajectory:
     sigma: NDArray[np.float64]
     active: NDArray[np.bool_]
     aborted: NDArray[np.bool_]
+    amplitude: NDArray[np.float64]
     reason: str
     row_names: list[str]
     groups: dict[str, slice]

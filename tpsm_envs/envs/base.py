@@ -506,7 +506,19 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return names
 
     def _shield_info(
-        self, active, active_last, phi, excess, intervention, regulated, f_ar, f_ar_min, sigma_ineq, sigma_eq, reason
+        self,
+        active,
+        active_last,
+        phi,
+        excess,
+        intervention,
+        regulated,
+        f_ar,
+        f_ar_min,
+        sigma_ineq,
+        sigma_eq,
+        reason,
+        amplitude=1.0,
     ) -> dict[str, Any]:
         """``info["shield"]``: what level 1 did (see the class docstring)."""
         mask = active & self._ineq
@@ -525,6 +537,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "max_abs_sigma_eq": float(sigma_eq),
             "abort": bool(reason),
             "reason": str(reason),
+            "amplitude": float(amplitude),
         }
 
     # ------------------------------------------------------------ gym API
@@ -669,6 +682,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             summary.max_sigma_ineq,
             summary.max_abs_sigma_eq,
             summary.reason if summary.aborted else "",
+            summary.peak_amplitude,
         )
         self._drawn_active = shield["active"]
         if self.render_mode is not None:

@@ -124,10 +124,13 @@ class PlanarBarCarryEnv(BarCarryEnv):
     active), ``margins`` (their ``phi`` at the end), ``active_last``, ``phi``
     (all rows, aligned with ``env.unwrapped.row_names``), ``max_excess``,
     ``intervention``, ``regulated`` (eq. 42 asked to slow down), ``f_ar``,
-    ``f_ar_min``, ``max_sigma_ineq``, ``max_abs_sigma_eq``, ``abort`` and
-    ``reason``. ``info`` also has ``t``, ``s``, ``progress``, ``tracking_error``
-    (unclipped), ``ticks`` and ``is_success``; ``reset`` returns the same keys
-    (reward and cost terms, ``cost`` and ``ticks`` 0).
+    ``f_ar_min``, ``max_sigma_ineq``, ``max_abs_sigma_eq``, ``abort``,
+    ``reason`` and ``amplitude`` (the largest level-1 switching amplitude of the
+    step in multiples of ``u_1+``: 1 is eq. (27) as written, more where a row's
+    drift outran it and the ``max_amplitude`` ceiling raised it). ``info``
+    also has ``t``, ``s``, ``progress``, ``tracking_error`` (unclipped),
+    ``ticks`` and ``is_success``; ``reset`` returns the same keys (reward and
+    cost terms, ``cost`` and ``ticks`` 0).
 
     ## Starting State
 

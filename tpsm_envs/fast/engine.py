@@ -191,6 +191,7 @@ class BatchSummary:
     reason_code: NDArray[np.int64]
     finished: NDArray[np.bool_]
     stopped: NDArray[np.bool_]
+    peak_amplitude: NDArray[np.float64]
 
     def __len__(self) -> int:
         return int(self.ticks.size)
@@ -222,6 +223,7 @@ _SUMMARY_SCALARS = (
     (L.O_ABORTED, "aborted", bool),
     (L.O_FINISHED, "finished", bool),
     (L.O_STOPPED, "stopped", bool),
+    (L.O_AMP, "peak_amplitude", float),
 )
 
 
@@ -480,6 +482,7 @@ class BatchEngine:
             ("sigma", m, L.R_SIGMA),
             ("active", m, L.R_ACTIVE),
             ("aborted", 0, L.R_ABORTED),
+            ("amplitude", 0, L.R_AMP),
         ):
             src = rows[:, int(ix[pos])] if size == 0 else rows[:, blk(pos, size)]
             dest = getattr(recorder, name)

@@ -82,7 +82,11 @@ SIZE_PAR, SIZE_ST, SIZE_OUT, SIZE_REC, SIZE_WORK = 93, 94, 95, 96, 97
 #: group, the limit in ``P_LIMIT``), 0 for the scenario's own rows; and how many of those
 #: own rows there are (they come first: the scenario kernels fill rows ``0:M_TASK``).
 X_SPD, M_TASK = 98, 99
-N_INDEX = 100
+#: The largest level-1 switching amplitude of the active rows, in multiples of u_1+
+#: (:attr:`~tpsm_envs.supervisor.TickInfo.amplitude`): the last solve's (work, 1), over
+#: the ticks (out, 1: ``peak_amplitude``) and per recorded tick (record, 1).
+W_AMP, O_AMP, R_AMP = 100, 101, 102
+N_INDEX = 103
 
 # ------------------------------------------------------ kernel variants
 #: The kernel variant, the last argument of :func:`tpsm_envs.fast.tick.run`: a tuple
@@ -187,19 +191,19 @@ class Layout:
         ix[SIZE_ST] = _blocks(ix, st)
         scalars = [O_TICKS, O_N_INT, O_T, O_S, O_S0, O_DS, O_FAR, O_FAR_MIN, O_REGULATED, O_INTERVENTION]
         scalars += [O_MAX_EXCESS, O_MAX_SIG_IN, O_MAX_SIG_EQ, O_E_SQ, O_MAX_QD, O_ABORTED, O_REASON]
-        scalars += [O_FINISHED, O_STOPPED]
+        scalars += [O_FINISHED, O_STOPPED, O_AMP]
         out = [(name, 1) for name in scalars]
         out += [(O_PHI, m), (O_SIGMA, m), (O_ACTIVE, m), (O_ACTIVE_LAST, m), (O_E, k), (O_EDOT, k)]
         ix[SIZE_OUT] = _blocks(ix, out)
         rec = [(R_T, 1), (R_Q, n), (R_QDOT, n), (R_QDDOT, n), (R_S, 1), (R_SDOT, 1), (R_FAR, 1), (R_UAR, 1)]
-        rec += [(R_E, k), (R_EDOT, k), (R_PHI, m), (R_SIGMA, m), (R_ACTIVE, m), (R_ABORTED, 1)]
+        rec += [(R_E, k), (R_EDOT, k), (R_PHI, m), (R_SIGMA, m), (R_ACTIVE, m), (R_ABORTED, 1), (R_AMP, 1)]
         ix[SIZE_REC] = _blocks(ix, rec)
         rows = m + k + n
         work = [(W_SIGMA, m), (W_GRAD, m * n), (W_DSDT, m), (W_PHI, m), (W_LG, m * n), (W_PSI, m)]
         work += [(W_SGN, m), (W_ACTIVE, m), (W_V, k), (W_JAC, k * n), (W_VPATH, k), (W_VDOT, k)]
         work += [(W_VDDOT, k), (W_E, k), (W_EDOT, k), (W_QDDOT, n), (W_A, rows * n), (W_B, rows)]
         work += [(W_LEVELS, 9), (W_LAMS, 3), (W_RANKS, 3), (W_SOLVE, solve_work_size(rows, n))]
-        work += [(W_KIN, KIN_SIZE)]
+        work += [(W_KIN, KIN_SIZE), (W_AMP, 1)]
         ix[SIZE_WORK] = _blocks(ix, work)
         self.ix = ix
 

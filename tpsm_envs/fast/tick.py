@@ -44,6 +44,7 @@ from tpsm_envs.fast.layout import (
     PLANAR,
     R_ABORTED,
     R_ACTIVE,
+    R_AMP,
     R_E,
     R_EDOT,
     R_FAR,
@@ -300,7 +301,8 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
 
     Returns:
         ``max |A_1 x - b_1|`` over the active rows; ``w.qddot`` holds x,
-        ``w.active`` the active set (0/1).
+        ``w.active`` the active set (0/1), ``w.amp`` the largest switching
+        amplitude of an active row (multiples of u_1+, ``Supervisor._solve``).
     """
     sp, eq = prm.sp, sh.eq
     m, n, k = sh.m, sh.n, sh.k
@@ -370,6 +372,11 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
             residual = max(residual, abs(_dot(a[i], x) - b[i]))
         if not sh.predictive or residual <= sp[L1_TOL] * u1p or not several:
             break
+    peak = 1.0  # the largest amplitude asked of an active row, multiples of u_1+
+    for i in range(m):
+        if active[i] != 0.0:
+            peak = max(peak, _amplitude(sp, sgn[i], psi[i] - phi[i]) / u1p)
+    w.amp[0] = peak
     return residual
 
 
@@ -413,6 +420,7 @@ def solve_or_brake(sh, prm, qdot, aborted, st, w):
                 w.qddot[j] = -sp[BRAKE] * qdot[j]
             for i in range(sh.m):
                 w.active[i] = 1.0 if sh.eq[i] != 0 or w.phi[i] > 0.0 else 0.0
+            w.amp[0] = 1.0  # no level-1 row in the command
             return residual
 
 
@@ -480,6 +488,7 @@ def tick(sh, prm, st, speed, offset, w):
         solve_or_brake(sh, prm, qdot, aborted, st, w)
     else:
         joint_brake(sp, qdot, qddot)
+        w.amp[0] = 1.0
         for i in range(sh.m):  # eq | nan_to_num(phi) > 0
             w.active[i] = 1.0 if sh.eq[i] != 0 or (not math.isnan(phi[i]) and phi[i] > 0.0) else 0.0
     if not (finite and _all_finite(qddot)):
@@ -489,6 +498,7 @@ def tick(sh, prm, st, speed, offset, w):
             st.aborted[0] = 1.0
             st.reason[0] = REASON_NONFINITE
         joint_brake(sp, qdot, qddot)
+        w.amp[0] = 1.0
     if st.aborted[0] != 0.0:
         f_ar = 0.0
 
@@ -543,6 +553,7 @@ def _start_summary(sh, st, o):
     o.max_abs_sigma_eq[0] = 0.0
     o.e_sq_sum[0] = 0.0
     o.max_abs_qdot[0] = 0.0
+    o.peak_amplitude[0] = 1.0
     for i in range(sh.m):
         o.active[i] = 0.0
         o.active_last[i] = 0.0
@@ -613,6 +624,8 @@ def _add_to_summary(sh, prm, st, w, u_ar, o):
         qd = max(qd, abs(v))
     if qd > o.max_abs_qdot[0]:
         o.max_abs_qdot[0] = qd
+    if w.amp[0] > o.peak_amplitude[0]:
+        o.peak_amplitude[0] = w.amp[0]
 
 
 @kernel
@@ -666,6 +679,7 @@ def _record(ix, rec, t, st, w, u_ar, sdot):
         rec[ix[R_SIGMA] + i] = w.sigma[i]
         rec[ix[R_ACTIVE] + i] = w.active[i]
     rec[ix[R_ABORTED]] = st.aborted[0]
+    rec[ix[R_AMP]] = w.amp[0]
 
 
 # -------------------------------------------------------------- run loop

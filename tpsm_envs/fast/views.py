@@ -40,7 +40,7 @@ State = namedtuple(
 Summary = namedtuple(
     "Summary",
     "ticks n_int t s s0 ds f_ar f_ar_min regulated intervention max_excess max_sigma_ineq max_abs_sigma_eq "
-    "e_sq_sum max_abs_qdot aborted reason finished stopped phi sigma active active_last e edot",
+    "e_sq_sum max_abs_qdot aborted reason finished stopped phi sigma active active_last e edot peak_amplitude",
 )
 
 #: The kinematics scratch (:data:`~tpsm_envs.fast.layout.KIN_SIZE`): planar ``pts`` (6, 2),
@@ -49,10 +49,11 @@ Summary = namedtuple(
 Kinematics = namedtuple("Kinematics", "pts pjac frames tool rpy jpos jrpy jaxes")
 
 #: The tick's scratch (see the layout's ``W_*`` blocks); ``solve`` is the
-#: :class:`~tpsm_envs.fast.linalg.SolveWork`, ``kin`` the :class:`Kinematics`.
+#: :class:`~tpsm_envs.fast.linalg.SolveWork`, ``kin`` the :class:`Kinematics`, ``amp``
+#: the last solve's largest switching amplitude (1-element view, multiples of u_1+).
 Work = namedtuple(
     "Work",
-    "sigma grad dsdt phi lg psi sgn active v jac vpath vdot vddot e edot qddot a b levels lams ranks solve kin",
+    "sigma grad dsdt phi lg psi sgn active v jac vpath vdot vddot e edot qddot a b levels lams ranks solve kin amp",
 )
 
 
@@ -145,6 +146,7 @@ def summary(row, ix):
         row[ix[L.O_ACTIVE_LAST] : ix[L.O_ACTIVE_LAST] + m],
         row[ix[L.O_E] : ix[L.O_E] + k],
         row[ix[L.O_EDOT] : ix[L.O_EDOT] + k],
+        row[ix[L.O_AMP] : ix[L.O_AMP] + 1],
     )
 
 
@@ -177,6 +179,7 @@ def work(buf, ix):
         buf[ix[L.W_RANKS] : ix[L.W_RANKS] + 3].view(np.int64),
         solve_views(buf[ix[L.W_SOLVE] :], rows, n),
         _kinematics(buf[ix[L.W_KIN] : ix[L.W_KIN] + L.KIN_SIZE]),
+        buf[ix[L.W_AMP] : ix[L.W_AMP] + 1],
     )
 
 

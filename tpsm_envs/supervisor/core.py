@@ -256,6 +256,11 @@ class TickInfo:
         s, sdot, f_ar, u_ar: Path state after this tick's update.
         aborted, reason: Safe-stop state after this tick.
         level1_residual: ``max |A_1 x - b_1|`` over the active rows.
+        amplitude: The largest level-1 switching amplitude asked of an active
+            row, in multiples of ``u_1+``: 1 where eq. (27) as written is
+            enough, more where ``SupervisorConfig.max_amplitude`` raised it
+            (1 on a tick whose command holds no level-1 row: a non-finite
+            tick or the pure joint-space brake).
     """
 
     qddot: NDArray[np.float64]
@@ -271,6 +276,7 @@ class TickInfo:
     aborted: bool
     reason: str
     level1_residual: float
+    amplitude: float = 1.0
 
 
 @dataclass
@@ -525,14 +531,14 @@ class Supervisor:
         if not finite:
             qddot = self._joint_brake(qdot)
             active = rows.equality | (np.nan_to_num(rows.phi) > 0.0)
-            residual = np.inf
+            residual, peak = np.inf, 1.0
         else:
             drift = rows.phi - state.phi_prev - ts * state.lgx_prev
             if state.aborted:
-                qddot, active, residual = self._brake(ctx, rows, drift)
+                qddot, active, residual, peak = self._brake(ctx, rows, drift)
             else:
                 lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower]
-                qddot, active, residual = self._solve(rows, drift, lower)
+                qddot, active, residual, peak = self._solve(rows, drift, lower)
 
         # Section 5.3.1: safe stop when level 1 is not met.
         if not state.aborted:
@@ -541,7 +547,7 @@ class Supervisor:
                 state.aborted, state.reason = True, reason
                 state.f_ar = 0.0
                 if finite:
-                    qddot, active, residual = self._brake(ctx, rows, drift)
+                    qddot, active, residual, peak = self._brake(ctx, rows, drift)
         # A non-finite memory (e.g. a restored state with NaN in v_ref_prev or
         # lgx_prev) makes a non-finite command even from a finite (q, qdot):
         # it never reaches the joints.
@@ -550,7 +556,7 @@ class Supervisor:
                 state.aborted, state.reason = True, AbortReason.NONFINITE
             state.f_ar = 0.0
             qddot = self._joint_brake(qdot)
-            residual = np.inf
+            residual, peak = np.inf, 1.0
 
         state.phi_prev = rows.phi
         state.v_ref_prev = v_path
@@ -574,6 +580,7 @@ class Supervisor:
             aborted=state.aborted,
             reason=state.reason,
             level1_residual=residual,
+            amplitude=peak,
         )
 
     def _abort_reason(self, finite: bool, residual: float, rows) -> str:
@@ -591,7 +598,7 @@ class Supervisor:
         """``qddot = -k qdot`` on the finite joint speeds, zero on the others (always finite)."""
         return -self.config.brake_gain * np.nan_to_num(qdot, nan=0.0, posinf=0.0, neginf=0.0)
 
-    def _brake(self, ctx: Context, rows, drift) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
+    def _brake(self, ctx: Context, rows, drift) -> tuple[NDArray[np.float64], NDArray[np.bool_], float, float]:
         """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
 
         Keeps as much of level 1 as can still be met: all of it; else its
@@ -607,15 +614,16 @@ class Supervisor:
         limits").
 
         Returns:
-            ``(qddot_c, active rows, max |A_1 x - b_1| of the level-1 rows kept)``.
+            ``(qddot_c, active rows, max |A_1 x - b_1| of the level-1 rows kept,
+            their largest switching amplitude / u_1+)`` (1 for the pure brake).
         """
         brake = [(np.eye(ctx.q.size), -self.config.brake_gain * ctx.qdot)]
         tol = self.config.level1_tolerance * self.level1.u_plus
         for keep in (None, rows.equality):
-            qddot, active, residual = self._solve(rows, drift, brake, keep)
+            qddot, active, residual, peak = self._solve(rows, drift, brake, keep)
             if residual <= tol:
-                return qddot, active, residual
-        return -self.config.brake_gain * ctx.qdot, rows.equality | (rows.phi > 0.0), residual
+                return qddot, active, residual, peak
+        return -self.config.brake_gain * ctx.qdot, rows.equality | (rows.phi > 0.0), residual, 1.0
 
     def _amplitude(self, drift: NDArray[np.float64], sign: NDArray[np.float64]) -> NDArray[np.float64]:
         """The switching amplitude of each level-1 row (``SupervisorConfig.max_amplitude``).
@@ -629,7 +637,7 @@ class Supervisor:
         with np.errstate(invalid="ignore"):
             return np.where(need > u_plus, np.minimum(need, self.config.max_amplitude * u_plus), u_plus)
 
-    def _solve(self, rows, drift, lower, keep=None) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
+    def _solve(self, rows, drift, lower, keep=None) -> tuple[NDArray[np.float64], NDArray[np.bool_], float, float]:
         """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13).
 
         Args:
@@ -639,7 +647,8 @@ class Supervisor:
             keep: Rows allowed into the active set (default: all).
 
         Returns:
-            ``(qddot_c, active rows, max |A_1 x - b_1|)``.
+            ``(qddot_c, active rows, max |A_1 x - b_1|, the largest switching
+            amplitude of an active row / u_1+)`` (:attr:`TickInfo.amplitude`).
         """
         cfg = self.config
         eq = rows.equality
@@ -680,4 +689,5 @@ class Supervisor:
             residual = float(np.max(np.abs(sol.residuals[0]))) if b1.size else 0.0
             if cfg.switching != "predictive" or residual <= cfg.level1_tolerance * u_plus or not several:
                 break
-        return sol.x, active, residual
+        peak = max(1.0, float(np.max(amplitude[active])) / u_plus) if np.any(active) else 1.0
+        return sol.x, active, residual, peak
