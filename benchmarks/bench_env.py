@@ -37,6 +37,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tpsm_envs  # noqa: E402
+from tpsm_envs._machine import cpu_name  # noqa: E402
 from tpsm_envs.envs import ENV_IDS  # noqa: E402
 
 TARGETS = {"tpsm_envs/PlanarBarCarry-v0": 10_000, "tpsm_envs/PumaBarCarry-v0": 2_000}
@@ -162,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor() or platform.machine(),
+            "cpu": cpu_name(),
             "python": platform.python_version(),
             "numpy": np.__version__,
             "gymnasium": gym.__version__,

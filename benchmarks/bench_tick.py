@@ -37,6 +37,7 @@ from pathlib import Path
 
 import tpsm_envs
 from tpsm_envs import scenarios
+from tpsm_envs._machine import cpu_name
 from tpsm_envs.engine import ReferenceEngine
 from tpsm_envs.fast import FastEngine
 
@@ -131,6 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {
         "machine": platform.processor() or platform.machine(),
+        "cpu": cpu_name(),
         "python": platform.python_version(),
         "load_average_before": load_before,
         "load_average_after": load_after,

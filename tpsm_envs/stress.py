@@ -769,11 +769,13 @@ def _machine() -> dict[str, Any]:
     import numpy
 
     import tpsm_envs
+    from tpsm_envs._machine import cpu_name
 
     return {
         "git_commit": _checkout_commit(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu": cpu_name(),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": numpy.__version__,

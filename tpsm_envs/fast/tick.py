@@ -334,17 +334,21 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
     # not met, a second pass adds them one at a time, the largest prediction first.
     residual = 0.0
     several = False  # the first pass added two rows at once (else the second would repeat it)
+    peak = u1p
     for one_at_a_time in (False, True):
         for i in range(m):
             allowed = eq[i] != 0 or not eq_only
             active[i] = 1.0 if allowed and (eq[i] != 0 or phi[i] > 0.0) else 0.0
         while True:
             m1 = 0
+            peak = u1p  # the largest amplitude of the rows in this solve
             for i in range(m):  # A_1 = L_g phi, b_1 = -u_1+ sign (eqs. 19, 27)
                 if active[i] != 0.0:
                     for j in range(n):
                         a[m1, j] = lg[i, j]
-                    b[m1] = -_amplitude(sp, sgn[i], psi[i] - phi[i]) * sgn[i]
+                    amp = _amplitude(sp, sgn[i], psi[i] - phi[i])
+                    peak = max(peak, amp)
+                    b[m1] = -amp * sgn[i]
                     m1 += 1
             lev[0, 0], lev[0, 1], lev[0, 2] = 0, m1, 0
             priority_solve(a, b, lev, nlev, lams, sp[RTOL], x, w.ranks, w.solve, False, True)
@@ -372,11 +376,7 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
             residual = max(residual, abs(_dot(a[i], x) - b[i]))
         if not sh.predictive or residual <= sp[L1_TOL] * u1p or not several:
             break
-    peak = 1.0  # the largest amplitude asked of an active row, multiples of u_1+
-    for i in range(m):
-        if active[i] != 0.0:
-            peak = max(peak, _amplitude(sp, sgn[i], psi[i] - phi[i]) / u1p)
-    w.amp[0] = peak
+    w.amp[0] = peak / u1p  # the last solve's rows are the final active set
     return residual
 
 
