@@ -317,15 +317,9 @@ def _budget_table(folder: Path) -> list[str]:
 
 
 def _machine() -> dict[str, Any]:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), **_git_state()}
+    from tpsm_envs._machine import cpu_name
+
+    return {"cpu": cpu_name(), "cores": os.cpu_count(), "python": platform.python_version(), **_git_state()}
 
 
 #: The folders whose uncommitted changes :func:`_git_state` reports (they change what is measured).
