@@ -718,9 +718,11 @@ def test_the_brake_raises_the_amplitude_where_the_drift_outruns_u1_plus():
         state = sup.initial_state(q, qdot, check=False)
         state.phi_prev = state.phi_prev - 2 * BAND
         state.aborted, state.reason = True, "excursion"
-        got[amp] = sup.tick(state, q, qdot).qddot[0]
-    assert got[1.0] == pytest.approx(-U_PLUS / K, rel=1e-9)
-    assert got[5.0] == pytest.approx(-2 * U_PLUS / K, rel=1e-6)
+        info = sup.tick(state, q, qdot)
+        got[amp] = (info.qddot[0], info.amplitude)
+    assert got[1.0][0] == pytest.approx(-U_PLUS / K, rel=1e-9) and got[1.0][1] == 1.0
+    assert got[5.0][0] == pytest.approx(-2 * U_PLUS / K, rel=1e-6)
+    assert got[5.0][1] == pytest.approx(2.0, rel=1e-6)  # TickInfo.amplitude reports it
 
 
 def test_a_nan_drift_keeps_an_active_row_at_u1_plus_on_both_engines():
