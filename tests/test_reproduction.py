@@ -364,6 +364,7 @@ def test_metrics_json_fields(planar):
         "us_per_tick",
     ):
         assert key in m
+    assert m["peak_amplitude"] == 1.0  # the paper run never needs more than u1+ (deviation 6)
     json.dumps(m)
 
 

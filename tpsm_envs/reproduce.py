@@ -122,7 +122,9 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         [rad/s]), ``max_active_level1`` (rows, equalities included),
         ``max_active_inequalities``, ``active_intervals`` (group -> list of
         [t_start, t_end]), ``band``, ``ticks``, ``wall_time_s``, ``us_per_tick``,
-        ``aborted`` / ``reason``, ``backend``; for the PUMA task also
+        ``aborted`` / ``reason``, ``backend``, ``peak_amplitude`` (the largest
+        level-1 switching amplitude, multiples of u_1+: 1 when eq. 27 as written
+        was enough throughout, ``Trajectory.amplitude``); for the PUMA task also
         ``max_abs_e_gamma`` [rad] and ``max_abs_e_after_obstacle`` (max abs
         position [m] and angle [rad] error from frame 11, t = 9.09 s, on).
     """
@@ -153,6 +155,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "aborted": bool(tr.aborted[-1]),
         "reason": tr.reason,
         "backend": tr.backend,
+        "peak_amplitude": float(tr.amplitude.max()) if len(tr) else 1.0,
     }
     if tr.scenario == "planar":
         out["events"] = _planar_events(tr)
