@@ -973,7 +973,7 @@ def test_same_seed_gives_bit_identical_1000_step_multi_agent_rollouts(scenario):
 def test_small_stress_run_passes():
     """``tpsm stress --small``: one short episode per environment, action mode, policy and disturbance
     setting; no exception, no NaN, every excursion reported and, past the limit, stopped (docs/reliability.md)."""
-    from tpsm_envs.stress import StressConfig, run_stress
+    from tpsm_envs.stress import StressConfig, format_report, run_stress
 
     config = StressConfig.small()
     report = run_stress(config, progress=False)
@@ -984,6 +984,12 @@ def test_small_stress_run_passes():
     assert totals["unreported_excursions"] == 0 and totals["unstopped_beyond_limit"] == 0
     assert totals["steps"] > 0 and totals["ticks"] > 0
     assert report["passed"], [f["excursions"] for f in report["flagged"]]
+    # The raised switching amplitude is counted from info["shield"]["amplitude"], within the ceiling:
+    # the disturbance beyond eq. (20) raises it (measured: 106 steps in 10 of its 18 episodes).
+    beyond = [s for s in report["by_setting"] if s["disturbance"] == "beyond_eq20"]
+    assert sum(s["raised_steps"] for s in beyond) > 0 and 1.0 < totals["peak_amplitude"] <= 5.0
+    assert totals["raised_steps"] >= totals["raised_episodes"] > 0
+    assert "raised amplitude" in format_report(report)
 
 
 def test_disturbed_band_is_the_disturbance_one_sample_term():

@@ -348,6 +348,10 @@ class EpisodeResult:
             eq. (21), ``Ts |L_g phi_i (u_c + d_c)|``. The environment still reports
             them (``violation = 1``).
         worst_excess: Largest ``max_excess`` of the episode.
+        raised_steps: Steps in which the switching-amplitude ceiling raised a
+            level-1 row's amplitude above ``u_1+`` (``info["shield"]["amplitude"] > 1``).
+        peak_amplitude: The episode's largest ``info["shield"]["amplitude"]``
+            (multiples of ``u_1+``; 1: eq. (27) as written was enough throughout).
         unreported_excursions: Steps with an excess but no violation cost.
         unstopped_beyond_limit: Steps whose excess passed the excursion limit without a safe stop.
         excursions: The first excursions of steps without a safe stop (at most
@@ -376,6 +380,8 @@ class EpisodeResult:
     disturbed_band_steps: int = 0
     worst_disturbed_band_excess: float = 0.0
     worst_excess: float = 0.0
+    raised_steps: int = 0
+    peak_amplitude: float = 1.0
     unreported_excursions: int = 0
     unstopped_beyond_limit: int = 0
     excursions: list[dict[str, Any]] = field(default_factory=list)
@@ -626,6 +632,10 @@ def run_episode(spec: EpisodeSpec, config: StressConfig) -> EpisodeResult:
             if not space.contains(obs):
                 res.obs_outside += 1
             sh = info["shield"]
+            amp = float(sh["amplitude"])
+            if amp > 1.0:
+                res.raised_steps += 1
+                res.peak_amplitude = max(res.peak_amplitude, amp)
             excess = float(sh["max_excess"])
             if not excess <= 0.0:  # also NaN
                 if info["cost_terms"]["violation"] != 1.0:
@@ -719,6 +729,9 @@ def _summarise(results: Iterable[EpisodeResult]) -> dict[str, Any]:
         "excursion_rows": dict(rows.most_common()),
         "first_tick_excursions": first_tick,
         "worst_excess": max((r.worst_excess for r in results), default=0.0),
+        "raised_steps": sum(r.raised_steps for r in results),
+        "raised_episodes": sum(bool(r.raised_steps) for r in results),
+        "peak_amplitude": max((r.peak_amplitude for r in results), default=1.0),
         "unreported_excursions": sum(r.unreported_excursions for r in results),
         "unstopped_beyond_limit": sum(r.unstopped_beyond_limit for r in results),
         "aborts": sum(r.abort is not None for r in results),
@@ -923,14 +936,14 @@ def format_report(report: dict[str, Any]) -> str:
     lines += [
         "",
         "| env | disturbance | policy | episodes | steps | excursion steps | worst excess | "
-        "within the disturbed band | aborts by reason |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "within the disturbed band | raised amplitude: steps (episodes), peak / u1+ | aborts by reason |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in report["by_setting"]:
         lines.append(
             f"| {short.get(s['env_id'], s['env_id'])} | {s['disturbance']} | {s['policy']} | {s['episodes']:,} | "
             f"{s['steps']:,} | {s['excursion_steps']:,} | {_fmt(s['worst_excess'])} | {s['disturbed_band_steps']:,} | "
-            f"{_reasons(s)} |"
+            f"{s['raised_steps']:,} ({s['raised_episodes']:,}), {s['peak_amplitude']:.3g} | {_reasons(s)} |"
         )
     lines += ["", "| env | mode | episodes | steps | excursion steps | aborts by reason |", "|---|---|---|---|---|---|"]
     for s in report["by_mode"]:
