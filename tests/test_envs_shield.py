@@ -88,12 +88,19 @@ def test_neutral_puma_metrics_of_the_paper_short_horizon():
     assert info["shield"]["f_ar"] == 1.0 and info["progress"] > 0.01
 
 
+#: The whole PUMA episode (50,125 ticks, twice) takes ~2 min on the reference engine; the fast
+#: engine runs it in seconds and is held to the reference tick by tick in test_fast.py, while the
+#: planar episode keeps the reference engine's environment path covered end to end.
+FULL_EPISODE_BACKEND = {PLANAR: BACKEND, PUMA: "fast"}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_neutral_full_episode_is_the_paper_run(env_id):
+    backend = FULL_EPISODE_BACKEND[env_id]
     sc = scenarios.make(SCENARIO[env_id])
-    tr = simulate(sc, engine=BACKEND)
-    env = gym.make(env_id, action_mode="speed+reference", backend=BACKEND)
+    tr = simulate(sc, engine=backend)
+    env = gym.make(env_id, action_mode="speed+reference", backend=backend)
     env.reset()
     total_cost = 0.0
     while True:
