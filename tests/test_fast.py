@@ -227,6 +227,13 @@ def test_amplitude_ceiling_windowed(switching):
     assert 1.0 < np.max(ref["rec"]["amplitude"]) <= 5.0
     assert max(s.peak_amplitude for s in ref["summaries"]) == np.max(ref["rec"]["amplitude"])
     assert np.all(literal["rec"]["amplitude"] == 1.0)
+    # One recorded fast run longer than a record chunk (2,048 ticks, run as continued calls): the
+    # summary's peak is the recorded maximum (it lies in the first chunk here).
+    fast = FastEngine(sc)
+    rec = Recorder(5_000, fast.n, fast.k, fast.m)
+    summary = fast.run(5_000, recorder=rec)
+    amplitude = rec.arrays()["amplitude"]
+    assert summary.ticks == 5_000 and summary.peak_amplitude == np.max(amplitude) > 1.0
     if switching == "predictive":
         assert literal["summaries"][-1].reason == "excursion" and not ref["summaries"][-1].aborted
         assert max(s.max_excess for s in ref["summaries"]) == 0.0
@@ -379,17 +386,23 @@ def _brake_stages(sc, rec):
     }
 
 
-def test_safe_stop_brake_cascade_matches_reference():
-    """A disturbance beyond what u_1+ dominates (eq. 20; eq. 27 as written, ``max_amplitude=1``)
-    trips the safe stop; the brake then
-    keeps all of level 1, its equalities only, or none (Supervisor._brake): every stage
-    occurs here, and the fast engine follows the reference through them, windowed."""
-    dist = SinusoidalDisturbance(amplitude=(100.0,) * 12, frequency=(1.0,) * 12, phase=(0.0,) * 12)
-    sc = scenarios.make("puma", disturbance=dist, max_amplitude=1.0)
+@pytest.mark.parametrize(("push", "max_amplitude"), [(100.0, 1.0), (200.0, 5.0)])
+def test_safe_stop_brake_cascade_matches_reference(push, max_amplitude):
+    """A disturbance beyond what u_1+ dominates (eq. 20) trips the safe stop, with eq. (27) as
+    written (``max_amplitude=1``) and, twice as strong, with the default ceiling (which it
+    saturates: amplitude 5); the brake then keeps all of level 1, its equalities only, or none
+    (Supervisor._brake): every stage occurs here, and the fast engine follows the reference
+    through them, windowed, the reported amplitude included (1 on the pure brake's ticks)."""
+    dist = SinusoidalDisturbance(amplitude=(push,) * 12, frequency=(1.0,) * 12, phase=(0.0,) * 12)
+    sc = scenarios.make("puma", disturbance=dist, max_amplitude=max_amplitude)
     with np.errstate(all="ignore"):
         ref = _reference_windows(sc, ticks=4_000)
     assert ref["summaries"][-1].reason == AbortReason.EXCURSION
     assert _brake_stages(sc, ref["rec"]) == {"all": True, "eq_only": True, "pure": True}
+    rec = ref["rec"]
+    assert np.max(rec["amplitude"]) == max_amplitude
+    pure = rec["aborted"] & np.all(rec["qddot"] == -sc.supervisor.config.brake_gain * rec["qdot"], axis=1)
+    assert np.all(rec["amplitude"][pure] == 1.0)
     _assert_within(_windowed(sc, ref))
 
 
@@ -485,10 +498,16 @@ def test_speed_command_is_the_ceiling_of_f_ar(name, autoregulation):
 )
 def test_nonfinite_state_latches_nonfinite(planar, field, index, value):
     """A non-finite joint speed, or a non-finite memory that makes the command non-finite:
-    'nonfinite' latches on that tick and the joints get the finite brake (Supervisor.tick)."""
+    'nonfinite' latches on that tick and the joints get the finite brake (Supervisor.tick).
+    The bar-length row's memory is moved so that its drift would raise its amplitude (3 bands
+    per sample): the tick's command holds no level-1 row, so both engines report 1."""
     ref, fast = ReferenceEngine(planar), FastEngine(planar)
     ref.run(50)
     state = ref.get_state()
+    sup = state["supervisor"].copy()
+    row = planar.supervisor.level1.row_names.index("bar_length")
+    sup.phi_prev[row] -= 3 * planar.band * np.sign(state["phi"][row] or 1.0)
+    state = {**state, "supervisor": sup}
     if field == "qdot":
         state["qdot"] = state["qdot"].copy()
         state["qdot"][index] = value
@@ -509,6 +528,8 @@ def test_nonfinite_state_latches_nonfinite(planar, field, index, value):
     np.testing.assert_array_equal(got["qddot"], want["qddot"])
     np.testing.assert_array_equal(got["active"], want["active"])
     np.testing.assert_array_equal(got["f_ar"], want["f_ar"])
+    assert got["amplitude"].tolist() == want["amplitude"].tolist() == [1.0]
+    assert a.peak_amplitude == b.peak_amplitude == 1.0
 
 
 def test_supports():

@@ -710,7 +710,7 @@ def test_u1_plus_too_small_in_the_environment_ends_the_episode_in_a_reported_saf
 def test_the_environment_reports_the_raised_amplitude():
     """``info["shield"]["amplitude"]``: the same u1+ = 2 with the default ceiling (5 u1+). The
     rows the drift outruns get up to 5 u1+, the step reports it (1 < amplitude <= 5), and the
-    episode runs on past the step where eq. (27) as written stops (161)."""
+    episode runs 200 steps without a stop (eq. 27 as written stops at step 161, the test above)."""
     env = gym.make(PLANAR, backend=BACKEND, scenario_overrides={"u1_plus": 2.0})
     _, info0 = env.reset(seed=0)
     assert info0["shield"]["amplitude"] == 1.0

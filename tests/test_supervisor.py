@@ -792,3 +792,25 @@ def test_raised_targets_that_cannot_all_be_met_stop_the_supervisor():
     assert literal.level1_residual < 1e-9
     assert literal.qddot[0] == pytest.approx(-U_PLUS / K, rel=1e-9)
     assert ceiling.aborted and ceiling.reason == AbortReason.LEVEL1_INFEASIBLE
+    # The brake keeps no row (no equality to keep): its amplitude, the one reported, is u1+.
+    assert ceiling.amplitude == 1.0 and not ceiling.active.any()
+
+
+def test_the_pure_joint_brake_reports_u1_plus():
+    """TickInfo.amplitude on a tick whose command holds no level-1 row. Two equality rows of one
+    gradient, ``q0 = 0.5`` and ``q0 = 0.5 + 2e-5``, at ``q0 = 0.5 + 1e-5``: their signs differ, so
+    no command meets both, whatever the amplitude; the first also drifts away at 3 u1+ (raised).
+    The stop latches, the brake cannot keep level 1 nor its equalities, and commands the pure
+    ``qddot = -k qdot``: amplitude 1, not the 3 of the solves before it."""
+    rows = [
+        FunctionConstraint("a", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K, equality=True),
+        FunctionConstraint("b", lambda q, t: [q[0] - 0.5 - 2e-5], lambda q, t: [[1.0]], 1, K, equality=True),
+    ]
+    sup = small_supervisor(rows, ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, damping=(0.0, 0.01))
+    q, qdot = np.array([0.5 + 1e-5]), np.zeros(1)
+    state = sup.initial_state(q, qdot, check=False)
+    state.phi_prev = state.phi_prev - np.array([3 * BAND, 0.0])
+    info = sup.tick(state, q, qdot)
+    assert info.aborted and info.reason == AbortReason.LEVEL1_INFEASIBLE
+    assert info.qddot.tolist() == [0.0]  # the pure brake at rest (the solves' least squares: -u1+ / K)
+    assert info.level1_residual > U_PLUS and info.amplitude == 1.0

@@ -83,8 +83,9 @@ SIZE_PAR, SIZE_ST, SIZE_OUT, SIZE_REC, SIZE_WORK = 93, 94, 95, 96, 97
 #: own rows there are (they come first: the scenario kernels fill rows ``0:M_TASK``).
 X_SPD, M_TASK = 98, 99
 #: The largest level-1 switching amplitude of the active rows, in multiples of u_1+
-#: (:attr:`~tpsm_envs.supervisor.TickInfo.amplitude`): the last solve's (work, 1), over
-#: the ticks (out, 1: ``peak_amplitude``) and per recorded tick (record, 1).
+#: (:attr:`~tpsm_envs.supervisor.TickInfo.amplitude`): the tick's (work, 1; the last
+#: solve's, 1 after the pure brake or on a non-finite tick), over the ticks (out, 1:
+#: ``peak_amplitude``) and per recorded tick (record, 1).
 W_AMP, O_AMP, R_AMP = 100, 101, 102
 N_INDEX = 103
 
