@@ -761,18 +761,18 @@ def test_a_nan_prediction_never_enters_and_both_engines_agree(row):
     assert got[0] == got[1] == ONE_AT_A_TIME
 
 
-def _twin_limits(max_amplitude: float):
-    """One joint with two rows of the same gradient, ``q0 <= 0.5`` and ``q0 <= 0.5 + 1e-5``,
-    both active at ``q0 = 0.5 + 2e-5`` (at rest), the first with a drift of 3 bands per
-    sample in its memory, the second none. Returns one tick's :class:`TickInfo`."""
+def _twin_rows(max_amplitude: float = 5.0, equality: bool = False, gap: float = 1e-5, q0: float = 0.5 + 2e-5):
+    """One joint at rest at ``q0`` with two rows of the same gradient, ``q0 - 0.5`` and
+    ``q0 - 0.5 - gap`` (``<= 0``, or ``= 0`` with ``equality``), the first with a drift of
+    3 bands per sample in its memory, the second none. Returns one tick's :class:`TickInfo`."""
     rows = [
-        FunctionConstraint("a", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K),
-        FunctionConstraint("b", lambda q, t: [q[0] - 0.5 - 1e-5], lambda q, t: [[1.0]], 1, K),
+        FunctionConstraint("a", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K, equality=equality),
+        FunctionConstraint("b", lambda q, t: [q[0] - 0.5 - gap], lambda q, t: [[1.0]], 1, K, equality=equality),
     ]
     sup = small_supervisor(
         rows, ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, damping=(0.0, 0.01), max_amplitude=max_amplitude
     )
-    q, qdot = np.array([0.5 + 2e-5]), np.zeros(1)
+    q, qdot = np.array([q0]), np.zeros(1)
     state = sup.initial_state(q, qdot, check=False)
     state.phi_prev = state.phi_prev - np.array([3 * BAND, 0.0])
     return sup.tick(state, q, qdot)
@@ -787,7 +787,7 @@ def test_raised_targets_that_cannot_all_be_met_stop_the_supervisor():
     meets both targets and lets that row drift on. (Solving such a tick again with u1+ was
     measured and rejected, docs/reliability.md: in the stress run's beyond_eq20 stops it
     turned 6 early stops into later ``excursion`` stops 10-50 times further out.)"""
-    literal, ceiling = _twin_limits(1.0), _twin_limits(5.0)
+    literal, ceiling = _twin_rows(1.0), _twin_rows(5.0)  # q0 <= 0.5, q0 <= 0.5 + 1e-5 at 0.5 + 2e-5
     assert not literal.aborted and literal.active.tolist() == [True, True]
     assert literal.level1_residual < 1e-9
     assert literal.qddot[0] == pytest.approx(-U_PLUS / K, rel=1e-9)
@@ -802,15 +802,7 @@ def test_the_pure_joint_brake_reports_u1_plus():
     no command meets both, whatever the amplitude; the first also drifts away at 3 u1+ (raised).
     The stop latches, the brake cannot keep level 1 nor its equalities, and commands the pure
     ``qddot = -k qdot``: amplitude 1, not the 3 of the solves before it."""
-    rows = [
-        FunctionConstraint("a", lambda q, t: [q[0] - 0.5], lambda q, t: [[1.0]], 1, K, equality=True),
-        FunctionConstraint("b", lambda q, t: [q[0] - 0.5 - 2e-5], lambda q, t: [[1.0]], 1, K, equality=True),
-    ]
-    sup = small_supervisor(rows, ConstantPath((1.5,)), n=1, u_plus=U_PLUS, sample_time=TS, damping=(0.0, 0.01))
-    q, qdot = np.array([0.5 + 1e-5]), np.zeros(1)
-    state = sup.initial_state(q, qdot, check=False)
-    state.phi_prev = state.phi_prev - np.array([3 * BAND, 0.0])
-    info = sup.tick(state, q, qdot)
+    info = _twin_rows(equality=True, gap=2e-5, q0=0.5 + 1e-5)
     assert info.aborted and info.reason == AbortReason.LEVEL1_INFEASIBLE
     assert info.qddot.tolist() == [0.0]  # the pure brake at rest (the solves' least squares: -u1+ / K)
     assert info.level1_residual > U_PLUS and info.amplitude == 1.0

@@ -50,7 +50,8 @@ Kinematics = namedtuple("Kinematics", "pts pjac frames tool rpy jpos jrpy jaxes"
 
 #: The tick's scratch (see the layout's ``W_*`` blocks); ``solve`` is the
 #: :class:`~tpsm_envs.fast.linalg.SolveWork`, ``kin`` the :class:`Kinematics`, ``amp``
-#: the last solve's largest switching amplitude (1-element view, multiples of u_1+).
+#: the tick's largest switching amplitude (1-element view, multiples of u_1+; see the
+#: layout's ``W_AMP``).
 Work = namedtuple(
     "Work",
     "sigma grad dsdt phi lg psi sgn active v jac vpath vdot vddot e edot qddot a b levels lams ranks solve kin amp",
