@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -591,6 +592,87 @@ def test_no_writable_cache_folder_compiles_without_the_cache():
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len(lines) == 2 and lines[0].startswith(CACHE_WARNING), out.stderr
     assert lines[1] == UNCACHED_MESSAGE
+
+
+def test_kernel_compiles_without_loop_unrolling_and_nothing_else_does():
+    """LLVM's loop unrolling is off for the kernel's compilation only: the pipeline
+    options llvmlite makes inside the switch have it off, the factories are llvmlite's
+    own again afterwards (also after an error), and with unrolling allowed nothing is
+    wrapped."""
+    import llvmlite.binding as llvm
+
+    from tpsm_envs.fast import engine as eng
+
+    assert eng._LOOP_UNROLLING is False  # the kernel's setting (see _compile_inlined)
+    factory = llvm.create_pipeline_tuning_options
+    assert factory().loop_unrolling is True  # LLVM's default
+    with eng._loop_unrolling(False):
+        assert llvm.create_pipeline_tuning_options is not factory
+        pto = llvm.create_pipeline_tuning_options(speed_level=3)
+        assert pto.loop_unrolling is False and pto.speed_level == 3
+    assert llvm.create_pipeline_tuning_options is factory
+    assert llvm.create_pipeline_tuning_options().loop_unrolling is True
+    with pytest.raises(RuntimeError, match="inside"), eng._loop_unrolling(False):
+        raise RuntimeError("inside")
+    assert llvm.create_pipeline_tuning_options is factory
+    with eng._loop_unrolling(True):
+        assert llvm.create_pipeline_tuning_options is factory
+    legacy = SimpleNamespace(disable_unroll_loops=False)  # a legacy PassManagerBuilder
+    eng._no_unrolling(legacy)
+    assert legacy.disable_unroll_loops is True
+
+
+def test_numba_builds_its_pipelines_through_the_wrapped_factory(monkeypatch):
+    """The switch reaches Numba: compiling a function inside it builds every pass pipeline
+    from options that went through _no_unrolling (were Numba to bind llvmlite's factory
+    by name, the kernel would be unrolled again, silently)."""
+    from numba import njit
+
+    from tpsm_envs.fast import engine as eng
+
+    seen = []
+    original = eng._no_unrolling
+    monkeypatch.setattr(eng, "_no_unrolling", lambda options: (seen.append(options), original(options)))
+
+    def horner(c, x):
+        acc = 0.0
+        for i in range(c.size):
+            acc = acc * x + c[i]
+        return acc
+
+    with eng._loop_unrolling(False):
+        compiled = njit(cache=False)(horner)
+        assert compiled(np.array([1.0, 2.0, 3.0]), 2.0) == 11.0
+    assert seen and all(getattr(o, "loop_unrolling", False) is False for o in seen)
+
+
+def test_cached_kernels_are_dropped_when_the_compiler_options_change(tmp_path, monkeypatch):
+    """The cache's digest covers the compiler options of _compile_inlined, not only the
+    kernel sources: a kernel cached with loop unrolling is compiled again without it."""
+    from tpsm_envs.fast import engine as eng
+
+    dispatcher = SimpleNamespace(stats=SimpleNamespace(cache_path=str(tmp_path)))
+    cached = [tmp_path / "tick.run-1.py311.nbi", tmp_path / "linalg.solve-2.py311.1.nbc"]
+    other = tmp_path / "user_module.f-3.py311.nbi"  # not a kernel module: never touched
+
+    def fill():
+        for f in (*cached, other):
+            f.write_text("x")
+
+    fill()
+    eng._drop_stale_cache(dispatcher)  # no stamp yet: dropped, stamp written
+    assert not any(f.exists() for f in cached) and other.exists()
+    fill()
+    eng._drop_stale_cache(dispatcher)  # same sources and options: kept
+    assert all(f.exists() for f in cached)
+    monkeypatch.setattr(eng, "_LOOP_UNROLLING", True)
+    eng._drop_stale_cache(dispatcher)
+    assert not any(f.exists() for f in cached) and other.exists()
+    fill()
+    monkeypatch.setattr(eng, "_LOOP_UNROLLING", False)
+    monkeypatch.setattr(eng, "_INLINE_THRESHOLD", 1000)
+    eng._drop_stale_cache(dispatcher)
+    assert not any(f.exists() for f in cached)
 
 
 # ------------------------------------------------------------ linear algebra

@@ -10,6 +10,8 @@ cheap).
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
 import logging
 import operator
@@ -65,15 +67,17 @@ def _drop_stale_cache(dispatcher) -> None:
 
     Numba keys a cached function on its own file only: a change in a module
     it calls (``linalg`` under ``tick.run``) would otherwise keep running the
-    old code. A digest of every kernel module is kept beside the cache; when
-    it differs, the cached files of those modules are removed (before the
-    first call loads them) and the kernels are compiled again.
+    old code. A digest of every kernel module and of the compiler options of
+    :func:`_compile_inlined` is kept beside the cache; when it differs, the
+    cached files of those modules are removed (before the first call loads
+    them) and the kernels are compiled again.
     """
     if dispatcher.stats.cache_path is None:  # compiled without a cache (tpsm_envs.fast._jit.kernel)
         return
     cache_dir = Path(dispatcher.stats.cache_path)
     sources = [Path(__file__).with_name(f"{name}.py") for name in _KERNEL_MODULES]
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
+    options = f"inline-threshold={_INLINE_THRESHOLD} loop-unrolling={_LOOP_UNROLLING}".encode()
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources) + options).hexdigest()
     stamp = cache_dir / "tpsm_kernels.sha256"
     try:
         if stamp.is_file() and stamp.read_text().strip() == digest:
@@ -92,10 +96,59 @@ def _drop_stale_cache(dispatcher) -> None:
 _RUN_SIGNATURE = "(f8[:, ::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], i8, b1, b1)"
 #: LLVM's inlining threshold while the kernel compiles, and its -O3 default (restored after).
 _INLINE_THRESHOLD, _DEFAULT_INLINE_THRESHOLD = 100_000, 250
+#: Whether LLVM may unroll the kernel's loops (see :func:`_compile_inlined`).
+_LOOP_UNROLLING = False
+
+
+def _no_unrolling(options) -> None:
+    """Turn off loop unrolling in a new-pass-manager ``PipelineTuningOptions`` or a legacy
+    ``PassManagerBuilder``."""
+    if hasattr(options, "loop_unrolling"):
+        options.loop_unrolling = False
+    else:
+        options.disable_unroll_loops = True
+
+
+#: llvmlite's factories of pass-pipeline options: the new pass manager's
+#: and the legacy one's; Numba sets neither's unrolling switch.
+_PIPELINE_FACTORIES = ("create_pipeline_tuning_options", "create_pass_manager_builder")
+
+
+@contextlib.contextmanager
+def _loop_unrolling(enabled: bool):
+    """LLVM's loop unrolling on or off for the compilations inside (call under Numba's lock).
+
+    Numba builds the pass pipeline of every module it compiles from llvmlite's
+    factories in :data:`_PIPELINE_FACTORIES`. With ``enabled`` False each
+    factory this llvmlite has is wrapped so the options it makes have
+    unrolling off, and put back afterwards; an llvmlite with neither changes
+    nothing (LLVM unrolls as usual).
+    """
+    import llvmlite.binding as llvm
+
+    factories = {} if enabled else {n: getattr(llvm, n) for n in _PIPELINE_FACTORIES if hasattr(llvm, n)}
+
+    def without_unrolling(factory):
+        @functools.wraps(factory)
+        def make(*args, **kwargs):
+            options = factory(*args, **kwargs)
+            _no_unrolling(options)
+            return options
+
+        return make
+
+    for name, factory in factories.items():
+        setattr(llvm, name, without_unrolling(factory))
+    try:
+        yield
+    finally:
+        for name, factory in factories.items():
+            setattr(llvm, name, factory)
 
 
 def _compile_inlined(dispatcher, signature) -> None:
-    """Compile (or load from the cache) with every kernel function inlined into the caller.
+    """Compile (or load from the cache) with every kernel function inlined into the caller
+    and no loop unrolled.
 
     Numba compiles each ``@kernel`` function separately and LLVM inlines only
     small ones; a call that is not inlined passes every array of its
@@ -104,11 +157,20 @@ def _compile_inlined(dispatcher, signature) -> None:
     this compilation the whole tick becomes one function. The threshold is a
     process-wide LLVM option: it is set under Numba's compiler lock and put
     back to LLVM's -O3 default afterwards.
+
+    The kernel's loops run a few to a dozen times (rows of a level, joints), and
+    LLVM's runtime and partial unrolling, tuned for long loops, only adds
+    remainder loops and code around them: without it (:data:`_LOOP_UNROLLING`,
+    :func:`_loop_unrolling`) the whole paper runs took 35 % (3R) and 16 %
+    (PUMA) less time per tick on the AMD EPYC host of docs/performance.md,
+    with bit-identical trajectories (unrolling does not reorder floating-point
+    operations), and the kernel compiles in ~75 s instead of ~115 s. Also set
+    under the lock, so only this compilation sees it.
     """
     import llvmlite.binding as llvm
     from numba.core.compiler_lock import global_compiler_lock
 
-    with global_compiler_lock:
+    with global_compiler_lock, _loop_unrolling(_LOOP_UNROLLING):
         llvm.set_option("tpsm_envs", f"-inline-threshold={_INLINE_THRESHOLD}")
         try:
             dispatcher.compile(signature)
