@@ -226,3 +226,32 @@ def test_stress_records_the_commit_of_its_own_checkout_only(tmp_path, monkeypatc
     subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "ours"], check=True)
     head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     assert len(head) == 40 and stress._checkout_commit() == head
+
+
+def test_cache_shows_and_clears_only_the_kernels_files(tmp_path):
+    """``tpsm cache`` names the folder of the compiled kernels and what they take;
+    ``--clear`` deletes the kernels' index and object files and their digest, nothing
+    else cached there, and compiles nothing (a fresh NUMBA_CACHE_DIR, fake files)."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+
+    def tpsm(*args):
+        cmd = [sys.executable, "-m", "tpsm_envs.cli", "cache", *args]
+        return subprocess.run(cmd, capture_output=True, text=True, check=True, env=env).stdout.strip()
+
+    folder, sep, rest = tpsm().partition(": ")
+    assert sep and Path(folder).is_relative_to(tmp_path / "numba"), folder
+    assert rest == "holds 0 kernel files, 0.0 MB"
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)  # Numba may have made it already
+    kernels = [folder / "tick.run-721.py311.nbi", folder / "linalg.solve-2.py311.1.nbc", folder / "tpsm_kernels.sha256"]
+    others = [folder / "user_code.f-3.py311.nbi", folder / "notes.txt"]
+    for f in kernels + others:
+        f.write_bytes(b"x" * 400_000)
+    assert tpsm() == f"{folder}: holds 3 kernel files, 1.2 MB"
+    assert tpsm("--clear") == f"{folder}: deleted 3 kernel files, 1.2 MB"
+    assert not any(f.exists() for f in kernels) and all(f.exists() for f in others)
+    assert tpsm() == f"{folder}: holds 0 kernel files, 0.0 MB"
+    assert tpsm("--clear") == f"{folder}: deleted 0 kernel files, 0.0 MB"

@@ -581,6 +581,7 @@ def test_no_writable_cache_folder_compiles_without_the_cache():
         "import tpsm_envs.fast.tick as tick, tpsm_envs.fast._jit as jit, tpsm_envs.fast.engine as eng\n"
         "assert not jit.caching() and tick.run.stats.cache_path is None\n"
         "eng._drop_stale_cache(tick.run)  # nothing to refresh\n"
+        "assert eng.cache_info() == eng.clear_cache() == {'folder': None, 'files': 0, 'bytes': 0}\n"
         "eng._notice()  # the slow-first-call notice says it is not cached\n"
         "@jit.kernel\n"
         "def twice(x):\n"

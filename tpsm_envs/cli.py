@@ -3,6 +3,7 @@
 tpsm reproduce planar --out DIR     # Section 7 of the paper
 tpsm reproduce puma --out DIR       # Section 8 of the paper
 tpsm stress --out FILE.json         # the shield under hostile policies (docs/reliability.md)
+tpsm cache [--clear]                # where the compiled kernels are cached; delete them
 """
 
 from __future__ import annotations
@@ -53,6 +54,18 @@ def _reproduce(args: argparse.Namespace) -> int:
         for c in m["checks"]:
             if not c["ok"]:
                 print(f"  differs: {c['quantity']}: paper {c['paper']}, ours {c['ours']}")
+    return 0
+
+
+def _cache(args: argparse.Namespace) -> int:
+    from tpsm_envs.fast import cache_info, clear_cache
+
+    info = clear_cache() if args.clear else cache_info()
+    if info["folder"] is None:
+        print("no cache folder: Numba can write none here, so the kernels are compiled in every process")
+        return 0
+    verb = "deleted" if args.clear else "holds"
+    print(f"{info['folder']}: {verb} {info['files']} kernel files, {info['bytes'] / 1e6:.1f} MB")
     return 0
 
 
@@ -130,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a scenario field for every environment, VALUE in JSON (e.g. qdot_max=null); repeatable",
     )
     st.set_defaults(func=_stress)
+    ca = sub.add_parser(
+        "cache",
+        help="show where the compiled kernels are cached (pip uninstall leaves them); --clear deletes them",
+    )
+    ca.add_argument("--clear", action="store_true", help="delete the cached kernels (the next use compiles them)")
+    ca.set_defaults(func=_cache)
     return parser
 
 

@@ -33,7 +33,7 @@ from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbortReason, Command, SupervisorState
 from tpsm_envs.supervisor.core import require_command
 
-__all__ = ["COMPILE_MESSAGE", "REASONS", "BatchEngine", "BatchSummary", "FastEngine"]
+__all__ = ["COMPILE_MESSAGE", "REASONS", "BatchEngine", "BatchSummary", "FastEngine", "cache_info", "clear_cache"]
 
 log = logging.getLogger("tpsm_envs.fast")
 
@@ -62,6 +62,13 @@ _kernel_lock = threading.Lock()
 _KERNEL_MODULES = ("_jit", "layout", "linalg", "kinematics", "scenarios", "views", "tick")
 
 
+def _cache_files(cache_dir: Path) -> list[Path]:
+    """The kernels' files in Numba's cache folder: their index and object files and the digest."""
+    files = [f for name in _KERNEL_MODULES for f in sorted(cache_dir.glob(f"{name}.*.nb[ic]"))]
+    stamp = cache_dir / "tpsm_kernels.sha256"
+    return [*files, stamp] if stamp.is_file() else files
+
+
 def _drop_stale_cache(dispatcher) -> None:
     """Delete Numba's cached kernels if any kernel source changed since they were cached.
 
@@ -82,13 +89,45 @@ def _drop_stale_cache(dispatcher) -> None:
     try:
         if stamp.is_file() and stamp.read_text().strip() == digest:
             return
-        for name in _KERNEL_MODULES:
-            for f in cache_dir.glob(f"{name}.*.nb[ic]"):
-                f.unlink()
+        for f in _cache_files(cache_dir):
+            f.unlink()
         cache_dir.mkdir(parents=True, exist_ok=True)
         stamp.write_text(digest + "\n")
     except OSError as err:  # a read-only cache only costs a compilation
         log.debug("tpsm fast path: cannot refresh the kernel cache in %s: %s", cache_dir, err)
+
+
+def cache_info() -> dict:
+    """Where the compiled kernels are cached and how much is there, without compiling anything.
+
+    Returns:
+        ``{"folder": str | None, "files": int, "bytes": int}``; ``folder`` is None where
+        Numba has no writable cache folder (the kernels are then compiled in every process).
+    """
+    from tpsm_envs.fast.tick import run
+
+    if run.stats.cache_path is None:
+        return {"folder": None, "files": 0, "bytes": 0}
+    cache_dir = Path(run.stats.cache_path)
+    files = _cache_files(cache_dir) if cache_dir.is_dir() else []
+    return {"folder": str(cache_dir), "files": len(files), "bytes": sum(f.stat().st_size for f in files)}
+
+
+def clear_cache() -> dict:
+    """Delete the compiled kernels from Numba's cache folder (``pip uninstall`` leaves them).
+
+    Only the kernels' own files go (:data:`_KERNEL_MODULES`, and the digest): other
+    code cached in the same folder stays. A process that already loaded the kernels
+    keeps them; the next one compiles them again.
+
+    Returns:
+        :func:`cache_info` of what was deleted.
+    """
+    info = cache_info()
+    if info["folder"] is not None:
+        for f in _cache_files(Path(info["folder"])):
+            f.unlink(missing_ok=True)
+    return info
 
 
 #: The signature of :func:`~tpsm_envs.fast.tick.run` (see :mod:`tpsm_envs.fast.layout`)
