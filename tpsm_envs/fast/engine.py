@@ -60,12 +60,14 @@ _kernel_lock = threading.Lock()
 
 #: Modules whose compiled code ends up in the kernel.
 _KERNEL_MODULES = ("_jit", "layout", "linalg", "kinematics", "scenarios", "views", "tick")
+#: The file beside the cache holding the digest of :func:`_drop_stale_cache`.
+_STAMP = "tpsm_kernels.sha256"
 
 
 def _cache_files(cache_dir: Path) -> list[Path]:
     """The kernels' files in Numba's cache folder: their index and object files and the digest."""
     files = [f for name in _KERNEL_MODULES for f in sorted(cache_dir.glob(f"{name}.*.nb[ic]"))]
-    stamp = cache_dir / "tpsm_kernels.sha256"
+    stamp = cache_dir / _STAMP
     return [*files, stamp] if stamp.is_file() else files
 
 
@@ -85,7 +87,7 @@ def _drop_stale_cache(dispatcher) -> None:
     sources = [Path(__file__).with_name(f"{name}.py") for name in _KERNEL_MODULES]
     options = f"inline-threshold={_INLINE_THRESHOLD} loop-unrolling={_LOOP_UNROLLING}".encode()
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources) + options).hexdigest()
-    stamp = cache_dir / "tpsm_kernels.sha256"
+    stamp = cache_dir / _STAMP
     try:
         if stamp.is_file() and stamp.read_text().strip() == digest:
             return
@@ -97,6 +99,17 @@ def _drop_stale_cache(dispatcher) -> None:
         log.debug("tpsm fast path: cannot refresh the kernel cache in %s: %s", cache_dir, err)
 
 
+def _cache_listing() -> tuple[dict, list[Path]]:
+    """:func:`cache_info` and the files it counts (none where there is no cache folder)."""
+    from tpsm_envs.fast.tick import run
+
+    if run.stats.cache_path is None:
+        return {"folder": None, "files": 0, "bytes": 0}, []
+    files = _cache_files(Path(run.stats.cache_path))
+    info = {"folder": str(run.stats.cache_path), "files": len(files), "bytes": sum(f.stat().st_size for f in files)}
+    return info, files
+
+
 def cache_info() -> dict:
     """Where the compiled kernels are cached and how much is there, without compiling anything.
 
@@ -104,13 +117,7 @@ def cache_info() -> dict:
         ``{"folder": str | None, "files": int, "bytes": int}``; ``folder`` is None where
         Numba has no writable cache folder (the kernels are then compiled in every process).
     """
-    from tpsm_envs.fast.tick import run
-
-    if run.stats.cache_path is None:
-        return {"folder": None, "files": 0, "bytes": 0}
-    cache_dir = Path(run.stats.cache_path)
-    files = _cache_files(cache_dir) if cache_dir.is_dir() else []
-    return {"folder": str(cache_dir), "files": len(files), "bytes": sum(f.stat().st_size for f in files)}
+    return _cache_listing()[0]
 
 
 def clear_cache() -> dict:
@@ -123,10 +130,9 @@ def clear_cache() -> dict:
     Returns:
         :func:`cache_info` of what was deleted.
     """
-    info = cache_info()
-    if info["folder"] is not None:
-        for f in _cache_files(Path(info["folder"])):
-            f.unlink(missing_ok=True)
+    info, files = _cache_listing()
+    for f in files:
+        f.unlink(missing_ok=True)
     return info
 
 
