@@ -1,4 +1,5 @@
-"""The guide docs/custom-system.md runs as written and its quoted figures hold."""
+"""The guide docs/custom-system.md runs as written and its quoted figures hold;
+the links of README.md and docs/ resolve (README's as absolute URLs, for PyPI)."""
 
 from __future__ import annotations
 
@@ -53,3 +54,76 @@ def test_the_guides_engine_step(guide):
     summary = guide["summary"]
     assert summary.t == pytest.approx(0.5) and summary.max_excess == 0.0
     assert 0.0 < summary.s < 0.25  # the half-speed ceiling: at most 0.5 * 0.5 s
+
+
+# ---------------------------------------------------------------- links
+ROOT = DOC.parents[1]
+#: Where the README's links point: PyPI renders the README without the repository
+#: around it, so its links are absolute (pages as blob URLs, images as raw files).
+REPO = "https://github.com/tpsm-envs/tpsm-envs"
+BLOB, RAW = f"{REPO}/blob/main/", "https://raw.githubusercontent.com/tpsm-envs/tpsm-envs/main/"
+_LINK = re.compile(r"(!?)\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def _links(md: Path) -> list[tuple[bool, str]]:
+    """``(is_image, target)`` of every inline Markdown link outside code blocks."""
+    text = re.sub(r"```.*?```", "", md.read_text(), flags=re.S)
+    return [(bang == "!", target) for bang, target in _LINK.findall(text)]
+
+
+def _anchors(md: Path) -> set[str]:
+    """GitHub's heading anchors of a Markdown file (lower case, punctuation dropped, spaces as hyphens)."""
+    seen: dict[str, int] = {}
+    for heading in re.findall(r"^#+\s+(.+?)\s*$", re.sub(r"```.*?```", "", md.read_text(), flags=re.S), flags=re.M):
+        slug = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        seen[slug] = seen.get(slug, -1) + 1
+        if seen[slug]:
+            seen[f"{slug}-{seen[slug]}"] = 0
+    return set(seen)
+
+
+def _check_target(md: Path, path: str, anchor: str) -> str | None:
+    """Why a link to ``path#anchor`` (relative to the repository) is broken, or None."""
+    target = ROOT / path if path else md
+    if not target.exists():
+        return f"{md.name}: {path} does not exist"
+    if anchor and target.suffix == ".md" and anchor not in _anchors(target):
+        return f"{md.name}: {path or md.name} has no heading #{anchor}"
+    return None
+
+
+def test_readme_links_are_absolute_and_name_files_of_this_tree():
+    readme = ROOT / "README.md"
+    broken = []
+    for is_image, target in _links(readme):
+        if target.startswith("#"):
+            broken.append(_check_target(readme, "", target[1:]))
+            continue
+        assert target.startswith(("https://", "http://")), f"README link {target!r} is relative: broken on PyPI"
+        prefix = RAW if is_image else BLOB
+        if target.startswith((BLOB, RAW)):
+            assert target.startswith(prefix), f"README {'image' if is_image else 'link'} {target!r}: use {prefix}"
+            path, _, anchor = target[len(prefix) :].partition("#")
+            broken.append(_check_target(readme, path, anchor))
+    assert [b for b in broken if b] == []
+    urls = tomllib_loads((ROOT / "pyproject.toml").read_text())["project"]["urls"]
+    assert all(url.startswith(REPO) for url in urls.values()), urls
+
+
+def test_docs_links_resolve():
+    broken = []
+    pages = sorted((ROOT / "docs").rglob("*.md"))
+    assert len(pages) >= 8
+    for md in pages:
+        for _, target in _links(md):
+            if re.match(r"^[a-z]+:", target):
+                continue
+            path, _, anchor = target.partition("#")
+            rel = (md.parent / path).resolve().relative_to(ROOT.resolve()).as_posix() if path else ""
+            broken.append(_check_target(md, rel, anchor))
+    assert [b for b in broken if b] == []
+
+
+def tomllib_loads(text: str) -> dict:
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    return tomllib.loads(text)
