@@ -346,8 +346,12 @@ def test_unknown_reset_option_and_bad_arguments_raise():
         ({"control_dt": "0.02"}, r"^control_dt: must be a finite number > 0, got '0.02'"),
         ({"disturbance_amplitude": "1"}, r"^disturbance_amplitude: must be a finite number >= 0"),
         ({"tracking_weight": np.True_}, r"^tracking_weight: must be a finite number >= 0"),
-        ({"initial_error": [5.0, 5.0, 5.0]}, r"^initial_error: \[5.0, 5.0, 5.0\] is not reachable"),
+        ({"initial_error": [5.0, 5.0, 0.0]}, r"^initial_error: \[5.0, 5.0, 0.0\] is not reachable"),
         ({"initial_error": [True, False, True]}, r"^initial_error: must be 3 numbers"),
+        (
+            {"initial_error": [0.0, 0.0, 4.0]},
+            r"^initial_error\[2\]: is an angle error and must lie in \[-pi, pi\], got 4.0$",
+        ),
     ],
 )
 def test_bad_arguments_are_refused_at_construction(kwargs, match):
@@ -402,6 +406,11 @@ def test_initial_error_by_option_and_unreachable():
     np.testing.assert_allclose(info["tracking_error"], [0.05, 0.05, 0.0], atol=1e-8)
     with pytest.raises(ValueError, match="initial_error"):
         env.reset(options={"initial_error": [0.0, 0.0, 0.3]})  # the bar angle limit is 0.1 rad
+    puma = make(PUMA)
+    with pytest.raises(ConfigurationError, match=r"^initial_error\[3\]: is an angle error"):
+        puma.reset(options={"initial_error": [0.0, 0.0, 0.0, 6.0, 0.0, 0.0]})  # wrapped, it would be -0.28
+    _, info = puma.reset(options={"initial_error": [0.0, 0.0, 0.0, 0.05, 0.0, 0.0]})
+    np.testing.assert_allclose(info["tracking_error"], [0.0, 0.0, 0.0, 0.05, 0.0, 0.0], atol=1e-8)
 
 
 def test_disturbance_amplitude_drawn_from_np_random():

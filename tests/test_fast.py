@@ -372,6 +372,38 @@ def test_batch_reset_subset_and_scenario_list():
         BatchEngine([a, scenarios.make("puma", N_cp=5)])
 
 
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_engine_reset_names_a_bad_start_and_changes_nothing(backend):
+    """Both engines refuse a bad ``q0`` / ``qdot0`` with an error naming it, before any copy changes."""
+    sc = scenarios.make("planar")
+    eng = ReferenceEngine(sc) if backend == "reference" else FastEngine(sc)
+    eng.run(20)
+    q, t = eng.q, eng.t
+    for kwargs, parameter in (
+        ({"q0": np.zeros(3)}, "q0"),
+        ({"q0": np.zeros(3), "qdot0": np.zeros(3)}, "q0"),
+        ({"qdot0": [0.0, 0.0]}, "qdot0"),
+        ({"q0": "abc"}, "q0"),
+        ({"qdot0": [np.nan] * 6}, "qdot0"),
+        ({"qdot0": (0.0, 0.0, 0.0, 0.0, 0.0, 3.0)}, "qdot0"),  # the bar turns past its limit at once
+    ):
+        with pytest.raises(ConfigurationError) as err:
+            eng.reset(**kwargs)
+        assert err.value.parameter == parameter, kwargs
+        np.testing.assert_array_equal(eng.q, q)
+        assert eng.t == t
+    batch = BatchEngine([sc, sc])
+    batch.run(20)
+    qs = batch.q.copy()
+    with pytest.raises(ConfigurationError, match=r"q0: must have shape \(6,\) or \(2, 6\)"):
+        batch.reset(q0=np.zeros((3, 6)))
+    bad = np.array([sc.q0, sc.q0])
+    bad[1, 5] += 0.5  # copy 1 outside level 1 (bar length): copy 0 must not be reset either
+    with pytest.raises(ConfigurationError, match="outside level 1"):
+        batch.reset(q0=bad)
+    np.testing.assert_array_equal(batch.q, qs)
+
+
 def _brake_stages(sc, rec):
     """Which stages of the brake cascade (``Supervisor._brake``) the recorded aborted ticks show:
     below all of level 1, below its equalities only (an inequality with phi > 0 left out

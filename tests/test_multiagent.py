@@ -164,6 +164,8 @@ def test_factories_metadata_agents_and_spaces(scenario):
         assert obs.shape == (n_obs,) and obs.dtype == np.float32
         assert np.all(np.isfinite(obs.low)) and np.all(np.isfinite(obs.high)) and np.all(obs.low < obs.high)
         assert len(par.observation_names(agent)) == n_obs
+        assert par.observation_spaces[agent] is obs and par.action_spaces[agent] is act  # ParallelEnv's dicts
+    assert list(par.observation_spaces) == list(par.action_spaces) == list(AGENTS)
     assert par.state_space.shape == (n_state,) and par.state_space.dtype == np.float32
     assert np.all(np.isfinite(par.state_space.low)) and len(par.state_names) == n_state
     assert par.state() in par.state_space
@@ -727,6 +729,24 @@ def test_shared_policy_vec_env_layout_ids_and_autoreset():
     venv.close()
     with pytest.raises(ConfigurationError):
         SharedPolicyVecEnv([])
+
+
+def test_shared_policy_vec_env_names_what_it_cannot_take():
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
+    from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv
+
+    with pytest.raises(ConfigurationError, match=r"^envs: .*got AgentActionChecker: use parallel_env instead of env$"):
+        SharedPolicyVecEnv(bar_carry_v0.env("planar"))
+    with pytest.raises(ConfigurationError, match=r"^envs: copy 1 is an AEC environment .*use parallel_env"):
+        SharedPolicyVecEnv([make("planar"), bar_carry_v0.env("planar")])
+    with pytest.raises(ConfigurationError, match=r"^envs: must be a PettingZoo ParallelEnv .* got int$"):
+        SharedPolicyVecEnv(3)
+    with pytest.raises(ConfigurationError) as err:
+        SharedPolicyVecEnv([make("planar"), make("puma")])
+    assert str(err.value) == (
+        "envs: agent 'robot_0' of copy 1 has other spaces than agent 'robot_0' of copy 0 "
+        "(observation shape (54,) vs (34,), action shape (4,) vs (3,)): a shared policy needs one"
+    )
 
 
 def test_shared_policy_ppo_learns_and_drives_both_robots(tmp_path, monkeypatch):

@@ -447,7 +447,10 @@ def test_a_start_beyond_the_joint_speed_limit_is_refused():
     scenarios.make("planar", qdot_max=2.0, qdot0=qdot0)  # within the limit: accepted
     with pytest.raises(InfeasibleStartError) as err:
         scenarios.make("planar", qdot_max=1.0, qdot0=qdot0)
-    assert "joint_speed.min[5]" in str(err.value)
+    assert "joint_speed.min[5]" in str(err.value) and err.value.parameter == "qdot0"
+    with pytest.raises(InfeasibleStartError) as err:  # the paper's q0; robot A's shoulder speed tilts the bar too fast
+        scenarios.make("puma", qdot0=(0.0, 20.0) + (0.0,) * 10)
+    assert err.value.parameter == "qdot0" and "qA0/qB0 at rest would be inside" in str(err.value)
 
 
 # ------------------------------------------------------------ disturbance

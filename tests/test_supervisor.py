@@ -515,16 +515,27 @@ def test_initial_state_refuses_a_start_outside_level_1():
         sup.initial_state([0.6], [0.0])  # sigma > 0
     assert err.value.parameter == "q0" and "joint_limits.max[0]" in str(err.value)
     with pytest.raises(InfeasibleStartError) as err:
-        sup.initial_state([0.0], [8.0])  # sigma < 0 but phi > 0
-    assert err.value.parameter == "q0"
+        sup.initial_state([0.0], [8.0])  # sigma < 0 but phi > 0: inside at rest, the speed takes it out
+    assert err.value.parameter == "qdot0" and "q0 at rest would be inside" in str(err.value)
+    with pytest.raises(InfeasibleStartError) as err:
+        sup.initial_state([0.6], [8.0], parameter="qA0/qB0")  # outside at rest too: the configuration
+    assert err.value.parameter == "qA0/qB0" and "at rest" not in str(err.value)
     with pytest.raises(InfeasibleStartError, match=r"joint_limits.max\[0\] \(sigma=0.1, phi=-0.7\)"):
         sup.initial_state([0.6], [-8.0])  # sigma > 0 although phi < 0 (moving back inside): still outside
     assert isinstance(err.value, ConfigurationError) and isinstance(err.value, ValueError)
     state = sup.initial_state([0.0], [1.0])  # inside: phi = -0.4
     np.testing.assert_allclose(state.phi_prev, [-0.5 + 0.1, -10.0 - 0.1])
-    with pytest.raises(ConfigurationError) as err:
-        sup.initial_state([np.nan], [0.0])
-    assert err.value.parameter == "q0"
+    for q, qdot, parameter in (
+        ([np.nan], [0.0], "q0"),
+        ([0.0], [np.inf], "qdot0"),
+        ("0.1", [0.0], "q0"),
+        ([0.0], [None], "qdot0"),
+        ([[0.0]], [[0.0]], "q0"),
+        ([0.0], [0.0, 0.0], "qdot0"),
+    ):
+        with pytest.raises(ConfigurationError) as err:
+            sup.initial_state(q, qdot)
+        assert err.value.parameter == parameter, (q, qdot)
 
 
 def test_initial_state_allows_equalities_within_the_start_tolerance():

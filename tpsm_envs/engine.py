@@ -22,12 +22,34 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from tpsm_envs._checks import real_array, shown
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.base import Scenario
 from tpsm_envs.supervisor import Command, SupervisorState
 from tpsm_envs.supervisor.core import require_command
 
 __all__ = ["Engine", "Recorder", "ReferenceEngine", "StepSummary", "integrate"]
+
+
+def check_start(name: str, value: object, shapes: tuple[tuple[int, ...], ...]) -> NDArray[np.float64]:
+    """A start argument of ``Engine.reset`` (``q0`` or ``qdot0``) as a new float array.
+
+    Args:
+        name: The argument's name, for the error.
+        value: What was passed: numbers in nested sequences or an array.
+        shapes: The shapes allowed, e.g. ``((n,),)``.
+
+    Raises:
+        ConfigurationError: Not real numbers, another shape, NaN or inf.
+    """
+    arr = real_array(value)
+    if arr is None:
+        raise ConfigurationError(name, f"must be numbers, got {shown(value)}")
+    if arr.shape not in shapes:
+        raise ConfigurationError(name, f"must have shape {' or '.join(map(str, shapes))}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigurationError(name, f"must be finite, got {arr.tolist()}")
+    return np.array(arr, dtype=float)
 
 
 def integrate(q: NDArray[np.float64], qdot: NDArray[np.float64], qddot: NDArray[np.float64], ts: float):
@@ -187,7 +209,12 @@ class Engine(ABC):
     def reset(self, q0: NDArray[np.float64] | None = None, qdot0: NDArray[np.float64] | None = None) -> None:
         """Back to the start state (the scenario's, unless given); t = 0, s = 0.
 
+        Args:
+            q0: Start configuration, shape (n,), [rad]; default the scenario's.
+            qdot0: Start joint speed, shape (n,), [rad/s]; default the scenario's.
+
         Raises:
+            ConfigurationError: ``q0`` or ``qdot0`` is not n finite numbers (named).
             InfeasibleStartError: The start violates level 1.
         """
 
@@ -285,8 +312,8 @@ class ReferenceEngine(Engine):
 
     def reset(self, q0=None, qdot0=None) -> None:
         sc = self.scenario
-        q = sc.q0.copy() if q0 is None else np.asarray(q0, dtype=float).copy()
-        qdot = sc.qdot0.copy() if qdot0 is None else np.asarray(qdot0, dtype=float).copy()
+        q = sc.q0.copy() if q0 is None else check_start("q0", q0, ((self.n,),))
+        qdot = sc.qdot0.copy() if qdot0 is None else check_start("qdot0", qdot0, ((self.n,),))
         self._state: SupervisorState = sc.supervisor.initial_state(q, qdot, f_ar=sc.f_ar0)
         self._q, self._qdot = q, qdot
         self._phi = self._state.phi_prev.copy()

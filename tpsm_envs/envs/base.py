@@ -66,17 +66,19 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
         ``q(0)``, shape (n,), [rad].
 
     Raises:
-        ConfigurationError: No such configuration near the start, or it lies
-            outside level 1.
+        ConfigurationError: An angle entry outside [-pi, pi], no such
+            configuration near the start, or it lies outside level 1.
     """
     sup = scenario.supervisor
     tracking = sup.tracking
     e0 = np.asarray(initial_error, dtype=float)
+    name = "initial_error"
+    for i in np.flatnonzero(tracking.angular & (np.abs(e0) > math.pi)):  # an angle error is wrapped to [-pi, pi]
+        raise ConfigurationError(f"{name}[{i}]", f"is an angle error and must lie in [-pi, pi], got {float(e0[i])!r}")
     target = np.asarray(tracking.path(0.0), dtype=float) - e0
     equalities = [c for c in sup.level1.constraints if c.equality]
     q = scenario.q0.astype(float).copy()
     zero = np.zeros_like(q)
-    name = "initial_error"
     for _ in range(_START_ITERATIONS):
         ctx = sup.context(q, zero, 0.0)
         v, jac = tracking.coordination(ctx)

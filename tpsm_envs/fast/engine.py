@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs.engine import Engine, Recorder, StepSummary
+from tpsm_envs.engine import Engine, Recorder, StepSummary, check_start
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import layout as L
 from tpsm_envs.fast.pack import disturbance_arrays, pack
@@ -443,17 +443,27 @@ class BatchEngine:
                 (len(index), n), [rad], [rad/s].
 
         Raises:
+            ConfigurationError: ``q0`` or ``qdot0`` is not numbers of one of
+                those shapes, or not finite (named).
             InfeasibleStartError: A start violates level 1 (checked by the
                 reference supervisor, which also sets the start memories).
         """
         idx = self._indices(index)
-        q0s = None if q0 is None else np.broadcast_to(np.asarray(q0, dtype=float), (idx.size, self.n))
-        qd0s = None if qdot0 is None else np.broadcast_to(np.asarray(qdot0, dtype=float), (idx.size, self.n))
+        q0s, qd0s = (self._start_rows(name, v, idx.size) for name, v in (("q0", q0), ("qdot0", qdot0)))
+        starts = []  # every start checked before any copy changes
         for j, c in enumerate(idx):
             sc = self.scenarios[c]
             q = sc.q0.copy() if q0s is None else q0s[j].copy()
             qdot = sc.qdot0.copy() if qd0s is None else qd0s[j].copy()
-            self._put(c, q, qdot, sc.supervisor.initial_state(q, qdot, f_ar=sc.f_ar0), None)
+            starts.append((c, q, qdot, sc.supervisor.initial_state(q, qdot, f_ar=sc.f_ar0)))
+        for c, q, qdot, sup in starts:
+            self._put(c, q, qdot, sup, None)
+
+    def _start_rows(self, name: str, value: ArrayLike | None, copies: int) -> NDArray[np.float64] | None:
+        """A start argument of :meth:`reset` as ``copies`` rows of n numbers (None: the scenario's)."""
+        if value is None:
+            return None
+        return np.broadcast_to(check_start(name, value, ((self.n,), (copies, self.n))), (copies, self.n))
 
     def _put(self, c: int, q, qdot, sup: SupervisorState, phi) -> None:
         f = self._fields

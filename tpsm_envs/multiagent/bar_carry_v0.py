@@ -502,6 +502,10 @@ class BarCarryParallelEnv(ParallelEnv):
             names = [self.state_names[j] for j in idx]
             names[3 * nr : 3 * nr + d] = [f"e_end_{x}" for x in axes]
             self._obs_names[agent] = tuple(names)
+        # PettingZoo's ParallelEnv attributes, for code that reads them instead of calling
+        # observation_space(agent) / action_space(agent): the same space objects.
+        self.observation_spaces: dict[str, spaces.Box] = self._obs_spaces
+        self.action_spaces: dict[str, spaces.Box] = self._act_spaces
 
     def _check_agent(self, agent: str) -> None:
         if agent not in self._index:

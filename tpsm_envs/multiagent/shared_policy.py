@@ -38,7 +38,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv
 
 from tpsm_envs.errors import ConfigurationError
@@ -84,6 +84,18 @@ def joint_action(
     return {a: actions[i] for i, a in enumerate(live)}
 
 
+def _differences(got: tuple[spaces.Space, spaces.Space], want: tuple[spaces.Space, spaces.Space]) -> str:
+    """How an agent's (observation, action) spaces differ from the first agent's, in a few words."""
+    out = []
+    for what, a, b in zip(("observation", "action"), got, want, strict=True):
+        if a != b:
+            shapes = (getattr(a, "shape", None), getattr(b, "shape", None))
+            out.append(
+                f"{what} shape {shapes[0]} vs {shapes[1]}" if shapes[0] != shapes[1] else f"{what} bounds differ"
+            )
+    return ", ".join(out)
+
+
 class SharedPolicyVecEnv(VecEnv):
     """Copies of a parallel environment, each agent one sub-environment (see the module docstring).
 
@@ -98,20 +110,36 @@ class SharedPolicyVecEnv(VecEnv):
     """
 
     def __init__(self, envs: ParallelEnv | Sequence[ParallelEnv]) -> None:
-        self.envs: list[ParallelEnv] = [envs] if isinstance(envs, ParallelEnv) else list(envs)
+        if isinstance(envs, ParallelEnv):
+            envs = [envs]
+        elif not isinstance(envs, Sequence):
+            hint = ": use parallel_env instead of env" if isinstance(envs, AECEnv) else ""
+            raise ConfigurationError(
+                "envs", f"must be a PettingZoo ParallelEnv or a sequence of them, got {type(envs).__name__}{hint}"
+            )
+        self.envs: list[ParallelEnv] = list(envs)
         if not self.envs:
             raise ConfigurationError("envs", "needs at least one parallel environment")
+        for i, e in enumerate(self.envs):
+            if isinstance(e, AECEnv):
+                raise ConfigurationError(
+                    "envs", f"copy {i} is an AEC environment ({type(e).__name__}): use parallel_env instead of env"
+                )
         self.agents: list[str] = list(self.envs[0].possible_agents)
         for e in self.envs[1:]:
             if list(e.possible_agents) != self.agents:
                 raise ConfigurationError("envs", f"every copy must have the agents {self.agents}")
         obs0 = self.envs[0].observation_space(self.agents[0])
         act0 = self.envs[0].action_space(self.agents[0])
-        for e in self.envs:
+        for i, e in enumerate(self.envs):
             for agent in self.agents:
                 if e.observation_space(agent) != obs0 or e.action_space(agent) != act0:
+                    where = f"agent {agent!r} of copy {i}" if i else f"agent {agent!r}"
+                    got = (e.observation_space(agent), e.action_space(agent))
                     raise ConfigurationError(
-                        "envs", f"agent {agent!r} has other spaces than {self.agents[0]!r}: a shared policy needs one"
+                        "envs",
+                        f"{where} has other spaces than agent {self.agents[0]!r} of copy 0 "
+                        f"({_differences(got, (obs0, act0))}): a shared policy needs one",
                     )
         if not isinstance(obs0, spaces.Box) or len(obs0.shape) != 1:
             raise ConfigurationError("envs", f"needs flat Box observations, got {obs0}")

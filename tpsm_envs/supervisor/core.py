@@ -354,6 +354,7 @@ class Supervisor:
         check: bool = True,
         sigma_tolerance: float = 1e-3,
         parameter: str = "q0",
+        speed_parameter: str = "qdot0",
     ) -> SupervisorState:
         """The supervisor state before the first tick.
 
@@ -373,7 +374,10 @@ class Supervisor:
             check: Refuse a start outside level 1 (Section 3.1: "it is assumed
                 that the starting state of the MRS belongs to Phi_1").
             sigma_tolerance: Allowed ``|sigma|`` of equality rows at the start.
-            parameter: Name of the start parameter the error should name.
+            parameter: Name of the start configuration's parameter, for errors.
+            speed_parameter: Name of the start speed's parameter, for errors:
+                the one an infeasible start names when the configuration
+                alone, at rest, would be inside level 1.
 
         Raises:
             ConfigurationError: A start value is out of range or not finite, or a
@@ -393,27 +397,44 @@ class Supervisor:
                 raise ConfigurationError(name, f"must be {where}, got {shown(value)}")
         q_arr = real_array(q)
         qdot_arr = None if qdot is None else real_array(qdot)
-        if q_arr is None or (qdot is not None and qdot_arr is None):
-            raise ConfigurationError("q0", f"q0 and qdot0 must be numbers, got {shown(q)}, {shown(qdot)}")
+        if q_arr is None:
+            raise ConfigurationError(parameter, f"must be numbers, got {shown(q)}")
+        if qdot is not None and qdot_arr is None:
+            raise ConfigurationError(speed_parameter, f"must be numbers, got {shown(qdot)}")
         q, qdot = q_arr, np.zeros_like(q_arr) if qdot_arr is None else qdot_arr
-        if q.ndim != 1 or qdot.shape != q.shape:
-            raise ConfigurationError("q0", f"q0 and qdot0 must be vectors of one length, got {q.shape}, {qdot.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
-            raise ConfigurationError("q0", "start state must be finite")
+        if q.ndim != 1:
+            raise ConfigurationError(parameter, f"must be a vector, got shape {q.shape}")
+        if qdot.shape != q.shape:
+            raise ConfigurationError(
+                speed_parameter, f"must have the shape of {parameter}, {q.shape}, got {qdot.shape}"
+            )
+        for name, value in ((parameter, q), (speed_parameter, qdot)):
+            if not np.all(np.isfinite(value)):
+                raise ConfigurationError(name, f"start state must be finite, got {value.tolist()}")
         ctx = self.context(q, qdot, t)
         evals, v_ref, jac = self._check_shapes(ctx, float(s))
         rows = self.level1.stack(evals)
         if check:
             eq = self.level1.equality
-            bad_eq = eq & (np.abs(rows.sigma) > sigma_tolerance)
-            bad_in = ~eq & ((rows.sigma > 0.0) | (rows.phi > 0.0))
-            bad = bad_eq | bad_in
+
+            def outside(r) -> NDArray[np.bool_]:
+                return np.where(eq, np.abs(r.sigma) > sigma_tolerance, (r.sigma > 0.0) | (r.phi > 0.0))
+
+            bad = outside(rows)
             if np.any(bad):
                 names = [
                     f"{self.level1.row_names[i]} (sigma={rows.sigma[i]:.4g}, phi={rows.phi[i]:.4g})"
                     for i in np.flatnonzero(bad)
                 ]
-                raise InfeasibleStartError(parameter, "start state is outside level 1: " + ", ".join(names))
+                culprit, why = parameter, ""
+                if np.any(qdot != 0.0):  # would the configuration at rest be inside? then the speed is at fault
+                    at_rest = self.level1.stack(self._check_shapes(self.context(q, np.zeros_like(q), t), float(s))[0])
+                    if not np.any(outside(at_rest)):
+                        culprit, why = (
+                            speed_parameter,
+                            f" ({parameter} at rest would be inside: the speed takes it out)",
+                        )
+                raise InfeasibleStartError(culprit, "start state is outside level 1: " + ", ".join(names) + why)
         return SupervisorState(
             t=float(t),
             s=float(s),
