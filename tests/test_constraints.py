@@ -120,3 +120,38 @@ def test_joint_speed_limits_are_relative_degree_one_in_qdot():
     with pytest.raises(ConfigurationError) as err:
         JointSpeedLimits([1.0, 0.0])
     assert err.value.parameter == "joint_speed.limits"
+
+
+def test_a_wrongly_shaped_result_is_refused_not_reshaped_or_broadcast():
+    """Found by a review: a transposed gradient was reshaped into scrambled rows, and a
+    subclass's one-row gradient broadcast to every row, with no error."""
+    from tpsm_envs.supervisor import PositionConstraint
+
+    ctx = simple_context(np.zeros(3), np.ones(3), 0.0)
+    g = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    good = FunctionConstraint("fc", lambda q, t: [-1.0, -1.0], lambda q, t: g, 2, 0.1)
+    np.testing.assert_array_equal(good.evaluate(ctx).lg, 0.1 * g)
+    for bad in (g.T, g.ravel(), g[:1]):
+        c = FunctionConstraint("fc", lambda q, t: [-1.0, -1.0], lambda q, t, b=bad: b, 2, 0.1)
+        with pytest.raises(ConfigurationError) as err:
+            c.evaluate(ctx)
+        assert str(err.value) == f"fc.gradient: returned shape {bad.shape}, expected (2, 3)"
+    with pytest.raises(ConfigurationError, match=r"^fc.sigma: returned shape \(3,\), expected \(2,\)"):
+        FunctionConstraint("fc", lambda q, t: [0.0] * 3, lambda q, t: g, 2, 0.1).evaluate(ctx)
+    one = FunctionConstraint("one", lambda q, t: -1.0, lambda q, t: [1.0, 0.0, 0.0], 1, 0.1)  # one row: flat is fine
+    assert one.evaluate(ctx).lg.shape == (1, 3)
+
+    class Sub(PositionConstraint):
+        def __init__(self, grad):
+            super().__init__("sub", size=2, approach_time=0.1)
+            self.grad = grad
+
+        def compute(self, ctx):
+            return np.array([-1.0, -1.0]), self.grad, None
+
+    np.testing.assert_array_equal(Sub(g).evaluate(ctx).phi, [-1.0 + 0.1 * 6.0, -1.0 + 0.1 * 15.0])
+    for bad in (g[:1], g[0], g.T):
+        with pytest.raises(
+            ConfigurationError, match=r"^sub: compute\(\) returned a gradient of shape .*, expected \(2, 3\)$"
+        ):
+            Sub(bad).evaluate(ctx)

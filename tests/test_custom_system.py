@@ -136,6 +136,67 @@ def test_engine_run_with_a_bad_command_leaves_the_engine_unchanged(command, para
     np.testing.assert_array_equal(eng.q, q)
 
 
+def test_a_run_that_raises_midway_leaves_the_engine_as_it_was():
+    """Found by a review: a constraint raising at tick 400 of a run left the supervisor's
+    memory (t, s, its memories) at tick 400 and q, qdot at the run's start. Now the run that
+    raises changes nothing, its recorder included, and the engine goes on as if it had not
+    been called."""
+    from tpsm_envs.engine import Recorder
+
+    fail = {"after": np.inf}
+
+    def sigma(q, t):
+        if t > fail["after"]:
+            raise RuntimeError("sensor lost")
+        return [q[1] - 5.0]
+
+    flaky = FunctionConstraint("flaky", sigma, lambda q, t: [[0.0, 1.0]], 1, K)
+    eng, twin = (ReferenceEngine(scenario(system([wall(), flaky]))) for _ in range(2))
+    for e in (eng, twin):
+        e.run(100)
+    fail["after"] = 0.2  # tick 400 of the next 1,000
+    rec = Recorder(2_000, 2, 2, 3)
+    eng.run(50, recorder=rec)
+    before = eng.get_state()
+    with pytest.raises(RuntimeError, match="sensor lost"):
+        eng.run(1_000, recorder=rec)
+    after = eng.get_state()
+    assert rec.size == 50 and eng.t == pytest.approx(0.075)
+    for key in ("q", "qdot", "phi"):
+        np.testing.assert_array_equal(after[key], before[key])
+    np.testing.assert_array_equal(after["supervisor"].v_ref_prev, before["supervisor"].v_ref_prev)
+    assert (after["supervisor"].s, after["supervisor"].ticks) == (before["supervisor"].s, before["supervisor"].ticks)
+    fail["after"] = np.inf
+    twin.run(50)
+    a, b = eng.run(300), twin.run(300)
+    assert a.t == b.t and a.s == b.s
+    np.testing.assert_array_equal(eng.q, twin.q)
+
+
+def test_a_field_replaced_after_construction_is_validated_and_applied():
+    """Found by a review: ``sup.config = replace(sup.config, damping=...)`` changed nothing
+    (the damping per level, and what eq. 42 counts, were derived once), while the other
+    settings were read live. Now every field set later is validated and derived again."""
+    import dataclasses
+
+    sup = system()
+    assert list(sup.damping) == [0.01, 0.01, 0.01]
+    sup.config = dataclasses.replace(sup.config, damping=(1e-3, 0.5), count_equalities=False)
+    assert list(sup.damping) == [1e-3, 0.5, 0.5] and sup._counted_eq is None
+    a = run_closed_loop(sup, [0.0, 0.0], [0.0, 0.0], 200)
+    b = run_closed_loop(system(damping=(1e-3, 0.5), count_equalities=False), [0.0, 0.0], [0.0, 0.0], 200)
+    np.testing.assert_array_equal(a["q"], b["q"])
+    config = sup.config
+    with pytest.raises(ConfigurationError, match=r"^damping: got 4 values for 3 priority levels"):
+        sup.config = dataclasses.replace(config, damping=(1e-3, 0.1, 0.1, 0.1))
+    assert sup.config is config and list(sup.damping) == [1e-3, 0.5, 0.5]  # refused: the old one kept
+    with pytest.raises(ConfigurationError, match=r"^level1: must be a SlidingModeTask"):
+        sup.level1 = [wall()]
+    assert isinstance(sup.level1, SlidingModeTask)
+    sup.lower = [JointDamping(1.0), JointDamping(2.0)]
+    assert list(sup.damping) == [1e-3, 0.5, 0.5, 0.5]
+
+
 def test_fast_engine_refuses_a_non_command():
     eng = tpsm_envs.make_engine(tpsm_envs.scenarios.make("planar"), "fast")
     with pytest.raises(ConfigurationError) as err:
@@ -173,7 +234,7 @@ def _bad_gradient():
     [
         (lambda: system([JointSpeedLimits([1.0, 1.0, 1.0])]), "joint_speed.limits", "3 limits for a system of 2"),
         (lambda: system([JointPositionLimits([7], -1.0, 1.0)]), "joint_limits.joints", "joint 7 does not exist"),
-        (lambda: system([_bad_gradient()]), "constraint 'plane'", "ValueError"),
+        (lambda: system([_bad_gradient()]), "plane.gradient", "returned shape (3,), expected (1, 2)"),
         (lambda: system(path=ConstantPath((0.0, 0.0, 0.0))), "path", "shape (3,), expected (2,)"),
         (lambda: system(weights=np.ones(3)), "path", "expected (3,)"),
     ],
@@ -242,19 +303,34 @@ def test_joint_speed_limits_take_one_value_with_n_joints():
 
 
 # ------------------------------------------------------------ wrong objects
+def _puma_supervisor() -> Supervisor:
+    return tpsm_envs.scenarios.make("puma").supervisor
+
+
 @pytest.mark.parametrize(
     "build, parameter",
     [
-        (lambda: SlidingModeTask([wall()], "10"), "u1_plus"),
+        (lambda: SlidingModeTask([wall()], "10"), "u_plus"),
         (lambda: SlidingModeTask([42], 10.0), "constraints"),
         (lambda: SlidingModeTask(wall(), 10.0), "constraints"),
-        (lambda: JointDamping("5"), "K3"),
+        (lambda: JointDamping("5"), "gain"),
         (lambda: JointPositionLimits([1.7], -1.0, 1.0), "joint_limits.joints"),
         (lambda: JointPositionLimits([-1], -1.0, 1.0), "joint_limits.joints"),
         (lambda: JointPositionLimits([0, 0], -1.0, 1.0), "joint_limits.joints"),
         (lambda: JointPositionLimits([0, 1], [-1.0, -1.0, -1.0], 1.0), "joint_limits.lower"),
         (lambda: JointPositionLimits([0, 1], -1.0, [1.0, 1.0, 1.0]), "joint_limits.upper"),
-        (lambda: TrackingTask(identity_coordination, ConstantPath((0.0,)), [1.0], "4", 1.0), "K2p"),
+        (lambda: JointPositionLimits([0], 0.0, np.nan), "joint_limits.upper"),
+        (lambda: JointPositionLimits([0], True, 1.0), "joint_limits.lower"),
+        (lambda: FunctionConstraint("c", lambda q, t: [0.0], lambda q, t: [[1.0]], 1, K, equality="no"), "c.equality"),
+        (lambda: ReferenceEngine(scenario(system())).run(True), "ticks"),
+        (lambda: Scenario("x", None, system(), np.zeros(2), None, (slice(0, 3),), ("wall",)), "joints"),
+        (lambda: Scenario("x", None, system(), np.zeros(2), None, slice(0, 2), ("wall",)), "joints"),
+        (lambda: Scenario("x", None, system(), np.zeros(2), None, (slice(0, 2),), (), disturbance=3), "disturbance"),
+        (lambda: PlanarChain((1.0,), base="ab"), "base"),
+        (lambda: Supervisor(simple_context, system().level1, system().tracking, lower=JointDamping(1.0)), "lower"),
+        (lambda: _puma_supervisor().initial_state(np.zeros(4)), "context"),  # 4 joints for two 6-joint arms
+        (lambda: tpsm_envs.make_engine(tpsm_envs.scenarios.make("planar"), "fast").run(True), "ticks"),
+        (lambda: TrackingTask(identity_coordination, ConstantPath((0.0,)), [1.0], "4", 1.0), "kp"),
         (lambda: TrackingTask(None, ConstantPath((0.0,)), [1.0], 4.0, 1.0), "coordination"),
         (lambda: TrackingTask(identity_coordination, lambda s: np.zeros(1), [1.0], 4.0, 1.0), "path"),
         (lambda: SupervisorConfig(1e-3, max_excursion=-np.inf), "max_excursion"),
@@ -374,7 +450,7 @@ def test_four_levels_with_a_lower_sliding_mode_level_in_closed_loop(wall_at):
         (lambda: tpsm_envs.simulate("planar", True), "duration"),
         (lambda: JointSpeedLimits([True, 1.0]), "joint_speed.limits"),
         (lambda: JointPositionLimits([0], [-1.0], [1.0], approach_time=True), "joint_limits.approach_time"),
-        (lambda: TrackingTask(identity_coordination, ConstantPath((0.0,)), [True], 25.0, 10.0), "W2"),
+        (lambda: TrackingTask(identity_coordination, ConstantPath((0.0,)), [True], 25.0, 10.0), "weights"),
         (lambda: system().initial_state([0.0, 0.0], [0.0, 0.0], f_ar=True), "f_ar"),
         (lambda: system().initial_state([0.0, "0.1"], [0.0, 0.0]), "q0"),
     ],

@@ -404,6 +404,34 @@ def test_engine_reset_names_a_bad_start_and_changes_nothing(backend):
     np.testing.assert_array_equal(batch.q, qs)
 
 
+def test_a_deep_copy_of_a_fast_engine_is_an_independent_engine():
+    """copy.deepcopy (found by a review: the copy's state views no longer reached the buffers its
+    kernel writes, so it reported no progress and lost its resets). The copy continues bit for bit
+    as the original, moves on its own, resets, and keeps a disturbance set after construction."""
+    import copy
+
+    sc = scenarios.make("planar")
+    eng = FastEngine(sc)
+    eng.run(200, Command(speed=0.7))
+    twin = copy.deepcopy(eng)
+    a, b = eng.run(300, Command(speed=0.7)), twin.run(300, Command(speed=0.7))
+    assert a.t == b.t == pytest.approx(0.25)
+    np.testing.assert_array_equal(a.phi, b.phi)
+    np.testing.assert_array_equal(eng.q, twin.q)
+    twin.run(100)
+    assert twin.t == pytest.approx(0.3) and eng.t == pytest.approx(0.25)
+    twin.reset()
+    assert twin.t == 0.0 and twin.run(1).t == pytest.approx(sc.sample_time) and eng.t == pytest.approx(0.25)
+    batch = BatchEngine([sc, sc])
+    batch.set_disturbance([1], SinusoidalDisturbance(amplitude=(2.0,) * 6, frequency=(1.0,) * 6, phase=(0.0,) * 6))
+    batch.run(100)
+    other = copy.deepcopy(batch)
+    batch.run(400)
+    other.run(400)
+    np.testing.assert_array_equal(batch.q, other.q)
+    assert not np.array_equal(other.q[0], other.q[1])  # the disturbance of copy 1 came along
+
+
 def _brake_stages(sc, rec):
     """Which stages of the brake cascade (``Supervisor._brake``) the recorded aborted ticks show:
     below all of level 1, below its equalities only (an inequality with phi > 0 left out
@@ -572,6 +600,10 @@ def test_supports():
     assert supports(scenarios.make("puma", qdot_max=4.0))
     sc = scenarios.make("planar")
     sc.supervisor.lower = [JointDamping(10.0), JointDamping(1.0)]
+    assert not supports(sc)
+    sc = scenarios.make("puma")
+    own = sc.supervisor.context
+    sc.supervisor.context = lambda q, qdot, t: own(q, qdot, t)  # other kinematics (a review found it taken)
     assert not supports(sc)
     sc = scenarios.make("planar", qdot_max=9.0)
     sc.supervisor.level1.constraints.reverse()  # the joint-speed rows must come last

@@ -257,3 +257,8 @@ def test_priority_solve_rejects_bad_input():
         priority_solve([(np.eye(3), np.zeros(3))], damping=-0.1)
     with pytest.raises(ValueError):
         priority_solve([(np.eye(3), np.zeros(3))], damping=np.nan)
+    # found by a review: a raw IndexError and a NumPy broadcast error before
+    with pytest.raises(ValueError, match=r"^level 1: A must be a matrix \(m, n\), got shape \(3,\)$"):
+        priority_solve([(np.ones(3), np.zeros(1))])
+    with pytest.raises(ValueError, match=r"^damping: give one value or one per level \(2\), got \[0.1, 0.1, 0.1\]$"):
+        priority_solve([(np.eye(3), np.zeros(3)), (np.eye(3), np.zeros(3))], damping=[0.1, 0.1, 0.1])

@@ -328,6 +328,36 @@ def test_the_brake_keeps_the_equalities_when_only_the_inequalities_are_infeasibl
     assert np.max(np.abs(run["q"][:, 2] - 0.15)) == 0.0
 
 
+@pytest.mark.parametrize("switching", SWITCHING)
+def test_the_brake_drops_a_moving_equality_and_stops_inside_the_limits(switching):
+    """A moving equality (Section 6.4) drives joint 0 at 0.2 rad/s into its limit q0 <= 0.3
+    (found by a review: the brake kept the equality, followed it through the limit to
+    q0 = 0.8 and never stopped). Level 1 becomes infeasible where the two meet; the brake
+    then keeps neither the moving row (it cannot be followed to rest) nor the infeasible
+    pair, and stops joint 0 inside its limit."""
+    drive = FunctionConstraint(
+        "drive",
+        lambda q, t: [q[0] - 0.2 * t],
+        lambda q, t: [[1.0, 0.0]],
+        1,
+        K,
+        equality=True,
+        time_derivative=lambda q, t: [-0.2],
+    )
+    limit = JointPositionLimits([0], [-1.0], [0.3], approach_time=K)
+    sup = small_supervisor(
+        [drive, limit], ConstantPath((0.0, 0.5)), n=2, u_plus=U_PLUS, sample_time=TS, switching=switching
+    )
+    assert list(sup.level1.rows(sup.context(np.zeros(2), np.zeros(2), 0.0)).moving) == [True, False, False]
+    run = run_closed_loop(sup, [0.0, 0.0], [0.0, 0.0], 8_000)  # 4 s; the drive reaches 0.3 at 1.5 s
+    stop = int(np.argmax(run["aborted"]))
+    assert run["reason"][-1] == "level1_infeasible" and 1.0 < run["t"][stop] < 1.6
+    assert not np.any(run["active"][stop + 1 :, 0])  # the moving row is never kept by the brake
+    assert np.max(run["sigma"][:, 2]) <= BAND  # joint 0 stays inside its limit (row 2: upper)
+    assert np.max(np.abs(run["qdot_final"])) < 1e-6  # and comes to rest
+    assert np.all(np.isfinite(run["qddot"]))
+
+
 def test_predictive_switching_adds_a_row_that_the_command_would_push_across():
     """The predictive rule (Section 6.1's one-step prediction, SupervisorConfig.switching) adds a row when the
     *commanded* step would make ``phi(k+1) > 0``, not only when its drift would.
@@ -481,7 +511,7 @@ def test_command_speed_sets_sdot_through_the_integrator(speed):
     assert np.all(np.abs(np.diff(run["sdot"])) <= 2.0 * step + 1e-12)  # no jump in sdot
 
 
-@pytest.mark.parametrize("speed", [2.0, -1.0, float("nan"), "fast"])
+@pytest.mark.parametrize("speed", [2.0, -1.0, float("nan"), "fast", "0.5", True, None])
 def test_command_speed_outside_0_1_is_rejected(speed):
     """Command.speed is a fraction of sdot_max in [0, 1]: it may slow the path, never
     speed it up or reverse it, so anything else is refused with the parameter named."""
@@ -491,9 +521,11 @@ def test_command_speed_outside_0_1_is_rejected(speed):
 
 
 def test_command_offset_must_be_finite_and_of_the_right_size():
-    with pytest.raises(ConfigurationError) as err:
-        Command(offset=np.array([np.nan]))
-    assert err.value.parameter == "offset"
+    for bad in (np.array([np.nan]), "ab", [True, 0.0], [[0.1]]):
+        with pytest.raises(ConfigurationError) as err:
+            Command(offset=bad)
+        assert err.value.parameter == "offset", bad
+    np.testing.assert_array_equal(Command(offset=[1, 2]).offset, [1.0, 2.0])
     sup = small_supervisor([JointPositionLimits([0], [-10.0], [10.0])], ConstantPath((1.0,)), n=1, sample_time=TS)
     state = sup.initial_state([0.2], [0.0])
     with pytest.raises(ConfigurationError) as err:
@@ -549,9 +581,9 @@ def test_initial_state_allows_equalities_within_the_start_tolerance():
 @pytest.mark.parametrize(
     "kwargs, parameter",
     [
-        ({"sample_time": 0.0}, "Ts"),
-        ({"sample_time": -1e-3}, "Ts"),
-        ({"sample_time": np.nan}, "Ts"),
+        ({"sample_time": 0.0}, "sample_time"),
+        ({"sample_time": -1e-3}, "sample_time"),
+        ({"sample_time": np.nan}, "sample_time"),
         ({"damping": -0.01}, "damping"),
         ({"damping": (0.01, -0.1)}, "damping"),
         ({"level1_tolerance": 1.0}, "level1_tolerance"),

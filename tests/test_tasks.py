@@ -98,18 +98,18 @@ def test_joint_damping_is_eq_40():
     np.testing.assert_allclose(b3, [-50.0, 100.0, -25.0])
     with pytest.raises(ConfigurationError) as err:
         JointDamping(-1.0)
-    assert err.value.parameter == "K3"
+    assert err.value.parameter == "gain"  # the argument, as the caller spells it
 
 
 @pytest.mark.parametrize(
     "kwargs, parameter",
     [
-        ({"weights": [1.0, -1.0, 1.0]}, "W2"),
-        ({"kp": -1.0}, "K2p"),
-        ({"kv": np.nan}, "K2v"),
-        ({"mode": "pid"}, "level2_mode"),
-        ({"mode": "switching", "u_plus": 0.0}, "u2_plus"),
-        ({"mode": "switching", "approach_time": -0.1}, "K21"),
+        ({"weights": [1.0, -1.0, 1.0]}, "weights"),
+        ({"kp": -1.0}, "kp"),
+        ({"kv": np.nan}, "kv"),
+        ({"mode": "pid"}, "mode"),
+        ({"mode": "switching", "u_plus": 0.0}, "u_plus"),
+        ({"mode": "switching", "approach_time": -0.1}, "approach_time"),
         ({"angular": (True, False)}, "angular"),
     ],
 )
@@ -149,7 +149,7 @@ def test_sliding_mode_level_validation():
     ineq = JointPositionLimits([0], [-1.0], [1.0])
     with pytest.raises(ConfigurationError) as err:
         SlidingModeTask([ineq], u_plus=0.0)
-    assert err.value.parameter == "u1_plus"
+    assert err.value.parameter == "u_plus"
     with pytest.raises(ConfigurationError) as err:
         SlidingModeTask([], u_plus=1.0)
     assert err.value.parameter == "constraints"

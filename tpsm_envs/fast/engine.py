@@ -427,6 +427,21 @@ class BatchEngine:
         self._kernel = None
         self.reset()
 
+    # ------------------------------------------------------------- copies
+    # The kernel's buffers are referenced by views (the named fields, the summary rows, the
+    # kernel's argument tuple); a field-by-field copy would give the copy views of buffers the
+    # kernel no longer writes. So copies (pickle, copy.deepcopy) are built anew and given the
+    # buffers' contents: parameters (with any set_disturbance), state, command, last output.
+    _COPIED = ("_par", "_st", "_cmd", "_out")
+
+    def __getstate__(self) -> dict:
+        return {"scenarios": self.scenarios, "copies": self.copies, **{a: getattr(self, a) for a in self._COPIED}}
+
+    def __setstate__(self, state: dict) -> None:
+        BatchEngine.__init__(self, state["scenarios"], state["copies"])
+        for name in self._COPIED:
+            getattr(self, name)[...] = state[name]
+
     # ------------------------------------------------------------- state
     def _indices(self, index) -> NDArray[np.int64]:
         idx = np.arange(self.copies) if index is None else np.atleast_1d(np.asarray(index, dtype=np.int64))
@@ -715,10 +730,21 @@ class FastEngine(Engine):
 
     def __init__(self, scenario: Scenario) -> None:
         super().__init__(scenario)
-        self._batch = BatchEngine(scenario, 1)
-        self._cmd = self._batch._cmd[0]
+        self._bind(BatchEngine(scenario, 1))
+
+    def _bind(self, batch: BatchEngine) -> None:
+        """Use ``batch`` (its views: command row, state fields)."""
+        self._batch = batch
+        self._cmd = batch._cmd[0]
         self._cmd_offset = self._cmd[1:]
-        self._fields = self._batch._fields
+        self._fields = batch._fields
+
+    def __getstate__(self) -> dict:  # pickle / copy.deepcopy: the batch copies itself (BatchEngine.__getstate__)
+        return {"scenario": self.scenario, "batch": self._batch}
+
+    def __setstate__(self, state: dict) -> None:
+        Engine.__init__(self, state["scenario"])
+        self._bind(state["batch"])
 
     def reset(self, q0=None, qdot0=None) -> None:
         self._batch.reset(None, q0, qdot0)

@@ -39,6 +39,16 @@ def _coordination_ok(name: str, fn) -> bool:
     )
 
 
+_MODULES = {"planar": planar_bar.__name__, "puma": puma_bar.__name__}
+
+
+def _context_ok(name: str, fn) -> bool:
+    """The scenario builder's own context (the compiled engine has its kinematics built in)."""
+    return getattr(fn, "__module__", "") == _MODULES[name] and getattr(fn, "__qualname__", "") == (
+        f"build_{name}.<locals>.context"
+    )
+
+
 def supports(scenario: Scenario) -> bool:
     """Whether the compiled engine implements this scenario exactly.
 
@@ -46,7 +56,7 @@ def supports(scenario: Scenario) -> bool:
     :func:`tpsm_envs.scenarios.make` (any parameters, either switching rule,
     either level-2 mode, with or without a sinusoidal disturbance); False for
     a scenario whose supervisor was assembled differently (other constraints,
-    tasks, path or disturbance model), which only the reference runs. The
+    tasks, path, context or disturbance model), which only the reference runs. The
     joint-speed limits of ``qdot_max`` (a last
     :class:`~tpsm_envs.supervisor.JointSpeedLimits` group) are supported.
     """
@@ -54,6 +64,8 @@ def supports(scenario: Scenario) -> bool:
     if name not in _LEVEL1 or not isinstance(scenario.params, _PARAMS[name]):
         return False
     sup = scenario.supervisor
+    if not _context_ok(name, sup.context):
+        return False
     kinds = tuple(type(c) for c in sup.level1.constraints)
     if kinds and kinds[-1] is JointSpeedLimits:  # the joint-speed limits of params.qdot_max
         kinds = kinds[:-1]

@@ -58,7 +58,15 @@ class ChainState:
         rpy: Tool angles ``(alpha, beta, gamma)``, shape (3,), [rad].
         jac_geometric: ``[J_v; J_w]``: linear and angular velocity of the tool
             in the world frame per joint speed, shape (6, n), [m/rad] / [1].
-        jac_pose: Analytic Jacobian of ``[position; rpy]``, shape (6, n).
+        jac_pose: Analytic Jacobian of ``[position; rpy]``, shape (6, n). Its
+            angle rows grow as ``1 / cos(beta)``: roll-pitch-yaw is singular at
+            ``|beta| = pi/2`` (gimbal lock), where they are huge but finite.
+            A tracking task with angle weights there sees one enormous
+            direction, and the priority solve's relative rank tolerance then
+            counts the ordinary ones as zero: the task stops moving, position
+            included, without a safe stop. Choose base and tool frames so the
+            tracked orientation keeps ``|beta|`` well below pi/2 (the paper's
+            tasks have beta = 0), or track tool axes (``rotation``) instead.
     """
 
     frames: NDArray[np.float64]

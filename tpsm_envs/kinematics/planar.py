@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import is_number
+from tpsm_envs._checks import is_number, real_array
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = ["PlanarChain"]
@@ -33,19 +33,20 @@ class PlanarChain:
     base_angle: float = 0.0
 
     def __post_init__(self) -> None:
-        lengths = np.asarray(self.link_lengths, dtype=float)
-        if lengths.ndim != 1 or lengths.size == 0:
+        lengths = real_array(self.link_lengths)
+        if lengths is None or lengths.ndim != 1 or lengths.size == 0:
             raise ConfigurationError(
                 "link_lengths", f"must be a sequence of one length per link (at least one), got {self.link_lengths!r}"
             )
         if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0.0):
             raise ConfigurationError("link_lengths", f"must be finite and > 0, got {self.link_lengths}")
-        if len(self.base) != 2 or not np.all(np.isfinite(self.base)):
-            raise ConfigurationError("base", f"must be two finite numbers, got {self.base}")
+        base = real_array(self.base)
+        if base is None or base.shape != (2,) or not np.all(np.isfinite(base)):
+            raise ConfigurationError("base", f"must be two finite numbers, got {self.base!r}")
         if not (is_number(self.base_angle) and np.isfinite(self.base_angle)):
             raise ConfigurationError("base_angle", f"must be a finite number [rad], got {self.base_angle!r}")
         object.__setattr__(self, "link_lengths", tuple(float(x) for x in lengths))
-        object.__setattr__(self, "base", (float(self.base[0]), float(self.base[1])))
+        object.__setattr__(self, "base", (float(base[0]), float(base[1])))
 
     @property
     def dof(self) -> int:

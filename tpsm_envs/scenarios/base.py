@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -266,6 +266,13 @@ class SupervisorParams:
         return dataclasses.replace(self, **changes)
 
 
+def _slice_within(j: slice, n: int) -> bool:
+    """``j`` selects at least one of n joints and names none beyond them."""
+    start, stop = 0 if j.start is None else j.start, n if j.stop is None else j.stop
+    ints = all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in (start, stop))
+    return ints and j.step in (None, 1) and 0 <= start < stop <= n
+
+
 @dataclass
 class Scenario:
     """A built scenario: its parameters, its supervisor and its start state.
@@ -307,10 +314,17 @@ class Scenario:
             raise ConfigurationError(self.start_parameter, "the start state must be numbers") from None
         if self.qdot0.shape != self.q0.shape:
             raise ConfigurationError("qdot0", f"must have the shape of q0, {self.q0.shape}, got {self.qdot0.shape}")
+        if isinstance(self.joints, slice) or not isinstance(self.joints, Sequence):
+            raise ConfigurationError("joints", f"must be a sequence of slices (one per robot), got {self.joints!r}")
         self.joints = tuple(self.joints)
         n = self.q0.size
-        if not self.joints or not all(isinstance(j, slice) and len(range(n)[j]) > 0 for j in self.joints):
-            raise ConfigurationError("joints", f"must be one non-empty slice of q per robot, got {self.joints!r}")
+        if not self.joints or not all(isinstance(j, slice) and _slice_within(j, n) for j in self.joints):
+            raise ConfigurationError(
+                "joints", f"must be one non-empty slice of q's {n} joints per robot, got {self.joints!r}"
+            )
+        if self.disturbance is not None and not callable(self.disturbance):
+            kind = type(self.disturbance).__name__
+            raise ConfigurationError("disturbance", f"must be None or a function d_c(t, q, qdot), got {kind}")
 
     @property
     def n(self) -> int:

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import is_number, real_array, shown
+from tpsm_envs._checks import as_flag, is_number, real_array, shown
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = [
@@ -60,11 +60,14 @@ class ConstraintRows:
         lg: ``L_g phi = d(phi)/d(qdot)``, shape (m, n).
         sigma: The original constraint functions (``phi`` itself for speed
             constraints), shape (m,).
+        moving: The rows have an explicit time derivative (a moving
+            constraint, Section 6.4): they move whether the robot does or not.
     """
 
     phi: NDArray[np.float64]
     lg: NDArray[np.float64]
     sigma: NDArray[np.float64]
+    moving: bool = False
 
 
 def _positive_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
@@ -94,7 +97,7 @@ class Constraint(ABC):
             raise ConfigurationError(f"{name}.size", f"must be an integer >= 1, got {size!r}")
         self.name = name
         self.size = int(size)
-        self.equality = bool(equality)
+        self.equality = as_flag(f"{name}.equality", equality)
         if row_names is None:
             row_names = [name] if size == 1 else [f"{name}[{i}]" for i in range(size)]
         if len(row_names) != size:
@@ -138,11 +141,17 @@ class PositionConstraint(Constraint):
 
     def evaluate(self, ctx: Context) -> ConstraintRows:
         sigma, grad, dsdt = self.compute(ctx)
+        m, n = self.size, ctx.q.size
+        for what, value, shape in (("sigma", sigma, (m,)), ("gradient", grad, (m, n)), ("time derivative", dsdt, (m,))):
+            if value is not None and np.shape(value) != shape:  # before any broadcasting could hide it
+                raise ConfigurationError(
+                    self.name, f"compute() returned a {what} of shape {np.shape(value)}, expected {shape}"
+                )
         rate = grad @ ctx.qdot
         if dsdt is not None:
             rate = rate + dsdt
         k = self.approach_time
-        return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma)
+        return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma, moving=dsdt is not None)
 
 
 class AbsoluteLimit(PositionConstraint):
@@ -243,10 +252,18 @@ class FunctionConstraint(PositionConstraint):
                 raise ConfigurationError(f"{name}.{label}", f"must be a function of (q, t), got {type(fn).__name__}")
         self._sigma, self._gradient, self._dt = sigma, gradient, time_derivative
 
+    def _shaped(self, label: str, value: ArrayLike, shape: tuple[int, ...]) -> NDArray[np.float64]:
+        """A function's result as ``shape``; one row may also come flat (a one-row group)."""
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != shape and not (self.size == 1 and arr.size == int(np.prod(shape)) and arr.ndim <= len(shape)):
+            raise ConfigurationError(f"{self.name}.{label}", f"returned shape {arr.shape}, expected {shape}")
+        return arr.reshape(shape)
+
     def compute(self, ctx: Context):
-        sigma = np.asarray(self._sigma(ctx.q, ctx.t), dtype=float).reshape(self.size)
-        grad = np.asarray(self._gradient(ctx.q, ctx.t), dtype=float).reshape(self.size, ctx.q.size)
-        dsdt = None if self._dt is None else np.asarray(self._dt(ctx.q, ctx.t), dtype=float).reshape(self.size)
+        q, t, m = ctx.q, ctx.t, self.size
+        sigma = self._shaped("sigma", self._sigma(q, t), (m,))
+        grad = self._shaped("gradient", self._gradient(q, t), (m, q.size))
+        dsdt = None if self._dt is None else self._shaped("time_derivative", self._dt(q, t), (m,))
         return sigma, grad, dsdt
 
 
@@ -271,12 +288,11 @@ class JointPositionLimits(PositionConstraint):
         self.joints = raw.astype(int)
         k = self.joints.size
         for side, value in (("lower", lower), ("upper", upper)):
-            try:
-                setattr(self, side, np.broadcast_to(np.asarray(value, dtype=float), (k,)).copy())
-            except (TypeError, ValueError):
-                raise ConfigurationError(
-                    f"{name}.{side}", f"must be one number or {k} numbers (one per joint), got {value!r}"
-                ) from None
+            arr = real_array(value)
+            if arr is None or arr.ndim > 1 or arr.size not in (1, k) or np.any(np.isnan(arr)):
+                many = f" or {k} numbers (one per joint)" if k > 1 else ""
+                raise ConfigurationError(f"{name}.{side}", f"must be one number{many}, not NaN, got {shown(value)}")
+            setattr(self, side, np.broadcast_to(arr.ravel(), (k,)).copy())
         if np.any(~(self.lower < self.upper)):
             raise ConfigurationError(f"{name}.lower", "every lower limit must be below its upper limit")
         rows = [f"{name}.max[{j}]" for j in self.joints] + [f"{name}.min[{j}]" for j in self.joints]

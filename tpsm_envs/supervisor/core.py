@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -149,7 +150,7 @@ class SupervisorConfig:
     stop_speed: float = 0.05
 
     def __post_init__(self) -> None:
-        positive("Ts", self.sample_time)
+        positive("sample_time", self.sample_time)
         damping_levels(self.damping)
         for flag in ("autoregulation", "count_equalities"):
             object.__setattr__(self, flag, as_flag(flag, getattr(self, flag)))
@@ -230,17 +231,16 @@ class Command:
     offset: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
-        try:
-            speed = float(self.speed)
-        except (TypeError, ValueError):
-            raise ConfigurationError("speed", f"must be a number in [0, 1], got {self.speed!r}") from None
+        if not is_number(self.speed):  # not a bool, not a numeric string
+            raise ConfigurationError("speed", f"must be a number in [0, 1], got {shown(self.speed)}")
+        speed = float(self.speed)
         if not (0.0 <= speed <= 1.0):  # also rejects NaN
-            raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {self.speed!r}")
+            raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {shown(self.speed)}")
         object.__setattr__(self, "speed", speed)
         if self.offset is not None:
-            off = np.asarray(self.offset, dtype=float)
-            if off.ndim != 1 or not np.all(np.isfinite(off)):
-                raise ConfigurationError("offset", f"must be a finite vector, got {self.offset!r}")
+            off = real_array(self.offset)
+            if off is None or off.ndim != 1 or not np.all(np.isfinite(off)):
+                raise ConfigurationError("offset", f"must be a finite vector of numbers, got {shown(self.offset)}")
             object.__setattr__(self, "offset", off)
 
 
@@ -279,6 +279,9 @@ class TickInfo:
     amplitude: float = 1.0
 
 
+_FIELDS = ("context", "level1", "tracking", "lower", "config")
+
+
 @dataclass
 class Supervisor:
     """The coordination supervisor of the paper (Fig. 2), robot-agnostic.
@@ -310,7 +313,11 @@ class Supervisor:
         if not callable(self.context):
             kind = type(self.context).__name__
             raise ConfigurationError("context", f"must be callable (q, qdot, t) -> ctx, got {kind}")
-        self.lower = list(self.lower)
+        if isinstance(self.lower, Task) or not isinstance(self.lower, Sequence):
+            raise ConfigurationError(
+                "lower", f"must be a list of tasks (one per level below 2), got {type(self.lower).__name__}"
+            )
+        object.__setattr__(self, "lower", list(self.lower))
         for task in self.lower:
             if not (isinstance(task, Task) or callable(getattr(task, "equations", None))):
                 kind = type(task).__name__
@@ -321,11 +328,32 @@ class Supervisor:
             raise ConfigurationError(
                 "damping", f"got {lams.size} values for {n_levels} priority levels: give one, or at most one per level"
             )
-        #: lambda per level (a shorter list repeats its last value).
-        self.damping = np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)])
         eq = self.level1.equality
-        self._counted_ineq = ~eq
-        self._counted_eq = eq if self.config.count_equalities else None
+        derived = {
+            #: lambda per level (a shorter list repeats its last value).
+            "damping": np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)]),
+            "_counted_ineq": ~eq,
+            "_counted_eq": eq if self.config.count_equalities else None,
+        }
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "_built", True)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        """A field set after construction (``sup.config = replace(sup.config, ...)``) is
+        validated, and what is derived from the fields is derived again; a bad value is
+        refused and the supervisor keeps the old one."""
+        if not self.__dict__.get("_built") or name not in _FIELDS:
+            object.__setattr__(self, name, value)
+            return
+        old = self.__dict__[name]
+        object.__setattr__(self, name, value)
+        try:
+            self.__post_init__()
+        except Exception:
+            object.__setattr__(self, name, old)
+            self.__post_init__()
+            raise
 
     @property
     def band(self) -> float:
@@ -411,7 +439,12 @@ class Supervisor:
         for name, value in ((parameter, q), (speed_parameter, qdot)):
             if not np.all(np.isfinite(value)):
                 raise ConfigurationError(name, f"start state must be finite, got {value.tolist()}")
-        ctx = self.context(q, qdot, t)
+        try:
+            ctx = self.context(q, qdot, t)
+        except Exception as exc:  # e.g. a start of the wrong size for the robots' kinematics
+            raise ConfigurationError(
+                "context", f"failed on the start state ({parameter} of shape {q.shape}): {type(exc).__name__}: {exc}"
+            ) from exc
         evals, v_ref, jac = self._check_shapes(ctx, float(s))
         rows = self.level1.stack(evals)
         if check:
@@ -623,7 +656,10 @@ class Supervisor:
         """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
 
         Keeps as much of level 1 as can still be met: all of it; else its
-        equalities only; else none (a pure joint-space brake). Each of these
+        equalities only; else none (a pure joint-space brake). A moving
+        equality (one with an explicit time derivative, Section 6.4) is never
+        kept: a robot that follows it cannot come to rest, and following it
+        could carry the robot through the inequalities the brake gives up. Each of these
         solves is :meth:`_solve`, with its second, one-row-at-a-time pass: rows
         that a disturbance pushes across together while the joints brake, and
         that cannot all be met, are kept one at a time before the inequalities
@@ -640,7 +676,8 @@ class Supervisor:
         """
         brake = [(np.eye(ctx.q.size), -self.config.brake_gain * ctx.qdot)]
         tol = self.config.level1_tolerance * self.level1.u_plus
-        for keep in (None, rows.equality):
+        static = ~(rows.equality & rows.moving) if rows.moving is not None else np.ones_like(rows.equality)
+        for keep in (static, rows.equality & static):
             qddot, active, residual, peak = self._solve(rows, drift, brake, keep)
             if residual <= tol:
                 return qddot, active, residual, peak

@@ -124,8 +124,14 @@ def priority_solve(
     """
     if len(levels) == 0:
         raise ValueError("priority_solve needs at least one level")
-    n = np.asarray(levels[0][0]).shape[1]
-    lams = np.broadcast_to(np.asarray(damping, dtype=float), (len(levels),))
+    first = np.asarray(levels[0][0])
+    if first.ndim != 2:
+        raise ValueError(f"level 1: A must be a matrix (m, n), got shape {first.shape}")
+    n = first.shape[1]
+    lams = np.asarray(damping, dtype=float)
+    if lams.ndim > 1 or lams.size not in (1, len(levels)):
+        raise ValueError(f"damping: give one value or one per level ({len(levels)}), got {damping}")
+    lams = np.broadcast_to(lams.ravel(), (len(levels),))
     if np.any(~(lams >= 0)):
         raise ValueError(f"damping must be >= 0, got {damping}")
     x = np.zeros(n)

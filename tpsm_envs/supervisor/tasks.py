@@ -57,7 +57,7 @@ class JointDamping(Task):
     name = "joint_damping"
 
     def __init__(self, gain: float) -> None:
-        self.gain = nonnegative("K3", gain)
+        self.gain = nonnegative("gain", gain)
 
     def equations(self, ctx: Context):
         n = ctx.q.size
@@ -73,12 +73,15 @@ class LevelRows:
         sigma: All rows' constraint functions, shape (m,).
         lg: ``L_g phi`` of all rows, shape (m, n).
         equality: Equality mask, shape (m,).
+        moving: Mask of the rows of moving constraints
+            (:attr:`ConstraintRows.moving`), shape (m,); None: none moves.
     """
 
     phi: NDArray[np.float64]
     sigma: NDArray[np.float64]
     lg: NDArray[np.float64]
     equality: NDArray[np.bool_]
+    moving: NDArray[np.bool_] | None = None
 
     def equations(
         self, active: NDArray[np.bool_], sign: NDArray[np.float64], u_plus: float | NDArray[np.float64]
@@ -111,7 +114,7 @@ class SlidingModeTask(Task):
         bad = [c for c in constraints if not isinstance(c, Constraint)]
         if bad:
             raise ConfigurationError("constraints", f"must be Constraint objects, got {type(bad[0]).__name__}")
-        u_plus = positive("u1_plus", u_plus)
+        u_plus = positive("u_plus", u_plus)
         names = [c.name for c in constraints]
         if len(set(names)) != len(names):
             raise ConfigurationError("constraints", f"group names must be unique, got {names}")
@@ -138,6 +141,7 @@ class SlidingModeTask(Task):
             sigma=np.concatenate([e.sigma for e in evals]),
             lg=np.vstack([e.lg for e in evals]),
             equality=self.equality,
+            moving=np.concatenate([np.full(e.phi.size, bool(e.moving)) for e in evals]),
         )
 
     def equations(self, ctx: Context):
@@ -208,20 +212,18 @@ class TrackingTask:
         self.path = path
         arr = real_array(weights)
         if arr is None:
-            raise ConfigurationError("W2", f"weights must be numbers, got {shown(weights)}")
+            raise ConfigurationError("weights", f"must be numbers, got {shown(weights)}")
         self.weights = arr.ravel()
         k = self.weights.size
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
-            raise ConfigurationError("W2", f"weights must be finite and >= 0, got {weights}")
-        for name, val in (("K2p", kp), ("K2v", kv)):
+            raise ConfigurationError("weights", f"must be finite and >= 0, got {weights}")
+        for name, val in (("kp", kp), ("kv", kv)):
             nonnegative(name, val)
         if mode not in ("kinematic", "switching"):
-            raise ConfigurationError(
-                "level2_mode", f"must be 'kinematic' (eq. 39) or 'switching' (eq. 35), got {mode!r}"
-            )
+            raise ConfigurationError("mode", f"must be 'kinematic' (eq. 39) or 'switching' (eq. 35), got {mode!r}")
         if mode == "switching":
-            positive("u2_plus", u_plus)
-            positive("K21", approach_time)
+            positive("u_plus", u_plus)
+            positive("approach_time", approach_time)
         self.kp, self.kv = float(kp), float(kv)
         self.angular = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular, dtype=bool).ravel()
         if self.angular.size != k:
