@@ -106,6 +106,11 @@ def test_damped_pinv_is_bounded_on_a_rank_deficient_matrix():
         assert np.all(np.isfinite(p))
         # max_s s / (s^2 + lambda^2) = 1 / (2 lambda).
         assert np.linalg.norm(p, 2) <= 1.0 / (2.0 * lam) * (1 + 1e-9)
+    # lambda = 0 is the exact pseudoinverse at any rank (found by a review: the formula's
+    # singular system gave a matrix 0.83 away from it, or a LinAlgError)
+    deficient = with_singular_values(rng, 4, 6, [2.0, 1.0, 0.0, 0.0])
+    np.testing.assert_allclose(damped_pinv(deficient, 0.0), np.linalg.pinv(deficient, rcond=1e-8), atol=1e-12)
+    np.testing.assert_array_equal(damped_pinv(np.zeros((2, 3)), 0.0), np.zeros((3, 2)))
 
 
 def test_pinv_and_damped_pinv_of_empty_matrices():

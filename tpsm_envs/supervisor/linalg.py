@@ -63,8 +63,8 @@ def damped_pinv(h: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
 
     Args:
         h: Matrix, shape (m, n).
-        damping: The damping factor lambda >= 0 (lambda = 0 gives the exact
-            pseudoinverse of a full-rank matrix).
+        damping: The damping factor lambda >= 0; lambda = 0 gives the exact
+            pseudoinverse (:func:`pinv`, any rank).
 
     Returns:
         ``H^#``, shape (n, m).
@@ -75,6 +75,8 @@ def damped_pinv(h: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
     m, n = h.shape
     if h.size == 0:
         return np.zeros((n, m))
+    if damping == 0:  # the formula's system would be singular for a rank-deficient H
+        return pinv(h)
     lam2 = damping * damping
     if m <= n:
         return h.T @ np.linalg.solve(h @ h.T + lam2 * np.eye(m), np.eye(m))
