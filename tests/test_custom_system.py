@@ -196,6 +196,17 @@ def test_a_field_replaced_after_construction_is_validated_and_applied():
     sup.lower = [JointDamping(1.0), JointDamping(2.0)]
     assert list(sup.damping) == [1e-3, 0.5, 0.5, 0.5]
 
+    @dataclasses.dataclass
+    class Mine(Supervisor):  # a subclass whose __post_init__ sets a field (it recursed without end)
+        def __post_init__(self) -> None:
+            super().__post_init__()
+            self.lower = [*self.lower, JointDamping(3.0)] if len(self.lower) < 2 else self.lower
+
+    mine = Mine(simple_context, sup.level1, sup.tracking, [JointDamping(1.0)], sup.config)
+    assert len(mine.lower) == 2 and list(mine.damping) == [1e-3, 0.5, 0.5, 0.5]
+    mine.config = dataclasses.replace(mine.config, damping=0.2)
+    assert len(mine.lower) == 2 and list(mine.damping) == [0.2, 0.2, 0.2, 0.2]
+
 
 def test_fast_engine_refuses_a_non_command():
     eng = tpsm_envs.make_engine(tpsm_envs.scenarios.make("planar"), "fast")

@@ -111,6 +111,7 @@ def test_damped_pinv_is_bounded_on_a_rank_deficient_matrix():
     deficient = with_singular_values(rng, 4, 6, [2.0, 1.0, 0.0, 0.0])
     np.testing.assert_allclose(damped_pinv(deficient, 0.0), np.linalg.pinv(deficient, rcond=1e-8), atol=1e-12)
     np.testing.assert_array_equal(damped_pinv(np.zeros((2, 3)), 0.0), np.zeros((3, 2)))
+    np.testing.assert_allclose(damped_pinv(np.diag([1.0, 1e-9]), 0.0), np.diag([1.0, 1e9]))  # full rank: exact
 
 
 def test_pinv_and_damped_pinv_of_empty_matrices():

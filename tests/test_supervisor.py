@@ -349,6 +349,10 @@ def test_the_brake_drops_a_moving_equality_and_stops_inside_the_limits(switching
         [drive, limit], ConstantPath((0.0, 0.5)), n=2, u_plus=U_PLUS, sample_time=TS, switching=switching
     )
     assert list(sup.level1.rows(sup.context(np.zeros(2), np.zeros(2), 0.0)).moving) == [True, False, False]
+    ctx = sup.context(np.zeros(2), np.zeros(2), 0.0)
+    grasp = FunctionConstraint("grasp", lambda q, t: [q[1]], lambda q, t: [[0.0, 1.0]], 1, K, True, lambda q, t: [0.0])
+    assert not grasp.evaluate(ctx).moving  # a zero rate does not move: the brake keeps it
+    assert sup.level1.stack([limit.evaluate(ctx)]).moving is None
     run = run_closed_loop(sup, [0.0, 0.0], [0.0, 0.0], 8_000)  # 4 s; the drive reaches 0.3 at 1.5 s
     stop = int(np.argmax(run["aborted"]))
     assert run["reason"][-1] == "level1_infeasible" and 1.0 < run["t"][stop] < 1.6

@@ -430,8 +430,9 @@ class BatchEngine:
     # ------------------------------------------------------------- copies
     # The kernel's buffers are referenced by views (the named fields, the summary rows, the
     # kernel's argument tuple); a field-by-field copy would give the copy views of buffers the
-    # kernel no longer writes. So copies (pickle, copy.deepcopy) are built anew and given the
-    # buffers' contents: parameters (with any set_disturbance), state, command, last output.
+    # kernel no longer writes. So copies (copy.deepcopy; pickle too where the scenarios pickle,
+    # which the built-in ones, holding closures, do not) are built anew and given the buffers'
+    # contents: parameters (with any set_disturbance), state, command, last output.
     _COPIED = ("_par", "_st", "_cmd", "_out")
 
     def __getstate__(self) -> dict:
@@ -739,7 +740,7 @@ class FastEngine(Engine):
         self._cmd_offset = self._cmd[1:]
         self._fields = batch._fields
 
-    def __getstate__(self) -> dict:  # pickle / copy.deepcopy: the batch copies itself (BatchEngine.__getstate__)
+    def __getstate__(self) -> dict:  # copy.deepcopy: the batch copies itself (BatchEngine.__getstate__)
         return {"scenario": self.scenario, "batch": self._batch}
 
     def __setstate__(self, state: dict) -> None:

@@ -60,8 +60,9 @@ class ConstraintRows:
         lg: ``L_g phi = d(phi)/d(qdot)``, shape (m, n).
         sigma: The original constraint functions (``phi`` itself for speed
             constraints), shape (m,).
-        moving: The rows have an explicit time derivative (a moving
-            constraint, Section 6.4): they move whether the robot does or not.
+        moving: The rows have a nonzero explicit time derivative at this state
+            (a moving constraint, Section 6.4): they move whether the robot
+            does or not.
     """
 
     phi: NDArray[np.float64]
@@ -151,7 +152,8 @@ class PositionConstraint(Constraint):
         if dsdt is not None:
             rate = rate + dsdt
         k = self.approach_time
-        return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma, moving=dsdt is not None)
+        moving = dsdt is not None and bool(np.any(dsdt != 0.0))
+        return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma, moving=moving)
 
 
 class AbsoluteLimit(PositionConstraint):

@@ -342,18 +342,23 @@ class Supervisor:
     def __setattr__(self, name: str, value: Any) -> None:
         """A field set after construction (``sup.config = replace(sup.config, ...)``) is
         validated, and what is derived from the fields is derived again; a bad value is
-        refused and the supervisor keeps the old one."""
-        if not self.__dict__.get("_built") or name not in _FIELDS:
-            object.__setattr__(self, name, value)
+        refused and the supervisor keeps the old one. Engines copy what they need from
+        the supervisor when they are built: set fields before building one."""
+        state = self.__dict__
+        if not state.get("_built") or state.get("_validating") or name not in _FIELDS:
+            object.__setattr__(self, name, value)  # construction, or a __post_init__ setting fields
             return
-        old = self.__dict__[name]
+        old = state[name]
         object.__setattr__(self, name, value)
+        state["_validating"] = True
         try:
             self.__post_init__()
         except Exception:
             object.__setattr__(self, name, old)
             self.__post_init__()
             raise
+        finally:
+            state["_validating"] = False
 
     @property
     def band(self) -> float:
@@ -657,7 +662,7 @@ class Supervisor:
 
         Keeps as much of level 1 as can still be met: all of it; else its
         equalities only; else none (a pure joint-space brake). A moving
-        equality (one with an explicit time derivative, Section 6.4) is never
+        equality (a nonzero explicit time derivative, Section 6.4) is not
         kept: a robot that follows it cannot come to rest, and following it
         could carry the robot through the inequalities the brake gives up. Each of these
         solves is :meth:`_solve`, with its second, one-row-at-a-time pass: rows

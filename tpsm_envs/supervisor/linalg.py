@@ -63,8 +63,9 @@ def damped_pinv(h: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
 
     Args:
         h: Matrix, shape (m, n).
-        damping: The damping factor lambda >= 0; lambda = 0 gives the exact
-            pseudoinverse (:func:`pinv`, any rank).
+        damping: The damping factor lambda >= 0; lambda = 0 gives the
+            Moore-Penrose pseudoinverse at any rank (singular values up to
+            ``max(m, n) eps`` of the largest count as zero, as in NumPy's).
 
     Returns:
         ``H^#``, shape (n, m).
@@ -76,7 +77,7 @@ def damped_pinv(h: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
     if h.size == 0:
         return np.zeros((n, m))
     if damping == 0:  # the formula's system would be singular for a rank-deficient H
-        return pinv(h)
+        return pinv(h, rtol=max(m, n) * np.finfo(float).eps)
     lam2 = damping * damping
     if m <= n:
         return h.T @ np.linalg.solve(h @ h.T + lam2 * np.eye(m), np.eye(m))

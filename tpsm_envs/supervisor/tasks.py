@@ -141,7 +141,9 @@ class SlidingModeTask(Task):
             sigma=np.concatenate([e.sigma for e in evals]),
             lg=np.vstack([e.lg for e in evals]),
             equality=self.equality,
-            moving=np.concatenate([np.full(e.phi.size, bool(e.moving)) for e in evals]),
+            moving=np.concatenate([np.full(e.phi.size, e.moving) for e in evals])
+            if any(e.moving for e in evals)
+            else None,
         )
 
     def equations(self, ctx: Context):
