@@ -113,6 +113,30 @@ def test_reproduce_unusable_out_is_one_line(blocker, capsys):
     assert err == f"tpsm: error: --out: cannot create the folder '{blocker / 'x'}': '{blocker}' is a file"
 
 
+def test_reproduce_all_checks_both_scenarios_before_the_first_run(tmp_path, monkeypatch, capsys):
+    """Found by a review: ``reproduce all`` ran the planar experiment (a minute, files written)
+    before it refused an override only the PUMA lacks or an unusable puma folder; and an empty
+    --out wrote to the current folder (``all``: to /planar and /puma)."""
+    import tpsm_envs.reproduce
+
+    def boom(*args, **kwargs):
+        raise AssertionError("a reproduction started")
+
+    monkeypatch.setattr(tpsm_envs.reproduce, "reproduce", boom)
+    assert main(["reproduce", "all", "--quiet", "--out", str(tmp_path / "r"), "--override", "x_max=2.3"]) == 2
+    assert (
+        capsys.readouterr().err.strip().startswith("tpsm: error: x_max: unknown parameter of scenario 'puma'; known:")
+    )
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "puma").write_text("")
+    assert main(["reproduce", "all", "--quiet", "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip() == f"tpsm: error: --out: '{tmp_path / 'r' / 'puma'}' is a file, not a folder"
+    for scenario in ("planar", "all"):
+        assert main(["reproduce", scenario, "--quiet", "--out", ""]) == 2
+        assert capsys.readouterr().err.strip() == "tpsm: error: --out: is empty: give a folder (e.g. results)"
+    assert not (tmp_path / "r" / "planar").exists()
+
+
 def test_version(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--version"])

@@ -423,3 +423,25 @@ def test_e0_is_measured_before_the_first_tick_moves_s():
     np.testing.assert_allclose(tr.e0, (-0.1, -0.2, 0.0), atol=1e-4)
     assert np.abs(tr.e[0] - tr.e0).max() > 1e-3
     assert metrics(tr)["e0"] == pytest.approx(list(tr.e0))
+
+
+def test_a_run_that_ends_early_reports_what_it_never_reached_as_none():
+    """Found by a review: the metrics read at an instant the run never reached took the last
+    tick's value, and checks passed on it (the literal planar run, stopped at 1.31 s, "had"
+    the stretched-arm error at 3.7 s). A duration below one tick now runs one tick."""
+    from tpsm_envs.errors import ConfigurationError
+
+    tr = simulate("planar", duration=1e-15, progress=False)
+    assert len(tr) == 1
+    m = metrics(tr)
+    assert all(m["events"][f"error_at_{t}"] is None for t in ("0.35", "1.0", "2.5", "3.7"))
+    assert m["min_f_ar_after_start"] is None
+    got = {c.quantity: c for c in checks(m, tr.band * 1.05)}
+    for quantity in ("initial error removed by", "tracking error, arms stretched", "error zero again"):
+        assert not got[quantity].ok and "not reached" in got[quantity].ours
+    puma = metrics(simulate("puma", duration=1.0, progress=False))
+    assert puma["max_abs_e_after_obstacle"] is None  # from t = 9.09 s
+    with pytest.raises(ConfigurationError, match=r"^engine: must be one of"):
+        simulate("planar", duration=0.01, engine="gpu")
+    with pytest.raises(ConfigurationError, match=r"^Ts \* u1_plus: the chattering band"):
+        scenarios.make("puma", u1_plus=1e-320)  # the band underflows before its tenfold did

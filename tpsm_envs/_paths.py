@@ -33,9 +33,11 @@ def check_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Pat
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
-        ConfigurationError: ``path`` is a file or not writable, or an ancestor
-            that would hold it is a file or not writable.
+        ConfigurationError: ``path`` is empty, a file or not writable, or an
+            ancestor that would hold it is a file or not writable.
     """
+    if not str(path).strip():
+        raise ConfigurationError(option, "is empty: give a folder (e.g. results)")
     p = Path(path)
     if p.exists():
         if not p.is_dir():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from pathlib import Path
 
 __all__ = ["main"]
 
@@ -36,12 +37,19 @@ def _parse_overrides(items: list[str]) -> dict:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
+    from tpsm_envs._paths import check_output_dir
     from tpsm_envs.reproduce import reproduce
+    from tpsm_envs.scenarios import make
 
     overrides = _parse_overrides(args.override)
     names = ["planar", "puma"] if args.scenario == "all" else [args.scenario]
+    check_output_dir(args.out, "--out")  # an empty --out, before Path("") reads as "."
+    outs = {name: Path(args.out) if len(names) == 1 else Path(args.out) / name for name in names}
+    for name in names:  # every scenario's overrides and folder before the first run
+        make(name, **overrides)
+        check_output_dir(outs[name], "--out")
     for name in names:
-        out = args.out if len(names) == 1 else f"{args.out}/{name}"
+        out = outs[name]
         m = reproduce(
             name, out, engine=args.engine, compare=not args.no_compare, progress=not args.quiet, overrides=overrides
         )
@@ -49,7 +57,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         t_end = "not reached" if m["t_end"] is None else f"t = {m['t_end']:.3f} s"
         print(
             f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end {t_end}; "
-            f"{m['us_per_tick']:.2f} us/tick with recording ({m['backend']}). Report: {out}/report.md"
+            f"{m['us_per_tick']:.2f} us/tick with recording ({m['backend']}). Report: {out / 'report.md'}"
         )
         for c in m["checks"]:
             if not c["ok"]:

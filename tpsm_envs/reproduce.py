@@ -108,8 +108,15 @@ def _last(tr: Trajectory, mask: np.ndarray) -> float | None:
     return float(tr.t[idx[-1]]) if idx.size else None
 
 
-def _at(tr: Trajectory, t: float) -> int:
-    return int(min(np.searchsorted(tr.t, t), len(tr) - 1))
+def _at(tr: Trajectory, t: float) -> int | None:
+    """Index of the first tick at or after ``t``; None if the run ended before ``t``."""
+    i = int(np.searchsorted(tr.t, t))
+    return i if i < len(tr) else None
+
+
+def _value_at(values: np.ndarray, tr: Trajectory, t: float) -> float | None:
+    i = _at(tr, t)
+    return None if i is None else float(values[i])
 
 
 def metrics(tr: Trajectory) -> dict[str, Any]:
@@ -139,9 +146,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "max_abs_sigma_eq": float(np.abs(tr.sigma[:, eq]).max()),
         "max_sigma_ineq": float(tr.sigma[:, ineq].max()),
         "frac_f_ar_below_1": float(np.mean(tr.f_ar < 1.0)),
-        "min_f_ar_after_start": float(tr.f_ar[_at(tr, 0.1) :].min())
-        if len(tr) > _at(tr, 0.1)
-        else float(tr.f_ar.min()),
+        "min_f_ar_after_start": None if _at(tr, 0.1) is None else float(tr.f_ar[_at(tr, 0.1) :].min()),
         "max_abs_qdot": [float(np.abs(tr.qdot[:, sl]).max()) for sl in tr.joints],
         "max_active_level1": int(tr.active.sum(axis=1).max()),
         "max_active_inequalities": int(tr.active[:, ineq].sum(axis=1).max()),
@@ -162,9 +167,10 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
     else:
         out["max_abs_e_gamma"] = float(np.abs(tr.e[:, 5]).max())
         # Frame 11 (t = 9.09 s, past the sphere): "there is no tracking error".
-        after = tr.e[_at(tr, FRAME11_T) :]
+        i = _at(tr, FRAME11_T)
+        after = None if i is None else tr.e[i:]
         out["max_abs_e_after_obstacle"] = (
-            [float(np.abs(after[:, :3]).max()), float(np.abs(after[:, 3:]).max())] if len(after) else None
+            None if after is None else [float(np.abs(after[:, :3]).max()), float(np.abs(after[:, 3:]).max())]
         )
     return out
 
@@ -195,10 +201,10 @@ def _planar_events(tr: Trajectory) -> dict[str, Any]:
     intervals = tr.active_intervals("bar_angle")
     longest = max(intervals, key=lambda iv: iv[1] - iv[0]) if intervals else None
     return {
-        "error_at_0.35": float(ex[_at(tr, 0.35)]),
-        "error_at_1.0": float(ex[_at(tr, 1.0)]),
-        "error_at_2.5": float(ex[_at(tr, 2.5)]),
-        "error_at_3.7": float(ex[_at(tr, 3.7)]),
+        "error_at_0.35": _value_at(ex, tr, 0.35),  # None: the run ended before
+        "error_at_1.0": _value_at(ex, tr, 1.0),
+        "error_at_2.5": _value_at(ex, tr, 2.5),
+        "error_at_3.7": _value_at(ex, tr, 3.7),
         "y_limit_both_end_effectors": t_both,
         "error_zero_after_y_limit": _first(tr, zero_again),
         "x_limit": _first(tr, x_ee),
@@ -260,6 +266,11 @@ class Check:
     ours: str
     ok: bool
     note: str = ""
+
+
+def _metres(label: str, x: float | None) -> str:
+    """``label = x m``, or ``label: not reached`` (the run ended before)."""
+    return f"{label}: not reached" if x is None else f"{label} = {_fmt(x)} m"
 
 
 def _fmt(x: Any, digits: int = 3) -> str:
@@ -360,26 +371,26 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             Check(
                 "initial error removed by",
                 "t ~ 0.35 s",
-                f"norm e_xy(0.35) = {_fmt(ev['error_at_0.35'])} m",
-                ev["error_at_0.35"] <= 0.01,
+                _metres("norm e_xy(0.35)", ev["error_at_0.35"]),
+                ev["error_at_0.35"] is not None and ev["error_at_0.35"] <= 0.01,
             ),
             Check(
                 "tracking error, arms stretched",
                 "t ~ 0.7-1.7 s",
-                f"norm e_xy(1.0) = {_fmt(ev['error_at_1.0'])} m",
-                ev["error_at_1.0"] >= 0.1,
+                _metres("norm e_xy(1.0)", ev["error_at_1.0"]),
+                ev["error_at_1.0"] is not None and ev["error_at_1.0"] >= 0.1,
             ),
             Check(
                 "error zero again",
                 "t ~ 2.3-3 s",
-                f"norm e_xy(2.5) = {_fmt(ev['error_at_2.5'])} m",
-                ev["error_at_2.5"] <= 0.01,
+                _metres("norm e_xy(2.5)", ev["error_at_2.5"]),
+                ev["error_at_2.5"] is not None and ev["error_at_2.5"] <= 0.01,
             ),
             Check(
                 "tracking error, arms stretched again",
                 "t ~ 3.7 s",
-                f"norm e_xy(3.7) = {_fmt(ev['error_at_3.7'])} m",
-                ev["error_at_3.7"] >= 0.1,
+                _metres("norm e_xy(3.7)", ev["error_at_3.7"]),
+                ev["error_at_3.7"] is not None and ev["error_at_3.7"] >= 0.1,
             ),
             Check(
                 "y-limit, both end-effectors",

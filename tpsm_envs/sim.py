@@ -170,7 +170,7 @@ def simulate(
     """
     import time
 
-    from tpsm_envs.backends import make_engine
+    from tpsm_envs.backends import BACKENDS, make_engine
 
     if isinstance(scenario, str):
         scenario = make(scenario)
@@ -182,8 +182,10 @@ def simulate(
     if duration is None:
         duration = 2.0 * scenario.s_end / scenario.supervisor.config.sdot_max
     duration = positive("duration", duration)
-    n_max = int(np.ceil(duration / ts - 1e-9))
+    n_max = max(1, int(np.ceil(duration / ts - 1e-9)))  # a duration below one tick runs one
     if isinstance(engine, str):
+        if engine not in BACKENDS:
+            raise ConfigurationError("engine", f"must be one of {BACKENDS} or an Engine, got {engine!r}")
         eng = make_engine(scenario, engine)
     elif isinstance(engine, Engine):
         if engine.scenario is not scenario:
@@ -203,7 +205,9 @@ def simulate(
         rec = Recorder(n_max, eng.n, eng.k, eng.m)
     except (MemoryError, ValueError):  # ValueError: beyond NumPy's largest array
         raise ConfigurationError(
-            "duration", f"{duration:g} s is {n_max:,} ticks of {ts:g} s: their time series do not fit in memory"
+            "duration",
+            f"{duration:g} s is {n_max:,} ticks of Ts = {ts:g} s: their time series do not fit in memory "
+            "(a shorter duration or a longer Ts)",
         ) from None
     cmd = Command() if command is None else command  # the engine refuses anything but a Command
     chunk = n_max if not progress else max(1, n_max // 200)

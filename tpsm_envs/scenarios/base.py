@@ -172,8 +172,9 @@ class SupervisorParams:
         if tol >= 1:
             raise ConfigurationError("level1_tolerance", f"must be in (0, 1), got {self.level1_tolerance!r}")
         self._set("level1_tolerance", tol)
-        band = EXCURSION_BANDS * self.Ts * self.u1_plus  # the default excursion limit
-        if not (np.isfinite(band) and band > 0):
+        band = self.Ts * self.u1_plus
+        limit = EXCURSION_BANDS * band  # the default excursion limit (the band itself may underflow first)
+        if not (np.isfinite(limit) and band > 0 and limit > 0):
             raise ConfigurationError(
                 "Ts * u1_plus", f"the chattering band of eq. 41 over- or underflows: {self.Ts!r} * {self.u1_plus!r}"
             )
