@@ -331,6 +331,8 @@ def evaluate(
         raise BaselinesError(f"episodes must be >= 1, got {episodes}")
     if any(s < 0 for s in seeds):
         raise BaselinesError(f"seeds must be >= 0, got {[s for s in seeds if s < 0]}")
+    if len(set(seeds)) != len(seeds):  # the same episodes twice would count as twice the evidence
+        raise BaselinesError(f"seeds must be distinct, got {seeds}")
     if max_episode_steps is not None and max_episode_steps < 1:
         raise BaselinesError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
     spec = policy if isinstance(policy, (str, Path)) else None

@@ -413,6 +413,7 @@ def test_config_layers_and_overrides(tmp_path):
         ("baselines.evaluate", ["--env", "planar", "--policy", "greedy", "--out", "x"], "unknown policy"),
         ("baselines.evaluate", ["--env", "cartpole", "--out", "x"], "unknown environment 'cartpole'"),
         ("baselines.evaluate", ["--env", "planar", "--seeds", "-1", "--out", "x"], "seeds must be >= 0, got [-1]"),
+        ("baselines.evaluate", ["--env", "planar", "--seeds", "0", "0", "--out", "x"], "seeds must be distinct"),
         ("baselines.evaluate", ["--env", "planar", "--max-episode-steps", "0", "--out", "x"], "max_episode_steps"),
         ("baselines.evaluate", ["--env", "planar", "--env-kwargs", "bogus=1", "--out", "x"], "bogus: unknown argument"),
         ("baselines.train", ["--resume", "missing.zip"], "model file not found"),

@@ -441,6 +441,10 @@ def test_a_run_that_ends_early_reports_what_it_never_reached_as_none():
         assert not got[quantity].ok and "not reached" in got[quantity].ours
     puma = metrics(simulate("puma", duration=1.0, progress=False))
     assert puma["max_abs_e_after_obstacle"] is None  # from t = 9.09 s
+    with pytest.raises(ConfigurationError, match=r"^min_gap: must be a finite number >= 0, got nan$"):
+        tr.active_intervals("bar_angle", min_gap=float("nan"))
+    with pytest.raises(ConfigurationError, match=r"^duration: 13 s is 13,000,000,000 ticks of Ts = 1e-09 s"):
+        simulate(scenarios.make("planar", Ts=1e-9), duration=13.0)  # 6 TB of series: refused, not swapped
     with pytest.raises(ConfigurationError, match=r"^engine: must be one of"):
         simulate("planar", duration=0.01, engine="gpu")
     with pytest.raises(ConfigurationError, match=r"^Ts \* u1_plus: the chattering band"):

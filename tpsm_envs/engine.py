@@ -176,6 +176,11 @@ class Recorder:
         self.amplitude = np.empty(c)
         self.size = 0
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the series at full capacity."""
+        return int(sum(getattr(self, name).nbytes for name in self.FIELDS))
+
     def arrays(self) -> dict[str, NDArray]:
         """The recorded rows, trimmed to the ticks run."""
         return {name: getattr(self, name)[: self.size] for name in self.FIELDS}

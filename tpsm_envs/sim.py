@@ -6,12 +6,13 @@ the zero-order hold of the supervisor's command (:func:`tpsm_envs.engine.integra
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import positive
+from tpsm_envs._checks import nonnegative, positive
 from tpsm_envs.engine import Engine, Recorder, integrate
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
@@ -124,7 +125,9 @@ class Trajectory:
 
         Raises:
             KeyError: ``name`` is not one of :attr:`groups`.
+            ConfigurationError: ``min_gap`` is not a finite number >= 0.
         """
+        min_gap = nonnegative("min_gap", min_gap)
         act = self.group_active(name)
         idx = np.flatnonzero(act)
         if idx.size == 0:
@@ -134,6 +137,14 @@ class Trajectory:
         starts = np.concatenate([[idx[0]], idx[breaks + 1]])
         ends = np.concatenate([idx[breaks], [idx[-1]]])
         return [[float(self.t[a]), float(self.t[b])] for a, b in zip(starts, ends, strict=False)]
+
+
+def _physical_memory() -> float:
+    """Bytes of RAM of this machine (inf where the OS does not say)."""
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return float("inf")
 
 
 def simulate(
@@ -202,7 +213,9 @@ def simulate(
     eng.run(0)  # the compiled kernel's first-use load (or compilation) is not part of the run's wall time
     eng.reset()
     try:
-        rec = Recorder(n_max, eng.n, eng.k, eng.m)
+        rec = Recorder(n_max, eng.n, eng.k, eng.m)  # reserved, not yet touched
+        if rec.nbytes > 0.5 * _physical_memory():
+            raise MemoryError  # it would be filled into swap or the out-of-memory killer
     except (MemoryError, ValueError):  # ValueError: beyond NumPy's largest array
         raise ConfigurationError(
             "duration",
