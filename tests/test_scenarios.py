@@ -527,7 +527,11 @@ def test_simulate_takes_a_scenario_name_and_checks_its_arguments():
         simulate(3)
     with pytest.raises(ConfigurationError, match="unknown scenario 'mars'"):
         simulate("mars")
-    with pytest.raises(ConfigurationError, match=r"^duration: 1e\+12 s is 5,000,000,000,000,000 ticks .* memory$"):
+    with pytest.raises(
+        ConfigurationError,
+        match=r"^duration: 1e\+12 s is 5,000,000,000,000,000 ticks of Ts = 0.0002 s: .* memory \(a shorter duration or "
+        r"a longer Ts\)$",
+    ):
         simulate("puma", 1e12, engine="reference")
     with pytest.raises(ConfigurationError, match="do not fit in memory"):
         simulate("puma", 1e300, engine="reference")  # beyond NumPy's largest array
