@@ -176,6 +176,12 @@ class Recorder:
         self.amplitude = np.empty(c)
         self.size = 0
 
+    def put(self, i: int, t: float, q: NDArray[np.float64], qdot: NDArray[np.float64], info) -> None:
+        """Write row ``i``: the state a tick read and what it computed (a :class:`TickInfo`)."""
+        self.t[i], self.q[i], self.qdot[i] = t, q, qdot
+        for name in self.FIELDS[3:]:  # qddot ... amplitude: TickInfo's fields of the same names
+            getattr(self, name)[i] = getattr(info, name)
+
     @property
     def nbytes(self) -> int:
         """Bytes of the series at full capacity."""
@@ -378,7 +384,7 @@ class ReferenceEngine(Engine):
         sup = self.scenario.supervisor
         dist = self.scenario.disturbance
         ts = self.sample_time
-        st = self._state
+        st = self._state.copy()  # ticked in place; committed below
         q, qdot = self._q, self._qdot
         s0 = st.s
         eq = self.equality
@@ -400,63 +406,43 @@ class ReferenceEngine(Engine):
         done = 0
         finished = st.s >= self.s_end
         stopped = st.aborted and float(np.max(np.abs(qdot))) < self.stop_speed
-        # A run that raises (a user's constraint, path or disturbance failing mid-run) changes
-        # nothing: the supervisor memory is updated in place tick by tick, q and qdot at the end.
-        before, recorded = st.copy(), None if recorder is None else recorder.size
-        try:
-            for _ in range(int(ticks)):
-                if finished or stopped:
-                    break
-                t = st.t
-                was_aborted = st.aborted
-                info = sup.tick(st, q, qdot, command)
-                if recorder is not None:
-                    i = recorder.size
-                    recorder.t[i] = t
-                    recorder.q[i] = q
-                    recorder.qdot[i] = qdot
-                    recorder.qddot[i] = info.qddot
-                    recorder.s[i] = info.s
-                    recorder.sdot[i] = info.sdot
-                    recorder.f_ar[i] = info.f_ar
-                    recorder.u_ar[i] = info.u_ar
-                    recorder.e[i] = info.e
-                    recorder.edot[i] = info.edot
-                    recorder.phi[i] = info.phi
-                    recorder.sigma[i] = info.sigma
-                    recorder.active[i] = info.active
-                    recorder.aborted[i] = info.aborted
-                    recorder.amplitude[i] = info.amplitude
-                    recorder.size = i + 1
-                acc = info.qddot if dist is None else info.qddot + dist(t, q, qdot)
-                q, qdot = integrate(q, qdot, acc, ts)
-                done += 1
-                phi, sigma, e, edot = info.phi, info.sigma, info.e, info.edot
-                f_min = min(f_min, info.f_ar)
-                regulated |= info.u_ar < 0
-                active_any |= info.active
-                active_last = info.active
-                n_int += bool(np.any(info.active & ~eq))
-                max_excess = max(max_excess, self.excess(phi))
-                if np.any(~eq):
-                    max_sig_in = max(max_sig_in, float(np.max(sigma[~eq])))
-                if np.any(eq):
-                    max_sig_eq = max(max_sig_eq, float(np.max(np.abs(sigma[eq]))))
-                e_sq += float(self.weights @ (e * e))
-                max_qd = max(max_qd, float(np.max(np.abs(qdot))) if np.all(np.isfinite(qdot)) else np.inf)
-                peak_amp = max(peak_amp, info.amplitude)
-                finished = info.s >= self.s_end
-                if info.aborted:
-                    finite = bool(np.all(np.isfinite(qdot)))
-                    stopped = (not finite) or float(np.max(np.abs(qdot))) < self.stop_speed
-                    if not until_stopped and not was_aborted:
-                        break
-        except BaseException:
-            self._state = before
+        # The run changes the state only when it has ended: a run that raises midway (a user's
+        # constraint, path or disturbance failing) leaves the engine and the recorder as they were.
+        row0 = None if recorder is None else recorder.size
+        for _ in range(int(ticks)):
+            if finished or stopped:
+                break
+            t = st.t
+            was_aborted = st.aborted
+            info = sup.tick(st, q, qdot, command)
             if recorder is not None:
-                recorder.size = recorded
-            raise
-        self._q, self._qdot, self._phi = q, qdot, phi
+                recorder.put(row0 + done, t, q, qdot, info)
+            acc = info.qddot if dist is None else info.qddot + dist(t, q, qdot)
+            q, qdot = integrate(q, qdot, acc, ts)
+            done += 1
+            phi, sigma, e, edot = info.phi, info.sigma, info.e, info.edot
+            f_min = min(f_min, info.f_ar)
+            regulated |= info.u_ar < 0
+            active_any |= info.active
+            active_last = info.active
+            n_int += bool(np.any(info.active & ~eq))
+            max_excess = max(max_excess, self.excess(phi))
+            if np.any(~eq):
+                max_sig_in = max(max_sig_in, float(np.max(sigma[~eq])))
+            if np.any(eq):
+                max_sig_eq = max(max_sig_eq, float(np.max(np.abs(sigma[eq]))))
+            e_sq += float(self.weights @ (e * e))
+            max_qd = max(max_qd, float(np.max(np.abs(qdot))) if np.all(np.isfinite(qdot)) else np.inf)
+            peak_amp = max(peak_amp, info.amplitude)
+            finished = info.s >= self.s_end
+            if info.aborted:
+                finite = bool(np.all(np.isfinite(qdot)))
+                stopped = (not finite) or float(np.max(np.abs(qdot))) < self.stop_speed
+                if not until_stopped and not was_aborted:
+                    break
+        self._state, self._q, self._qdot, self._phi = st, q, qdot, phi
+        if recorder is not None:
+            recorder.size = row0 + done
         return StepSummary(
             ticks=done,
             t=float(st.t),

@@ -137,6 +137,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
     """
     eq = tr.equality
     ineq = ~eq
+    after_start = _at(tr, 0.1)
     out: dict[str, Any] = {
         "scenario": tr.scenario,
         "t_end": tr.t_end,
@@ -146,7 +147,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "max_abs_sigma_eq": float(np.abs(tr.sigma[:, eq]).max()),
         "max_sigma_ineq": float(tr.sigma[:, ineq].max()),
         "frac_f_ar_below_1": float(np.mean(tr.f_ar < 1.0)),
-        "min_f_ar_after_start": None if _at(tr, 0.1) is None else float(tr.f_ar[_at(tr, 0.1) :].min()),
+        "min_f_ar_after_start": None if after_start is None else float(tr.f_ar[after_start:].min()),
         "max_abs_qdot": [float(np.abs(tr.qdot[:, sl]).max()) for sl in tr.joints],
         "max_active_level1": int(tr.active.sum(axis=1).max()),
         "max_active_inequalities": int(tr.active[:, ineq].sum(axis=1).max()),
@@ -268,9 +269,13 @@ class Check:
     note: str = ""
 
 
-def _metres(label: str, x: float | None) -> str:
-    """``label = x m``, or ``label: not reached`` (the run ended before)."""
-    return f"{label}: not reached" if x is None else f"{label} = {_fmt(x)} m"
+def _error_check(quantity: str, paper: str, ev: dict, t: str, large: bool) -> Check:
+    """The 3R tracking error ``|e_xy|`` at instant ``t``: at least 0.1 m (``large``) or at
+    most 1 cm; fails where the run ended before ``t``."""
+    x = ev[f"error_at_{t}"]
+    label = f"norm e_xy({t})"
+    ours = f"{label}: not reached" if x is None else f"{label} = {_fmt(x)} m"
+    return Check(quantity, paper, ours, x is not None and (x >= 0.1 if large else x <= 0.01))
 
 
 def _fmt(x: Any, digits: int = 3) -> str:
@@ -368,30 +373,10 @@ def checks(m: dict, band_limit: float) -> list[Check]:
         e0 = m["e0"]
         out += [
             Check("e(0)", "(-0.1, -0.2, 0)", _fmt(e0), np.allclose(e0, (-0.1, -0.2, 0.0), atol=1e-3)),
-            Check(
-                "initial error removed by",
-                "t ~ 0.35 s",
-                _metres("norm e_xy(0.35)", ev["error_at_0.35"]),
-                ev["error_at_0.35"] is not None and ev["error_at_0.35"] <= 0.01,
-            ),
-            Check(
-                "tracking error, arms stretched",
-                "t ~ 0.7-1.7 s",
-                _metres("norm e_xy(1.0)", ev["error_at_1.0"]),
-                ev["error_at_1.0"] is not None and ev["error_at_1.0"] >= 0.1,
-            ),
-            Check(
-                "error zero again",
-                "t ~ 2.3-3 s",
-                _metres("norm e_xy(2.5)", ev["error_at_2.5"]),
-                ev["error_at_2.5"] is not None and ev["error_at_2.5"] <= 0.01,
-            ),
-            Check(
-                "tracking error, arms stretched again",
-                "t ~ 3.7 s",
-                _metres("norm e_xy(3.7)", ev["error_at_3.7"]),
-                ev["error_at_3.7"] is not None and ev["error_at_3.7"] >= 0.1,
-            ),
+            _error_check("initial error removed by", "t ~ 0.35 s", ev, "0.35", large=False),
+            _error_check("tracking error, arms stretched", "t ~ 0.7-1.7 s", ev, "1.0", large=True),
+            _error_check("error zero again", "t ~ 2.3-3 s", ev, "2.5", large=False),
+            _error_check("tracking error, arms stretched again", "t ~ 3.7 s", ev, "3.7", large=True),
             Check(
                 "y-limit, both end-effectors",
                 "t ~ 5.45 s",

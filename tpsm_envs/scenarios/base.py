@@ -174,7 +174,7 @@ class SupervisorParams:
         self._set("level1_tolerance", tol)
         band = self.Ts * self.u1_plus
         limit = EXCURSION_BANDS * band  # the default excursion limit (the band itself may underflow first)
-        if not (np.isfinite(limit) and band > 0 and limit > 0):
+        if not (band > 0 and np.isfinite(limit)):
             raise ConfigurationError(
                 "Ts * u1_plus", f"the chattering band of eq. 41 over- or underflows: {self.Ts!r} * {self.u1_plus!r}"
             )

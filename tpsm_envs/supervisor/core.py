@@ -279,9 +279,6 @@ class TickInfo:
     amplitude: float = 1.0
 
 
-_FIELDS = ("context", "level1", "tracking", "lower", "config")
-
-
 @dataclass
 class Supervisor:
     """The coordination supervisor of the paper (Fig. 2), robot-agnostic.
@@ -317,7 +314,7 @@ class Supervisor:
             raise ConfigurationError(
                 "lower", f"must be a list of tasks (one per level below 2), got {type(self.lower).__name__}"
             )
-        object.__setattr__(self, "lower", list(self.lower))
+        self.lower = list(self.lower)
         for task in self.lower:
             if not (isinstance(task, Task) or callable(getattr(task, "equations", None))):
                 kind = type(task).__name__
@@ -328,16 +325,12 @@ class Supervisor:
             raise ConfigurationError(
                 "damping", f"got {lams.size} values for {n_levels} priority levels: give one, or at most one per level"
             )
+        #: lambda per level (a shorter list repeats its last value).
+        self.damping = np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)])
         eq = self.level1.equality
-        derived = {
-            #: lambda per level (a shorter list repeats its last value).
-            "damping": np.array([lams[min(i, lams.size - 1)] for i in range(n_levels)]),
-            "_counted_ineq": ~eq,
-            "_counted_eq": eq if self.config.count_equalities else None,
-        }
-        for name, value in derived.items():
-            object.__setattr__(self, name, value)
-        object.__setattr__(self, "_built", True)
+        self._counted_ineq = ~eq
+        self._counted_eq = eq if self.config.count_equalities else None
+        self._built = True
 
     def __setattr__(self, name: str, value: Any) -> None:
         """A field set after construction (``sup.config = replace(sup.config, ...)``) is
@@ -345,7 +338,7 @@ class Supervisor:
         refused and the supervisor keeps the old one. Engines copy what they need from
         the supervisor when they are built: set fields before building one."""
         state = self.__dict__
-        if not state.get("_built") or state.get("_validating") or name not in _FIELDS:
+        if not state.get("_built") or state.get("_validating") or name not in self.__dataclass_fields__:
             object.__setattr__(self, name, value)  # construction, or a __post_init__ setting fields
             return
         old = state[name]
@@ -464,15 +457,13 @@ class Supervisor:
                     f"{self.level1.row_names[i]} (sigma={rows.sigma[i]:.4g}, phi={rows.phi[i]:.4g})"
                     for i in np.flatnonzero(bad)
                 ]
-                culprit, why = parameter, ""
-                if np.any(qdot != 0.0):  # would the configuration at rest be inside? then the speed is at fault
-                    at_rest = self.level1.stack(self._check_shapes(self.context(q, np.zeros_like(q), t), float(s))[0])
-                    if not np.any(outside(at_rest)):
-                        culprit, why = (
-                            speed_parameter,
-                            f" ({parameter} at rest would be inside: the speed takes it out)",
-                        )
-                raise InfeasibleStartError(culprit, "start state is outside level 1: " + ", ".join(names) + why)
+                message = "start state is outside level 1: " + ", ".join(names)
+                # Would the configuration at rest be inside? Then the speed is at fault.
+                rest = np.zeros_like(q)
+                if np.any(qdot != rest) and not np.any(outside(self.level1.rows(self.context(q, rest, t)))):
+                    message += f" ({parameter} at rest would be inside: the speed takes it out)"
+                    raise InfeasibleStartError(speed_parameter, message)
+                raise InfeasibleStartError(parameter, message)
         return SupervisorState(
             t=float(t),
             s=float(s),
