@@ -113,6 +113,25 @@ def test_reproduce_unusable_out_is_one_line(blocker, capsys):
     assert err == f"tpsm: error: --out: cannot create the folder '{blocker / 'x'}': '{blocker}' is a file"
 
 
+@pytest.mark.parametrize("error", [RuntimeError("the run failed"), KeyboardInterrupt()])
+def test_a_reproduction_that_fails_during_its_run_leaves_no_folder(tmp_path, monkeypatch, error):
+    """The folder used to be created before the run (a minute): a run that raised, or Ctrl-C,
+    left an empty one. It is created once the main run has finished."""
+    import tpsm_envs.reproduce
+
+    def fail(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(tpsm_envs.reproduce, "_run", fail)
+    out = tmp_path / "a" / "b"
+    with pytest.raises(type(error)):
+        main(["reproduce", "planar", "--quiet", "--out", str(out)])
+    assert not (tmp_path / "a").exists()
+    with pytest.raises(type(error)):
+        tpsm_envs.reproduce.reproduce("puma", out, progress=False)
+    assert not (tmp_path / "a").exists()
+
+
 def test_reproduce_all_checks_both_scenarios_before_the_first_run(tmp_path, monkeypatch, capsys):
     """Found by a review: ``reproduce all`` ran the planar experiment (a minute, files written)
     before it refused an override only the PUMA lacks or an unusable puma folder; and an empty

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from tpsm_envs import plots
-from tpsm_envs._paths import prepare_output_dir
+from tpsm_envs._paths import check_output_dir, prepare_output_dir
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios import make
 from tpsm_envs.sim import Trajectory, simulate
@@ -517,7 +517,8 @@ def reproduce(
 
     Args:
         name: ``"planar"`` (Section 7) or ``"puma"`` (Section 8).
-        out: Output directory (created).
+        out: Output directory, created (with its parents) once the main run has finished:
+            a run that fails or is interrupted leaves no empty folder behind.
         engine: ``"auto"``, ``"fast"`` or ``"reference"``.
         compare: Also run the variants of :data:`VARIANTS` (the Appendix as
             written) and compare them in the report.
@@ -541,8 +542,9 @@ def reproduce(
         raise ConfigurationError("scenario", f"unknown scenario {name!r}; known: {sorted(VARIANTS)}")
     overrides = dict(overrides or {})
     sc = make(name, **overrides)  # bad overrides fail here, before anything is written
-    out = prepare_output_dir(out)  # and an unusable folder here, before the runs
+    out = check_output_dir(out)  # and an unusable folder here, before the runs
     tr, band_limit = _run(name, False, overrides, engine, progress)
+    out = prepare_output_dir(out)  # created once there is something to write: a run that fails leaves no folder
     m = metrics(tr)
     m["overrides"] = overrides
     results = checks(m, band_limit)
