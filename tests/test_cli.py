@@ -298,3 +298,33 @@ def test_cache_shows_and_clears_only_the_kernels_files(tmp_path):
     assert not any(f.exists() for f in kernels) and all(f.exists() for f in others)
     assert tpsm() == f"{folder}: holds 0 kernel files, 0.0 MB"
     assert tpsm("--clear") == f"{folder}: deleted 0 kernel files, 0.0 MB"
+
+
+@pytest.mark.parametrize(
+    "checks, aborted, strict_status",
+    [([True, True], False, 0), ([True, False], False, 1), ([True, True], True, 1)],
+)
+def test_reproduce_strict_exits_1_when_a_headline_result_differs_or_the_run_stopped(
+    tmp_path, monkeypatch, capsys, checks, aborted, strict_status
+):
+    """Without --strict the exit status is 0 once the files are written; with it, a differing
+    headline number or a safe stop gives 1 (for a CI job). The summary names a safe stop."""
+    import tpsm_envs.reproduce
+
+    def fake(name, out, **kwargs):
+        return {
+            "checks": [{"ok": ok, "quantity": f"q{i}", "paper": "p", "ours": "o"} for i, ok in enumerate(checks)],
+            "t_end": None if aborted else 6.2,
+            "aborted": aborted,
+            "reason": "level1_infeasible" if aborted else "",
+            "us_per_tick": 1.0,
+            "backend": "fast",
+        }
+
+    monkeypatch.setattr(tpsm_envs.reproduce, "reproduce", fake)
+    argv = ["reproduce", "planar", "--quiet", "--out", str(tmp_path / "r")]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert ("the run ended in a safe stop (level1_infeasible)" in out) == aborted
+    assert main([*argv, "--strict"]) == strict_status
+    assert main(["reproduce", "all", "--quiet", "--strict", "--out", str(tmp_path / "r")]) == strict_status

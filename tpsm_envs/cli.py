@@ -48,6 +48,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     for name in names:  # every scenario's overrides and folder before the first run
         make(name, **overrides)
         check_output_dir(outs[name], "--out")
+    status = 0
     for name in names:
         out = outs[name]
         m = reproduce(
@@ -55,14 +56,17 @@ def _reproduce(args: argparse.Namespace) -> int:
         )
         passed = sum(c["ok"] for c in m["checks"])
         t_end = "not reached" if m["t_end"] is None else f"t = {m['t_end']:.3f} s"
+        stop = f"; the run ended in a safe stop ({m['reason']})" if m["aborted"] else ""
         print(
-            f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end {t_end}; "
+            f"{name}: {passed} of {len(m['checks'])} headline results match the paper; path end {t_end}{stop}; "
             f"{m['us_per_tick']:.2f} us/tick with recording ({m['backend']}). Report: {out / 'report.md'}"
         )
         for c in m["checks"]:
             if not c["ok"]:
                 print(f"  differs: {c['quantity']}: paper {c['paper']}, ours {c['ours']}")
-    return 0
+        if args.strict and (m["aborted"] or passed < len(m["checks"])):
+            status = 1
+    return status
 
 
 def _cache(args: argparse.Namespace) -> int:
@@ -122,6 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--no-compare", action="store_true", help="skip the runs of the Appendix read literally")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit with status 1 if a headline result differs from the paper or the run ends in a safe stop "
+        "(the files are written either way)",
+    )
     rep.add_argument(
         "--override",
         action="append",
