@@ -49,7 +49,8 @@ from tpsm_envs.fast._jit import CACHE_WARNING
 from tpsm_envs.fast.engine import UNCACHED_MESSAGE
 from tpsm_envs.fast.layout import solve_work_size
 from tpsm_envs.fast.linalg import damped_triangular, jacobi_rows, lq_pivoted, solve_stacked
-from tpsm_envs.scenarios import SinusoidalDisturbance
+from tpsm_envs.scenarios import SinusoidalDisturbance, planar_bar, puma_bar
+from tpsm_envs.scenarios.base import ContextBuilder
 from tpsm_envs.supervisor import AbortReason, Command, JointDamping
 from tpsm_envs.supervisor.linalg import priority_solve as reference_priority_solve
 
@@ -432,6 +433,38 @@ def test_a_deep_copy_of_a_fast_engine_is_an_independent_engine():
     assert not np.array_equal(other.q[0], other.q[1])  # the disturbance of copy 1 came along
 
 
+@pytest.mark.parametrize("name", ["planar", "puma"])
+def test_built_scenarios_and_their_engines_pickle_and_continue_identically(name):
+    """A known leftover: the built-in scenarios held closures (context, coordination,
+    geometry), so a scenario, its supervisor or an engine could not go through pickle (a
+    process pool: ``pool.map(simulate, scenarios)``). Both engines now pickle mid-run, the
+    disturbance of a batch copy comes along, and the copy continues bit for bit."""
+    import pickle
+
+    sc = scenarios.make(name, literal=True)  # not the defaults: the parameters travel too
+    again = pickle.loads(pickle.dumps(sc))
+    assert again.params == sc.params and supports(again)
+    assert again.geometry(again.q0).keys() == sc.geometry(sc.q0).keys()
+    for eng in (FastEngine(sc), ReferenceEngine(sc)):
+        eng.run(150, Command(speed=0.8))
+        twin = pickle.loads(pickle.dumps(eng))
+        assert twin.backend == eng.backend
+        a, b = eng.run(100, Command(speed=0.8)), twin.run(100, Command(speed=0.8))
+        assert a.t == b.t and a.s == b.s
+        np.testing.assert_array_equal(a.phi, b.phi)
+        np.testing.assert_array_equal(eng.q, twin.q)
+        np.testing.assert_array_equal(eng.qdot, twin.qdot)
+    n = sc.q0.size
+    batch = BatchEngine([sc, sc])
+    batch.set_disturbance([1], SinusoidalDisturbance(amplitude=(2.0,) * n, frequency=(1.0,) * n, phase=(0.0,) * n))
+    batch.run(50)
+    other = pickle.loads(pickle.dumps(batch))
+    batch.run(200)
+    other.run(200)
+    np.testing.assert_array_equal(batch.q, other.q)
+    assert not np.array_equal(other.q[0], other.q[1])
+
+
 def _brake_stages(sc, rec):
     """Which stages of the brake cascade (``Supervisor._brake``) the recorded aborted ticks show:
     below all of level 1, below its equalities only (an inequality with phi > 0 left out
@@ -605,6 +638,18 @@ def test_supports():
     own = sc.supervisor.context
     sc.supervisor.context = lambda q, qdot, t: own(q, qdot, t)  # other kinematics (a review found it taken)
     assert not supports(sc)
+    for name, module, field, value in (("planar", planar_bar, "L_sep", 1.2), ("puma", puma_bar, "base_B", (0, 2.2, 0))):
+        sc = scenarios.make(name)
+        own = sc.supervisor.context  # the builder's context class, on the chains of other parameters:
+        sc.supervisor.context = ContextBuilder(own.context_type, module.chains(sc.params.replace(**{field: value})))
+        assert not supports(sc)
+        sc.supervisor.context = ContextBuilder(own.context_type, module.chains(sc.params))
+        assert supports(sc)
+    sc = scenarios.make("puma")
+    sc.supervisor.tracking.coordination = puma_bar.PumaCoordination(0.5)  # not the bar's length
+    assert not supports(sc)
+    sc.supervisor.tracking.coordination = puma_bar.PumaCoordination(sc.params.L_bar)
+    assert supports(sc)
     sc = scenarios.make("planar", qdot_max=9.0)
     sc.supervisor.level1.constraints.reverse()  # the joint-speed rows must come last
     assert not supports(sc)

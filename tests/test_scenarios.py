@@ -537,3 +537,21 @@ def test_simulate_takes_a_scenario_name_and_checks_its_arguments():
         simulate("puma", 1e300, engine="reference")  # beyond NumPy's largest array
     with pytest.raises(KeyError, match=r"unknown constraint group 'bogus'; known: \['bar_angle', 'bar_length'"):
         tr.active_intervals("bogus")
+
+
+def test_scenarios_go_to_a_process_pool_and_their_trajectories_come_back():
+    """``pool.map(simulate, scenarios)``: a built scenario pickles (it held closures, which
+    failed with "Can't pickle local object 'build_planar.<locals>.context'")."""
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+
+    jobs = [scenarios.make("planar", theta_max=0.12), scenarios.make("puma", obstacle_center=(0.0, 0.9, 0.2))]
+    run = partial(tpsm_envs.simulate, duration=0.01, engine="reference", progress=False)
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        remote = list(pool.map(run, jobs))
+    for sc, tr in zip(jobs, remote, strict=True):
+        here = run(sc)
+        assert tr.scenario == sc.name
+        assert len(tr) == len(here) == round(0.01 / sc.sample_time)  # 20 planar, 50 PUMA ticks
+        np.testing.assert_array_equal(tr.q, here.q)
+        np.testing.assert_array_equal(tr.phi, here.phi)

@@ -430,8 +430,8 @@ class BatchEngine:
     # ------------------------------------------------------------- copies
     # The kernel's buffers are referenced by views (the named fields, the summary rows, the
     # kernel's argument tuple); a field-by-field copy would give the copy views of buffers the
-    # kernel no longer writes. So copies (copy.deepcopy; pickle too where the scenarios pickle,
-    # which the built-in ones, holding closures, do not) are built anew and given the buffers'
+    # kernel no longer writes. So copies (copy.deepcopy, pickle) are built anew from the
+    # scenarios (which pickle: their context and coordination are classes) and given the buffers'
     # contents: parameters (with any set_disturbance), state, command, last output.
     _COPIED = ("_par", "_st", "_cmd", "_out")
 

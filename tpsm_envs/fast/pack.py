@@ -15,8 +15,9 @@ from numpy.typing import NDArray
 
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.fast import layout as L
+from tpsm_envs.kinematics.planar import PlanarChain
 from tpsm_envs.scenarios import planar_bar, puma_bar
-from tpsm_envs.scenarios.base import Scenario
+from tpsm_envs.scenarios.base import ContextBuilder, Scenario
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbsoluteLimit, JointDamping, JointSpeedLimits
 
@@ -31,22 +32,37 @@ _PARAMS = {"planar": planar_bar.PlanarBarParams, "puma": puma_bar.PumaBarParams}
 _PATHS = {"planar": planar_bar.PlanarPath, "puma": puma_bar.PumaPath}
 
 
-def _coordination_ok(name: str, fn) -> bool:
-    if name == "planar":
+def _coordination_ok(scenario: Scenario, fn) -> bool:
+    if scenario.name == "planar":
         return fn is planar_bar.planar_coordination
-    return getattr(fn, "__module__", "") == puma_bar.__name__ and getattr(fn, "__qualname__", "").startswith(
-        "puma_coordination."
-    )
+    return type(fn) is puma_bar.PumaCoordination and fn.length == scenario.params.L_bar
 
 
-_MODULES = {"planar": planar_bar.__name__, "puma": puma_bar.__name__}
+_CONTEXTS = {"planar": planar_bar.PlanarContext, "puma": puma_bar.PumaContext}
+_CHAINS = {"planar": planar_bar.chains, "puma": puma_bar.chains}
 
 
-def _context_ok(name: str, fn) -> bool:
-    """The scenario builder's own context (the compiled engine has its kinematics built in)."""
-    return getattr(fn, "__module__", "") == _MODULES[name] and getattr(fn, "__qualname__", "") == (
-        f"build_{name}.<locals>.context"
-    )
+def _chain_data(chain) -> NDArray[np.float64]:
+    """What the kernels read of a chain: base, link geometry (and tool)."""
+    if isinstance(chain, PlanarChain):
+        return np.array([*chain.base, chain.base_angle, *chain.link_lengths], dtype=float)
+    dh = [(link.alpha, link.a, link.d, link.theta_offset) for link in chain.links]
+    return np.concatenate([np.ravel(dh), np.ravel(chain.base), np.ravel(chain.tool)])
+
+
+def _same_chain(a, b) -> bool:
+    if type(a) is not type(b) or a.dof != b.dof:
+        return False
+    return bool(np.array_equal(_chain_data(a), _chain_data(b)))
+
+
+def _context_ok(scenario: Scenario, fn) -> bool:
+    """The scenario builder's own context on the chains of its parameters (the compiled
+    engine has their kinematics built in)."""
+    if type(fn) is not ContextBuilder or fn.context_type is not _CONTEXTS[scenario.name]:
+        return False
+    built = _CHAINS[scenario.name](scenario.params)
+    return len(fn.robots) == len(built) and all(_same_chain(a, b) for a, b in zip(fn.robots, built, strict=True))
 
 
 def supports(scenario: Scenario) -> bool:
@@ -64,7 +80,7 @@ def supports(scenario: Scenario) -> bool:
     if name not in _LEVEL1 or not isinstance(scenario.params, _PARAMS[name]):
         return False
     sup = scenario.supervisor
-    if not _context_ok(name, sup.context):
+    if not _context_ok(scenario, sup.context):
         return False
     kinds = tuple(type(c) for c in sup.level1.constraints)
     if kinds and kinds[-1] is JointSpeedLimits:  # the joint-speed limits of params.qdot_max
@@ -74,7 +90,7 @@ def supports(scenario: Scenario) -> bool:
     if len(sup.lower) != 1 or type(sup.lower[0]) is not JointDamping:
         return False
     tracking = sup.tracking
-    if type(tracking.path) is not _PATHS[name] or not _coordination_ok(name, tracking.coordination):
+    if type(tracking.path) is not _PATHS[name] or not _coordination_ok(scenario, tracking.coordination):
         return False
     dist = scenario.disturbance
     return dist is None or type(dist) is SinusoidalDisturbance

@@ -359,6 +359,31 @@ class Scenario:
         return float(getattr(self.params, "f_ar0", 0.0))
 
 
+class ContextBuilder:
+    """``(q, qdot, t) -> context_type(robots, q, qdot, t)``: a scenario's context function.
+
+    A class rather than a closure so that a built scenario pickles (a process pool,
+    ``pickle``), and its engines and supervisor with it.
+
+    Args:
+        context_type: The context class, e.g.
+            :class:`~tpsm_envs.scenarios.planar_bar.PlanarContext`.
+        robots: Its first argument: the kinematic chains.
+    """
+
+    __slots__ = ("context_type", "robots")
+
+    def __init__(self, context_type: type, robots: tuple[Any, ...]) -> None:
+        self.context_type = context_type
+        self.robots = robots
+
+    def __call__(self, q: NDArray[np.float64], qdot: NDArray[np.float64], t: float) -> Any:
+        return self.context_type(self.robots, q, qdot, t)
+
+    def __repr__(self) -> str:
+        return f"ContextBuilder({self.context_type.__name__}, {len(self.robots)} robots)"
+
+
 def assemble(
     name: str,
     params: SupervisorParams,

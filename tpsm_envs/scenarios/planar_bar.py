@@ -7,6 +7,7 @@ angle track the reference path of eq. (54). Level 3: eq. (40).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,6 +16,7 @@ from numpy.typing import NDArray
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.kinematics.planar import PlanarChain
 from tpsm_envs.scenarios.base import (
+    ContextBuilder,
     Scenario,
     SupervisorParams,
     assemble,
@@ -209,11 +211,6 @@ def chains(p: PlanarBarParams) -> tuple[PlanarChain, PlanarChain]:
 def build_planar(params: PlanarBarParams) -> Scenario:
     """The Section 7 scenario with its reference supervisor."""
     p = params
-    robots = chains(p)
-
-    def context(q, qdot, t):
-        return PlanarContext(robots, q, qdot, t)
-
     constraints = [
         BarLength(p.L_bar, p.K1),
         WorkspaceX(p.x_max, p.K1),
@@ -223,12 +220,12 @@ def build_planar(params: PlanarBarParams) -> Scenario:
     return assemble(
         "planar",
         p,
-        context,
+        ContextBuilder(PlanarContext, chains(p)),
         constraints,
         planar_coordination,
         PlanarPath(p.s_end),
         angular=(False, False, True),
         q0=np.array(p.q0),
         joints=(slice(0, 3), slice(3, 6)),
-        geometry=lambda q: planar_geometry(p, q),
+        geometry=functools.partial(planar_geometry, p),
     )

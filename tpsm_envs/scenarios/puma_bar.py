@@ -13,6 +13,7 @@ the bar from A to B; angle differences are wrapped.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +24,7 @@ from tpsm_envs.kinematics.dh import ChainState, ModifiedDHChain
 from tpsm_envs.kinematics.models.puma762 import puma762
 from tpsm_envs.kinematics.rotations import rot_z, transform, wrap_angle
 from tpsm_envs.scenarios.base import (
+    ContextBuilder,
     Scenario,
     SupervisorParams,
     assemble,
@@ -33,7 +35,7 @@ from tpsm_envs.scenarios.base import (
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import AbsoluteLimit, PositionConstraint
 
-__all__ = ["PAPER_QA0", "PAPER_QB0", "PumaBarParams", "PumaContext", "PumaPath", "build_puma"]
+__all__ = ["PAPER_QA0", "PAPER_QB0", "PumaBarParams", "PumaContext", "PumaCoordination", "PumaPath", "build_puma"]
 
 #: Start configurations of Section 8.3 v [rad].
 PAPER_QA0 = (0.6226, -1.2196, 0.0976, -1.2689, -1.0176, 2.6065)
@@ -253,16 +255,32 @@ class PumaPath:
         return np.array([0.51 - s / 10.0, 1.111, 0.35, 0.0, 0.0, -np.pi / 2])
 
 
-def puma_coordination(length: float):
+class PumaCoordination:
     """Coordination vector of eq. (57) from robot A's pose (Section 8.1):
-    ``[p_A + (L_bar/2) w_A, rpy_A]`` and its Jacobian (6, 12)."""
+    ``ctx -> ([p_A + (L_bar/2) w_A, rpy_A] (6,), its Jacobian (6, 12))``.
 
-    def coordination(ctx: PumaContext):
+    Args:
+        length: ``L_bar`` [m].
+    """
+
+    __slots__ = ("length",)
+
+    def __init__(self, length: float) -> None:
+        self.length = float(length)
+
+    def __call__(self, ctx: PumaContext) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        length = self.length
         v = np.concatenate([ctx.a.position + 0.5 * length * ctx.w, ctx.a.rpy])
         jac = np.vstack([ctx.jac_pos_a + 0.5 * length * ctx.jac_w, ctx.jac_rpy_a])
         return v, jac
 
-    return coordination
+    def __repr__(self) -> str:
+        return f"PumaCoordination(length={self.length})"
+
+
+def puma_coordination(length: float) -> PumaCoordination:
+    """The coordination function of eq. (57) for a bar of ``length`` [m] (:class:`PumaCoordination`)."""
+    return PumaCoordination(length)
 
 
 def chains(p: PumaBarParams) -> tuple[ModifiedDHChain, ModifiedDHChain]:
@@ -292,21 +310,16 @@ def puma_geometry(params: PumaBarParams, q, t: float = 0.0) -> dict:
 def build_puma(params: PumaBarParams) -> Scenario:
     """The Section 8 scenario with its reference supervisor."""
     p = params
-    robots = chains(p)
-
-    def context(q, qdot, t):
-        return PumaContext(robots, q, qdot, t)
-
     return assemble(
         "puma",
         p,
-        context,
+        ContextBuilder(PumaContext, chains(p)),
         [RigidBody(p.L_bar, p.K1), SphereAvoidance(p, p.K1), BarTilt(p.theta_max, p.K1)],
         puma_coordination(p.L_bar),
         PumaPath(p.s_end),
         angular=(False, False, False, True, True, True),
         q0=p.q0,
         joints=(slice(0, 6), slice(6, 12)),
-        geometry=lambda q, t=0.0: puma_geometry(p, q, t),
+        geometry=functools.partial(puma_geometry, p),
         start_parameter="qA0/qB0",
     )
