@@ -330,8 +330,17 @@ def test_unknown_reset_option_and_bad_arguments_raise():
         make(PLANAR, action_mode="joints")
     with pytest.raises(ValueError, match="obstacle_radius"):
         make(PLANAR, obstacle_radius=0.3)
-    with pytest.raises(ValueError, match="scenario_overrides"):
-        make(PUMA, scenario_overrides={"R_so": 0.3})
+    # Fields an argument sets: the message names that argument (it said "pass it directly",
+    # and R_so or disturbance passed directly are unknown arguments).
+    for env_id, field, argument in (
+        (PUMA, "R_so", "the argument obstacle_radius"),
+        (PUMA, "obstacle_center", "the argument obstacle_center"),
+        (PLANAR, "autoregulation", "the argument autoregulation"),
+        (PLANAR, "disturbance", "disturbance_amplitude (a random sinusoidal d_c per episode"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(f"scenario_overrides: '{field}' is set by {argument}")):
+            make(env_id, scenario_overrides={field: None})
+    make(PUMA, obstacle_radius=0.3).close()  # what the message says works
     with pytest.raises(ValueError, match="render_mode"):
         PlanarBarCarryEnv(render_mode="ansi")
     with pytest.raises(ValueError, match="outside level 1"):

@@ -218,8 +218,14 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     coordinate_names: ClassVar[tuple[str, ...]] = ()
     #: Variation parameters of the subclass (constructor arguments and reset options) and their defaults.
     variation_defaults: ClassVar[dict[str, Any]] = {}
-    #: Scenario fields the subclass's variation parameters set (they may not be overridden twice).
-    variation_fields: ClassVar[tuple[str, ...]] = ()
+    #: Scenario fields the subclass's variation parameters set, and the argument that sets
+    #: each (they may not be set twice, through ``scenario_overrides`` too).
+    variation_fields: ClassVar[dict[str, str]] = {}
+    #: Scenario fields every environment sets through its own arguments.
+    _own_fields: ClassVar[dict[str, str]] = {
+        "autoregulation": "the argument autoregulation",
+        "disturbance": "disturbance_amplitude (a random sinusoidal d_c per episode; a fixed d_c is not an option)",
+    }
 
     def __init__(
         self,
@@ -266,10 +272,11 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 "scenario_overrides", f"must be a dict of scenario fields or None, got {scenario_overrides!r}"
             )
         overrides = dict(scenario_overrides or {})
-        taken = sorted(set(overrides) & {"autoregulation", "disturbance", *self.variation_fields})
+        own = {**self._own_fields, **{f: f"the argument {a}" for f, a in self.variation_fields.items()}}
+        taken = sorted(set(overrides) & set(own))
         if taken:
             raise ConfigurationError(
-                "scenario_overrides", f"{taken[0]!r} has its own argument; pass it directly, not as an override"
+                "scenario_overrides", f"{taken[0]!r} is set by {own[taken[0]]}, not by an override"
             )
         self.action_mode = action_mode
         self.render_mode = render_mode

@@ -135,7 +135,8 @@ class PlanarBarCarryEnv(BarCarryEnv):
     ## Starting State
 
     The paper's (Section 7.3 viii): ``q(0) = (pi/2, 0.4930, -1.9056, pi/2,
-    -1.4126, 1.9056)`` rad at rest, ``e(0) = (-0.1, -0.2, 0)``, ``s = 0`` and
+    -1.4126, 1.9056)`` rad at rest, ``e(0) = (-0.1, -0.2, 0)`` (within 3e-5:
+    ``(-0.100029, -0.199977, 0)`` from the paper's four-decimal angles), ``s = 0`` and
     ``f_AR = 0`` (the path starts at rest); it is deterministic. With
     ``initial_error`` the robots start at rest at the configuration near the
     paper's start (Gauss-Newton with minimum-norm steps from it) where ``e(0) =
@@ -184,6 +185,9 @@ class PlanarBarCarryEnv(BarCarryEnv):
     | `render_mode`             | `None`              | `"rgb_array"` or `"human"`                                |
     | `width`, `height`         | `640`, `480`        | frame size [pixel]                                        |
     | `scenario_overrides`      | `None`              | other ``PlanarBarParams`` fields (``u1_plus``...)         |
+
+    The fields an argument sets (``autoregulation``, ``disturbance``) are
+    refused in ``scenario_overrides``, with a message naming that argument.
 
     ### Joint-speed limits
 

@@ -204,6 +204,10 @@ class PumaBarCarryEnv(BarCarryEnv):
     | `width`, `height`         | `640`, `480`        | frame size [pixel]                                        |
     | `scenario_overrides`      | `None`              | other ``PumaBarParams`` fields (``obstacle_velocity``...) |
 
+    The fields an argument sets (``autoregulation``, ``disturbance``,
+    ``obstacle_center``, ``R_so``) are refused in ``scenario_overrides``, with
+    a message naming that argument.
+
     The default offsets are the range the shield was measured to hold level 1
     in: with 0.05 m / 0.05 rad and the joint-speed limits below, the 2,001
     stress episodes within eq. (20) (random, bang-bang and adversarial set
@@ -239,7 +243,7 @@ class PumaBarCarryEnv(BarCarryEnv):
     error_limit = (1.0, np.pi)
     coordinate_names = ("x", "y", "z", "alpha", "beta", "gamma")
     variation_defaults = {"obstacle_center": PAPER_OBSTACLE_CENTER, "obstacle_radius": PAPER_OBSTACLE_RADIUS}
-    variation_fields = ("obstacle_center", "R_so")
+    variation_fields = {"obstacle_center": "obstacle_center", "R_so": "obstacle_radius"}
 
     def _validate_extra(self, name: str, value: Any) -> Any:
         if name == "obstacle_center":
