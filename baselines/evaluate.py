@@ -540,7 +540,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"%(prog)s {tpsm_envs.__version__}")
     p.add_argument("--env", required=True, help="planar, puma, or a full id such as tpsm_envs/PlanarBarCarry-v0")
-    p.add_argument("--policy", default="analytic", help="analytic | random | PATH.zip (PPO, SAC or TD3)")
+    p.add_argument(
+        "--policy",
+        default="analytic",
+        help="analytic | random | PATH.zip (PPO, SAC or TD3) | a tpsm-train run folder (its model.zip)",
+    )
     p.add_argument("--episodes", type=int, default=5, help="episodes per seed (default: 5)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds (default: 0)")
     p.add_argument("--out", required=True, help="output folder for results.json, results.csv, results.png")

@@ -308,7 +308,8 @@ def load_policy(spec: str | Path, env: gym.Env | None = None, *, seed: int | Non
     """A policy from ``"analytic"``, ``"random"`` or the path of a stable-baselines3 ``.zip``.
 
     Args:
-        spec: The policy's name or model file.
+        spec: The policy's name, a model file, or a run folder of ``tpsm-train``
+            (its ``model.zip``).
         env: The environment it will act in; needed for ``"analytic"`` and
             ``"random"`` (its action space and mode), and used to check that a
             model's action space matches.
@@ -330,6 +331,10 @@ def load_policy(spec: str | Path, env: gym.Env | None = None, *, seed: int | Non
     path = Path(name)
     if path.suffix != ".zip" and not path.exists():
         raise BaselinesError(f"unknown policy {name!r}; use 'analytic', 'random' or the path of a model .zip")
+    if path.is_dir():  # a run folder of tpsm-train: its model
+        if not (path / "model.zip").is_file():
+            raise BaselinesError(f"{path} is a folder without a model.zip; give the model file")
+        path = path / "model.zip"
     if not path.is_file():
         raise BaselinesError(f"model file not found: {path}")
     algo = detect_algorithm(path)

@@ -163,7 +163,11 @@ def _main(argv: Sequence[str] | None) -> int:
     results = {name: evaluate_joint_policy(env, pol, args.episodes, eval_seed) for name, pol in policies.items()}
     summary = {name: aggregate(records) for name, records in results.items()}
     header = f"{'policy':<16}" + "".join(f"{m:>13}" for m in METRICS)
-    print(f"bar_carry_v0 {args.scenario}: {args.timesteps} PPO steps in {train_time:.0f} s, {args.episodes} episodes")
+    trained = int(model.num_timesteps)  # whole rollouts of n_steps x sub-envs: at least --timesteps
+    print(
+        f"bar_carry_v0 {args.scenario}: {trained} PPO steps (asked {args.timesteps}; whole rollouts of "
+        f"{args.n_steps} x {venv.num_envs}) in {train_time:.0f} s, {args.episodes} episodes"
+    )
     print(header)
     for name, agg in summary.items():
         print(f"{name:<16}" + "".join(f"{agg[m]:>13.3f}" for m in METRICS))
@@ -173,7 +177,7 @@ def _main(argv: Sequence[str] | None) -> int:
         from baselines.evaluate import _json_safe
 
         settings = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
-        payload = {"args": settings, "summary": summary, "episodes": results}
+        payload = {"args": settings, "timesteps_trained": trained, "summary": summary, "episodes": results}
         (args.out / "results.json").write_text(json.dumps(_json_safe(payload), indent=2, allow_nan=False) + "\n")
         print(f"wrote {args.out / 'model.zip'}, {args.out / 'results.json'}")
     else:

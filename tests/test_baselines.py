@@ -170,6 +170,12 @@ def test_load_policy_by_name_and_file(models, tmp_path):
         load_policy("greedy", env)
     with pytest.raises(BaselinesError, match="model file not found"):
         load_policy(tmp_path / "missing.zip", env)
+    # A run folder of tpsm-train stands for its model.zip (it was "model file not found").
+    run = load_policy(models["planar"].parent, env)
+    assert run.path == models["planar"] and run.algo == "ppo"
+    np.testing.assert_array_equal(run.predict(obs, deterministic=True)[0], action)
+    with pytest.raises(BaselinesError, match=r"is a folder without a model\.zip; give the model file"):
+        load_policy(tmp_path, env)
     (tmp_path / "junk.zip").write_text("not a zip")
     with pytest.raises(BaselinesError, match="not a stable-baselines3 model"):
         load_policy(tmp_path / "junk.zip", env)

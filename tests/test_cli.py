@@ -44,6 +44,21 @@ def test_check_output_dir_creates_nothing(tmp_path):
     assert not (tmp_path / "a").exists()
     assert check_output_dir(tmp_path) == tmp_path  # an existing folder is fine
     assert check_output_dir("relative/sub").as_posix() == "relative/sub"  # under the working directory
+    assert list(tmp_path.iterdir()) == []  # the write probe is removed
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")
+def test_a_folder_nothing_can_be_made_in_is_refused_before_the_work(no_run, capsys, tmp_path):
+    """Found by a fresh-install review: os.access says root may write in /proc, so tpsm stress,
+    tpsm-eval and train_multiagent ran to the end and then lost the results (stress: with a raw
+    traceback). Writing is now tried first."""
+    for path in ("/proc/tpsm-x", "/proc/tpsm-x/y"):
+        with pytest.raises(ConfigurationError, match="'/proc' is not writable"):
+            check_output_dir(path)
+    with pytest.raises(ConfigurationError, match="'/proc' is not writable"):
+        check_output_file("/proc/tpsm-x.json")
+    assert main(["stress", "--small", "--quiet", "--out", "/proc/tpsm-x.json"]) == 2
+    assert capsys.readouterr().err.strip() == "tpsm: error: --out: the folder '/proc' is not writable"
 
 
 def test_prepare_output_dir_creates_parents(tmp_path):
@@ -328,3 +343,15 @@ def test_reproduce_strict_exits_1_when_a_headline_result_differs_or_the_run_stop
     assert ("the run ended in a safe stop (level1_infeasible)" in out) == aborted
     assert main([*argv, "--strict"]) == strict_status
     assert main(["reproduce", "all", "--quiet", "--strict", "--out", str(tmp_path / "r")]) == strict_status
+
+
+def test_stress_shows_its_report_when_the_write_fails_after_the_run(blocker, monkeypatch, capsys):
+    """A write that fails after the run (the folder vanished, a full disk) is one line, after
+    the report has been printed; it was a raw traceback and the result was lost."""
+    monkeypatch.setattr(tpsm_envs._paths, "check_output_file", lambda path, option="--out": Path(path))
+    monkeypatch.setattr(tpsm_envs.stress, "run_stress", lambda config, progress, command: {"passed": True})
+    monkeypatch.setattr(tpsm_envs.stress, "format_report", lambda report: "THE REPORT")
+    assert main(["stress", "--small", "--quiet", "--out", str(blocker / "x.json")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out.strip() == "THE REPORT"
+    assert captured.err.strip().startswith(f"tpsm: error: --out: cannot write '{blocker / 'x.json'}': ")

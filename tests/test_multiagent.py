@@ -800,9 +800,12 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     from baselines import train_multiagent
 
     out = tmp_path / "run"
-    argv = ["--scenario", "puma", "--timesteps", "256", "--n-steps", "64", "--max-cycles", "30", "--episodes", "1"]
+    argv = ["--scenario", "puma", "--timesteps", "300", "--n-steps", "64", "--max-cycles", "30", "--episodes", "1"]
     assert train_multiagent.main([*argv, "--out", str(out)]) == 0
     text = capsys.readouterr().out
+    # PPO trains whole rollouts (64 steps x 4 sub-envs): 512 steps, and the summary says so
+    # (it printed the 300 asked for; a fresh-install review found it).
+    assert "bar_carry_v0 puma: 512 PPO steps (asked 300; whole rollouts of 64 x 4) in" in text
     assert "ppo (shared)" in text and "neutral (paper)" in text
     assert f"wrote {out / 'model.zip'}, {out / 'results.json'}" in text
     assert train_multiagent.main([*argv[:3], "64", *argv[4:]]) == 0  # no --out: says that nothing is kept
@@ -811,7 +814,8 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     assert set(result["summary"]) == {"ppo (shared)", "neutral (paper)"}
     assert result["summary"]["neutral (paper)"]["violations"] == 0.0 and (out / "model.zip").exists()
     assert (out / "log" / "progress.csv").is_file() and not (tmp_path / "sb3").exists()
-    assert result["args"]["timesteps"] == 256 and result["args"]["out"] == str(out)  # JSON types, not strings
+    assert result["args"]["timesteps"] == 300 and result["args"]["out"] == str(out)  # JSON types, not strings
+    assert result["timesteps_trained"] == 512
     with pytest.raises(SystemExit) as exc:  # refused by argparse, before anything is built
         train_multiagent.main(["--scenario", "puma", "--timesteps", "64", "--backend", "gpu"])
     assert exc.value.code == 2 and "--backend: invalid choice: 'gpu'" in capsys.readouterr().err

@@ -2,13 +2,17 @@
 
 A run that only fails when it writes its results loses them (``tpsm stress`` runs for
 minutes), so each command checks its output path first and turns an unusable one into a
-:class:`~tpsm_envs.errors.ConfigurationError` naming the option. The checks create
-nothing: a command that then fails on another argument leaves no empty folder behind.
+:class:`~tpsm_envs.errors.ConfigurationError` naming the option. The checks leave
+nothing behind: a command that then fails on another argument leaves no empty folder.
+Whether a folder can be written is tried (a temporary folder is made in it and removed):
+``os.access`` alone says yes where root may write by permission but nothing can be made
+(``/proc``, some mounts), and the run then failed at its end.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from tpsm_envs.errors import ConfigurationError
@@ -17,13 +21,22 @@ __all__ = ["check_output_dir", "check_output_file", "prepare_output_dir"]
 
 
 def _writable(p: Path) -> bool:
-    return os.access(p, os.W_OK | os.X_OK)
+    """Whether something can be made in the existing folder ``p`` (tried, then removed)."""
+    if not os.access(p, os.W_OK | os.X_OK):
+        return False
+    try:
+        probe = tempfile.mkdtemp(prefix=".tpsm-write-check-", dir=p)
+    except OSError:
+        return False
+    os.rmdir(probe)
+    return True
 
 
 def check_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
     """Check that the folder ``path`` exists and is writable, or can be created.
 
-    Nothing is created: the nearest existing ancestor must be a writable folder.
+    Nothing is left behind: the nearest existing ancestor must be a folder in which a
+    temporary folder can be made (and is then removed).
 
     Args:
         path: The output folder.

@@ -85,6 +85,7 @@ def _stress(args: argparse.Namespace) -> int:
     import json
 
     from tpsm_envs._paths import check_output_file
+    from tpsm_envs.errors import ConfigurationError
     from tpsm_envs.stress import StressConfig, format_report, run_stress
 
     sizes = {"env_ids": tuple(args.env), "seed": args.seed, "backend": args.backend, "jobs": args.jobs}
@@ -98,9 +99,12 @@ def _stress(args: argparse.Namespace) -> int:
     config = StressConfig.small(**sizes) if args.small else StressConfig(**sizes)
     out = check_output_file(args.out)  # before the run, which takes minutes
     report = run_stress(config, progress=not args.quiet, command=args.command_line)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=1) + "\n")
-    print(format_report(report))
+    print(format_report(report))  # first: a write that fails after all still shows the result
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=1) + "\n")
+    except OSError as exc:
+        raise ConfigurationError("--out", f"cannot write {str(out)!r}: {exc.strerror or exc}") from None
     print(f"Report: {out}")
     return 0 if report["passed"] else 1
 
