@@ -12,6 +12,7 @@ docstrings; this module holds the mechanism once.
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -43,6 +44,28 @@ _TWO_PI = 2.0 * np.pi
 #: Keys of ``info["reward_terms"]`` and ``info["cost_terms"]``.
 REWARD_TERMS = ("progress", "tracking", "intervention", "time")
 COST_TERMS = ("intervention", "violation")
+
+#: The StepSummary fields step() reads, in the order it unpacks them.
+_SUMMARY_FIELDS = (
+    "ticks",
+    "t",
+    "s",
+    "ds",
+    "f_ar",
+    "f_ar_min",
+    "regulated",
+    "intervention",
+    "max_excess",
+    "max_sigma_ineq",
+    "max_abs_sigma_eq",
+    "aborted",
+    "finished",
+    "peak_amplitude",
+    "reason",
+)
+_SUMMARY_READ = operator.attrgetter(*_SUMMARY_FIELDS)
+#: Most distinct summary masks whose row names step() keeps.
+_MASK_CACHE_SIZE = 4096
 
 #: Longest agent period, in supervisor ticks (``control_dt / Ts``).
 MAX_TICKS_PER_STEP = 10_000_000
@@ -288,6 +311,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "intervention": check_nonnegative("intervention_weight", intervention_weight),
             "time": check_nonnegative("time_weight", time_weight),
         }
+        self._weight_values = tuple(self._weights[name] for name in REWARD_TERMS)
         overrides.setdefault("qdot_max", self.default_qdot_max)
         self._base_params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
         self._ts = float(self._base_params.Ts)
@@ -342,6 +366,9 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._ended = False  # the episode terminated: step() needs a reset first
         self._was_aborted = False
         self._drawn_active: tuple[str, ...] = ()  # rows active during the last step, highlighted by render()
+        self._bound: Engine | None = None  # the engine step() reads (_bind)
+        self._fast: tuple | None = None
+        self._mask_subsets: dict[bytes, tuple] = {}
         self._trace = _Trace(self._trace_dim())
         self._renderer = None
 
@@ -476,8 +503,11 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return Command(speed=speed, offset=offset), offset
 
     # ----------------------------------------------------------- observation
-    def _observe(self, q, qdot, s, speed, f_ar, e, edot, phi, t) -> NDArray[np.float32]:
-        """The observation: raw values in a float64 work buffer, clipped to the bounds into a new float32 array."""
+    def _observe(self, q, qdot, s, speed, f_ar, e, edot, phi_obs, t) -> NDArray[np.float32]:
+        """The observation: raw values in a float64 work buffer, clipped to the bounds into a new float32 array.
+
+        ``phi_obs`` is ``phi[:self._m_obs]``, the observed level-1 rows; the arrays are only read.
+        """
         w = self._work
         np.sin(q, out=self._w_q)
         np.cos(q, out=self._w_c)
@@ -488,7 +518,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         w[i + 2] = f_ar
         self._w_e[...] = e
         self._w_ed[...] = edot
-        self._w_phi[...] = phi[: self._m_obs]
+        self._w_phi[...] = phi_obs
         self._extra_observation(self._w_extra, t)
         obs = np.empty(w.size, dtype=np.float32)
         np.minimum(np.maximum(w, self._obs_low, out=w), self._obs_high, out=obs)
@@ -606,7 +636,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         v, jac = sup.tracking.coordination(ctx)
         e = sup.tracking.error(np.asarray(sup.tracking.path(eng.s), dtype=float), v)
         edot = -(jac @ qdot)
-        obs = self._observe(q, qdot, eng.s, 0.0, eng.f_ar, e, edot, rows.phi, eng.t)
+        obs = self._observe(q, qdot, eng.s, 0.0, eng.f_ar, e, edot, rows.phi[: self._m_obs], eng.t)
         active = rows.phi > 0.0
         eq = self._equality
         shield = self._shield_info(
@@ -658,64 +688,130 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._ended:
             raise gym.error.ResetNeeded("the episode has terminated (path finished or safe stop): call reset()")
         eng = self._engine
-        summary = eng.advance(self._ticks, ceiling, offset, until_stopped=True)
-        dt = summary.ticks * self._ts
-        e = self._path_error(summary.e, offset)
-        speed = summary.ds / (dt * self._sdot_max) if dt > 0 else 0.0
-        newly_aborted = summary.aborted and not self._was_aborted
-        self._was_aborted = summary.aborted
-        if summary.aborted:  # a 'nonfinite' safe stop may leave NaN: keep reward and info finite
+        if eng is not self._bound:
+            self._bind(eng)
+        # The summary's values as Python int / float / bool / str, its arrays only read.
+        if self._fast is not None:  # the compiled engine: read from its buffers, no StepSummary built
+            read, scalars, masks, phi, phi_obs, e_set, edot, q, qdot, reasons = self._fast
+            eng._advance_only(self._ticks, ceiling, offset, None, True)
+            ticks, t, s, ds, f_ar, f_ar_min, regulated, intervention, max_excess, sigma_ineq, sigma_eq, *rest = read(
+                scalars.tolist()  # the scalars are Python floats already
+            )
+            aborted, finished, amplitude, code = rest
+            ticks, regulated, aborted, finished = int(ticks), bool(regulated), bool(aborted), bool(finished)
+            reason = reasons[int(code)] if aborted else ""
+            key = masks.tobytes()
+            names, pairs, names_last = self._mask_subsets.get(key) or self._add_mask_subsets(key)
+            margins = {name: phi.item(i) for name, i in pairs}
+            phi_info = phi.copy()
+        else:
+            summary = eng.advance(self._ticks, ceiling, offset, until_stopped=True)
+            ticks, t, s, ds, f_ar, f_ar_min, regulated, intervention, max_excess, sigma_ineq, sigma_eq, *rest = (
+                _SUMMARY_READ(summary)
+            )
+            aborted, finished, amplitude, reason = rest
+            ticks, t, s, ds, f_ar, f_ar_min = int(ticks), float(t), float(s), float(ds), float(f_ar), float(f_ar_min)
+            intervention, max_excess, amplitude = float(intervention), float(max_excess), float(amplitude)
+            sigma_ineq, sigma_eq, regulated = float(sigma_ineq), float(sigma_eq), bool(regulated)
+            aborted, finished = bool(aborted), bool(finished)
+            reason = str(reason) if aborted else ""
+            phi, e_set, edot, q, qdot = summary.phi, summary.e, summary.edot, eng.q, eng.qdot
+            phi_obs = phi[: self._m_obs]
+            mask = summary.active & self._ineq
+            names = self._row_subset(mask)
+            margins = dict(zip(names, phi[mask].tolist(), strict=True))
+            names_last = self._row_subset(summary.active_last & self._ineq)
+            phi_info = np.array(phi, dtype=float)
+        dt = ticks * self._ts
+        e = self._path_error(e_set, offset)
+        speed = ds / (dt * self._sdot_max) if dt > 0 else 0.0
+        newly_aborted = aborted and not self._was_aborted
+        self._was_aborted = aborted
+        if aborted:  # a 'nonfinite' safe stop may leave NaN: keep reward and info finite
             e = np.nan_to_num(e, nan=0.0, posinf=0.0, neginf=0.0)
-        obs = self._observe(eng.q, eng.qdot, summary.s, speed, summary.f_ar, e, summary.edot, summary.phi, summary.t)
-        w = self._weights
+        obs = self._observe(q, qdot, s, speed, f_ar, e, edot, phi_obs, t)
+        w_progress, w_tracking, w_intervention, w_time = self._weight_values
         terms = {
-            "progress": w["progress"] * summary.ds / self._s_end,
-            "tracking": -w["tracking"] * float(self._w2 @ (e * e)) * dt,
-            "intervention": -w["intervention"] * summary.intervention * dt,
-            "time": -w["time"] * dt,
+            "progress": w_progress * ds / self._s_end,
+            "tracking": -w_tracking * float(self._w2 @ (e * e)) * dt,
+            "intervention": -w_intervention * intervention * dt,
+            "time": -w_time * dt,
         }
-        reward = sum(terms.values())
         cost_terms = {
-            "intervention": float(summary.intervention),
-            "violation": 1.0 if (summary.max_excess > 0.0 or newly_aborted) else 0.0,
+            "intervention": intervention,
+            "violation": 1.0 if (max_excess > 0.0 or newly_aborted) else 0.0,
         }
-        shield = self._shield_info(
-            summary.active,
-            summary.active_last,
-            summary.phi,
-            summary.max_excess,
-            summary.intervention,
-            summary.regulated,
-            summary.f_ar,
-            summary.f_ar_min,
-            summary.max_sigma_ineq,
-            summary.max_abs_sigma_eq,
-            summary.reason if summary.aborted else "",
-            summary.peak_amplitude,
-        )
-        self._drawn_active = shield["active"]
+        shield = {  # the keys of _shield_info
+            "active": names,
+            "margins": margins,
+            "active_last": names_last,
+            "phi": phi_info,
+            "max_excess": max_excess,
+            "intervention": intervention,
+            "regulated": regulated,
+            "f_ar": f_ar,
+            "f_ar_min": f_ar_min,
+            "max_sigma_ineq": sigma_ineq,
+            "max_abs_sigma_eq": sigma_eq,
+            "abort": bool(reason),
+            "reason": reason,
+            "amplitude": amplitude,
+        }
+        self._drawn_active = names
         if self.render_mode is not None:
-            point = np.asarray(self._scenario.supervisor.tracking.path(summary.s), dtype=float) - summary.e
+            point = np.asarray(self._scenario.supervisor.tracking.path(s), dtype=float) - e_set
             if offset is not None:
                 point = point + offset
             self._trace.append(point[~self._angular])
         info = {
-            "t": float(summary.t),
-            "s": float(summary.s),
-            "progress": float(summary.s / self._s_end),
+            "t": t,
+            "s": s,
+            "progress": s / self._s_end,
             "tracking_error": e,
             "reward_terms": terms,
             "cost": sum(cost_terms.values()),
             "cost_terms": cost_terms,
             "shield": shield,
-            "ticks": int(summary.ticks),
-            "is_success": bool(summary.finished),
+            "ticks": ticks,
+            "is_success": finished,
         }
-        terminated = bool(summary.finished or summary.aborted)
+        terminated = finished or aborted
         self._ended = terminated
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward), terminated, False, info
+        return obs, float(sum(terms.values())), terminated, False, info
+
+    def _bind(self, eng: Engine) -> None:
+        """Read the steps of ``eng``: from the compiled engine's summary row if it has one
+        (views, an item getter and each distinct row mask's names, cut once), else from its StepSummary."""
+        self._bound = eng
+        self._fast = None
+        self._mask_subsets = {}
+        summary_row = getattr(eng, "_summary_row", None)
+        if summary_row is None:
+            return
+        r = summary_row()
+        at = r.at
+        read = operator.itemgetter(*(at[name] for name in _SUMMARY_FIELDS))
+        m = self._m_obs
+        self._fast = (read, r.scalars, r.masks, r.phi, r.phi[:m], r.e, r.edot, r.q, r.qdot, r.reasons)
+
+    def _add_mask_subsets(self, key: bytes) -> tuple[tuple[str, ...], tuple[tuple[str, int], ...], tuple[str, ...]]:
+        """The active rows' names, ``(name, row)`` pairs and the last tick's names, of one summary mask
+        (``active`` then ``active_last`` as float bytes); kept per distinct mask."""
+        flags = np.frombuffer(key, dtype=np.float64) != 0.0
+        m = self.m
+        active = flags[:m] & self._ineq
+        names = self._row_subset(active)
+        subsets = (
+            names,
+            tuple(zip(names, np.flatnonzero(active).tolist(), strict=True)),
+            self._row_subset(flags[m:] & self._ineq),
+        )
+        if len(self._mask_subsets) >= _MASK_CACHE_SIZE:  # a bound for pathological episodes; few masks occur
+            self._mask_subsets.clear()
+        self._mask_subsets[key] = subsets
+        return subsets
 
     # -------------------------------------------------------------- render
     def _geometry(self) -> dict:

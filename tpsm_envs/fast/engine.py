@@ -716,6 +716,37 @@ def _step_summary(fields: dict) -> StepSummary:
     return summary
 
 
+class SummaryRow:
+    """Where copy 0's summary lands in a :class:`BatchEngine`'s buffers: views that every run
+    rewrites in place (the environments read a step from them without a
+    :class:`~tpsm_envs.engine.StepSummary`).
+
+    Attributes:
+        scalars: The row's scalars (``scalars.tolist()[at[name]]`` is the StepSummary field
+            ``name`` before its type conversion; ``at["reason"]`` the reason code).
+        phi, e, edot: The arrays of the summary (m,), (k,), (k,).
+        masks: ``active`` then ``active_last`` as 0.0 / 1.0, shape (2 m,).
+        q, qdot: The joint state (n,).
+        reasons: Reason code -> reason (:data:`REASONS`).
+    """
+
+    reasons = REASONS
+
+    def __init__(self, batch: BatchEngine) -> None:
+        row = batch._out_rows[0]
+        m, k = batch.m, batch.k
+        arrays = row[batch._sl_arrays]
+        self.at = {name: pos for name, pos, _ in batch._scalar_at}
+        self.at["reason"] = batch._reason_at
+        self.scalars = row[batch._sl_scalars]
+        self.phi = arrays[:m]
+        self.masks = arrays[2 * m : 4 * m]
+        self.e = arrays[4 * m : 4 * m + k]
+        self.edot = arrays[4 * m + k :]
+        self.q = batch._fields["q"][0]
+        self.qdot = batch._fields["qdot"][0]
+
+
 class FastEngine(Engine):
     """The compiled engine of one system: :class:`~tpsm_envs.engine.Engine` on a one-copy :class:`BatchEngine`.
 
@@ -760,6 +791,12 @@ class FastEngine(Engine):
         return self._run(ticks, speed, offset, None, until_stopped)
 
     def _run(self, ticks, speed: float, offset, recorder: Recorder | None, until_stopped: bool) -> StepSummary:
+        self._advance_only(ticks, speed, offset, recorder, until_stopped)
+        return self._batch.step_summary(0)
+
+    def _advance_only(self, ticks, speed: float, offset, recorder: Recorder | None, until_stopped: bool) -> None:
+        """:meth:`advance` without building the :class:`~tpsm_envs.engine.StepSummary`: the
+        summary stays in the out row that :meth:`_summary_row` reads (for the environments)."""
         ticks = _check_ticks(ticks)
         if not 0.0 <= speed <= 1.0:  # also rejects NaN (a Command cannot hold one)
             raise ConfigurationError("speed", f"must be in [0, 1] (a fraction of sdot_max), got {speed!r}")
@@ -771,7 +808,10 @@ class FastEngine(Engine):
         else:
             self._cmd_offset[...] = offset
         self._batch._advance(ticks, bool(until_stopped), recorder)
-        return self._batch.step_summary(0)
+
+    def _summary_row(self) -> SummaryRow:
+        """Views of the summary row and the state that every :meth:`advance` rewrites in place."""
+        return SummaryRow(self._batch)
 
     @property
     def q(self):
