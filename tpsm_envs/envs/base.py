@@ -152,20 +152,33 @@ def validate_action(action: Any, dim: int, what: str = "action", where: str = ""
     Raises:
         ActionError: Not numeric, wrong shape, NaN or inf.
     """
-    try:
-        a = np.asarray(action)
-    except Exception as exc:
-        raise ActionError(f"{what} must be an array of {dim} numbers, got {action!r} ({exc})") from None
-    if a.dtype.kind not in "fiu":
-        raise ActionError(f"{what} must be numeric (float or int), got dtype {a.dtype} in {action!r}")
-    if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
-        raise ActionError(f"{what} must have shape ({dim},){where}, got {a.shape}")
+    return np.array(_action_values(action, dim, what, where))
+
+
+#: The dtypes whose arrays ``tolist`` turns into the float64 values directly (native byte order).
+_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def _action_values(action: Any, dim: int, what: str, where: str) -> list[float]:
+    """The entries of :func:`validate_action`'s result as Python floats (its checks and clipping)."""
+    if type(action) is np.ndarray and action.dtype in _FLOAT_DTYPES and action.shape == (dim,):
+        values = action.tolist()  # an action space's sample: float32 widens to float64 exactly
+    else:
+        try:
+            a = np.asarray(action)
+        except Exception as exc:
+            raise ActionError(f"{what} must be an array of {dim} numbers, got {action!r} ({exc})") from None
+        if a.dtype.kind not in "fiu":
+            raise ActionError(f"{what} must be numeric (float or int), got dtype {a.dtype} in {action!r}")
+        if a.shape != (dim,) and not (a.ndim == 0 and dim == 1):
+            raise ActionError(f"{what} must have shape ({dim},){where}, got {a.shape}")
+        values = a.astype(np.float64).reshape(dim).tolist()
     # A handful of entries: checked and clipped as Python floats (half the cost of the ufunc calls).
-    values = a.astype(np.float64).reshape(dim).tolist()
-    for v in values:
-        if not math.isfinite(v):
-            raise ActionError(f"{what} must be finite, got {values}")
-    return np.array([-1.0 if v < -1.0 else (1.0 if v > 1.0 else v) for v in values])  # documented clipping
+    if values and min(values) >= -1.0 and max(values) <= 1.0 and math.isfinite(sum(values)):
+        return values  # in range already (a NaN would make the sum NaN), as an action space's sample
+    if not all(map(math.isfinite, values)):
+        raise ActionError(f"{what} must be finite, got {values}")
+    return [-1.0 if v < -1.0 else (1.0 if v > 1.0 else v) for v in values]  # documented clipping
 
 
 class _Trace:
@@ -492,9 +505,9 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # ---------------------------------------------------------------- action
     def _speed_offset(self, action: Any) -> tuple[float, NDArray[np.float64] | None]:
         """Validate and map an action to the command's path speed in [0, 1] and set-point offset (k,) or None."""
-        a = validate_action(action, self._action_dim, where=self._action_where)
-        speed = 0.5 * (float(a[0]) + 1.0) if self._speed_dim else 1.0
-        offset = a[self._speed_dim :] * self._offset_scale if self._ref else None
+        a = _action_values(action, self._action_dim, "action", self._action_where)
+        speed = 0.5 * (a[0] + 1.0) if self._speed_dim else 1.0
+        offset = np.multiply(a[self._speed_dim :], self._offset_scale) if self._ref else None
         return speed, offset
 
     def _command(self, action: Any) -> tuple[Command, NDArray[np.float64] | None]:
@@ -520,8 +533,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._w_ed[...] = edot
         self._w_phi[...] = phi_obs
         self._extra_observation(self._w_extra, t)
-        obs = np.empty(w.size, dtype=np.float32)
-        np.minimum(np.maximum(w, self._obs_low, out=w), self._obs_high, out=obs)
+        # Clipped in place, then cast (a float32 output would take NumPy's slower buffered casting loop).
+        obs = np.minimum(np.maximum(w, self._obs_low, out=w), self._obs_high, out=w).astype(np.float32)
         if self._was_aborted:  # a 'nonfinite' safe stop may leave NaN in the state
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         return obs

@@ -261,10 +261,17 @@ class PumaBarCarryEnv(BarCarryEnv):
         high = np.array([lim, lim, lim, OBSTACLE_RADIUS_LIMIT])
         return low, high, ("obstacle_x", "obstacle_y", "obstacle_z", "obstacle_radius")
 
+    #: The parameters whose sphere :attr:`_obstacle` holds.
+    _obstacle_of: PumaBarParams | None = None
+
     def _extra_observation(self, out: NDArray[np.float64], t: float) -> None:
         p = self._params
-        out[:3] = p.obstacle_at(t)
-        out[3] = p.R_so
+        if p is not self._obstacle_of:  # centre and velocity as Python floats, once per episode's parameters
+            centre, velocity = (np.asarray(v).tolist() for v in (p.obstacle_center, p.obstacle_velocity))
+            self._obstacle, self._obstacle_of = (*zip(centre, velocity, strict=True), p.R_so), p
+        (c0, v0), (c1, v1), (c2, v2), radius = self._obstacle
+        # p.obstacle_at(t), centre + t velocity, with the same float operations
+        out[0], out[1], out[2], out[3] = c0 + t * v0, c1 + t * v1, c2 + t * v2, radius
 
     def _geometry(self) -> dict:
         return self._scenario.geometry(self._engine.q, self._engine.t)
