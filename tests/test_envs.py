@@ -252,6 +252,57 @@ def test_bad_actions_raise_value_error_and_leave_state(bad):
     assert data_equivalence(env.step(neutral(env))[0], ref.step(neutral(ref))[0], exact=True)
 
 
+def _assert_alike(a, b, where="step"):
+    """Same structure, keys in the same order and leaf types; numbers equal up to round-off
+    (the two engines' kernels differ in the last bits), everything else exactly."""
+    assert type(a) is type(b), where
+    if isinstance(a, dict):
+        assert list(a) == list(b), where
+        for key in a:
+            _assert_alike(a[key], b[key], f"{where}[{key!r}]")
+    elif isinstance(a, tuple) and not all(isinstance(v, str) for v in a):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_alike(x, y, f"{where}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), where
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=where)
+    elif isinstance(a, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), where
+    else:
+        assert a == b, where
+
+
+@pytest.mark.parametrize(
+    "env_id, mode, steps",
+    [(PLANAR, "speed", 12), (PLANAR, "reference", 12), (PLANAR, "speed+reference", 12), (PUMA, "speed+reference", 6)],
+)
+def test_fast_and_reference_backends_step_alike(env_id, mode, steps):
+    """The compiled backend's step reads the engine's summary row directly, the reference's
+    builds a StepSummary: the same observations, rewards, flags and info, type for type
+    (Python floats, ints, bools, tuples; arrays of the same dtype and shape), the same active
+    rows, values equal up to the engines' round-off."""
+    out = {}
+    # A tight bar-angle limit (planar) puts active rows, and so margins, in most steps.
+    overrides = {"theta_max": 0.02} if env_id == PLANAR else {}
+    for backend in ("fast", "reference"):
+        env = make(
+            env_id, action_mode=mode, backend=backend, disturbance_amplitude=1.0, scenario_overrides=overrides
+        ).unwrapped
+        env.action_space.seed(7)
+        runs = [env.reset(seed=3)]
+        for _ in range(steps):
+            runs.append(env.step(env.action_space.sample() * 1.5))  # some entries clipped
+        out[backend] = runs
+    if env_id == PLANAR and mode != "reference":
+        assert sum(bool(r[-1]["shield"]["margins"]) for r in out["fast"][1:]) >= 3  # rows were active
+    for i, (a, b) in enumerate(zip(out["fast"], out["reference"], strict=True)):
+        _assert_alike(a, b, f"step {i}")
+    info = out["fast"][-1][-1]
+    assert type(info["shield"]["max_excess"]) is float and type(info["ticks"]) is int
+    assert type(info["is_success"]) is bool and type(info["shield"]["active"]) is tuple
+
+
 def test_float64_int_and_out_of_range_actions():
     envs = [make(PLANAR).unwrapped for _ in range(2)]
     for e in envs:
