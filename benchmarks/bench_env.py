@@ -9,8 +9,9 @@ Runs on one core (the process is pinned to one CPU where the OS allows it and
 BLAS threads are limited to one). Prints a table and writes
 ``benchmarks/results/env.json``. For each environment it times ``env.step`` with
 random actions (drawn before the clock starts) and, on the same number of
-steps, the bare ``engine.run`` calls of those steps, so the Python overhead of
-the environment per step is reported too. Each measurement is repeated
+steps, the bare engine calls of those steps as the environment makes them (the
+compiled engine without a StepSummary), so the Python overhead of the
+environment per step is reported too. Each measurement is repeated
 ``--repeats`` times and the median reported; besides wall time it records the
 process's CPU time (``time.thread_time``), which excludes the time the process
 waits for the core on a shared machine, and the load average before and after.
@@ -89,10 +90,19 @@ def bench(env_id: str, backend: str, seconds: float, max_steps: int, seed: int =
     commands = [env._command(a)[0] for a in actions[:steps]]
     eng = env.engine
     ticks = env.ticks_per_step
+    # The engine as the environment calls it: the compiled one without a StepSummary
+    # (env.step reads its summary row), the reference one through advance.
+    advance_only = getattr(eng, "_advance_only", None)
+    s_end = env._s_end
     start, cpu_start = time.perf_counter(), time.thread_time()
     for c in commands:
-        summary = eng.run(ticks, c, until_stopped=True)
-        if summary.finished or summary.aborted:
+        if advance_only is not None:
+            advance_only(ticks, c.speed, c.offset, None, True)
+            ended = eng.aborted or eng.s >= s_end
+        else:
+            summary = eng.advance(ticks, c.speed, c.offset, until_stopped=True)
+            ended = summary.finished or summary.aborted
+        if ended:
             eng.reset()
     run_time, run_cpu = time.perf_counter() - start, time.thread_time() - cpu_start
     env.close()
