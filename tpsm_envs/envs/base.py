@@ -557,10 +557,19 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             names = self._subsets[key] = tuple(self._names[mask])
         return names
 
+    def _active_rows(
+        self, active: NDArray[np.bool_], active_last: NDArray[np.bool_], phi: NDArray[np.float64]
+    ) -> tuple[tuple[str, ...], dict[str, float], tuple[str, ...]]:
+        """Names of the active inequality rows, their margins phi, and the last tick's names."""
+        mask = active & self._ineq
+        names = self._row_subset(mask)
+        return names, dict(zip(names, phi[mask].tolist(), strict=True)), self._row_subset(active_last & self._ineq)
+
+    @staticmethod
     def _shield_info(
-        self,
-        active,
-        active_last,
+        names,
+        margins,
+        names_last,
         phi,
         excess,
         intervention,
@@ -570,26 +579,25 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         sigma_ineq,
         sigma_eq,
         reason,
-        amplitude=1.0,
+        amplitude,
     ) -> dict[str, Any]:
-        """``info["shield"]``: what level 1 did (see the class docstring)."""
-        mask = active & self._ineq
-        names = self._row_subset(mask)
+        """``info["shield"]`` (see the class docstring), from values already of their types:
+        Python float / bool / str, ``phi`` an array of its own."""
         return {
             "active": names,
-            "margins": dict(zip(names, phi[mask].tolist(), strict=True)),
-            "active_last": self._row_subset(active_last & self._ineq),
-            "phi": np.array(phi, dtype=float),
-            "max_excess": float(excess),
-            "intervention": float(intervention),
-            "regulated": bool(regulated),
-            "f_ar": float(f_ar),
-            "f_ar_min": float(f_ar_min),
-            "max_sigma_ineq": float(sigma_ineq),
-            "max_abs_sigma_eq": float(sigma_eq),
+            "margins": margins,
+            "active_last": names_last,
+            "phi": phi,
+            "max_excess": excess,
+            "intervention": intervention,
+            "regulated": regulated,
+            "f_ar": f_ar,
+            "f_ar_min": f_ar_min,
+            "max_sigma_ineq": sigma_ineq,
+            "max_abs_sigma_eq": sigma_eq,
             "abort": bool(reason),
-            "reason": str(reason),
-            "amplitude": float(amplitude),
+            "reason": reason,
+            "amplitude": amplitude,
         }
 
     # ------------------------------------------------------------ gym API
@@ -653,17 +661,17 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         active = rows.phi > 0.0
         eq = self._equality
         shield = self._shield_info(
-            active,
-            active,
-            rows.phi,
-            eng.excess(rows.phi),
+            *self._active_rows(active, active, rows.phi),
+            np.array(rows.phi, dtype=float),
+            float(eng.excess(rows.phi)),
             0.0,
             False,
-            eng.f_ar,
-            eng.f_ar,
-            np.max(rows.sigma[~eq]) if np.any(~eq) else np.nan,
-            np.max(np.abs(rows.sigma[eq])) if np.any(eq) else 0.0,
-            eng.reason,
+            float(eng.f_ar),
+            float(eng.f_ar),
+            float(np.max(rows.sigma[~eq])) if np.any(~eq) else np.nan,
+            float(np.max(np.abs(rows.sigma[eq]))) if np.any(eq) else 0.0,
+            str(eng.reason),
+            1.0,
         )
         self._drawn_active = shield["active"]
         self._trace.clear()
@@ -730,10 +738,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             reason = str(reason) if aborted else ""
             phi, e_set, edot, q, qdot = summary.phi, summary.e, summary.edot, eng.q, eng.qdot
             phi_obs = phi[: self._m_obs]
-            mask = summary.active & self._ineq
-            names = self._row_subset(mask)
-            margins = dict(zip(names, phi[mask].tolist(), strict=True))
-            names_last = self._row_subset(summary.active_last & self._ineq)
+            names, margins, names_last = self._active_rows(summary.active, summary.active_last, phi)
             phi_info = np.array(phi, dtype=float)
         dt = ticks * self._ts
         e = self._path_error(e_set, offset)
@@ -754,22 +759,21 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "intervention": intervention,
             "violation": 1.0 if (max_excess > 0.0 or newly_aborted) else 0.0,
         }
-        shield = {  # the keys of _shield_info
-            "active": names,
-            "margins": margins,
-            "active_last": names_last,
-            "phi": phi_info,
-            "max_excess": max_excess,
-            "intervention": intervention,
-            "regulated": regulated,
-            "f_ar": f_ar,
-            "f_ar_min": f_ar_min,
-            "max_sigma_ineq": sigma_ineq,
-            "max_abs_sigma_eq": sigma_eq,
-            "abort": bool(reason),
-            "reason": reason,
-            "amplitude": amplitude,
-        }
+        shield = self._shield_info(
+            names,
+            margins,
+            names_last,
+            phi_info,
+            max_excess,
+            intervention,
+            regulated,
+            f_ar,
+            f_ar_min,
+            sigma_ineq,
+            sigma_eq,
+            reason,
+            amplitude,
+        )
         self._drawn_active = names
         if self.render_mode is not None:
             point = np.asarray(self._scenario.supervisor.tracking.path(s), dtype=float) - e_set
