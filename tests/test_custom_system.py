@@ -247,7 +247,7 @@ def _bad_gradient():
         (lambda: system([JointPositionLimits([7], -1.0, 1.0)]), "joint_limits.joints", "joint 7 does not exist"),
         (lambda: system([_bad_gradient()]), "plane.gradient", "returned shape (3,), expected (1, 2)"),
         (lambda: system(path=ConstantPath((0.0, 0.0, 0.0))), "path", "shape (3,), expected (2,)"),
-        (lambda: system(weights=np.ones(3)), "path", "expected (3,)"),
+        (lambda: system(weights=np.ones(3)), "weights", "has 3 entries, but v_ref(s) and the coordination's v have 2"),
     ],
 )
 def test_shapes_that_do_not_fit_the_system_are_named_at_the_start(build, parameter, words):
@@ -257,6 +257,96 @@ def test_shapes_that_do_not_fit_the_system_are_named_at_the_start(build, paramet
         sup.initial_state(np.zeros(2))
     assert err.value.parameter == parameter
     assert words in str(err.value)
+
+
+class _Namespace:
+    def __init__(self, **fields):
+        self.__dict__.update(fields)
+
+
+@pytest.mark.parametrize(
+    "context, words",
+    [
+        (lambda q, qdot, t: {"q": q, "qdot": qdot, "t": t}, "got dict with .q = None"),
+        (lambda q, qdot, t: _Namespace(q=list(q), qdot=qdot, t=t), "got _Namespace with .q = [0.0, 0.0]"),
+        (lambda q, qdot, t: _Namespace(q=q, qdot=qdot[:1], t=t), ".qdot is an array of shape (2,)"),
+    ],
+)
+def test_a_context_without_the_start_state_is_named(context, words):
+    """A context must carry q and qdot as arrays of the start's shape (the Context protocol);
+    one that does not used to fail with a bare AttributeError."""
+    sup = system()
+    sup = Supervisor(context, sup.level1, sup.tracking, sup.lower, sup.config)
+    with pytest.raises(ConfigurationError) as err:
+        sup.initial_state(np.zeros(2))
+    assert err.value.parameter == "context"
+    assert words in str(err.value)
+
+
+@pytest.mark.parametrize("s_end", [np.nan, np.inf, -1.0, 0.0])
+def test_a_path_end_that_is_not_a_positive_number_is_named(s_end):
+    """It used to be accepted and then blamed on ``duration`` (simulate's default is 2 s_end / sdot_max)."""
+    with pytest.raises(ConfigurationError, match="s_end must be a finite number > 0") as err:
+        system(path=RampPath((1.0, 0.5), s_end=s_end))
+    assert err.value.parameter == "path"
+
+
+def test_simulate_names_its_engine_argument_when_no_compiled_engine_exists():
+    with pytest.raises(ConfigurationError, match="no compiled engine is available") as err:
+        tpsm_envs.simulate(scenario(system()), 0.01, engine="fast")
+    assert err.value.parameter == "engine"  # make_engine's own argument is called backend
+    with pytest.raises(ConfigurationError) as err:
+        tpsm_envs.simulate(scenario(system()), 0.01, engine="compiled")
+    assert err.value.parameter == "engine"
+
+
+def test_configuration_errors_survive_a_process_boundary():
+    """Pickled (as a multiprocessing pool returns a worker's exception) and rebuilt
+    with their parameter; a two-argument exception does not rebuild by default."""
+    import pickle
+
+    from tpsm_envs.errors import InfeasibleStartError
+
+    for error in (ConfigurationError("duration", "must be > 0"), InfeasibleStartError("q0", "outside level 1")):
+        copy = pickle.loads(pickle.dumps(error))
+        assert type(copy) is type(error)
+        assert (copy.parameter, copy.message, str(copy)) == (error.parameter, error.message, str(error))
+
+
+class _Turn:
+    """An angle from 3.0 to 3.5 rad (through pi), returned continuous or wrapped into [-pi, pi)."""
+
+    s_end = 1.0
+
+    def __init__(self, wrapped: bool):
+        self.wrapped = wrapped
+
+    def __call__(self, s):
+        angle = 3.0 + 0.5 * s
+        return np.array([(angle + np.pi) % (2 * np.pi) - np.pi if self.wrapped else angle])
+
+
+def test_a_path_with_wrapped_angles_tracks_like_its_continuous_form():
+    """The path's discrete-time derivatives (Appendix) take an angle's jump of 2 pi the short
+    way round, as the tracking error does (``angular``). Without that, the wrapped path's one
+    jump gave vdot_ref = 2 pi / Ts and a command of ~1e7 rad/s^2, with no flag raised."""
+    runs = {}
+    for wrapped in (False, True):
+        sup = small_supervisor(
+            [JointPositionLimits([0], [-10.0], [10.0])],
+            _Turn(wrapped),
+            n=1,
+            sample_time=TS,
+            tracking_kwargs={"angular": [True]},
+        )
+        sc = Scenario("turn", None, sup, [3.0], None, [slice(0, 1)], ())
+        runs[wrapped] = tpsm_envs.simulate(sc, 1.5, engine="reference")
+    plain, wrapped = runs[False], runs[True]
+    assert wrapped.reason == "" and wrapped.t_end is not None
+    # Up to the path end's last, shortened step: the ramp start's feed-forward, 0.5 / tau_AR = 10 rad/s^2.
+    assert np.abs(plain.qddot[:-1]).max() < 50.0
+    np.testing.assert_allclose(wrapped.qddot, plain.qddot, atol=1e-6)
+    np.testing.assert_allclose(wrapped.q, plain.q, atol=1e-9)
 
 
 def test_a_constraint_returning_the_wrong_shape_is_named():

@@ -24,11 +24,18 @@ class ConfigurationError(TpsmError, ValueError):
 
     Attributes:
         parameter: Name of the offending parameter (as the user spells it).
+        message: What is wrong with it (the error's text after ``"parameter: "``).
     """
 
     def __init__(self, parameter: str, message: str) -> None:
         self.parameter = parameter
+        self.message = message
         super().__init__(f"{parameter}: {message}")
+
+    def __reduce__(self):
+        # Rebuilt from both arguments, so that the error crosses a process boundary
+        # (a multiprocessing pool's worker) instead of failing to unpickle there.
+        return type(self), (self.parameter, self.message)
 
 
 class InfeasibleStartError(ConfigurationError):

@@ -197,7 +197,12 @@ def simulate(
     if isinstance(engine, str):
         if engine not in BACKENDS:
             raise ConfigurationError("engine", f"must be one of {BACKENDS} or an Engine, got {engine!r}")
-        eng = make_engine(scenario, engine)
+        try:
+            eng = make_engine(scenario, engine)
+        except ConfigurationError as exc:
+            if exc.parameter != "backend":  # make_engine's name for this function's `engine`
+                raise
+            raise ConfigurationError("engine", exc.message) from exc
     elif isinstance(engine, Engine):
         if engine.scenario is not scenario:
             raise ConfigurationError(

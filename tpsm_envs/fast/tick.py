@@ -210,7 +210,10 @@ def update_speed_factor(f_ar, violated, ceiling, step):
 @kernel
 def reference_sample(kind, s, ts, st, w):
     """``v_ref(s)`` and its discrete-time derivatives (Appendix) into ``w.vpath``, ``w.vdot``,
-    ``w.vddot``; stores ``v_ref`` and ``vdot_ref`` as the next tick's memories once used."""
+    ``w.vddot``; stores ``v_ref`` and ``vdot_ref`` as the next tick's memories once used.
+
+    The paper's paths (eqs. 54, 70) are continuous, so the reference's short-way step over
+    a wrapped angle (``TrackingTask.path_step``) never applies here."""
     vpath, vdot, vddot = w.vpath, w.vdot, w.vddot
     path(kind, s, vpath)
     for r in range(vpath.shape[0]):

@@ -253,7 +253,10 @@ class TickInfo:
         phi, sigma: Level-1 rows at this tick, shape (m1,).
         active: Level-1 active set, shape (m1,).
         e, edot: Tracking error and its rate, shape (k,).
-        s, sdot, f_ar, u_ar: Path state after this tick's update.
+        s, sdot, f_ar: Path state after this tick's update.
+        u_ar: Eq. (42)'s decision at this tick: -1 where it asks the path to slow
+            down, else +1. Reported with ``autoregulation`` off too, where it is
+            a diagnosis (u1+ too small for the speed) that ``f_ar`` does not follow.
         aborted, reason: Safe-stop state after this tick.
         level1_residual: ``max |A_1 x - b_1|`` over the active rows.
         amplitude: The largest level-1 switching amplitude asked of an active
@@ -443,6 +446,14 @@ class Supervisor:
             raise ConfigurationError(
                 "context", f"failed on the start state ({parameter} of shape {q.shape}): {type(exc).__name__}: {exc}"
             ) from exc
+        for name, value in (("q", q), ("qdot", qdot)):
+            got = getattr(ctx, name, None)
+            if not isinstance(got, np.ndarray) or got.shape != value.shape:
+                raise ConfigurationError(
+                    "context",
+                    f"must return an object whose .{name} is an array of shape {value.shape} (the start's {name}), "
+                    f"got {type(ctx).__name__} with .{name} = {shown(got)}",
+                )
         evals, v_ref, jac = self._check_shapes(ctx, float(s))
         rows = self.level1.stack(evals)
         if check:
@@ -507,9 +518,11 @@ class Supervisor:
                     fail(what, f"returned {field_name} of shape {got}, expected {shape} for its {c.size} rows")
         k = self.tracking.size
         v_ref = np.asarray(run("path", lambda: self.tracking.path(s)), dtype=float)
+        v, jac = run("coordination", lambda: self.tracking.coordination(ctx))
+        if v_ref.ndim == 1 and v_ref.shape == np.shape(v) and v_ref.size != k:
+            fail("weights", f"has {k} entries, but v_ref(s) and the coordination's v have {v_ref.size}")
         if v_ref.shape != (k,):
             fail("path", f"v_ref(s) has shape {v_ref.shape}, expected ({k},) (one entry per weight of W2)")
-        v, jac = run("coordination", lambda: self.tracking.coordination(ctx))
         if np.shape(v) != (k,) or np.shape(jac) != (k, n):
             fail(
                 "coordination",
@@ -570,7 +583,7 @@ class Supervisor:
 
         # Reference and its discrete-time derivatives (Appendix).
         v_path = np.asarray(path(state.s), dtype=float)
-        vdot_ref = (v_path - state.v_ref_prev) / ts
+        vdot_ref = self.tracking.path_step(v_path, state.v_ref_prev) / ts
         vddot_ref = (vdot_ref - state.vdot_ref_prev) / ts
         v_set = v_path if command.offset is None else v_path + command.offset
         ref = ReferenceSample(v_set, vdot_ref, vddot_ref)

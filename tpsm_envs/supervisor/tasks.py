@@ -153,7 +153,11 @@ class SlidingModeTask(Task):
 
 
 class Path(Protocol):
-    """A reference path ``v_ref(s)`` for ``s`` in ``[0, s_end]``."""
+    """A reference path ``v_ref(s)`` for ``s`` in ``[0, s_end]``, ``s_end`` a finite number > 0.
+
+    Entries that the tracking task marks ``angular`` may be returned wrapped (a jump
+    of 2 pi between samples is taken the short way round, :meth:`TrackingTask.path_step`).
+    """
 
     s_end: float
 
@@ -184,7 +188,8 @@ class TrackingTask:
         weights: Diagonal of ``W_2``, shape (k,).
         kp: ``K_2,p`` [1/s^2]; kv: ``K_2,v`` [1/s] (eq. 37).
         angular: Mask of the entries of v that are angles; their error is
-            wrapped into [-pi, pi), shape (k,).
+            wrapped into [-pi, pi), and so is the path's change over a sample
+            where it jumps by more than pi, shape (k,).
         mode: ``"kinematic"`` for eq. (39) (the paper's simulations) or
             ``"switching"`` for the sliding-mode law of eq. (35).
         u_plus: ``u_2+`` of eq. (35) (switching mode only).
@@ -210,6 +215,8 @@ class TrackingTask:
             raise ConfigurationError("coordination", f"must be a function ctx -> (v, J_pq), got {kind}")
         if not callable(path) or not is_number(getattr(path, "s_end", None)):
             raise ConfigurationError("path", "must be callable, v_ref(s), with a number attribute s_end")
+        if not (np.isfinite(path.s_end) and path.s_end > 0):
+            raise ConfigurationError("path", f"s_end must be a finite number > 0, got {shown(path.s_end)}")
         self.coordination = coordination
         self.path = path
         arr = real_array(weights)
@@ -239,6 +246,17 @@ class TrackingTask:
         """Tracking error ``e = v_ref - v`` (eq. 29), angles wrapped."""
         e = v_ref - v
         return np.where(self.angular, wrap_angle(e), e)
+
+    def path_step(self, v_now: NDArray[np.float64], v_prev: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The path's change over one sample, ``v_ref(s_k) - v_ref(s_k-1)``, shape (k,).
+
+        An angle entry that jumps by more than pi is taken the short way round, so a
+        path that returns its angles wrapped (into [-pi, pi), say) gives the same
+        derivatives as its continuous form; other entries are the plain difference.
+        """
+        d = v_now - v_prev
+        jumped = self.angular & (np.abs(d) > np.pi)
+        return np.where(jumped, wrap_angle(d), d) if jumped.any() else d
 
     def equations(
         self,
