@@ -221,10 +221,15 @@ class SupervisorParams:
     @classmethod
     def literal(cls, **changes: Any):
         """The Appendix as written: lambda = 0.01 on every level, the literal
-        switching rule on phi(k), the path starting at full speed (f_AR = 1), and
-        eq. (42) on the level-1 inequalities only (``count_equalities=False``).
+        switching rule on phi(k), the path starting at full speed (f_AR = 1),
+        eq. (42) on the level-1 inequalities only (``count_equalities=False``) and
+        the switching amplitude u1+ alone (``max_amplitude=1``, eq. 27).
 
-        This is the variant docs/reproduction.md shows beside the default.
+        This is the variant docs/reproduction.md shows beside the default. Its
+        eq. (42) is the reading of NOTES' prototype: the Appendix's test quantifies
+        over every level-1 row, and an equality that chatters is positive on
+        consecutive samples often enough to stop the path at once
+        (docs/reproduction.md, deviation 4); that reading is not offered.
         """
         base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0, "count_equalities": False, "max_amplitude": 1.0}
         base.update(changes)
