@@ -258,7 +258,7 @@ def test_planar_checks_name_what_differs(planar):
     assert (first, last) == pytest.approx((4.77, 5.72), abs=0.05)
     x_ee = by_name["x-limit, an end-effector"]
     assert x_ee.ours == f"{ev['x_limit']:.3f} s" and not x_ee.ok
-    assert x_ee.note == f"any link end: {ev['x_limit_any_link_end']:.3f} s"
+    assert x_ee.note == f"+-0.5 s; any link end: {ev['x_limit_any_link_end']:.3f} s"
     together = by_name["x-limit and bar angle together"]
     t0, t1 = ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"]
     assert together.ours == f"{t0:.2f}-{t1:.2f} s (first-last instant)" and not together.ok
@@ -344,6 +344,57 @@ def test_planar_literal_appendix_breaks_at_full_stretch():
     # The run ends once the brake has the joints at rest, long before the 3 s limit.
     assert tr.t[-1] < t_abort + 1.0
     assert np.max(np.abs(tr.qdot[-1])) < 2 * sc.supervisor.config.stop_speed
+    # The paper's timeline is judged before the stop: the brake's tracking error (2 m at
+    # 1.0 s) and f_AR = 0 are not the stretched-arm error and the auto-regulation.
+    m = metrics(tr)
+    assert m["t_safe_stop"] == pytest.approx(t_abort) and m["t_stall"] is None
+    assert m["events"]["error_at_1.0"] is None and m["events"]["x_limit"] is None
+    assert m["frac_f_ar_below_1"] == 0.0  # f_AR(0) = 1 in the literal variant, until the stop
+    got = {c.quantity: c for c in checks(m, sc.band_limit)}
+    assert not got["tracking error, arms stretched"].ok and not got["f_AR < 1"].ok
+
+
+def test_a_stalled_path_is_judged_until_it_stalls():
+    """The Appendix with damping (0.001, 0.3) stalls at s = 5.36 (docs/reproduction.md,
+    deviation 2): from ~6.5 s on f_AR stays near 0 and the x-limit and bar angle stay
+    active together to the end of the run, through the paper's 8.7 s. That standstill is
+    not the paper's event, so the check fails; a run cut short while moving has no stall."""
+    sc = scenarios.make("planar", literal=True, damping=(1e-3, 0.3))
+    tr = simulate(sc, duration=16.0, progress=False)
+    m = metrics(tr)
+    assert tr.t_end is None and m["t_safe_stop"] is None
+    assert 5.5 < m["t_stall"] < 6.6
+    assert float(np.mean(tr.f_ar[tr.t >= m["t_stall"]])) < 0.05
+    assert m["events"]["x_limit_and_bar_angle_last"] <= m["t_stall"]
+    got = {c.quantity: c for c in checks(m, sc.band_limit)}
+    assert not got["x-limit and bar angle together"].ok
+    # Not a stall: the default run, and a run whose duration ends while the path moves.
+    assert metrics(simulate("planar", duration=3.0, progress=False))["t_stall"] is None
+
+
+def test_supervisor_figures_show_each_active_row_and_keep_legends_off_the_data(puma, planar, monkeypatch, tmp_path):
+    """Found by a review: the bottom panel drew one line per constraint group, so the three
+    inequalities active at once (P3, P4 and the bar tilt at 4.55 s) showed as two lines;
+    and the legends of Fig. 9 sat on robot A's peak and on max |sigma_eq|."""
+    import matplotlib.pyplot as plt
+
+    from tpsm_envs import plots
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figures to look at
+    plots.figure_puma_supervisor(puma[1], tmp_path / "fig9.png", "PUMA")
+    plots.figure_planar_supervisor(planar[1], tmp_path / "fig5.png", "3R")
+    monkeypatch.undo()
+    rows = [[label.get_text() for label in fig.axes[-1].get_yticklabels()] for fig in figures]
+    assert rows[0] == ["collision[P2]", "collision[P3]", "collision[P4]", "bar_tilt"]
+    assert rows[1] == ["x_max[5]", "x_max[6]", "y_min[3]", "y_min[6]", "bar_angle"]
+    for fig in figures:
+        fig.canvas.draw()
+        legends = [(ax, ax.get_legend()) for ax in fig.axes if ax.get_legend() is not None]
+        assert legends
+        for ax, legend in legends:
+            assert legend.get_window_extent().x0 >= ax.get_window_extent().x1
+        plt.close(fig)
 
 
 def test_metrics_json_fields(planar):

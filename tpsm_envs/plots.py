@@ -68,36 +68,43 @@ def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
     return path
 
 
-def _active_panel(ax, tr: Trajectory, groups: list[str], frames) -> None:
-    """Horizontal lines where each constraint group is active (bottom plot of Figs. 5, 9).
+def _active_panel(ax, tr: Trajectory, rows: list[str], frames) -> None:
+    """Horizontal lines where each level-1 inequality row is active (bottom plot of Figs. 5, 9).
 
-    Chattering gaps shorter than 0.05 s are bridged (:meth:`Trajectory.active_intervals`);
-    circles mark the groups active at the frame instants.
+    One line per row that is active at some time (rows never active are left out), so
+    that rows of one group active together show as separate lines. Chattering gaps
+    shorter than 0.05 s are bridged (:meth:`Trajectory.row_intervals`); circles mark
+    the rows active at the frame instants.
     """
     colors = plt_colors()
-    for i, name in enumerate(groups):
+    window = max(1, round(0.05 / tr.sample_time))
+    for i, name in enumerate(rows):
         color = colors[i % len(colors)]
-        for a, b in tr.active_intervals(name):
-            ax.hlines(i + 1, a, max(b, a + tr.sample_time), lw=6, color=color)
-        act = tr.group_active(name)
-        window = max(1, round(0.05 / tr.sample_time))
+        for a, b in tr.row_intervals(name):
+            ax.hlines(i + 1, a, max(b, a + tr.sample_time), lw=5, color=color)
+        act = tr.active[:, tr.row_names.index(name)]
         for t in frames:
             j = min(np.searchsorted(tr.t, t), len(tr) - 1)
             if act[max(0, j - window) : j + window].any():
-                ax.plot(tr.t[j], i + 1, "o", mfc="none", mec="k", ms=8)
+                ax.plot(tr.t[j], i + 1, "o", mfc="none", mec="k", ms=7)
     ax.text(
         0.995,
-        0.02,
+        1.01,
         "o: active within +-0.05 s of a frame (dashed lines)",
         transform=ax.transAxes,
         ha="right",
         va="bottom",
         fontsize=7,
     )
-    ax.set_yticks(range(1, len(groups) + 1), groups)
-    ax.set_ylim(0.4, len(groups) + 0.6)
+    ax.set_yticks(range(1, len(rows) + 1), rows, fontsize=7)
+    ax.set_ylim(0.4, len(rows) + 0.6)
     _frame_lines(ax, frames)
     ax.set_xlabel("t [s]")
+
+
+def _legend_outside(ax) -> None:
+    """The panel's legend right of its axes, where it cannot hide a curve."""
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
 def plt_colors() -> list[str]:
@@ -106,12 +113,13 @@ def plt_colors() -> list[str]:
 
 
 def _inequality_and_active_panels(ax_phi, ax_active, tr: Trajectory, frames, label: str) -> None:
-    """Max inequality phi (4th plot of Figs. 5, 9) and the active constraint groups (5th)."""
+    """Max inequality phi (4th plot of Figs. 5, 9) and the active inequality rows (5th)."""
     ineq = ~tr.equality
     ax_phi.plot(tr.t, tr.phi[:, ineq].max(axis=1), color="tab:red", lw=1)
     ax_phi.axhline(0.0, color="k", lw=0.6)
     ax_phi.set_ylabel(label)
-    _active_panel(ax_active, tr, [g for g in tr.groups if not np.all(tr.equality[tr.groups[g]])], frames)
+    ever = tr.active.any(axis=0) & ineq
+    _active_panel(ax_active, tr, [name for name, on in zip(tr.row_names, ever, strict=True) if on], frames)
 
 
 def _finish(fig, ax, frames, path: Path, title: str) -> Path:
@@ -146,7 +154,7 @@ def figure_planar_supervisor(tr: Trajectory, path: Path, title: str, frames=None
     for j in range(3):
         ax[2].plot(tr.t, tr.qdot[:, j], lw=1, label=rf"$\dot q_{j + 1}$")
     ax[2].set_ylabel("[rad/s]")
-    ax[2].legend(fontsize=8, ncol=3, loc="upper right")
+    _legend_outside(ax[2])
     _inequality_and_active_panels(ax[3], ax[4], tr, frames, r"max $\phi_{1,i}$ (ineq.)")
     return _finish(fig, ax, frames, path, title)
 
@@ -166,12 +174,12 @@ def figure_puma_supervisor(tr: Trajectory, path: Path, title: str, frames=None) 
         for j in range(sl.start, sl.stop):
             ax[r].plot(tr.t, tr.qdot[:, j], lw=0.9, label=f"joint {j - sl.start + 1}")
         ax[r].set_ylabel(rf"$\dot q_{name}$ [rad/s]")
-        ax[r].legend(fontsize=7, ncol=6, loc="best")
+        _legend_outside(ax[r])
     eq = tr.equality
     ax[2].plot(tr.t, np.abs(tr.phi[:, eq]).max(axis=1), color="c", lw=0.6, label=r"max $|\phi_{1,eq,i}|$")
     ax[2].plot(tr.t, np.abs(tr.sigma[:, eq]).max(axis=1), color="navy", lw=1.0, label=r"max $|\sigma_{1,eq,i}|$")
     ax[2].axhline(tr.band, color="k", lw=0.6, ls="--", label=r"$T_s u_1^+$")
-    ax[2].legend(fontsize=8, loc="best")
+    _legend_outside(ax[2])
     ax[2].set_ylabel("[m], [rad]")
     _inequality_and_active_panels(ax[3], ax[4], tr, frames, r"max $\phi_{1,in,i}$")
     return _finish(fig, ax, frames, path, title)

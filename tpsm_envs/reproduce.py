@@ -114,9 +114,37 @@ def _at(tr: Trajectory, t: float) -> int | None:
     return i if i < len(tr) else None
 
 
-def _value_at(values: np.ndarray, tr: Trajectory, t: float) -> float | None:
+def _value_at(values: np.ndarray, tr: Trajectory, t: float, live: np.ndarray) -> float | None:
+    """``values`` at the first tick at or after ``t``; None if the run had ended, stopped or
+    stalled by then (``live``)."""
     i = _at(tr, t)
-    return None if i is None else float(values[i])
+    return None if i is None or not live[i] else float(values[i])
+
+
+def _stall_time(tr: Trajectory) -> float | None:
+    """When the path stalled for good [s], or None: a run that neither finished its path
+    nor stopped, and whose path ran at under 5 % of full speed on average (f_AR < 0.05)
+    over at least its last second; the stall starts at the first tick from which that
+    average holds to the end of the run."""
+    if tr.t_end is not None or len(tr) == 0 or tr.aborted[-1]:
+        return None
+    suffix_mean = np.cumsum(tr.f_ar[::-1])[::-1] / np.arange(len(tr), 0, -1)
+    stalled = np.flatnonzero(suffix_mean < 0.05)
+    if stalled.size == 0 or tr.t[-1] - tr.t[stalled[0]] < 1.0:
+        return None
+    return float(tr.t[stalled[0]])
+
+
+def _live(tr: Trajectory) -> tuple[np.ndarray, float | None, float | None]:
+    """The ticks the paper's timeline is judged on: those before a safe stop latched and
+    before the path stalled; with the safe stop's and the stall's times [s] (or None)."""
+    live = ~tr.aborted
+    i_stop = int(np.argmax(tr.aborted)) if tr.aborted.any() else None
+    t_stop = None if i_stop is None else float(tr.t[i_stop])
+    t_stall = _stall_time(tr)
+    if t_stall is not None:
+        live = live & (tr.t < t_stall)
+    return live, t_stop, t_stall
 
 
 def metrics(tr: Trajectory) -> dict[str, Any]:
@@ -134,10 +162,14 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         was enough throughout, ``Trajectory.amplitude``); for the PUMA task also
         ``max_abs_e_gamma`` [rad] and ``max_abs_e_after_obstacle`` (max abs
         position [m] and angle [rad] error from frame 11, t = 9.09 s, on).
+        ``t_safe_stop`` and ``t_stall`` [s] (or None) are when a safe stop latched
+        and when the path stalled for good; the paper's timeline (the 3R events
+        and ``frac_f_ar_below_1``) counts only the ticks before them.
     """
     eq = tr.equality
     ineq = ~eq
     after_start = _at(tr, 0.1)
+    live, t_stop, t_stall = _live(tr)
     out: dict[str, Any] = {
         "scenario": tr.scenario,
         "t_end": tr.t_end,
@@ -146,7 +178,9 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "max_abs_phi_eq": float(np.abs(tr.phi[:, eq]).max()),
         "max_abs_sigma_eq": float(np.abs(tr.sigma[:, eq]).max()),
         "max_sigma_ineq": float(tr.sigma[:, ineq].max()),
-        "frac_f_ar_below_1": float(np.mean(tr.f_ar < 1.0)),
+        "frac_f_ar_below_1": float(np.mean(tr.f_ar[live] < 1.0)) if live.any() else 1.0,
+        "t_safe_stop": t_stop,
+        "t_stall": t_stall,
         "min_f_ar_after_start": None if after_start is None else float(tr.f_ar[after_start:].min()),
         "max_abs_qdot": [float(np.abs(tr.qdot[:, sl]).max()) for sl in tr.joints],
         "max_active_level1": int(tr.active.sum(axis=1).max()),
@@ -164,7 +198,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "peak_amplitude": float(tr.amplitude.max()) if len(tr) else 1.0,
     }
     if tr.scenario == "planar":
-        out["events"] = _planar_events(tr)
+        out["events"] = _planar_events(tr, live)
     else:
         out["max_abs_e_gamma"] = float(np.abs(tr.e[:, 5]).max())
         # Frame 11 (t = 9.09 s, past the sphere): "there is no tracking error".
@@ -176,8 +210,9 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
     return out
 
 
-def _planar_events(tr: Trajectory) -> dict[str, Any]:
-    """The events of Section 7.4's frames, as times [s] (None: did not happen).
+def _planar_events(tr: Trajectory, live: np.ndarray) -> dict[str, Any]:
+    """The events of Section 7.4's frames, as times [s] (None: did not happen on a
+    ``live`` tick, before a safe stop or a stall).
 
     Points 3 and 6 of eqs. (45)-(46) are the end-effectors. Frame 8: the y-limit
     "simultaneously active for both end-effectors"; frame 9: "the tracking error is
@@ -188,24 +223,24 @@ def _planar_events(tr: Trajectory) -> dict[str, Any]:
     """
     ex = np.linalg.norm(tr.e[:, :2], axis=1)
     ymin, xmax = tr.groups["y_min"], tr.groups["x_max"]
-    both_y = tr.active[:, ymin.start + 2] & tr.active[:, ymin.start + 5]
-    x_ee = tr.active[:, xmax.start + 2] | tr.active[:, xmax.start + 5]
-    x_any = tr.group_active("x_max")
-    angle = tr.group_active("bar_angle")
+    both_y = tr.active[:, ymin.start + 2] & tr.active[:, ymin.start + 5] & live
+    x_ee = (tr.active[:, xmax.start + 2] | tr.active[:, xmax.start + 5]) & live
+    x_any = tr.group_active("x_max") & live
+    angle = tr.group_active("bar_angle") & live
     ticks_both = np.flatnonzero(both_y)
     i_both = int(ticks_both[0]) if ticks_both.size else None
     t_both = None if i_both is None else float(tr.t[i_both])
     after = np.zeros(len(tr), dtype=bool)
     if i_both is not None:
         after[i_both:] = True
-    zero_again = after & (ex <= 0.01) & ~tr.group_active("y_min")
-    intervals = tr.active_intervals("bar_angle")
+    zero_again = after & (ex <= 0.01) & ~tr.group_active("y_min") & live
+    intervals = tr.intervals(angle)
     longest = max(intervals, key=lambda iv: iv[1] - iv[0]) if intervals else None
     return {
-        "error_at_0.35": _value_at(ex, tr, 0.35),  # None: the run ended before
-        "error_at_1.0": _value_at(ex, tr, 1.0),
-        "error_at_2.5": _value_at(ex, tr, 2.5),
-        "error_at_3.7": _value_at(ex, tr, 3.7),
+        "error_at_0.35": _value_at(ex, tr, 0.35, live),  # None: the run ended, stopped or stalled before
+        "error_at_1.0": _value_at(ex, tr, 1.0, live),
+        "error_at_2.5": _value_at(ex, tr, 2.5, live),
+        "error_at_3.7": _value_at(ex, tr, 3.7, live),
         "y_limit_both_end_effectors": t_both,
         "error_zero_after_y_limit": _first(tr, zero_again),
         "x_limit": _first(tr, x_ee),
@@ -271,11 +306,14 @@ class Check:
 
 def _error_check(quantity: str, paper: str, ev: dict, t: str, large: bool) -> Check:
     """The 3R tracking error ``|e_xy|`` at instant ``t``: at least 0.1 m (``large``) or at
-    most 1 cm; fails where the run ended before ``t``."""
+    most 1 cm; fails where the run ended, stopped or stalled before ``t``."""
     x = ev[f"error_at_{t}"]
     label = f"norm e_xy({t})"
     ours = f"{label}: not reached" if x is None else f"{label} = {_fmt(x)} m"
-    return Check(quantity, paper, ours, x is not None and (x >= 0.1 if large else x <= 0.01))
+    return Check(quantity, paper, ours, x is not None and (x >= 0.1 if large else x <= 0.01), _LIMITS[large])
+
+
+_LIMITS = {True: ">= 0.1 m", False: "<= 1 cm"}
 
 
 def _fmt(x: Any, digits: int = 3) -> str:
@@ -317,17 +355,16 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             "<= 0 (within the chattering band)",
             _fmt(m["max_phi_ineq"]),
             m["max_phi_ineq"] <= band_limit,
-            f"band Ts*u1+ = {band:g}",
+            f"band Ts*u1+ = {band:g}; passes up to {band_limit / band - 1:.0%} above it",
         ),
-        Check("max sigma_1 (inequalities)", "<= 0", _fmt(m["max_sigma_ineq"]), m["max_sigma_ineq"] <= 1e-9),
+        Check("max sigma_1 (inequalities)", "<= 0", _fmt(m["max_sigma_ineq"]), m["max_sigma_ineq"] <= 1e-9, "<= 1e-9"),
         Check("safe stop", "none", m["reason"] or "none", not m["aborted"]),
     ]
     if m["scenario"] == "puma":
         qa, qb = m["max_abs_qdot"]
+        e0_max = max(abs(x) for x in m["e0"])
         out += [
-            Check(
-                "e(0)", "0", _fmt(max(abs(x) for x in m["e0"])), max(abs(x) for x in m["e0"]) < 1e-4, "max abs e_i(0)"
-            ),
+            Check("e(0)", "0", _fmt(e0_max), e0_max < 1e-4, "max abs e_i(0) < 1e-4"),
             Check(
                 "max abs phi_1,eq",
                 f"<= Ts*u1+ = {band:g}",
@@ -335,7 +372,9 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 m["max_abs_phi_eq"] <= band_limit,
                 f"passes up to {band_limit / band - 1:.0%} above the band (the one-step prediction's error)",
             ),
-            Check("max abs sigma_1,eq", "~1e-3", _fmt(m["max_abs_sigma_eq"]), m["max_abs_sigma_eq"] <= 1.5e-3),
+            Check(
+                "max abs sigma_1,eq", "~1e-3", _fmt(m["max_abs_sigma_eq"]), m["max_abs_sigma_eq"] <= 1.5e-3, "<= 1.5e-3"
+            ),
             *common,
             _interval_check(m, "collision", (1.8, 8.2), 0.15),
             _interval_check(m, "bar_tilt", (4.4, 5.8), 0.15),
@@ -344,35 +383,40 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 "0.5 rad",
                 _fmt(m["max_abs_e_gamma"]) + " rad",
                 abs(m["max_abs_e_gamma"] - 0.5) <= 0.03,
+                "+-0.03 rad",
             ),
             Check(
                 "path end (full speed)",
                 "t = 10 s",
                 _unit(m["t_end"], "s"),
                 m["t_end"] is not None and abs(m["t_end"] - 10.0) <= 0.15,
+                "+-0.15 s",
             ),
             Check(
                 "f_AR",
                 "~1 throughout",
                 f"< 1 on {m['frac_f_ar_below_1']:.1%} of ticks",
                 m["frac_f_ar_below_1"] <= 0.05,
-                "the start ramp is 0.05 s",
+                "on at most 5% of ticks (the start ramp is 0.05 s)",
             ),
-            Check("max abs qdot_A", "< 4 rad/s", _unit(qa, "rad/s"), qa < 4.0),
-            Check("max abs qdot_B", "< 2 rad/s", _unit(qb, "rad/s"), qb < 2.0),
+            Check("max abs qdot_A", "< 4 rad/s", _unit(qa, "rad/s"), qa < 4.0, "< 4 rad/s"),
+            Check("max abs qdot_B", "< 2 rad/s", _unit(qb, "rad/s"), qb < 2.0, "< 2 rad/s"),
+            _three_inequalities_check(m),
             Check(
-                "active inequalities at once",
-                "up to 3",
-                str(m["max_active_inequalities"]),
-                m["max_active_inequalities"] == 3,
+                "active level-1 rows at once",
+                "up to 9",
+                str(m["max_active_level1"]),
+                m["max_active_level1"] == 9,
+                "exactly 9",
             ),
-            Check("active level-1 rows at once", "up to 9", str(m["max_active_level1"]), m["max_active_level1"] == 9),
         ]
     else:
         ev = m["events"]
         e0 = m["e0"]
         out += [
-            Check("e(0)", "(-0.1, -0.2, 0)", _fmt(e0), np.allclose(e0, (-0.1, -0.2, 0.0), atol=1e-3)),
+            Check(
+                "e(0)", "(-0.1, -0.2, 0)", _fmt(e0), np.allclose(e0, (-0.1, -0.2, 0.0), atol=1e-3), "each entry +-1e-3"
+            ),
             _error_check("initial error removed by", "t ~ 0.35 s", ev, "0.35", large=False),
             _error_check("tracking error, arms stretched", "t ~ 0.7-1.7 s", ev, "1.0", large=True),
             _error_check("error zero again", "t ~ 2.3-3 s", ev, "2.5", large=False),
@@ -382,19 +426,24 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 "t ~ 5.45 s",
                 _unit(ev["y_limit_both_end_effectors"], "s"),
                 _near(ev["y_limit_both_end_effectors"], 5.45, 0.5),
+                "+-0.5 s",
             ),
             Check(
                 "x-limit, an end-effector",
                 "t ~ 6.9 s",
                 _unit(ev["x_limit"], "s"),
                 _near(ev["x_limit"], 6.9, 0.5),
-                f"any link end: {_unit(ev['x_limit_any_link_end'], 's')}",
+                f"+-0.5 s; any link end: {_unit(ev['x_limit_any_link_end'], 's')}",
             ),
             _together_check(ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"]),
             _bar_angle_check(ev["bar_angle_longest_interval"]),
-            Check("path end", "t ~ 9.7 s", _unit(m["t_end"], "s"), _near(m["t_end"], 9.7, 0.5)),
+            Check("path end", "t ~ 9.7 s", _unit(m["t_end"], "s"), _near(m["t_end"], 9.7, 0.5), "+-0.5 s"),
             Check(
-                "f_AR < 1", "most of the time", f"{m['frac_f_ar_below_1']:.1%} of ticks", m["frac_f_ar_below_1"] > 0.5
+                "f_AR < 1",
+                "most of the time",
+                f"{m['frac_f_ar_below_1']:.1%} of ticks",
+                m["frac_f_ar_below_1"] > 0.5,
+                "on more than 50% of ticks",
             ),
             Check(
                 "event order y -> x -> x+angle -> end",
@@ -409,6 +458,7 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 f"'always zero'; within Ts*u1+ = {band:g} (issue)",
                 _fmt(m["max_abs_sigma_eq"]),
                 m["max_abs_sigma_eq"] <= band,
+                "<= Ts*u1+",
             ),
             Check(
                 "max abs phi_1,R",
@@ -417,20 +467,22 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 m["max_abs_phi_eq"] <= band_limit,
                 f"passes up to {band_limit / band - 1:.0%} above the band (the one-step prediction's error)",
             ),
-            Check(
-                "active inequalities at once",
-                "up to 3",
-                str(m["max_active_inequalities"]),
-                m["max_active_inequalities"] == 3,
-            ),
+            _three_inequalities_check(m),
             Check(
                 "joint speeds bounded",
                 "bounded",
                 _fmt(max(m["max_abs_qdot"])) + " rad/s",
                 max(m["max_abs_qdot"]) < 30.0,
+                "< 30 rad/s",
             ),
         ]
     return out
+
+
+def _three_inequalities_check(m: dict) -> Check:
+    """Both sections: "up to three" active inequality constraints at once."""
+    n = m["max_active_inequalities"]
+    return Check("active inequalities at once", "up to 3", str(n), n == 3, "exactly 3")
 
 
 def _together_check(first: float | None, last: float | None) -> Check:
@@ -702,12 +754,21 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
                 c = variants[lab]["checks"][i]
                 cells.append(_md(f"{c['ours']}{'' if c['ok'] else ' (no)'}"))
             lines.append(f"| {_md(q)} | {_md(paper)} | " + " | ".join(cells) + " |")
-        lines += ["", "| run | path end | safe stop | checks passed |", "| --- | --- | --- | --- |"]
+        lines += [
+            "",
+            "The paper's timeline (the events, the tracking errors at its frame instants, the share of ticks "
+            "with f_AR < 1) is judged on the ticks before a safe stop and before the path stalls.",
+            "",
+            "| run | path end | safe stop | path stalled | checks passed |",
+            "| --- | --- | --- | --- | --- |",
+        ]
         for lab in labels:
             vm = variants[lab]["metrics"]
             passed = sum(c["ok"] for c in variants[lab]["checks"])
             total = len(variants[lab]["checks"])
-            lines.append(f"| {lab} | {_fmt(vm['t_end'])} | {vm['reason'] or 'none'} | {passed} of {total} |")
+            stop = "none" if not vm["reason"] else f"{vm['reason']} at {_fmt(vm['t_safe_stop'])} s"
+            stall = "no" if vm["t_stall"] is None else f"from {_fmt(vm['t_stall'])} s"
+            lines.append(f"| {lab} | {_fmt(vm['t_end'])} | {stop} | {stall} | {passed} of {total} |")
     if "sweep" in m:
         lines += _sweep_lines(m["sweep"])
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in m["figures"]]

@@ -10,7 +10,7 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tpsm_envs._checks import nonnegative, positive
 from tpsm_envs.engine import Engine, Recorder, integrate
@@ -127,8 +127,36 @@ class Trajectory:
             KeyError: ``name`` is not one of :attr:`groups`.
             ConfigurationError: ``min_gap`` is not a finite number >= 0.
         """
+        return self.intervals(self.group_active(name), min_gap)
+
+    def row_intervals(self, row: str, min_gap: float = 0.05) -> list[list[float]]:
+        """Intervals [t_start, t_end] [s] in which one level-1 row is active (as
+        :meth:`active_intervals`, for the row named ``row`` of :attr:`row_names`).
+
+        Raises:
+            KeyError: ``row`` is not one of :attr:`row_names`.
+            ConfigurationError: ``min_gap`` is not a finite number >= 0.
+        """
+        if row not in self.row_names:
+            raise KeyError(f"unknown level-1 row {row!r}; known: {self.row_names}")
+        return self.intervals(self.active[:, self.row_names.index(row)], min_gap)
+
+    def intervals(self, mask: ArrayLike, min_gap: float = 0.05) -> list[list[float]]:
+        """Intervals [t_start, t_end] [s] in which a per-tick condition holds, gaps
+        shorter than ``min_gap`` bridged (as :meth:`active_intervals`).
+
+        Args:
+            mask: One bool per tick, shape (T,).
+            min_gap: Longest gap bridged [s].
+
+        Raises:
+            ConfigurationError: ``mask`` is not of shape (T,), or ``min_gap`` is not a
+                finite number >= 0.
+        """
         min_gap = nonnegative("min_gap", min_gap)
-        act = self.group_active(name)
+        act = np.asarray(mask, dtype=bool)
+        if act.shape != (len(self),):
+            raise ConfigurationError("mask", f"must have one entry per tick, shape ({len(self)},), got {act.shape}")
         idx = np.flatnonzero(act)
         if idx.size == 0:
             return []
