@@ -17,8 +17,9 @@ never trained is left out of the evaluation (and said so). Every command's
 record carries the git commit and the uncommitted changes of the package at
 the time it ran, since a long benchmark can span commits.
 
-Training (:data:`TRAIN`): PPO and SAC on both environments in ``"speed"``
-mode, PPO in ``"reference"`` mode, seeds :data:`SEEDS`, with the random
+Training (:data:`TRAIN`): PPO and SAC on both environments in ``"speed"`` and
+in ``"reference"`` mode, and SAC in ``"speed"`` mode once more with a longer
+budget (``-60k``), seeds :data:`SEEDS`, with the random
 disturbance of :data:`DISTURBANCE` (so that episodes differ); the budgets are
 in :data:`TRAIN`. Evaluation (:data:`CONDITIONS`): every trained model, the
 analytic controller and the random policy, on the same episodes, under the

@@ -12,6 +12,7 @@ import json
 import re
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -178,11 +179,21 @@ def _yaml_loader() -> type:
     return Loader
 
 
-def load_yaml(text: str) -> Any:
-    """Parse YAML text (safe; ``3e-4`` is a float)."""
+def load_yaml(text: str, source: str | Path | None = None) -> Any:
+    """Parse YAML text (safe; ``3e-4`` is a float).
+
+    Raises:
+        BaselinesError: With ``source`` (the file the text came from), for text that
+            is not YAML; the error names the file. Without it, ``yaml.YAMLError``.
+    """
     import yaml
 
-    return yaml.load(text, Loader=_yaml_loader())  # a SafeLoader subclass
+    try:
+        return yaml.load(text, Loader=_yaml_loader())  # a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        if source is None:
+            raise
+        raise BaselinesError(f"{source}: not valid YAML: {exc}") from None
 
 
 def _json_or_number(text: str) -> Any:

@@ -6,6 +6,11 @@
     tpsm-eval --env puma --policy runs/ppo-puma-speed-s0/model.zip --out runs/eval-ppo --video
     python -m baselines.evaluate --env planar --policy random --action-mode speed --out DIR
 
+A trained model acts in its own action mode (from its ``run.json``). The
+environment is the one the command gives, the same for every policy; where its
+arguments or time limit differ from the model's training (``run.json``), a
+warning says so.
+
 One function, :func:`evaluate_policy`, runs the episodes of every kind of
 policy (anything with stable-baselines3's ``predict``); :func:`evaluate` adds
 the seeds, videos and aggregation; :func:`write_results` writes
@@ -279,6 +284,24 @@ def _video_env(env: gym.Env, folder: Path, prefix: str) -> gym.Env:
         raise BaselinesError(f"--video: {exc}") from None
 
 
+def _warn_if_not_as_trained(
+    spec: str, trained: dict[str, Any], env_kwargs: dict[str, Any] | None, max_episode_steps: int | None
+) -> None:
+    """Warn where the evaluation's environment settings differ from those the model was
+    trained with (its sidecar): another control_dt changes what an action does, another
+    disturbance or time limit what an episode is. They are not carried over, so that a
+    command means the same environment for every policy."""
+    differ = []
+    own_kwargs = dict(trained.get("env_kwargs") or {})
+    if "env_kwargs" in trained and dict(env_kwargs or {}) != own_kwargs:
+        differ.append(f"env_kwargs {own_kwargs} (here {dict(env_kwargs or {})})")
+    own_steps = trained.get("max_episode_steps")
+    if "max_episode_steps" in trained and max_episode_steps != own_steps:
+        differ.append(f"max_episode_steps {own_steps} (here {max_episode_steps})")
+    if differ:
+        warnings.warn(f"{spec} was trained with " + " and ".join(differ), stacklevel=3)
+
+
 def evaluate(
     policy: str | Path | Policy,
     env: str,
@@ -309,6 +332,8 @@ def evaluate(
         backend: Engine: ``"auto"``, ``"fast"`` or ``"reference"``.
         env_kwargs: Further environment arguments (e.g. ``disturbance_amplitude``).
         max_episode_steps: Time limit in steps (None: the registered 1000).
+            Where either differs from what a trained model was trained with
+            (its sidecar), a warning says so.
         video_dir: Record the first episode of every seed there (mp4).
         progress: Show a tqdm progress bar (one tick per episode).
 
@@ -344,6 +369,7 @@ def evaluate(
             trained_on = loaded.metadata.get("env")
             if trained_on and trained_on != env_id:
                 raise BaselinesError(f"{spec} was trained on {trained_on}, not {env_id}")
+            _warn_if_not_as_trained(spec, loaded.metadata, env_kwargs, max_episode_steps)
     if action_mode is None:
         space = getattr(loaded, "action_space", None)
         if isinstance(loaded, SB3Policy):
@@ -363,6 +389,9 @@ def evaluate(
         bar.update(1)
         bar.set_postfix(seed=record["seed"], ret=f"{record['return']:.1f}", cost=f"{record['cost']:.1f}")
 
+    if video_dir is not None:  # an earlier evaluation's videos, perhaps of other seeds
+        for old in Path(video_dir).glob("*-seed*-episode-*.mp4"):
+            old.unlink()
     try:
         for seed in seeds:
             video = video_dir is not None

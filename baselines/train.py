@@ -200,7 +200,7 @@ def load_config(
         path = Path(path) if path is not None else CONFIG_DIR / f"{algo}.yaml"
         if not path.is_file():
             raise BaselinesError(f"config file not found: {path}")
-        raw = load_yaml(path.read_text()) or {}
+        raw = load_yaml(path.read_text(), source=path) or {}
         if not isinstance(raw, dict):
             raise BaselinesError(f"{path}: must be a mapping of keys, got {type(raw).__name__}")
         sections = {k: raw.pop(k) for k in list(raw) if k in ENV_IDS}
@@ -501,19 +501,24 @@ def train(
         if algo is not None and str(algo).lower() != found:
             raise BaselinesError(f"--algo {algo} but {resume_path} is a {found.upper()} model")
         algo = found
-        sidecar = read_sidecar(resume_path)
-        if env is None:
-            env = sidecar.get("env")
-            if env is None:
-                raise BaselinesError(f"no run.json beside {resume_path}: pass --env")
-        elif sidecar.get("env") and resolve_env_id(env) != sidecar["env"]:
-            raise BaselinesError(f"--env {env} but {resume_path} was trained on {sidecar['env']}")
+        # run.json is written when a run finishes; config.yaml when it starts, so an
+        # interrupted run has only the latter.
         config_file = _run_dir_of(resume_path) / "config.yaml"
-        if config_path is None and config_file.is_file():
-            base = load_yaml(config_file.read_text())
+        saved = load_yaml(config_file.read_text(), source=config_file) if config_file.is_file() else None
+        trained_on = read_sidecar(resume_path).get("env") or (saved or {}).get("env")
+        if env is None:
+            env = trained_on
+            if env is None:
+                raise BaselinesError(f"no run.json or config.yaml beside {resume_path}: pass --env")
+        elif trained_on and resolve_env_id(env) != resolve_env_id(trained_on):
+            raise BaselinesError(f"--env {env} but {resume_path} was trained on {trained_on}")
+        if config_path is None:
+            base = saved
     if algo is None or env is None:
         raise BaselinesError("give --algo and --env (or --resume a model)")
     config = load_config(algo, env, config_path, overrides, base=base)
+    if resume_path is not None:
+        _refuse_fixed_on_resume(config, base, overrides, resume_path)
     name = short_name(config["env"])
     if out is None:
         out = (
@@ -551,6 +556,21 @@ def train(
             elif created:  # nothing trained: leave no half-made run folder behind
                 shutil.rmtree(run_dir, ignore_errors=True)
         raise
+
+
+def _refuse_fixed_on_resume(config: dict, base: dict | None, overrides: dict, resume_path: Path) -> None:
+    """A resumed run keeps its seed and its network: --seed or a policy_kwargs setting that
+    differs from the run's own would be recorded in config.yaml and run.json but not applied."""
+    for key in ("seed", "policy_kwargs"):
+        given = [k for k in overrides if k == key or k.startswith(f"{key}.")]
+        if not given:
+            continue
+        if base is not None and key in base and config[key] == base[key]:
+            continue  # the run's own value, given again
+        raise BaselinesError(
+            f"{given[0]} cannot change a resumed run ({resume_path} keeps its own {key}); "
+            "start a new run to use another"
+        )
 
 
 def _previous_run(run_dir: Path) -> list[str]:

@@ -257,6 +257,10 @@ def test_eval_video_and_module_entry(tmp_path):
     assert "shield intervention rate" in proc.stdout and "RMS tracking error" in proc.stdout
     videos = sorted((out / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000  # the first episode only
+    # Into the same folder with another seed: the earlier seed's video goes (results.json lists one seed).
+    args = ["--env", "planar", "--episodes", "1", "--seeds", "3", "--max-episode-steps", "5", "--out", str(out)]
+    assert eval_main([*args, "--video", "--no-progress", "--quiet"]) == 0
+    assert [v.name for v in (out / "videos").glob("*.mp4")] == ["PlanarBarCarry-v0-seed3-episode-0.mp4"]
 
 
 def test_eval_video_without_moviepy_is_one_line_and_makes_no_folder(tmp_path, monkeypatch, capsys):
@@ -403,6 +407,7 @@ def test_config_layers_and_overrides(tmp_path):
         ("puma:\n  bar: 1\n", r"\[puma\]: unknown key 'bar'"),
         ("hyperparams:\n  n_stepz: 4\n", "unknown hyperparameter 'n_stepz' of PPO"),
         ("algo: sac\n", "config for 'sac'"),
+        ("algo: ppo\n  bad: [\n", r"c\.yaml: not valid YAML"),  # the file named, not "<unicode string>"
     ):
         path.write_text(text)
         with pytest.raises(BaselinesError, match=match):
@@ -440,6 +445,38 @@ def test_user_errors_one_line_nonzero_exit(module, args, message, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert message in lines[0] and lines[0].startswith(("tpsm-eval: error:", "tpsm-train: error:"))
+
+
+def test_an_interrupted_run_resumes_and_keeps_its_seed_and_network(tmp_path):
+    """Found by a review: run.json is written when a run finishes, so an interrupted run
+    (only config.yaml, written at its start) could not be resumed without --env; and on
+    resume --seed and policy_kwargs were recorded in config.yaml and run.json but not applied."""
+    overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 128, "eval_freq": 0}
+    train("ppo", "planar", overrides=overrides, out=tmp_path, progress=False)
+    (tmp_path / "run.json").unlink()  # as after an interrupt
+    ckpt = tmp_path / "checkpoints" / "model_128_steps.zip"
+    for changed, key in (({"seed": 5}, "seed"), ({"policy_kwargs.net_arch": [8]}, "policy_kwargs.net_arch")):
+        with pytest.raises(BaselinesError, match=f"{key} cannot change a resumed run"):
+            train(None, None, overrides={"total_timesteps": 384, **changed}, resume=ckpt, progress=False)
+    resumed = train(None, None, overrides={"total_timesteps": 384, "seed": 0}, resume=ckpt, progress=False)
+    assert resumed["env"] == "tpsm_envs/PlanarBarCarry-v0" and resumed["resumed_at_timesteps"] == 128
+
+
+def test_eval_of_a_trained_model_says_where_its_environment_differs_from_training(models, recwarn):
+    """Found by a review: tpsm-eval took a model's action mode from its run.json, but a model
+    trained at control_dt = 0.002 was evaluated at the default 0.02 without a word. The
+    environment stays the command's (the same for every policy), with a warning."""
+    from baselines.evaluate import evaluate
+
+    trained = json.loads((models["planar"].parent / "run.json").read_text())
+    assert trained["env_kwargs"] == FAST and trained["max_episode_steps"] == 50
+    result = evaluate(models["planar"], "planar", env_kwargs=FAST, max_episode_steps=50)
+    assert result["env_kwargs"] == FAST and not recwarn.list
+    result = evaluate(models["planar"], "planar", max_episode_steps=3)
+    assert result["env_kwargs"] == {} and result["max_episode_steps"] == 3
+    (warning,) = [str(w.message) for w in recwarn.list]
+    assert "was trained with env_kwargs {'control_dt': 0.002} (here {})" in warning
+    assert "max_episode_steps 50 (here 3)" in warning
 
 
 def test_train_refuses_a_folder_with_a_previous_run(ppo_run, tmp_path):
