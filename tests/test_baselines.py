@@ -184,6 +184,7 @@ def test_load_policy_by_name_and_file(models, tmp_path):
 
 
 # --------------------------------------------------------------- evaluation
+@pytest.mark.filterwarnings("ignore:.*was trained with:UserWarning")  # short test episodes, on purpose
 @pytest.mark.parametrize("name", ENVS)
 @pytest.mark.parametrize("kind", ["analytic", "random", "zip"])
 def test_eval_cli_every_policy_type_both_envs(name, kind, models, tmp_path):
@@ -306,6 +307,7 @@ def test_env_kwargs_must_not_repeat_an_own_argument(key, tmp_path, capsys):
 
 
 # ----------------------------------------------------------------- training
+@pytest.mark.filterwarnings("ignore:.*was trained with:UserWarning")  # short test episodes, on purpose
 def test_training_end_to_end(ppo_run, tmp_path):
     """train -> checkpoints, Monitor cost, TensorBoard, evaluation vs analytic -> resume -> evaluate the model."""
     run = json.loads((ppo_run / "run.json").read_text())
@@ -616,6 +618,7 @@ def test_benchmark_dry_run_prints_every_command(tmp_path, capsys):
     assert all("--action-mode reference" in line and "--env puma" in line for line in lines)
 
 
+@pytest.mark.filterwarnings("ignore:.*was trained with:UserWarning")  # short test episodes, on purpose
 def test_benchmark_tables_from_results(models, tmp_path):
     """tabulate(): one row per policy and action mode (agents labelled by algorithm and budget), the budget table."""
     from baselines.benchmark import _git_state, tabulate
