@@ -356,20 +356,46 @@ def test_planar_literal_appendix_breaks_at_full_stretch():
 
 def test_a_stalled_path_is_judged_until_it_stalls():
     """The Appendix with damping (0.001, 0.3) stalls at s = 5.36 (docs/reproduction.md,
-    deviation 2): from ~6.5 s on f_AR stays near 0 and the x-limit and bar angle stay
-    active together to the end of the run, through the paper's 8.7 s. That standstill is
-    not the paper's event, so the check fails; a run cut short while moving has no stall."""
+    deviation 2): f_AR falls from full speed at 6.3 s and stays near 0, and the x-limit and
+    bar angle stay active together to the end of the run, through the paper's 8.7 s. That
+    standstill is not the paper's event, so the check fails; the x-limit reached at 6.02 s,
+    at full speed, still counts. The stall's start does not depend on the run's length, and
+    a run long enough to finish the path (it crawls to the end at 37.3 s) has none."""
     sc = scenarios.make("planar", literal=True, damping=(1e-3, 0.3))
-    tr = simulate(sc, duration=16.0, progress=False)
-    m = metrics(tr)
-    assert tr.t_end is None and m["t_safe_stop"] is None
-    assert 5.5 < m["t_stall"] < 6.6
-    assert float(np.mean(tr.f_ar[tr.t >= m["t_stall"]])) < 0.05
-    assert m["events"]["x_limit_and_bar_angle_last"] <= m["t_stall"]
+    starts = set()
+    for duration in (8.0, 16.0, 30.0):
+        tr = simulate(sc, duration=duration, progress=False)
+        m = metrics(tr)
+        assert tr.t_end is None and m["t_safe_stop"] is None
+        starts.add(m["t_stall"])
+    (t_stall,) = starts
+    assert 6.2 < t_stall < 6.4
+    assert np.all(tr.f_ar[tr.t >= t_stall] < 0.5) and tr.f_ar[tr.t < t_stall][-1] >= 0.5
+    assert 5.9 < m["events"]["x_limit"] < 6.1
+    assert m["events"]["x_limit_and_bar_angle_last"] < t_stall
     got = {c.quantity: c for c in checks(m, sc.band_limit)}
     assert not got["x-limit and bar angle together"].ok
-    # Not a stall: the default run, and a run whose duration ends while the path moves.
+    finished = metrics(simulate(sc, duration=40.0, progress=False))
+    assert finished["t_end"] == pytest.approx(37.33, abs=0.05) and finished["t_stall"] is None
+    # Not a stall either: a run whose duration ends while the path moves.
     assert metrics(simulate("planar", duration=3.0, progress=False))["t_stall"] is None
+
+
+def test_a_run_without_a_tick_to_judge_fails_the_f_ar_check():
+    """Found by a review: a run stopped (or stalled) from its first tick counted as
+    "f_AR < 1 on 100 % of ticks" and passed the 3R check."""
+    import dataclasses
+
+    sc = scenarios.make("planar")
+    tr = simulate(sc, duration=3.0, progress=False)
+    for run in (
+        dataclasses.replace(tr, f_ar=np.zeros_like(tr.f_ar)),  # never leaves f_AR = 0: stalled from t = 0
+        dataclasses.replace(tr, aborted=np.ones_like(tr.aborted), reason="excursion"),  # stopped at tick 0
+    ):
+        m = metrics(run)
+        assert m["frac_f_ar_below_1"] is None
+        check = {c.quantity: c for c in checks(m, sc.band_limit)}["f_AR < 1"]
+        assert not check.ok and check.ours == "no tick before a stop or stall"
 
 
 def test_supervisor_figures_show_each_active_row_and_keep_legends_off_the_data(puma, planar, monkeypatch, tmp_path):

@@ -122,17 +122,16 @@ def _value_at(values: np.ndarray, tr: Trajectory, t: float, live: np.ndarray) ->
 
 
 def _stall_time(tr: Trajectory) -> float | None:
-    """When the path stalled for good [s], or None: a run that neither finished its path
-    nor stopped, and whose path ran at under 5 % of full speed on average (f_AR < 0.05)
-    over at least its last second; the stall starts at the first tick from which that
-    average holds to the end of the run."""
+    """When the path stalled until the end of the run [s], or None: a run that neither
+    finished its path nor stopped, whose f_AR stayed below 0.5 over at least its last
+    second; the stall starts after the last tick at full speed or above half of it."""
     if tr.t_end is not None or len(tr) == 0 or tr.aborted[-1]:
         return None
-    suffix_mean = np.cumsum(tr.f_ar[::-1])[::-1] / np.arange(len(tr), 0, -1)
-    stalled = np.flatnonzero(suffix_mean < 0.05)
-    if stalled.size == 0 or tr.t[-1] - tr.t[stalled[0]] < 1.0:
+    moving = np.flatnonzero(tr.f_ar >= 0.5)
+    start = 0 if moving.size == 0 else int(moving[-1]) + 1
+    if start >= len(tr) or tr.t[-1] - tr.t[start] < 1.0:
         return None
-    return float(tr.t[stalled[0]])
+    return float(tr.t[start])
 
 
 def _live(tr: Trajectory) -> tuple[np.ndarray, float | None, float | None]:
@@ -164,7 +163,8 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         position [m] and angle [rad] error from frame 11, t = 9.09 s, on).
         ``t_safe_stop`` and ``t_stall`` [s] (or None) are when a safe stop latched
         and when the path stalled for good; the paper's timeline (the 3R events
-        and ``frac_f_ar_below_1``) counts only the ticks before them.
+        and ``frac_f_ar_below_1``, None without such ticks) counts only the ticks
+        before them.
     """
     eq = tr.equality
     ineq = ~eq
@@ -178,7 +178,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "max_abs_phi_eq": float(np.abs(tr.phi[:, eq]).max()),
         "max_abs_sigma_eq": float(np.abs(tr.sigma[:, eq]).max()),
         "max_sigma_ineq": float(tr.sigma[:, ineq].max()),
-        "frac_f_ar_below_1": float(np.mean(tr.f_ar[live] < 1.0)) if live.any() else 1.0,
+        "frac_f_ar_below_1": float(np.mean(tr.f_ar[live] < 1.0)) if live.any() else None,
         "t_safe_stop": t_stop,
         "t_stall": t_stall,
         "min_f_ar_after_start": None if after_start is None else float(tr.f_ar[after_start:].min()),
@@ -395,8 +395,8 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             Check(
                 "f_AR",
                 "~1 throughout",
-                f"< 1 on {m['frac_f_ar_below_1']:.1%} of ticks",
-                m["frac_f_ar_below_1"] <= 0.05,
+                _share(m["frac_f_ar_below_1"], "< 1 on "),
+                m["frac_f_ar_below_1"] is not None and m["frac_f_ar_below_1"] <= 0.05,
                 "on at most 5% of ticks (the start ramp is 0.05 s)",
             ),
             Check("max abs qdot_A", "< 4 rad/s", _unit(qa, "rad/s"), qa < 4.0, "< 4 rad/s"),
@@ -441,8 +441,8 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             Check(
                 "f_AR < 1",
                 "most of the time",
-                f"{m['frac_f_ar_below_1']:.1%} of ticks",
-                m["frac_f_ar_below_1"] > 0.5,
+                _share(m["frac_f_ar_below_1"]),
+                m["frac_f_ar_below_1"] is not None and m["frac_f_ar_below_1"] > 0.5,
                 "on more than 50% of ticks",
             ),
             Check(
@@ -477,6 +477,11 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             ),
         ]
     return out
+
+
+def _share(frac: float | None, prefix: str = "") -> str:
+    """A share of ticks, or that none was there to judge (a stop or stall at the start)."""
+    return "no tick before a stop or stall" if frac is None else f"{prefix}{frac:.1%} of ticks"
 
 
 def _three_inequalities_check(m: dict) -> Check:
@@ -756,8 +761,13 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
             lines.append(f"| {_md(q)} | {_md(paper)} | " + " | ".join(cells) + " |")
         lines += [
             "",
-            "The paper's timeline (the events, the tracking errors at its frame instants, the share of ticks "
-            "with f_AR < 1) is judged on the ticks before a safe stop and before the path stalls.",
+            (
+                "The paper's timeline (the events, the tracking errors at its frame instants, the share of ticks "
+                "with f_AR < 1) is judged on the ticks before a safe stop and before the path stalls."
+                if name == "planar"
+                else "The share of ticks with f_AR < 1 is judged on the ticks before a safe stop and before "
+                "the path stalls."
+            ),
             "",
             "| run | path end | safe stop | path stalled | checks passed |",
             "| --- | --- | --- | --- | --- |",
