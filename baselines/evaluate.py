@@ -285,7 +285,7 @@ def _video_env(env: gym.Env, folder: Path, prefix: str) -> gym.Env:
 
 
 def _warn_if_not_as_trained(
-    spec: str, trained: dict[str, Any], env_kwargs: dict[str, Any] | None, max_episode_steps: int | None
+    spec: str, env_id: str, trained: dict[str, Any], env_kwargs: dict[str, Any] | None, max_episode_steps: int | None
 ) -> None:
     """Warn where the evaluation's environment settings differ from those the model was
     trained with (its sidecar): another control_dt changes what an action does, another
@@ -295,9 +295,10 @@ def _warn_if_not_as_trained(
     own_kwargs = dict(trained.get("env_kwargs") or {})
     if "env_kwargs" in trained and dict(env_kwargs or {}) != own_kwargs:
         differ.append(f"env_kwargs {own_kwargs} (here {dict(env_kwargs or {})})")
-    own_steps = trained.get("max_episode_steps")
-    if "max_episode_steps" in trained and max_episode_steps != own_steps:
-        differ.append(f"max_episode_steps {own_steps} (here {max_episode_steps})")
+    registered = gym.spec(env_id).max_episode_steps  # what None means, on both sides
+    own_steps = trained.get("max_episode_steps") or registered
+    if "max_episode_steps" in trained and (max_episode_steps or registered) != own_steps:
+        differ.append(f"max_episode_steps {own_steps} (here {max_episode_steps or registered})")
     if differ:
         warnings.warn(f"{spec} was trained with " + " and ".join(differ), stacklevel=3)
 
@@ -369,7 +370,7 @@ def evaluate(
             trained_on = loaded.metadata.get("env")
             if trained_on and trained_on != env_id:
                 raise BaselinesError(f"{spec} was trained on {trained_on}, not {env_id}")
-            _warn_if_not_as_trained(spec, loaded.metadata, env_kwargs, max_episode_steps)
+            _warn_if_not_as_trained(spec, env_id, loaded.metadata, env_kwargs, max_episode_steps)
     if action_mode is None:
         space = getattr(loaded, "action_space", None)
         if isinstance(loaded, SB3Policy):

@@ -518,7 +518,7 @@ def train(
         raise BaselinesError("give --algo and --env (or --resume a model)")
     config = load_config(algo, env, config_path, overrides, base=base)
     if resume_path is not None:
-        _refuse_fixed_on_resume(config, base, overrides, resume_path)
+        _refuse_fixed_on_resume(config, saved, overrides, resume_path)
     name = short_name(config["env"])
     if out is None:
         out = (
@@ -558,18 +558,23 @@ def train(
         raise
 
 
-def _refuse_fixed_on_resume(config: dict, base: dict | None, overrides: dict, resume_path: Path) -> None:
-    """A resumed run keeps its seed and its network: --seed or a policy_kwargs setting that
-    differs from the run's own would be recorded in config.yaml and run.json but not applied."""
+def _refuse_fixed_on_resume(config: dict, saved: dict | None, overrides: dict, resume_path: Path) -> None:
+    """A resumed run keeps its seed and its network: a seed or policy_kwargs other than the
+    run's own (from --seed, --set or --config) would be recorded in config.yaml and run.json
+    but not applied. ``saved``: the run's config.yaml (None: only --seed / --set are known
+    to change them, and are refused)."""
     for key in ("seed", "policy_kwargs"):
-        given = [k for k in overrides if k == key or k.startswith(f"{key}.")]
-        if not given:
-            continue
-        if base is not None and key in base and config[key] == base[key]:
-            continue  # the run's own value, given again
+        if saved is not None and key in saved:
+            if config[key] == saved[key]:
+                continue
+            given = f"{key} {config[key]!r} (the run's: {saved[key]!r})"
+        else:
+            named = [k for k in overrides if k == key or k.startswith(f"{key}.")]
+            if not named:
+                continue
+            given = named[0]
         raise BaselinesError(
-            f"{given[0]} cannot change a resumed run ({resume_path} keeps its own {key}); "
-            "start a new run to use another"
+            f"{given} cannot change a resumed run ({resume_path} keeps its own {key}); start a new run to use another"
         )
 
 

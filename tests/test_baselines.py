@@ -457,9 +457,22 @@ def test_an_interrupted_run_resumes_and_keeps_its_seed_and_network(tmp_path):
     train("ppo", "planar", overrides=overrides, out=tmp_path, progress=False)
     (tmp_path / "run.json").unlink()  # as after an interrupt
     ckpt = tmp_path / "checkpoints" / "model_128_steps.zip"
-    for changed, key in (({"seed": 5}, "seed"), ({"policy_kwargs.net_arch": [8]}, "policy_kwargs.net_arch")):
-        with pytest.raises(BaselinesError, match=f"{key} cannot change a resumed run"):
+    for changed, words in (
+        ({"seed": 5}, r"seed 5 \(the run's: 0\)"),
+        (
+            {"policy_kwargs.net_arch": [8]},
+            r"policy_kwargs \{'net_arch': \[8\]\} \(the run's: \{'net_arch': \[64, 64\]\}\)",
+        ),
+    ):
+        with pytest.raises(BaselinesError, match=f"^{words} cannot change a resumed run"):
             train(None, None, overrides={"total_timesteps": 384, **changed}, resume=ckpt, progress=False)
+    other = tmp_path / "other.yaml"  # --config with another seed and network: refused too
+    other.write_text("seed: 3\npolicy_kwargs:\n  net_arch: [16]\n")
+    with pytest.raises(BaselinesError, match=r"^seed 3 \(the run's: 0\) cannot change a resumed run"):
+        train(None, None, config_path=other, overrides={"total_timesteps": 384}, resume=ckpt, progress=False)
+    other.write_text("seed: 0\npolicy_kwargs:\n  net_arch: [64, 64]\n")  # its own seed and network (configs/ppo.yaml)
+    resumed = train(None, None, config_path=other, overrides={"total_timesteps": 320}, resume=ckpt, progress=False)
+    assert resumed["seed"] == 0 and resumed["resumed_at_timesteps"] == 128
     resumed = train(None, None, overrides={"total_timesteps": 384, "seed": 0}, resume=ckpt, progress=False)
     assert resumed["env"] == "tpsm_envs/PlanarBarCarry-v0" and resumed["resumed_at_timesteps"] == 128
 
@@ -479,6 +492,14 @@ def test_eval_of_a_trained_model_says_where_its_environment_differs_from_trainin
     (warning,) = [str(w.message) for w in recwarn.list]
     assert "was trained with env_kwargs {'control_dt': 0.002} (here {})" in warning
     assert "max_episode_steps 50 (here 3)" in warning
+    # None is the registered limit, 1000, on either side: no warning for the same limit.
+    recwarn.clear()
+    default = dict(trained, max_episode_steps=None)
+    from baselines.evaluate import _warn_if_not_as_trained
+
+    _warn_if_not_as_trained("m.zip", "tpsm_envs/PlanarBarCarry-v0", default, FAST, 1000)
+    _warn_if_not_as_trained("m.zip", "tpsm_envs/PlanarBarCarry-v0", dict(trained, max_episode_steps=1000), FAST, None)
+    assert not recwarn.list
 
 
 def test_train_refuses_a_folder_with_a_previous_run(ppo_run, tmp_path):

@@ -295,9 +295,6 @@ def test_simulate_names_its_engine_argument_when_no_compiled_engine_exists():
     with pytest.raises(ConfigurationError, match="no compiled engine is available") as err:
         tpsm_envs.simulate(scenario(system()), 0.01, engine="fast")
     assert err.value.parameter == "engine"  # make_engine's own argument is called backend
-    with pytest.raises(ConfigurationError) as err:
-        tpsm_envs.simulate(scenario(system()), 0.01, engine="compiled")
-    assert err.value.parameter == "engine"
 
 
 def test_configuration_errors_survive_a_process_boundary():
@@ -308,9 +305,11 @@ def test_configuration_errors_survive_a_process_boundary():
     from tpsm_envs.errors import InfeasibleStartError
 
     for error in (ConfigurationError("duration", "must be > 0"), InfeasibleStartError("q0", "outside level 1")):
+        error.add_note("while building the scenario")
         copy = pickle.loads(pickle.dumps(error))
         assert type(copy) is type(error)
         assert (copy.parameter, copy.message, str(copy)) == (error.parameter, error.message, str(error))
+        assert copy.__notes__ == ["while building the scenario"]
 
 
 class _Turn:

@@ -33,9 +33,10 @@ class ConfigurationError(TpsmError, ValueError):
         super().__init__(f"{parameter}: {message}")
 
     def __reduce__(self):
-        # Rebuilt from both arguments, so that the error crosses a process boundary
-        # (a multiprocessing pool's worker) instead of failing to unpickle there.
-        return type(self), (self.parameter, self.message)
+        # Rebuilt from both arguments (and with its attributes and notes), so that the
+        # error crosses a process boundary (a multiprocessing pool's worker) instead of
+        # failing to unpickle there.
+        return type(self), (self.parameter, self.message), self.__dict__
 
 
 class InfeasibleStartError(ConfigurationError):
