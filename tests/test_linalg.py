@@ -268,3 +268,11 @@ def test_priority_solve_rejects_bad_input():
         priority_solve([(np.ones(3), np.zeros(1))])
     with pytest.raises(ValueError, match=r"^damping: give one value or one per level \(2\), got \[0.1, 0.1, 0.1\]$"):
         priority_solve([(np.eye(3), np.zeros(3)), (np.eye(3), np.zeros(3))], damping=[0.1, 0.1, 0.1])
+
+
+def test_pinv_with_zero_tolerance_drops_exact_zero_singular_values():
+    """rtol = 0 treats singular values at or below 0 as zero (the docstring's rule),
+    instead of inverting an exact zero into inf (a mutation audit: `>` vs `>=`)."""
+    p = pinv(np.array([[2.0, 0.0], [0.0, 0.0]]), rtol=0.0)
+    assert np.all(np.isfinite(p))
+    np.testing.assert_array_equal(p, [[0.5, 0.0], [0.0, 0.0]])

@@ -402,17 +402,21 @@ def test_nonfinite_state_gives_reason_nonfinite_and_a_finite_brake_command(where
     assert info.aborted and info.reason == "nonfinite" and info.sdot == 0.0 and state.s == s
 
 
-def test_excursion_beyond_max_excursion_aborts():
-    """A level-1 phi beyond 10 bands (0.05 for the planar case) with a feasible level 1."""
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_excursion_beyond_max_excursion_aborts(side):
+    """A level-1 phi beyond 10 bands (0.05 for the planar case) with a feasible level 1.
+    An equality counts on either side (|phi|): the bar-length row at phi = -0.2 is as far
+    out as at +0.2 (a mutation audit found only the + side tested)."""
     sc = scenarios.make("planar")
     sup = sc.supervisor
     assert sup.config.max_excursion == pytest.approx(10 * 5e-4 * 10.0)
     rows = sup.level1.rows(sup.context(sc.q0, np.zeros(6), 0.0))
+    assert rows.equality[0]
     g = rows.lg[0] / 0.1  # bar length
-    qd = g * (0.2 / 0.1) / (g @ g)  # phi_bar = 0.2 (sigma = 0)
+    qd = side * g * (0.2 / 0.1) / (g @ g)  # phi_bar = +-0.2 (sigma = 0)
     state = sup.initial_state(sc.q0, qd, check=False)
     info = sup.tick(state, sc.q0, qd)
-    assert info.phi[0] == pytest.approx(0.2, abs=1e-9)
+    assert info.phi[0] == pytest.approx(side * 0.2, abs=1e-9)
     assert info.aborted and info.reason == AbortReason.EXCURSION == "excursion"
     assert info.level1_residual < 1e-3 * 10.0  # level 1 itself was met
     # Without the excursion check the same tick runs normally.

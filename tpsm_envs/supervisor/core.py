@@ -728,9 +728,7 @@ class Supervisor:
         else:
             sign = np.where(eq, np.sign(rows.phi), 1.0)
         amplitude = self._amplitude(drift, sign)
-        lams = (
-            self.damping[: 1 + len(lower)] if len(lower) < self.damping.size else self.damping[[0] + [-1] * len(lower)]
-        )
+        lams = self.damping[: 1 + len(lower)]  # the brake's one lower level takes level 2's damping
         base = active
         # With predictive switching, a first pass adds every entering row at once. If that
         # set cannot be met (its rows dependent, with conflicting targets), a second pass adds

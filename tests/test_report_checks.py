@@ -1,0 +1,216 @@
+"""The reproduction report's own logic, on runs with known answers.
+
+`tpsm_envs.reproduce.metrics` and `checks` turn a run into the headline numbers and
+the pass/fail verdicts of `report.md`. The tests in test_reproduction.py judge real
+paper runs, which sit far from most thresholds; these pin the rules themselves
+(found by a mutation audit: a check's threshold could be loosened 2-10x, the stall rule
+or an equality's magnitude changed, without any test failing). Each takes a short run
+or a hand-built metrics dict, moves one quantity just past a rule, and asserts that
+exactly that verdict changes.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tpsm_envs import simulate
+from tpsm_envs.reproduce import _at, checks, metrics
+
+BAND = 0.01
+LIMIT = 1.05 * BAND
+
+
+@pytest.fixture(scope="module")
+def short_planar():
+    """3 s of the paper's 3R run: the path neither finished nor stopped."""
+    tr = simulate("planar", duration=3.0, progress=False)
+    assert tr.t_end is None and not tr.aborted[-1]
+    return tr
+
+
+def _with_f_ar(tr, f_ar):
+    return dataclasses.replace(tr, f_ar=np.asarray(f_ar, dtype=float))
+
+
+def test_stall_starts_after_the_last_tick_at_exactly_half_speed(short_planar):
+    """R1 (f_ar >= 0.5 -> > 0.5): a tick at exactly f_AR = 0.5 still counts as moving."""
+    tr = short_planar
+    i = int(np.searchsorted(tr.t, 1.0))
+    f = np.where(np.arange(len(tr)) < i, 1.0, 0.2)
+    f[i] = 0.5
+    assert metrics(_with_f_ar(tr, f))["t_stall"] == pytest.approx(float(tr.t[i + 1]))
+
+
+def test_a_slowdown_shorter_than_one_second_at_the_end_is_no_stall(short_planar):
+    """R3 (< 1.0 -> < 0.5): the stall must last at least the run's last second."""
+    tr = short_planar
+    t_end = float(tr.t[-1])
+    short = np.where(tr.t < t_end - 0.7, 1.0, 0.2)
+    long = np.where(tr.t < t_end - 1.2, 1.0, 0.2)
+    assert metrics(_with_f_ar(tr, short))["t_stall"] is None
+    i = int(np.flatnonzero(long < 0.5)[0])
+    assert metrics(_with_f_ar(tr, long))["t_stall"] == pytest.approx(float(tr.t[i]))
+
+
+def test_a_safe_stop_is_timed_at_its_first_tick_and_is_no_stall(short_planar):
+    """R7 (t_safe_stop from the last aborted tick) and R4 (no `aborted[-1]` guard in
+    _stall_time): a run that latched a safe stop at t = 1 s and then sat at f_AR = 0 for
+    2 s reports the stop at 1 s and no stall."""
+    tr = short_planar
+    i = int(np.searchsorted(tr.t, 1.0))
+    stopped = np.arange(len(tr)) >= i
+    run = dataclasses.replace(tr, aborted=stopped, f_ar=np.where(stopped, 0.0, 1.0), reason="excursion")
+    m = metrics(run)
+    assert m["t_safe_stop"] == pytest.approx(float(tr.t[i]))
+    assert m["t_stall"] is None
+    assert m["aborted"] and m["frac_f_ar_below_1"] == 0.0
+
+
+def test_equality_extremes_are_taken_in_magnitude(short_planar):
+    """R8 (max_abs_phi_eq = max phi instead of max |phi|): an equality row far on the
+    negative side is as much a violation as one on the positive side."""
+    tr = short_planar
+    j = int(np.flatnonzero(tr.equality)[0])
+    phi, sigma = tr.phi.copy(), tr.sigma.copy()
+    phi[len(tr) // 2, j] = -1.0
+    sigma[len(tr) // 2, j] = -1.0
+    m = metrics(dataclasses.replace(tr, phi=phi, sigma=sigma))
+    assert m["max_abs_phi_eq"] == 1.0
+    assert m["max_abs_sigma_eq"] == 1.0
+
+
+def passing_puma():
+    """PUMA metrics that meet every check, at its thresholds where it has one."""
+    return {
+        "scenario": "puma",
+        "band": BAND,
+        "max_phi_ineq": 0.0,
+        "max_sigma_ineq": 0.0,
+        "reason": "",
+        "aborted": False,
+        "max_abs_qdot": [3.0, 1.5],
+        "e0": [0.0] * 6,
+        "max_abs_phi_eq": BAND,
+        "max_abs_sigma_eq": 1e-3,
+        "active_intervals": {"collision": [[1.8, 3.0], [4.0, 8.2]], "bar_tilt": [[4.4, 5.8]]},
+        "max_abs_e_gamma": 0.5,
+        "t_end": 10.0,
+        "frac_f_ar_below_1": 0.01,
+        "max_active_inequalities": 3,
+        "max_active_level1": 9,
+    }
+
+
+def ok(m):
+    """Each check's verdict by its quantity."""
+    return {c.quantity: c.ok for c in checks(m, LIMIT)}
+
+
+def test_the_passing_puma_metrics_pass_every_check():
+    assert all(ok(passing_puma()).values())  # R17: the collision check spans first start..last end
+
+
+@pytest.mark.parametrize(
+    "field, value, quantity",
+    [
+        ("max_phi_ineq", 0.5 * (BAND + LIMIT), None),  # R14: above the band, within band_limit: passes
+        ("max_phi_ineq", LIMIT + 1e-4, "max phi_1 (inequalities)"),
+        ("max_sigma_ineq", 1e-7, "max sigma_1 (inequalities)"),  # R15
+        ("e0", [2e-4] + [0.0] * 5, "e(0)"),  # R16
+        ("active_intervals", {"collision": [[1.8, 8.6]], "bar_tilt": [[4.4, 5.8]]}, "collision constraints active"),
+        ("max_abs_e_gamma", 0.55, "e_gamma (the paper's yaw) stops growing at"),  # R19
+        ("t_end", 10.5, "path end (full speed)"),  # R20
+        ("frac_f_ar_below_1", 0.1, "f_AR"),  # R21
+        ("max_abs_qdot", [3.0, 2.5], "max abs qdot_B"),  # R23
+        ("max_active_inequalities", 2, "active inequalities at once"),  # R24
+        ("max_active_level1", 8, "active level-1 rows at once"),  # R25
+    ],
+)
+def test_each_puma_threshold_is_tight(field, value, quantity):
+    m = copy.deepcopy(passing_puma())
+    m[field] = value
+    got = ok(m)
+    if quantity is None:  # above the band, within its 5 % tolerance: passes
+        assert all(got.values())
+        return
+    assert not got[quantity]
+    assert all(v for q, v in got.items() if q != quantity)
+
+
+def test_active_intervals_list_the_inequality_groups_only(short_planar):
+    """R10: equality groups (the bar length) have no active intervals in metrics."""
+    tr = short_planar
+    m = metrics(tr)
+    ineq = {g for g, sl in tr.groups.items() if not np.all(tr.equality[sl])}
+    assert set(m["active_intervals"]) == ineq and ineq != set(tr.groups)
+
+
+def test_the_last_tick_is_an_instant_the_run_reached(short_planar):
+    """R13: _at(t) of the last tick's time is the last tick, not None."""
+    tr = short_planar
+    assert _at(tr, float(tr.t[-1])) == len(tr) - 1
+    assert _at(tr, float(tr.t[-1]) + 1.0) is None
+
+
+def passing_planar():
+    """3R metrics that meet every check."""
+    return {
+        "scenario": "planar",
+        "band": BAND,
+        "max_phi_ineq": 0.0,
+        "max_sigma_ineq": 0.0,
+        "reason": "",
+        "aborted": False,
+        "max_abs_qdot": [5.0, 5.0],
+        "e0": [-0.1, -0.2, 0.0],
+        "max_abs_phi_eq": BAND,
+        "max_abs_sigma_eq": BAND,
+        "t_end": 9.7,
+        "frac_f_ar_below_1": 0.6,
+        "max_active_inequalities": 3,
+        "max_active_level1": 5,
+        "active_intervals": {},
+        "events": {
+            "error_at_0.35": 0.005,
+            "error_at_1.0": 0.2,
+            "error_at_2.5": 0.005,
+            "error_at_3.7": 0.2,
+            "y_limit_both_end_effectors": 5.45,
+            "x_limit": 6.9,
+            "x_limit_any_link_end": 6.8,
+            "x_limit_and_bar_angle": 8.0,
+            "x_limit_and_bar_angle_last": 8.7,
+            "bar_angle_longest_interval": [7.0, 9.0],
+        },
+    }
+
+
+def test_the_passing_planar_metrics_pass_every_check():
+    assert all(ok(passing_planar()).values())
+
+
+@pytest.mark.parametrize(
+    "field, value, quantities",
+    [
+        ("events.error_at_0.35", 0.015, ["initial error removed by"]),  # R26
+        ("events.y_limit_both_end_effectors", 6.0, ["y-limit, both end-effectors"]),  # R27
+        ("events.x_limit_and_bar_angle_last", 8.1, ["x-limit and bar angle together"]),  # R28
+        ("events.bar_angle_longest_interval", [7.0, 9.6], ["bar-angle limit hit"]),  # R29
+        ("events.x_limit_and_bar_angle", 6.9, ["event order y -> x -> x+angle -> end"]),  # R30: ties are no order
+        ("max_abs_sigma_eq", 1.02 * BAND, ["bar-length error, abs sigma_1,R"]),  # R31: the band, no tolerance
+        ("max_abs_qdot", [31.0, 5.0], ["joint speeds bounded"]),  # R32
+        ("e0", [-0.1, -0.2, 0.005], ["e(0)"]),  # R33
+    ],
+)
+def test_each_planar_threshold_is_tight(field, value, quantities):
+    m = copy.deepcopy(passing_planar())
+    if field.startswith("events."):
+        m["events"][field[len("events.") :]] = value
+    else:
+        m[field] = value
+    got = ok(m)
+    assert {q for q, v in got.items() if not v} == set(quantities)
