@@ -558,6 +558,42 @@ def test_reward_terms_sum_and_follow_the_formula(env_id):
         s_prev = info["s"]
 
 
+def test_the_intervention_term_is_weighted_by_the_step_length_while_the_shield_acts():
+    """The formula test above may never see the shield act in its random steps; here a
+    2 rad/s joint-speed limit meets the start, so f_int > 0 on some steps, and the term is
+    -intervention_weight * f_int * dt there too (a mutation audit: without the dt it passed)."""
+    env = make(
+        "tpsm_envs/PlanarBarCarry-v0",
+        action_mode="speed",
+        control_dt=0.02,
+        intervention_weight=2.0,
+        scenario_overrides={"qdot_max": 2.0},
+    )
+    env.reset(seed=0)
+    acted = 0
+    for _ in range(60):
+        _, _, terminated, _, info = env.step(np.ones(1, dtype=np.float32))
+        f_int = info["cost_terms"]["intervention"]
+        dt = info["ticks"] * env.unwrapped.engine.sample_time
+        assert info["reward_terms"]["intervention"] == pytest.approx(-2.0 * f_int * dt, rel=1e-12, abs=1e-15)
+        acted += f_int > 0
+        assert not terminated
+    assert acted > 0
+
+
+def test_a_safe_stop_inside_the_band_still_costs_a_violation():
+    """A stop that latches with every row inside the band (level1_infeasible, max_excess 0:
+    a level-1 tolerance no solve can meet) counts as a violation, as the environments'
+    "Cost" docstring says of every safe stop (a mutation audit: dropping the stop from the rule passed)."""
+    env = make("tpsm_envs/PlanarBarCarry-v0", scenario_overrides={"level1_tolerance": 1e-15})
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    _, _, terminated, _, info = env.step(env.action_space.sample())
+    assert terminated and info["shield"]["reason"] == "level1_infeasible"
+    assert info["shield"]["max_excess"] == 0.0
+    assert info["cost_terms"]["violation"] == 1.0 and info["cost"] >= 1.0
+
+
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_info_reports_the_shield(env_id):
     env = make(env_id)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from tpsm_envs import simulate
-from tpsm_envs.reproduce import _at, checks, metrics
+from tpsm_envs.reproduce import _at, checks, metrics, paper_frame_times
 
 BAND = 0.01
 LIMIT = 1.05 * BAND
@@ -214,3 +214,69 @@ def test_each_planar_threshold_is_tight(field, value, quantities):
         m[field] = value
     got = ok(m)
     assert {q for q, v in got.items() if not v} == set(quantities)
+
+
+def test_a_safe_stop_fails_the_safe_stop_check(short_planar):
+    """R43: the 'safe stop' verdict is False for a run that latched a safe stop."""
+    tr = short_planar
+    ok = {c.quantity: c.ok for c in checks(metrics(tr), LIMIT)}
+    assert ok["safe stop"] is True
+    stopped = np.arange(len(tr)) >= len(tr) // 2
+    run = dataclasses.replace(tr, aborted=stopped, f_ar=np.where(stopped, 0.0, 1.0), reason="excursion")
+    ok = {c.quantity: c.ok for c in checks(metrics(run), LIMIT)}
+    assert ok["safe stop"] is False
+
+
+def test_frame_times_are_kept_in_time_order(short_planar):
+    """R38: events found out of order (frame 9's before frame 8's) still give non-decreasing instants."""
+    tr = short_planar
+    m = metrics(tr)
+    ev = dict(m["events"])
+    ev.update(
+        {
+            "y_limit_both_end_effectors": 2.0,
+            "error_zero_after_y_limit": 1.0,
+            "x_limit": 2.5,
+            "x_limit_and_bar_angle_last": 2.8,
+        }
+    )
+    times, _ = paper_frame_times(tr, {**m, "events": ev})
+    assert np.all(np.diff(times) >= 0.0)
+    assert times[8] == times[7]  # frame 9 waits for frame 8
+
+
+def test_error_zero_again_waits_until_no_y_row_is_active(short_planar):
+    """R34: frame 9's 'tracking error zero again' needs |e_xy| <= 1 cm AND no y_min row active."""
+    tr = short_planar
+    ymin = tr.groups["y_min"]
+    n = len(tr)
+    i, j, k = n // 4, n // 4 + 20, n // 2  # both end effectors at y_min from i; error zero from j; y rows free from k
+    active = tr.active.copy()
+    active[:, ymin] = False
+    active[i:k, ymin.start + 2] = True
+    active[i:k, ymin.start + 5] = True
+    e = tr.e.copy()
+    e[:j, :2] = 0.1
+    e[j:, :2] = 0.0
+    ev = metrics(dataclasses.replace(tr, active=active, e=e))["events"]
+    assert ev["y_limit_both_end_effectors"] == pytest.approx(float(tr.t[i]))
+    assert ev["error_zero_after_y_limit"] == pytest.approx(float(tr.t[k]))
+
+
+def test_puma_error_after_the_obstacle_counts_every_position_axis():
+    """R42: max_abs_e_after_obstacle[0] is over x, y AND z."""
+    tr = simulate("puma", duration=9.2, progress=False)
+    i = int(np.searchsorted(tr.t, 9.1))
+    e = tr.e.copy()
+    e[i:, 2] = 0.3  # a z error after frame 11 only
+    m = metrics(dataclasses.replace(tr, e=e))
+    assert m["max_abs_e_after_obstacle"][0] == pytest.approx(0.3)
+
+
+def test_min_f_ar_after_start_skips_the_first_tenth_of_a_second(short_planar):
+    """R48: min_f_ar_after_start is the minimum from t = 0.1 s on (the ramp from rest would set it)."""
+    tr = short_planar
+    m = metrics(tr)
+    i = int(np.searchsorted(tr.t, 0.1))
+    assert m["min_f_ar_after_start"] == pytest.approx(float(tr.f_ar[i:].min()))
+    assert m["min_f_ar_after_start"] > float(tr.f_ar.min())  # the ramp up from rest is not counted

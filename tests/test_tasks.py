@@ -207,3 +207,16 @@ def test_switching_law_reaches_the_surface_in_finite_time_then_slides():
     assert np.min(after) < -0.5 * ts * u2 and np.max(after) > 0.0  # two-sided chattering
     pred = e[first] * np.exp(-(t[first:] - t[first]) / k21)
     assert np.max(np.abs(e[first:] - pred)) <= np.max(np.abs(after)) * 1.05
+
+
+def test_path_step_of_a_wrapping_angle_is_the_short_way_round():
+    """An angular entry that crosses +-pi (a jump of nearly 2 pi) steps the short way
+    round; position entries are never wrapped (a mutation audit: a 2 pi threshold passed)."""
+    from tpsm_envs import scenarios
+
+    tracking = scenarios.make("planar").supervisor.tracking  # angular = (False, False, True)
+    prev = np.array([0.5, -0.25, np.pi - 0.01])
+    now = np.array([0.75, -0.5, -np.pi + 0.02])  # +0.03 rad across the wrap
+    np.testing.assert_allclose(tracking.path_step(now, prev), [0.25, -0.25, 0.03], atol=1e-12)
+    np.testing.assert_allclose(tracking.path_step(prev, now), [-0.25, 0.25, -0.03], atol=1e-12)
+    np.testing.assert_allclose(tracking.path_step(np.array([5.0, 0, 0]), np.array([0.0, 0, 0])), [5.0, 0, 0])
