@@ -468,6 +468,27 @@ def test_sinusoidal_disturbance_is_bounded_and_as_specified():
     assert err.value.parameter == "disturbance"
 
 
+@pytest.mark.parametrize(
+    ("build", "parameter"),
+    [
+        (lambda rng: SinusoidalDisturbance(1.0, (1.0,), (0.0,)), "disturbance.amplitude"),  # not a sequence
+        (lambda rng: SinusoidalDisturbance(None, None, None), "disturbance.amplitude"),
+        (lambda rng: SinusoidalDisturbance((1.0,), (1e308,), (0.0,)), "disturbance.frequency"),  # 2 pi f overflows
+        (lambda rng: SinusoidalDisturbance.random(6, 1.0, rng, max_frequency=float("nan")), "max_frequency"),
+        (lambda rng: SinusoidalDisturbance.random(6, 1.0, rng, max_frequency=0.1), "max_frequency"),  # < 0.2 Hz
+        (lambda rng: SinusoidalDisturbance.random(6, "1", rng), "disturbance_amplitude"),
+        (lambda rng: SinusoidalDisturbance.random(-1, 1.0, rng), "n"),
+        (lambda rng: SinusoidalDisturbance.random(True, 1.0, rng), "n"),
+    ],
+)
+def test_disturbance_errors_name_the_parameter(build, parameter):
+    """Found by a review: these raised TypeError, OverflowError or NumPy's ValueError, and a
+    frequency of 1e308 passed, to give a NaN d_c on the first tick."""
+    with pytest.raises(ConfigurationError) as err:
+        build(np.random.default_rng(0))
+    assert err.value.parameter == parameter
+
+
 def test_level_1_holds_under_a_bounded_disturbance():
     """Eq. (5) with ``d_c = 2 sin(2 pi t)`` rad/s^2 on every joint, 1.5 s of the
     planar task (the initial transient and the approach to the stretched arms):

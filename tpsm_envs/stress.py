@@ -27,7 +27,7 @@ and ``"adversarial"`` (full speed, and the set-point offset that pushes the
 level-1 inequality row with the largest ``phi``, i.e. the smallest margin,
 towards its limit: the offset direction ``d = (J_pq^+)^T L_g phi_i`` maximises
 the first-order increase of that row's ``phi`` through the level-2 motion
-``dq = J_pq^+ d``; scaled to a vertex of the box).
+``dq = J_pq^+ d``; scaled so that its largest entry is +-1, on a face of the box).
 
 The disturbance settings (:data:`DISTURBANCES`): ``"none"``; ``"bounded"``,
 a random sinusoidal ``d_c`` (eq. 5) small enough for eq. (20): with the
@@ -914,8 +914,19 @@ def _reasons(s: dict[str, Any]) -> str:
     return ", ".join(f"{k} {v}" for k, v in s["aborts_by_reason"].items()) or "0"
 
 
+def _raised(s: dict[str, Any]) -> str:
+    """A setting's raised-amplitude cell; "not recorded" for a report written before the
+    amplitude was counted (57aef45; benchmarks/results/stress.json is one)."""
+    if "raised_steps" not in s:
+        return "not recorded"
+    return f"{s['raised_steps']:,} ({s['raised_episodes']:,}), {s['peak_amplitude']:.3g}"
+
+
 def format_report(report: dict[str, Any]) -> str:
-    """The report's tables as plain text (Markdown pipes), for the terminal and docs/reliability.md."""
+    """The report's tables as plain text (Markdown pipes), for the terminal and docs/reliability.md.
+
+    Also reads the reports of earlier versions (the committed ``benchmarks/results/stress*.json``).
+    """
     short = {v: k for k, v in ENV_ALIASES.items()}
     lines = [
         "| env | episodes | rejected starts | steps | ticks | excursion steps (episodes) | worst excess | "
@@ -943,7 +954,7 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(
             f"| {short.get(s['env_id'], s['env_id'])} | {s['disturbance']} | {s['policy']} | {s['episodes']:,} | "
             f"{s['steps']:,} | {s['excursion_steps']:,} | {_fmt(s['worst_excess'])} | {s['disturbed_band_steps']:,} | "
-            f"{s['raised_steps']:,} ({s['raised_episodes']:,}), {s['peak_amplitude']:.3g} | {_reasons(s)} |"
+            f"{_raised(s)} | {_reasons(s)} |"
         )
     lines += ["", "| env | mode | episodes | steps | excursion steps | aborts by reason |", "|---|---|---|---|---|---|"]
     for s in report["by_mode"]:
