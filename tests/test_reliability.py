@@ -40,7 +40,7 @@ from helpers import ConstantPath, moved_starts, neutral, run_closed_loop, run_un
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import tpsm_envs  # noqa: F401  (registration)
+import tpsm_envs
 from tpsm_envs import scenarios
 from tpsm_envs.backends import make_engine
 from tpsm_envs.engine import Recorder, ReferenceEngine
@@ -729,8 +729,10 @@ def test_a_sphere_moving_into_the_bar_stops_before_contact():
 
     Bounds: the stop latches no later than the first tick whose phi passes the excursion limit
     (N = 0), within 0.4 s (2,000 ticks; the sphere needs 0.15 s to reach the still bar's margin);
-    no collision row's sigma is ever > 0 (no contact, before or while braking); the joints come to
-    rest within :func:`rest_ticks`.
+    no collision row's sigma is > 0 before the stop (no contact); the brake then stops the robots
+    ("the robots must be stopped", Section 5.3.1): it keeps no row of the moving sphere, the joints
+    slow down, the bar's rows stay within a few bands, and the joints come to rest within
+    :func:`rest_ticks`. The sphere, which keeps rising, then reaches the stopped bar's margin.
     """
     kwargs = {"obstacle_center": (0.51, 1.11, -0.3), "obstacle_velocity": (0.0, 0.0, 3.0), "R_so": 0.1}
     held = scenarios.make("puma", **kwargs)
@@ -748,13 +750,34 @@ def test_a_sphere_moving_into_the_bar_stops_before_contact():
     beyond = np.flatnonzero(limit_excess(eng, arr["phi"]) > sc.params.excursion_limit)
     assert beyond.size == 0 or latched <= beyond[0]
     collision = sc.supervisor.level1.groups["collision"]
-    assert np.max(arr["sigma"][:, collision]) < 0.0
+    assert np.max(arr["sigma"][: latched + 1, collision]) < 0.0
     cfg = sc.supervisor.config
     limit = rest_ticks(float(np.max(np.abs(eng.qdot))), sc.sample_time, cfg.brake_gain, cfg.stop_speed)
     rec2 = Recorder(limit, eng.n, eng.k, eng.m)
     after = eng.run(limit, recorder=rec2, until_stopped=True)
     assert after.stopped and np.all(np.isfinite(rec2.arrays()["qddot"]))
-    assert np.max(rec2.arrays()["sigma"][:, collision]) < 0.0
+    speed = np.linalg.norm(np.concatenate([arr["qdot"][latched:], rec2.arrays()["qdot"]]), axis=1)
+    # Slower on every tick down to the rigid rows' chatter (~0.1 rad/s), never above the stop's speed.
+    assert np.max(speed) <= speed[0] and np.all(np.diff(speed)[speed[1:] > 0.5] <= 1e-12)
+    assert not np.any(arr["active"][latched + 1 :, collision]) and not np.any(rec2.arrays()["active"][:, collision])
+    eq = sc.supervisor.level1.rows(sc.supervisor.context(eng.q, eng.qdot, 0.0)).equality
+    assert np.max(np.abs(rec2.arrays()["sigma"][:, eq])) < 5 * sc.params.band
+
+
+@pytest.mark.parametrize("engine", ["reference", "fast"])
+def test_after_a_stop_the_brake_does_not_chase_a_fast_obstacle(engine):
+    """A sphere rising into the still PUMA bar at 30 m/s (found by a review): the stop latches at
+    0.06 s with the joints at 19 rad/s. A brake that kept the sphere's rows chased it, up to
+    91 rad/s with commands of 16,000 rad/s^2, and gave up the bar's rows, which reached 3.4. The
+    brake keeps no moving row: the joints slow down from the stop on and the bar holds."""
+    sc = scenarios.make("puma", obstacle_center=(0.51, 1.11, -3.5), obstacle_velocity=(0.0, 0.0, 30.0), R_so=0.1)
+    tr = tpsm_envs.simulate(sc, duration=0.16, engine=engine, command=Command(speed=0.0), progress=False)
+    assert tr.reason == "excursion"
+    i = int(np.argmax(tr.aborted))
+    assert 0.05 < tr.t[i] < 0.07
+    speed = np.linalg.norm(tr.qdot[i:], axis=1)
+    assert np.all(np.diff(speed) <= 1e-12) and speed[-1] < 0.01 * speed[0]
+    assert np.max(np.abs(tr.sigma[i:, tr.equality])) < 5 * sc.params.band
 
 
 def squeeze_supervisor():
@@ -990,6 +1013,21 @@ def test_small_stress_run_passes():
     assert sum(s["raised_steps"] for s in beyond) > 0 and 1.0 < totals["peak_amplitude"] <= 5.0
     assert totals["raised_steps"] >= totals["raised_episodes"] > 0
     assert "raised amplitude" in format_report(report)
+
+
+@pytest.mark.parametrize("name", ["stress.json", "stress-epyc.json"])
+def test_the_committed_stress_reports_format(name):
+    """docs/reliability.md's tables come from these files; stress.json predates the amplitude
+    counting, and format_report raised KeyError on it (found by a review)."""
+    import json
+    from pathlib import Path
+
+    from tpsm_envs.stress import format_report
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / name
+    text = format_report(json.loads(path.read_text()))
+    assert ("not recorded" in text) == (name == "stress.json")
+    assert "PASSED" in text or "FAILED" in text
 
 
 def test_disturbed_band_is_the_disturbance_one_sample_term():

@@ -288,8 +288,31 @@ def _amplitude(sp, sgn, drift):
     return u1p
 
 
+#: Which level-1 rows a solve may make active (:func:`_kept`).
+_KEEP_ALL, _KEEP_STATIC, _KEEP_STATIC_EQ = 0, 1, 2
+
+
 @kernel
-def solve(sh, prm, qdot, brake_levels, eq_only, w):
+def _moving(sh, w, i):
+    """Row ``i`` moves: a nonzero explicit time derivative (Section 6.4; the fast path's
+    moving rows are the PUMA sphere's, inequalities)."""
+    return i < _own_rows(sh) and w.dsdt[i] != 0.0
+
+
+@kernel
+def _kept(sh, w, i, keep):
+    """Whether row ``i`` may be active in this solve (``Supervisor._brake``'s ``keep``):
+    ``_KEEP_ALL`` every row, ``_KEEP_STATIC`` no moving row, ``_KEEP_STATIC_EQ`` the
+    equalities that do not move."""
+    if keep == _KEEP_ALL:
+        return True
+    if keep == _KEEP_STATIC_EQ and sh.eq[i] == 0:
+        return False
+    return not _moving(sh, w, i)
+
+
+@kernel
+def solve(sh, prm, qdot, brake_levels, keep, w):
     """Level 1 by sliding-mode conditioning, then the lower levels (eq. 13): ``Supervisor._solve``.
 
     Active rows are the equalities and the inequalities with ``phi > 0``
@@ -300,7 +323,7 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
     added again one at a time, the largest prediction first (as the
     reference). The lower levels are level 2 (rows
     ``m:m + k``) and level 3 (eq. 40), or with ``brake_levels`` the brake
-    ``qddot = -k qdot``; with ``eq_only`` only the equality rows may be active.
+    ``qddot = -k qdot``; ``keep`` says which rows may be active (:func:`_kept`).
 
     Returns:
         ``max |A_1 x - b_1|`` over the active rows; ``w.qddot`` holds x,
@@ -340,7 +363,7 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
     peak = u1p
     for one_at_a_time in (False, True):
         for i in range(m):
-            allowed = eq[i] != 0 or not eq_only
+            allowed = _kept(sh, w, i, keep)
             active[i] = 1.0 if allowed and (eq[i] != 0 or phi[i] > 0.0) else 0.0
         while True:
             m1 = 0
@@ -360,12 +383,12 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
             entering = 0
             best, best_i = 0.0, -1
             for i in range(_own_rows(sh)):
-                if active[i] == 0.0 and (eq[i] != 0 or not eq_only):
+                if active[i] == 0.0 and _kept(sh, w, i, keep):
                     hit, best, best_i = _enter(active, i, psi[i] + ts * _dot(lg[i], x), one_at_a_time, best, best_i)
                     entering += hit
             if has_speed_rows(sh):
                 for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
-                    if active[i] == 0.0 and not eq_only:
+                    if active[i] == 0.0 and keep != _KEEP_STATIC_EQ:
                         pred = psi[i] + ts * _speed_row_dot(sh.speed[i], x)
                         hit, best, best_i = _enter(active, i, pred, one_at_a_time, best, best_i)
                         entering += hit
@@ -384,9 +407,9 @@ def solve(sh, prm, qdot, brake_levels, eq_only, w):
 
 
 #: The solves of a tick (Supervisor.tick and Supervisor._brake): the normal one, then,
-#: after a safe stop, the brake below all of level 1, below its equalities only, and
-#: the pure joint-space brake.
-_NORMAL, _BRAKE_ALL, _BRAKE_EQ = 0, 1, 2
+#: after a safe stop, the brake below the level-1 rows that do not move, below the
+#: equalities among them, and the pure joint-space brake.
+_NORMAL, _BRAKE_STATIC, _BRAKE_EQ = 0, 1, 2
 
 
 @kernel
@@ -396,7 +419,8 @@ def solve_or_brake(sh, prm, qdot, aborted, st, w):
     Not aborted: the normal solve; if level 1 is not met (:func:`abort_reason`)
     the stop latches. Aborted (before or now): the brake manoeuvre
     ``qddot = -k qdot`` below as much of level 1 as can still be met
-    (``Supervisor._brake``): all rows, else the equalities only, else none.
+    (``Supervisor._brake``): the rows that do not move, else the equalities among
+    them, else none.
     One loop with one call of :func:`solve`, so the kernel holds one copy of it.
 
     Returns:
@@ -404,19 +428,20 @@ def solve_or_brake(sh, prm, qdot, aborted, st, w):
     """
     sp = prm.sp
     tol = sp[L1_TOL] * sp[U1P]
-    stage = _BRAKE_ALL if aborted else _NORMAL
+    keeps = (_KEEP_ALL, _KEEP_STATIC, _KEEP_STATIC_EQ)
+    stage = _BRAKE_STATIC if aborted else _NORMAL
     while True:
-        residual = solve(sh, prm, qdot, stage != _NORMAL, stage == _BRAKE_EQ, w)
+        residual = solve(sh, prm, qdot, stage != _NORMAL, keeps[stage], w)
         if stage == _NORMAL:
             reason = abort_reason(sh, sp, w.phi, residual)
             if reason == REASON_NONE:
                 return residual
             st.aborted[0] = 1.0
             st.reason[0] = reason
-            stage = _BRAKE_ALL
+            stage = _BRAKE_STATIC
         elif residual <= tol:
             return residual
-        elif stage == _BRAKE_ALL:
+        elif stage == _BRAKE_STATIC:
             stage = _BRAKE_EQ
         else:
             for j in range(sh.n):

@@ -664,11 +664,16 @@ class Supervisor:
     def _brake(self, ctx: Context, rows, drift) -> tuple[NDArray[np.float64], NDArray[np.bool_], float, float]:
         """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
 
-        Keeps as much of level 1 as can still be met: all of it; else its
-        equalities only; else none (a pure joint-space brake). A moving
-        equality (a nonzero explicit time derivative, Section 6.4) is not
-        kept: a robot that follows it cannot come to rest, and following it
-        could carry the robot through the inequalities the brake gives up. Each of these
+        Keeps as much of level 1 as can still be met: all of its rows that do
+        not move; else the equalities among them; else none (a pure joint-space
+        brake). A moving constraint (a nonzero explicit time derivative, Section 6.4), equality
+        or inequality, is not kept: a robot that follows it cannot come to rest
+        ("the robots must be stopped", Section 5.3.1), and following it could
+        carry the robot through the inequalities the brake gives up. Kept, a
+        moving obstacle's rows made the brake chase the obstacle: a sphere
+        rising into the bar at 30 m/s drove the joints from 19 to 91 rad/s after
+        the stop, and the bar's rows, then given up, to 3.4. A moving obstacle
+        may therefore reach the stopped robot. Each of these
         solves is :meth:`_solve`, with its second, one-row-at-a-time pass: rows
         that a disturbance pushes across together while the joints brake, and
         that cannot all be met, are kept one at a time before the inequalities
@@ -685,7 +690,7 @@ class Supervisor:
         """
         brake = [(np.eye(ctx.q.size), -self.config.brake_gain * ctx.qdot)]
         tol = self.config.level1_tolerance * self.level1.u_plus
-        static = ~(rows.equality & rows.moving) if rows.moving is not None else np.ones_like(rows.equality)
+        static = ~rows.moving if rows.moving is not None else np.ones_like(rows.equality)
         for keep in (static, rows.equality & static):
             qddot, active, residual, peak = self._solve(rows, drift, brake, keep)
             if residual <= tol:
