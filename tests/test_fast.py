@@ -961,3 +961,38 @@ def test_lq_pivoted_and_damped_triangular():
             damped_triangular(r.copy(), p, rhs.copy(), lam, np.zeros((p, p)), np.zeros(p), u)
             want = np.linalg.lstsq(np.vstack([r, lam * np.eye(p)]), np.concatenate([rhs, np.zeros(p)]), rcond=None)[0]
             np.testing.assert_allclose(u, want, atol=1e-13)
+
+
+def test_the_brake_judges_each_sphere_row_on_its_own_rate_on_both_engines():
+    """A sphere rising at 3 m/s level with the bar's first point: that row's own rate
+    d(sigma)/dt = e . v is exactly 0, the other six rows move. Found by a review: the reference
+    marked the whole group moving and its brake dropped the row, the compiled brake kept it, and
+    the commands differed by 298 rad/s^2. Both now judge row by row (the row that does not move
+    is kept) and agree to round-off."""
+    import copy
+
+    base = scenarios.make("puma")
+    p = base.supervisor.context(base.q0, np.zeros(12), 0.0).a.position
+    sc = scenarios.make(
+        "puma", obstacle_center=(float(p[0]) + 0.36, float(p[1]), float(p[2])), obstacle_velocity=(0, 0, 3.0)
+    )
+    sup = sc.supervisor
+    coll = sup.level1.groups["collision"]
+    jx = sup.context(sc.q0, np.zeros(12), 0.0).jac_pos_a[0]
+    qdot = jx / (jx @ jx) * 0.5  # the tool towards the sphere at 0.5 m/s: P1's phi > 0
+    rows = sup.level1.rows(sup.context(sc.q0, qdot, 0.0))
+    assert rows.phi[coll][0] > 0 and list(rows.moving[coll]) == [False] + [True] * 6
+    ref = ReferenceEngine(sc)
+    ref.reset()
+    state = ref.get_state()
+    state["qdot"] = qdot.copy()
+    state["supervisor"].aborted, state["supervisor"].reason = True, "excursion"
+    out = {}
+    for name, eng in (("reference", ref), ("fast", FastEngine(sc))):
+        eng.reset()
+        eng.set_state(copy.deepcopy(state))
+        rec = Recorder(3, eng.n, eng.k, eng.m)
+        eng.run(3, recorder=rec)
+        out[name] = rec.arrays()
+    assert list(out["fast"]["active"][0][coll]) == list(out["reference"]["active"][0][coll]) == [True] + [False] * 6
+    np.testing.assert_allclose(out["fast"]["qddot"], out["reference"]["qddot"], rtol=0, atol=1e-8)

@@ -60,15 +60,15 @@ class ConstraintRows:
         lg: ``L_g phi = d(phi)/d(qdot)``, shape (m, n).
         sigma: The original constraint functions (``phi`` itself for speed
             constraints), shape (m,).
-        moving: The rows have a nonzero explicit time derivative at this state
-            (a moving constraint, Section 6.4): they move whether the robot
-            does or not.
+        moving: Which rows have a nonzero explicit time derivative at this
+            state (a moving constraint, Section 6.4): they move whether the
+            robot does or not. False (none), True (all), or a mask of shape (m,).
     """
 
     phi: NDArray[np.float64]
     lg: NDArray[np.float64]
     sigma: NDArray[np.float64]
-    moving: bool = False
+    moving: bool | NDArray[np.bool_] = False
 
 
 def _positive_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
@@ -152,7 +152,9 @@ class PositionConstraint(Constraint):
         if dsdt is not None:
             rate = rate + dsdt
         k = self.approach_time
-        moving = dsdt is not None and bool(np.any(dsdt != 0.0))
+        # Row by row, as the compiled engine: a row of a moving group whose own rate is
+        # exactly 0 at this state does not move (the brake may keep it).
+        moving = np.asarray(dsdt) != 0.0 if dsdt is not None and np.any(dsdt != 0.0) else False
         return ConstraintRows(phi=sigma + k * rate, lg=k[:, None] * grad, sigma=sigma, moving=moving)
 
 

@@ -141,8 +141,8 @@ class SlidingModeTask(Task):
             sigma=np.concatenate([e.sigma for e in evals]),
             lg=np.vstack([e.lg for e in evals]),
             equality=self.equality,
-            moving=np.concatenate([np.full(e.phi.size, e.moving) for e in evals])
-            if any(e.moving for e in evals)
+            moving=np.concatenate([np.broadcast_to(np.asarray(e.moving, dtype=bool), e.phi.shape) for e in evals])
+            if any(np.any(e.moving) for e in evals)
             else None,
         )
 
