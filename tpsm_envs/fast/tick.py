@@ -288,7 +288,10 @@ def _amplitude(sp, sgn, drift):
     return u1p
 
 
-#: Which level-1 rows a solve may make active (:func:`_kept`).
+#: Which level-1 rows a solve may make active (:func:`_kept`), and so which solve of a
+#: tick it is (Supervisor.tick and Supervisor._brake): the normal one, then, after a
+#: safe stop, the brake below the level-1 rows that do not move, below the equalities
+#: among them, and (:func:`solve_or_brake`) the pure joint-space brake.
 _KEEP_ALL, _KEEP_STATIC, _KEEP_STATIC_EQ = 0, 1, 2
 
 
@@ -406,12 +409,6 @@ def solve(sh, prm, qdot, brake_levels, keep, w):
     return residual
 
 
-#: The solves of a tick (Supervisor.tick and Supervisor._brake): the normal one, then,
-#: after a safe stop, the brake below the level-1 rows that do not move, below the
-#: equalities among them, and the pure joint-space brake.
-_NORMAL, _BRAKE_STATIC, _BRAKE_EQ = 0, 1, 2
-
-
 @kernel
 def solve_or_brake(sh, prm, qdot, aborted, st, w):
     """The solve of a finite tick, the safe-stop check and the brake (Section 5.3.1).
@@ -428,21 +425,20 @@ def solve_or_brake(sh, prm, qdot, aborted, st, w):
     """
     sp = prm.sp
     tol = sp[L1_TOL] * sp[U1P]
-    keeps = (_KEEP_ALL, _KEEP_STATIC, _KEEP_STATIC_EQ)
-    stage = _BRAKE_STATIC if aborted else _NORMAL
+    keep = _KEEP_STATIC if aborted else _KEEP_ALL
     while True:
-        residual = solve(sh, prm, qdot, stage != _NORMAL, keeps[stage], w)
-        if stage == _NORMAL:
+        residual = solve(sh, prm, qdot, keep != _KEEP_ALL, keep, w)
+        if keep == _KEEP_ALL:
             reason = abort_reason(sh, sp, w.phi, residual)
             if reason == REASON_NONE:
                 return residual
             st.aborted[0] = 1.0
             st.reason[0] = reason
-            stage = _BRAKE_STATIC
+            keep = _KEEP_STATIC
         elif residual <= tol:
             return residual
-        elif stage == _BRAKE_STATIC:
-            stage = _BRAKE_EQ
+        elif keep == _KEEP_STATIC:
+            keep = _KEEP_STATIC_EQ
         else:
             for j in range(sh.n):
                 w.qddot[j] = -sp[BRAKE] * qdot[j]
