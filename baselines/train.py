@@ -21,7 +21,11 @@ in :data:`RUN_KEYS`, the algorithm's constructor arguments under
   ``episode_violations``, ``is_success`` of every training episode;
 * ``tb/``: TensorBoard logs (``rollout/ep_cost_mean``, ``eval/*``, ``analytic/*``);
 * ``eval/evaluations.json`` and ``best_model.zip``: the periodic evaluation,
-  each against the analytic controller on the same episodes.
+  each against the analytic controller on the same episodes, and the model of
+  the best one (its timesteps: ``best_model_timesteps``);
+* ``discarded/after_N_steps/``: after ``--resume`` of a checkpoint at N timesteps
+  into its own folder, what the run had made after N (later checkpoints,
+  evaluations, and the models of that branch; :class:`Rewind`).
 
 A folder that holds a previous run (one of the files above, or checkpoints of an
 interrupted one) is refused unless ``--resume`` continues it or ``--force`` replaces it:
@@ -353,6 +357,8 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
             self.path = run_dir / "eval" / "evaluations.json"
             self.history: list[dict[str, Any]] = []
             self.best = -np.inf
+            self.best_at: int | None = None  # the timesteps of the model in best_model.zip
+            self.rewind: Rewind | None = None
             self.analytic: dict[str, Any] = {}
             self.last = 0
             self.updates_at_eval: int | None = None
@@ -366,15 +372,22 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
                 max_episode_steps=config["max_episode_steps"],
                 env_kwargs=config["env_kwargs"],
             )
-            if self.path.is_file():  # a resumed run continues its history
-                old = json.loads(self.path.read_text())
-                self.history = [h for h in old.get("history", []) if h["timesteps"] <= self.num_timesteps]
-                self.best = max((h["model"]["return"]["mean"] for h in self.history), default=-np.inf)
+            # A resumed run continues its history from the model's timesteps; what the
+            # run made after them is another branch, set aside at the first step.
+            self.rewind = Rewind.plan(run_dir, self.num_timesteps)
+            self.history = self.rewind.kept
+            self.best_at = self.rewind.best_at
+            if self.best_at is not None:
+                self.best = next(_return(h) for h in self.history if h["timesteps"] == self.best_at)
             policy = AnalyticPolicy.from_env(self.env)
             self.analytic = aggregate(evaluate_policy(policy, self.env, self.n, seed=self.seed))
             self.last = self.num_timesteps
 
         def _on_step(self) -> bool:
+            if self.rewind is not None:
+                rewind, self.rewind = self.rewind, None
+                if rewind.apply():
+                    self.write()
             # On the last step of training the algorithm has one update still to
             # make (PPO after its last rollout, SAC / TD3 after their last step):
             # that evaluation is left to _on_training_end, which sees the final model.
@@ -403,9 +416,19 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
             self.history.append({"timesteps": int(self.num_timesteps), "model": agg})
             if agg["return"]["mean"] > self.best:
                 self.best = agg["return"]["mean"]
+                self.best_at = int(self.num_timesteps)
                 self.model.save(run_dir / "best_model.zip")
+            self.write()
+
+        def write(self) -> None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            data = {"episodes": self.n, "seed": self.seed, "analytic": self.analytic, "history": self.history}
+            data = {
+                "episodes": self.n,
+                "seed": self.seed,
+                "analytic": self.analytic,
+                "history": self.history,
+                "best_model_timesteps": self.best_at,
+            }
             from baselines.evaluate import _json_safe
 
             self.path.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False) + "\n")
@@ -423,6 +446,120 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
     evaluator = AnalyticEvalCallback()
     callbacks.append(evaluator)
     return callbacks, evaluator
+
+
+def _return(entry: dict[str, Any]) -> float:
+    """The mean return of an ``evaluations.json`` history entry."""
+    return entry["model"]["return"]["mean"]
+
+
+def _first_best(history: list[dict[str, Any]]) -> int | None:
+    """The timesteps of the first entry with the highest mean return (``best_model.zip``'s rule)."""
+    best, at = -np.inf, None
+    for entry in history:
+        if _return(entry) > best:
+            best, at = _return(entry), int(entry["timesteps"])
+    return at
+
+
+#: The folder of a run folder where a resume from an earlier point keeps what followed it.
+DISCARDED = "discarded"
+
+_STEPS = re.compile(r"_(\d+)_steps\.(zip|pkl)$")
+
+
+class Rewind:
+    """A run resumed into its own folder from ``steps`` timesteps, before the end of what it made.
+
+    The run had trained past ``steps`` (later checkpoints, evaluations, a final
+    ``model.zip``; an interrupted run evaluates between checkpoints too): that is a
+    branch the resumed run does not continue. :meth:`plan` sorts the history;
+    :meth:`apply`, at the first training step, moves the later files into
+    ``DISCARDED/after_N_steps/`` (with their ``evaluations.json`` entries), so that
+    a later ``--resume`` of the newest checkpoint, ``model.zip`` and
+    ``best_model.zip`` all belong to the resumed run. ``best_model.zip`` is kept if it
+    is from ``steps`` or before, else replaced by the checkpoint of the best kept
+    evaluation, else set aside (the next evaluation writes one). The Monitor CSVs
+    and TensorBoard logs keep the later branch's episodes.
+
+    Attributes:
+        kept: The history entries at or before ``steps``.
+        best_at: Timesteps of the model ``best_model.zip`` holds after :meth:`apply`
+            (None: none yet).
+    """
+
+    def __init__(self, run_dir: Path, steps: int) -> None:
+        self.run_dir, self.steps = run_dir, int(steps)
+        self.kept: list[dict[str, Any]] = []
+        self.later: list[dict[str, Any]] = []
+        self.files: list[Path] = []
+        self.best_at: int | None = None
+        self.best_from: Path | None = None  # the checkpoint to copy to best_model.zip
+        self.drop_best = False
+
+    @classmethod
+    def plan(cls, run_dir: Path, steps: int) -> Rewind:
+        """What resuming ``run_dir`` at ``steps`` timesteps keeps and sets aside (no file is touched)."""
+        self = cls(run_dir, steps)
+        path = run_dir / "eval" / "evaluations.json"
+        old = json.loads(path.read_text()) if path.is_file() else {}
+        history = old.get("history", [])
+        self.kept = [h for h in history if h["timesteps"] <= steps]
+        self.later = [h for h in history if h["timesteps"] > steps]
+        checkpoints = run_dir / "checkpoints"
+        if checkpoints.is_dir():
+            for p in sorted(checkpoints.iterdir()):
+                m = _STEPS.search(p.name)
+                if m and int(m.group(1)) > steps:
+                    self.files.append(p)
+        record = run_dir / "run.json"  # written when a run finishes, with its model.zip
+        made = json.loads(record.read_text()).get("num_timesteps") if record.is_file() else None
+        if isinstance(made, int) and made > steps:
+            self.files += [p for p in (run_dir / "model.zip", run_dir / "model_replay_buffer.pkl") if p.is_file()]
+        best_at = old["best_model_timesteps"] if "best_model_timesteps" in old else _first_best(history)
+        has_best = (run_dir / "best_model.zip").is_file()
+        if has_best and best_at is not None and best_at <= steps:
+            self.best_at = int(best_at)
+            return self
+        self.drop_best = has_best
+        candidate = _first_best(self.kept)
+        if candidate is not None:
+            ckpt = checkpoints / f"model_{candidate}_steps.zip"
+            if ckpt.is_file():
+                self.best_at, self.best_from = candidate, ckpt
+        return self
+
+    @property
+    def needed(self) -> bool:
+        """Whether the run had made anything after ``steps``."""
+        return bool(self.later or self.files or self.drop_best)
+
+    def apply(self) -> bool:
+        """Set the later branch aside (see the class); returns :attr:`needed`."""
+        if not self.needed:
+            return False
+        dest = self.run_dir / DISCARDED / f"after_{self.steps}_steps"
+        k = 1
+        while dest.exists():
+            k += 1
+            dest = self.run_dir / DISCARDED / f"after_{self.steps}_steps-{k}"
+        dest.mkdir(parents=True)
+        moved = [*self.files, *([self.run_dir / "best_model.zip"] if self.drop_best else [])]
+        for p in moved:
+            target = dest / p.relative_to(self.run_dir)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            p.replace(target)
+        if self.later:
+            (dest / "evaluations.json").write_text(json.dumps({"history": self.later}, indent=1) + "\n")
+        if self.best_from is not None:
+            shutil.copyfile(self.best_from, self.run_dir / "best_model.zip")
+        print(
+            f"tpsm-train: resumed at {self.steps} timesteps; what the run made after them "
+            f"({len(self.files)} files, {len(self.later)} evaluations"
+            f"{', best_model.zip' if self.drop_best else ''}) is in {dest}",
+            file=sys.stderr,
+        )
+        return True
 
 
 def progress_bar_available() -> bool:

@@ -333,7 +333,10 @@ def test_training_end_to_end(ppo_run, tmp_path):
     assert again[0]["return"] == pytest.approx(evals["history"][-1]["model"]["return"]["mean"], rel=1e-9)
     assert run["final_eval"]["return"] == pytest.approx(again[0]["return"], rel=1e-9)
 
-    # Resume from the 1024-step checkpoint to 3072 steps in all: the count goes on from 1024.
+    # Resume from the 1024-step checkpoint to 3072 steps in all: the count goes on from 1024,
+    # and what the run made after 1024 is set aside (a review: a best_model.zip from the
+    # abandoned branch was left, and reported a return no evaluation of the run had).
+    before = {name: (ppo_run / name).read_bytes() for name in ("model.zip", "checkpoints/model_2048_steps.zip")}
     rc = subprocess.run(
         [
             *[sys.executable, "-m", "baselines.train"],
@@ -355,11 +358,93 @@ def test_training_end_to_end(ppo_run, tmp_path):
     from stable_baselines3 import PPO
 
     assert PPO.load(ppo_run / "model.zip", device="cpu").num_timesteps == 3072
+    aside = ppo_run / "discarded" / "after_1024_steps"
+    assert "after them" in rc.stderr and str(aside) in rc.stderr
+    assert sorted(p.name for p in (aside / "checkpoints").iterdir()) == ["model_1536_steps.zip", "model_2048_steps.zip"]
+    assert {name: (aside / name).read_bytes() for name in before} == before
+    assert [h["timesteps"] for h in json.loads((aside / "evaluations.json").read_text())["history"]] == [2048]
+    # best_model.zip is the model of the run's best evaluation, and scores it again.
+    returns = {h["timesteps"]: h["model"]["return"]["mean"] for h in evals["history"]}
+    best_at = evals["best_model_timesteps"]
+    assert returns[best_at] == max(returns.values())
+    best = PPO.load(ppo_run / "best_model.zip", device="cpu")
+    assert best.num_timesteps == best_at
+    again = evaluate_policy(best, env, 1, seed=evals["seed"], deterministic=True)
+    assert again[0]["return"] == pytest.approx(returns[best_at], rel=1e-9)
 
     out = tmp_path / "eval"
     args = ["--env", "planar", "--policy", str(ppo_run / "model.zip"), "--episodes", "1", "--seeds", "0"]
     assert eval_main([*args, "--max-episode-steps", "5", "--out", str(out), "--no-progress", "--quiet"]) == 0
     assert json.loads((out / "results.json").read_text())["policy_type"] == "ppo"
+
+
+def _fake_run(folder: Path, steps: list[int], returns: list[float], best_at: int | None, made: int) -> None:
+    """A run folder's files as :class:`baselines.train.Rewind` reads them (no training)."""
+    (folder / "checkpoints").mkdir(parents=True)
+    for n in steps:
+        (folder / "checkpoints" / f"model_{n}_steps.zip").write_bytes(f"ckpt {n}".encode())
+    (folder / "eval").mkdir()
+    history = [{"timesteps": n, "model": {"return": {"mean": r}}} for n, r in zip(steps, returns, strict=True)]
+    data = {"history": history, **({} if best_at == "absent" else {"best_model_timesteps": best_at})}
+    (folder / "eval" / "evaluations.json").write_text(json.dumps(data))
+    (folder / "best_model.zip").write_bytes(b"best of the old branch")
+    (folder / "model.zip").write_bytes(b"final")
+    (folder / "run.json").write_text(json.dumps({"num_timesteps": made}))
+
+
+@pytest.mark.parametrize(
+    ("resume_at", "steps", "returns", "best_at", "expect_best_at", "best_bytes"),
+    [
+        # the best is before the resume point: best_model.zip stays
+        (200, [100, 200, 300], [5.0, 1.0, 2.0], 100, 100, b"best of the old branch"),
+        # the best is after it: the checkpoint of the best kept evaluation replaces it
+        (200, [100, 200, 300], [1.0, 4.0, 9.0], 300, 200, b"ckpt 200"),
+        # an evaluations.json without best_model_timesteps (older runs): the first best
+        (200, [100, 200, 300], [1.0, 4.0, 9.0], "absent", 200, b"ckpt 200"),
+    ],
+)
+def test_a_rewound_resume_sets_the_later_branch_aside(
+    tmp_path, resume_at, steps, returns, best_at, expect_best_at, best_bytes
+):
+    from baselines.train import Rewind
+
+    _fake_run(tmp_path, steps, returns, best_at, made=max(steps))
+    plan = Rewind.plan(tmp_path, resume_at)
+    assert (tmp_path / "checkpoints" / "model_300_steps.zip").is_file()  # plan() touches nothing
+    assert [h["timesteps"] for h in plan.kept] == [100, 200] and plan.best_at == expect_best_at
+    assert plan.apply()
+    aside = tmp_path / "discarded" / "after_200_steps"
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == [
+        "model_100_steps.zip",
+        "model_200_steps.zip",
+    ]
+    assert (aside / "checkpoints" / "model_300_steps.zip").read_bytes() == b"ckpt 300"
+    assert (aside / "model.zip").read_bytes() == b"final" and not (tmp_path / "model.zip").exists()
+    assert (tmp_path / "best_model.zip").read_bytes() == best_bytes
+    assert (aside / "best_model.zip").is_file() == (best_bytes != b"best of the old branch")
+    assert [h["timesteps"] for h in json.loads((aside / "evaluations.json").read_text())["history"]] == [300]
+
+
+def test_a_rewound_resume_without_the_best_checkpoint_lets_the_next_evaluation_choose(tmp_path):
+    """The best kept evaluation (150) has no checkpoint: no best_model.zip from the
+    abandoned branch is left, and the next evaluation of the resumed run writes one."""
+    from baselines.train import Rewind
+
+    _fake_run(tmp_path, [100, 150, 300], [1.0, 4.0, 9.0], 300, made=300)
+    (tmp_path / "checkpoints" / "model_150_steps.zip").unlink()
+    plan = Rewind.plan(tmp_path, 200)
+    assert plan.best_at is None and plan.apply()
+    assert not (tmp_path / "best_model.zip").exists()
+    assert (tmp_path / "discarded" / "after_200_steps" / "best_model.zip").read_bytes() == b"best of the old branch"
+
+
+def test_resuming_at_the_end_of_a_run_sets_nothing_aside(tmp_path):
+    from baselines.train import Rewind
+
+    _fake_run(tmp_path, [100, 200], [1.0, 4.0], 200, made=200)
+    plan = Rewind.plan(tmp_path, 200)
+    assert plan.best_at == 200 and not plan.needed and not plan.apply()
+    assert not (tmp_path / "discarded").exists() and (tmp_path / "model.zip").is_file()
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
