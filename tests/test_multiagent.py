@@ -225,6 +225,19 @@ def test_reset_options_vary_the_episode_and_unknown_keys_warn():
         env.reset(options={"initial_error": [0.0]})
 
 
+def test_the_documented_filter_makes_an_unknown_reset_option_an_error():
+    """docs/multiagent.md's remedy for a typo in a reset option (a review: it ran an
+    undisturbed episode with a warning only)."""
+    text = (Path(__file__).parents[1] / "docs" / "multiagent.md").read_text()
+    (snippet,) = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "filterwarnings" in b]
+    env = make("planar")
+    with warnings.catch_warnings():
+        exec(compile(snippet, "docs/multiagent.md", "exec"), {})
+        with pytest.raises(UserWarning, match=r"ignoring reset options \['disturbance_amplitud'\]"):
+            env.reset(seed=0, options={"disturbance_amplitud": 1.0})
+        env.reset(seed=0, options={"disturbance_amplitude": 0.5})  # a known option still works
+
+
 # ------------------------------------------- neutral = the paper's controller
 @pytest.mark.parametrize(("scenario", "steps"), [("planar", 60), ("puma", 10)])
 def test_neutral_joint_action_is_simulate_bit_for_bit(scenario, steps):
@@ -741,6 +754,9 @@ def test_shared_policy_vec_env_names_what_it_cannot_take():
         SharedPolicyVecEnv([make("planar"), bar_carry_v0.env("planar")])
     with pytest.raises(ConfigurationError, match=r"^envs: must be a PettingZoo ParallelEnv .* got int$"):
         SharedPolicyVecEnv(3)
+    one = make("planar")  # [env] * 2 stepped one simulation twice a step (a review)
+    with pytest.raises(ConfigurationError, match=r"^envs: copies 0 and 2 are the same object: make each copy"):
+        SharedPolicyVecEnv([one, make("planar"), one])
     with pytest.raises(ConfigurationError) as err:
         SharedPolicyVecEnv([make("planar"), make("puma")])
     assert str(err.value) == (

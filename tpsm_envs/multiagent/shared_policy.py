@@ -105,8 +105,8 @@ class SharedPolicyVecEnv(VecEnv):
             of a copy must end their episodes together.
 
     Raises:
-        ConfigurationError: No environment, different agents across copies,
-            or different spaces across agents.
+        ConfigurationError: No environment, one object given as two copies,
+            different agents across copies, or different spaces across agents.
     """
 
     def __init__(self, envs: ParallelEnv | Sequence[ParallelEnv]) -> None:
@@ -125,6 +125,11 @@ class SharedPolicyVecEnv(VecEnv):
                 raise ConfigurationError(
                     "envs", f"copy {i} is an AEC environment ({type(e).__name__}): use parallel_env instead of env"
                 )
+            for j in range(i):
+                if self.envs[j] is e:  # [env] * n: one simulation stepped n times a step
+                    raise ConfigurationError(
+                        "envs", f"copies {j} and {i} are the same object: make each copy with its own parallel_env()"
+                    )
         self.agents: list[str] = list(self.envs[0].possible_agents)
         for e in self.envs[1:]:
             if list(e.possible_agents) != self.agents:
