@@ -30,6 +30,7 @@ import dataclasses
 import math
 import re
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import hypothesis.extra.numpy as hnp
@@ -381,6 +382,16 @@ JUNK = st.one_of(
     st.integers(1, 12).map(lambda n: SinusoidalDisturbance((1.0,) * n, (1.0,) * n, (0.0,) * n)),
 )
 SCENARIO_FIELDS = [(name, f.name) for name, (cls, _) in scenarios.SCENARIOS.items() for f in dataclasses.fields(cls)]
+
+
+def test_the_reliability_page_counts_the_cases_it_lists():
+    """docs/reliability.md's case counts are this file's (a review: "71 cases" after fields were added)."""
+    doc = (Path(__file__).parents[1] / "docs" / "reliability.md").read_text()
+    n = len(SCENARIO_FIELDS)
+    planar = sum(name == "planar" for name, _ in SCENARIO_FIELDS)
+    fields = f"every scenario field ({n} cases: {planar} planar, {n - planar} PUMA)"
+    assert fields in doc
+    assert f"every env constructor argument ({len(CONSTRUCTOR_CASES)} cases)" in doc
 
 
 @pytest.mark.parametrize(("name", "field"), SCENARIO_FIELDS, ids=[f"{n}-{f}" for n, f in SCENARIO_FIELDS])

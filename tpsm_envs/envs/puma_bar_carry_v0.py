@@ -150,7 +150,8 @@ class PumaBarCarryEnv(BarCarryEnv):
 
     The paper's (Section 8.3 v): ``q_A(0) = (0.6226, -1.2196, 0.0976, -1.2689,
     -1.0176, 2.6065)`` rad and ``q_B(0) = (2.1998, -1.4427, 0.3852, 0.9771,
-    -0.7893, -2.3775)`` rad at rest, ``e(0) = 0``, ``s = 0`` and ``f_AR = 0``
+    -0.7893, -2.3775)`` rad at rest, ``e(0) = 0`` (within 3.5e-5, the rounding of
+    that 4-decimal q(0)), ``s = 0`` and ``f_AR = 0``
     (the path starts at rest); it is deterministic. With ``initial_error`` the
     robots start at rest at the configuration near the paper's start
     (Gauss-Newton with minimum-norm steps from it) where ``e(0) =
