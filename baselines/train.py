@@ -73,7 +73,9 @@ __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "tra
 
 #: What a run writes into its folder (the module docstring): ``--force`` removes these.
 RUN_FILES = ("model.zip", "model_replay_buffer.pkl", "run.json", "config.yaml", "best_model.zip")
-RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval")
+#: The folder of a run folder where a resume from an earlier point keeps what followed it.
+DISCARDED = "discarded"
+RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval", DISCARDED)
 
 #: The folder of the YAML hyper-parameter files: ``configs/`` of the repository, installed
 #: as the package :mod:`baselines.configs`, so a wheel finds the same files as a clone.
@@ -461,9 +463,6 @@ def _first_best(history: list[dict[str, Any]]) -> int | None:
             best, at = _return(entry), int(entry["timesteps"])
     return at
 
-
-#: The folder of a run folder where a resume from an earlier point keeps what followed it.
-DISCARDED = "discarded"
 
 _STEPS = re.compile(r"_(\d+)_steps\.(zip|pkl)$")
 

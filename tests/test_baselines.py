@@ -647,11 +647,13 @@ def test_train_force_replaces_the_previous_run(tmp_path):
     (out / "checkpoints").mkdir(parents=True)
     (out / "checkpoints" / "model_99999_steps.zip").write_bytes(b"old")
     (out / "model.zip").write_bytes(b"old")
+    (out / "discarded" / "after_5_steps").mkdir(parents=True)  # a branch of the old run (train.Rewind)
     (out / "notes.txt").write_text("mine")
     overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 0, "eval_freq": 0}
     record = train("ppo", "planar", overrides=overrides, out=out, force=True, progress=False)
     assert record["num_timesteps"] == 256 and load_policy(out / "model.zip").algo == "ppo"
     assert not (out / "checkpoints").exists()  # the old run's checkpoints are gone
+    assert not (out / "discarded").exists()
     assert (out / "notes.txt").read_text() == "mine"  # anything else is left alone
     assert not (out / ".previous-run").exists()
 
