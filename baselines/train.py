@@ -22,10 +22,11 @@ in :data:`RUN_KEYS`, the algorithm's constructor arguments under
 * ``tb/``: TensorBoard logs (``rollout/ep_cost_mean``, ``eval/*``, ``analytic/*``);
 * ``eval/evaluations.json`` and ``best_model.zip``: the periodic evaluation,
   each against the analytic controller on the same episodes, and the model of
-  the best one (its timesteps: ``best_model_timesteps``);
+  the best one (its timesteps: ``best_model_timesteps``; ``eval/best/`` keeps a
+  copy of each model that was the best so far);
 * ``discarded/after_N_steps/``: after ``--resume`` of a checkpoint at N timesteps
-  into its own folder, what the run had made after N (later checkpoints,
-  evaluations, and the models of that branch; :class:`Rewind`).
+  into its own folder, what the run had made that the resumed one does not
+  continue (later checkpoints, evaluations, models; :class:`Rewind`).
 
 A folder that holds a previous run (one of the files above, or checkpoints of an
 interrupted one) is refused unless ``--resume`` continues it or ``--force`` replaces it:
@@ -75,6 +76,8 @@ __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "tra
 RUN_FILES = ("model.zip", "model_replay_buffer.pkl", "run.json", "config.yaml", "best_model.zip")
 #: The folder of a run folder where a resume from an earlier point keeps what followed it.
 DISCARDED = "discarded"
+#: The copies of each best model so far, ``model_N_steps.zip`` (what :class:`Rewind` restores).
+BEST_COPIES = "eval/best"
 RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval", DISCARDED)
 
 #: The folder of the YAML hyper-parameter files: ``configs/`` of the repository, installed
@@ -306,11 +309,17 @@ def _make_vec_env(config: dict[str, Any], monitor_dir: Path, append: bool):
     return DummyVecEnv([factory(i) for i in range(config["n_envs"])])
 
 
-def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] | None = None):
+def _callbacks(
+    config: dict[str, Any],
+    run_dir: Path,
+    start: Callable[[], None] | None = None,
+    resume_path: Path | None = None,
+):
     """Checkpoints, cost logging and the evaluation against the analytic controller.
 
     ``start()`` is called at the first environment step of training: until then
-    (SB3's and the callbacks' own setup) nothing counts as trained.
+    (SB3's and the callbacks' own setup) nothing counts as trained. ``resume_path``:
+    the model a resumed run continues (:class:`Rewind`).
     """
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
@@ -376,7 +385,8 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
             )
             # A resumed run continues its history from the model's timesteps; what the
             # run made after them is another branch, set aside at the first step.
-            self.rewind = Rewind.plan(run_dir, self.num_timesteps)
+            from_final = resume_path is not None and resume_path.resolve() == (run_dir / "model.zip").resolve()
+            self.rewind = Rewind.plan(run_dir, self.num_timesteps, from_final)
             self.history = self.rewind.kept
             self.best_at = self.rewind.best_at
             if self.best_at is not None:
@@ -401,10 +411,10 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
         def _on_training_end(self) -> None:
             updated = getattr(self.model, "_n_updates", None) != self.updates_at_eval
             if not self.history or self.history[-1]["timesteps"] != self.num_timesteps or updated:
-                self.evaluate()
+                self.evaluate(final=True)
             self.env.close()
 
-        def evaluate(self) -> None:
+        def evaluate(self, final: bool = False) -> None:
             self.last = self.num_timesteps
             self.updates_at_eval = getattr(self.model, "_n_updates", None)
             agg = aggregate(evaluate_policy(self.model, self.env, self.n, seed=self.seed, deterministic=True))
@@ -415,11 +425,15 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
             gap = agg["return"]["mean"] - self.analytic["return"]["mean"]
             self.logger.record("eval/return_minus_analytic", gap)
             self.logger.dump(self.num_timesteps)
-            self.history.append({"timesteps": int(self.num_timesteps), "model": agg})
+            # final: the model after the last update, model.zip's (no checkpoint holds it)
+            self.history.append({"timesteps": int(self.num_timesteps), "model": agg, "final": final})
             if agg["return"]["mean"] > self.best:
                 self.best = agg["return"]["mean"]
                 self.best_at = int(self.num_timesteps)
-                self.model.save(run_dir / "best_model.zip")
+                copy = run_dir / BEST_COPIES / f"model_{self.best_at}_steps.zip"
+                copy.parent.mkdir(parents=True, exist_ok=True)
+                self.model.save(copy)
+                shutil.copyfile(copy, run_dir / "best_model.zip")
             self.write()
 
         def write(self) -> None:
@@ -435,7 +449,10 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
 
             self.path.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False) + "\n")
 
-    callbacks: list[BaseCallback] = [FirstStep(), CostLogger()]
+    # The evaluator first: its first step sets a rewound run's later branch aside
+    # (Rewind) before a checkpoint of the resumed run can take one of its names.
+    evaluator = AnalyticEvalCallback()
+    callbacks: list[BaseCallback] = [evaluator, FirstStep(), CostLogger()]
     if config["checkpoint_freq"] > 0:
         callbacks.append(
             CheckpointCallback(
@@ -445,8 +462,6 @@ def _callbacks(config: dict[str, Any], run_dir: Path, start: Callable[[], None] 
                 save_replay_buffer=config["algo"] != "ppo",
             )
         )
-    evaluator = AnalyticEvalCallback()
-    callbacks.append(evaluator)
     return callbacks, evaluator
 
 
@@ -467,97 +482,129 @@ def _first_best(history: list[dict[str, Any]]) -> int | None:
 _STEPS = re.compile(r"_(\d+)_steps\.(zip|pkl)$")
 
 
-class Rewind:
-    """A run resumed into its own folder from ``steps`` timesteps, before the end of what it made.
+def _steps_of(path: Path) -> int | None:
+    """N of a ``..._N_steps.zip`` / ``.pkl`` file name, else None."""
+    m = _STEPS.search(path.name)
+    return int(m.group(1)) if m else None
 
-    The run had trained past ``steps`` (later checkpoints, evaluations, a final
-    ``model.zip``; an interrupted run evaluates between checkpoints too): that is a
-    branch the resumed run does not continue. :meth:`plan` sorts the history;
-    :meth:`apply`, at the first training step, moves the later files into
-    ``DISCARDED/after_N_steps/`` (with their ``evaluations.json`` entries), so that
-    a later ``--resume`` of the newest checkpoint, ``model.zip`` and
-    ``best_model.zip`` all belong to the resumed run. ``best_model.zip`` is kept if it
-    is from ``steps`` or before, else replaced by the checkpoint of the best kept
-    evaluation, else set aside (the next evaluation writes one). The Monitor CSVs
-    and TensorBoard logs keep the later branch's episodes.
+
+class Rewind:
+    """A run resumed into its own folder from a model at ``steps`` timesteps, before the end of what it made.
+
+    What the run made that is not the resumed model or one of its ancestors is a
+    branch the resumed run does not continue: the checkpoints after ``steps``,
+    the evaluations after it (and the final evaluation at ``steps`` itself, which
+    scored ``model.zip``, when the resume is from a checkpoint: PPO, SAC and TD3
+    update once more after the last checkpoint), their best-model copies
+    (``eval/best/``), and ``model.zip`` with its ``run.json`` unless the resume is
+    from that ``model.zip``. :meth:`plan` sorts them without touching a file;
+    :meth:`apply`, at the first training step and before any other callback, moves
+    them to ``DISCARDED/after_N_steps/``, laid out as a run folder (with a copy of
+    ``config.yaml`` and the branch's whole ``eval/evaluations.json``, so a checkpoint
+    there can be resumed). A later ``--resume`` of the newest checkpoint,
+    ``model.zip`` and ``best_model.zip`` then all belong to the resumed run:
+    ``best_model.zip`` becomes the copy, in ``eval/best/``, of the model of the best
+    kept evaluation; a run folder from before those copies were kept
+    (``best_model_timesteps`` absent) keeps its ``best_model.zip`` if it is from
+    ``steps`` or before, else sets it aside and lets the next evaluation write one.
+    The Monitor CSVs and TensorBoard logs keep the later branch's episodes.
 
     Attributes:
-        kept: The history entries at or before ``steps``.
+        kept: The history entries that stay (the resumed model's ancestors').
         best_at: Timesteps of the model ``best_model.zip`` holds after :meth:`apply`
             (None: none yet).
     """
 
     def __init__(self, run_dir: Path, steps: int) -> None:
         self.run_dir, self.steps = run_dir, int(steps)
+        self.old: dict[str, Any] = {}
         self.kept: list[dict[str, Any]] = []
         self.later: list[dict[str, Any]] = []
         self.files: list[Path] = []
         self.best_at: int | None = None
-        self.best_from: Path | None = None  # the checkpoint to copy to best_model.zip
+        self.best_from: Path | None = None  # the eval/best/ copy to put in best_model.zip
         self.drop_best = False
 
     @classmethod
-    def plan(cls, run_dir: Path, steps: int) -> Rewind:
-        """What resuming ``run_dir`` at ``steps`` timesteps keeps and sets aside (no file is touched)."""
+    def plan(cls, run_dir: Path, steps: int, from_final: bool = False) -> Rewind:
+        """What resuming ``run_dir`` at ``steps`` keeps and sets aside; ``from_final``: from its ``model.zip``."""
         self = cls(run_dir, steps)
         path = run_dir / "eval" / "evaluations.json"
-        old = json.loads(path.read_text()) if path.is_file() else {}
+        self.old = old = json.loads(path.read_text()) if path.is_file() else {}
         history = old.get("history", [])
-        self.kept = [h for h in history if h["timesteps"] <= steps]
-        self.later = [h for h in history if h["timesteps"] > steps]
-        checkpoints = run_dir / "checkpoints"
-        if checkpoints.is_dir():
-            for p in sorted(checkpoints.iterdir()):
-                m = _STEPS.search(p.name)
-                if m and int(m.group(1)) > steps:
-                    self.files.append(p)
+
+        def kept(entry: dict[str, Any]) -> bool:
+            t = entry["timesteps"]
+            return t < steps or (t == steps and (from_final or not entry.get("final", False)))
+
+        self.kept = [h for h in history if kept(h)]
+        self.later = [h for h in history if not kept(h)]
+        gone = {h["timesteps"] for h in self.later}
+        for folder, later in (("checkpoints", lambda n: n > steps), (BEST_COPIES, lambda n: n in gone)):
+            if (run_dir / folder).is_dir():
+                for p in sorted((run_dir / folder).iterdir()):
+                    n = _steps_of(p)
+                    if n is not None and later(n):
+                        self.files.append(p)
         record = run_dir / "run.json"  # written when a run finishes, with its model.zip
         made = json.loads(record.read_text()).get("num_timesteps") if record.is_file() else None
-        if isinstance(made, int) and made > steps:
-            self.files += [p for p in (run_dir / "model.zip", run_dir / "model_replay_buffer.pkl") if p.is_file()]
-        best_at = old["best_model_timesteps"] if "best_model_timesteps" in old else _first_best(history)
+        if not from_final and isinstance(made, int) and made >= steps:
+            names = ("model.zip", "model_replay_buffer.pkl", "run.json")
+            self.files += [run_dir / name for name in names if (run_dir / name).is_file()]
+        best = _first_best(self.kept)
         has_best = (run_dir / "best_model.zip").is_file()
-        if has_best and best_at is not None and best_at <= steps:
-            self.best_at = int(best_at)
-            return self
-        self.drop_best = has_best
-        candidate = _first_best(self.kept)
-        if candidate is not None:
-            ckpt = checkpoints / f"model_{candidate}_steps.zip"
-            if ckpt.is_file():
-                self.best_at, self.best_from = candidate, ckpt
+        legacy = "best_model_timesteps" not in old
+        old_best = _first_best(history) if legacy else old["best_model_timesteps"]
+        copy = run_dir / BEST_COPIES / f"model_{best}_steps.zip"
+        if best is not None and has_best and old_best == best:
+            self.best_at = best  # best_model.zip is already that model
+        elif best is not None and copy.is_file():
+            self.best_at, self.best_from, self.drop_best = best, copy, has_best
+        else:  # no kept evaluation, or a run folder that kept no copies
+            self.drop_best = has_best
         return self
 
     @property
     def needed(self) -> bool:
-        """Whether the run had made anything after ``steps``."""
-        return bool(self.later or self.files or self.drop_best)
+        """Whether :meth:`apply` has a file to move or copy."""
+        return bool(self.later or self.files or self.drop_best or self.best_from)
 
     def apply(self) -> bool:
         """Set the later branch aside (see the class); returns :attr:`needed`."""
         if not self.needed:
             return False
-        dest = self.run_dir / DISCARDED / f"after_{self.steps}_steps"
-        k = 1
-        while dest.exists():
-            k += 1
-            dest = self.run_dir / DISCARDED / f"after_{self.steps}_steps-{k}"
-        dest.mkdir(parents=True)
         moved = [*self.files, *([self.run_dir / "best_model.zip"] if self.drop_best else [])]
-        for p in moved:
-            target = dest / p.relative_to(self.run_dir)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            p.replace(target)
-        if self.later:
-            (dest / "evaluations.json").write_text(json.dumps({"history": self.later}, indent=1) + "\n")
+        dest = None
+        if moved or self.later:
+            dest = self.run_dir / DISCARDED / f"after_{self.steps}_steps"
+            k = 1
+            while dest.exists():
+                k += 1
+                dest = self.run_dir / DISCARDED / f"after_{self.steps}_steps-{k}"
+            dest.mkdir(parents=True)
+            for p in moved:
+                target = dest / p.relative_to(self.run_dir)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                p.replace(target)
+            if (self.run_dir / "config.yaml").is_file():
+                shutil.copyfile(self.run_dir / "config.yaml", dest / "config.yaml")
+            if self.old:
+                (dest / "eval").mkdir(exist_ok=True)
+                (dest / "eval" / "evaluations.json").write_text(json.dumps(self.old, indent=1) + "\n")
         if self.best_from is not None:
             shutil.copyfile(self.best_from, self.run_dir / "best_model.zip")
-        print(
-            f"tpsm-train: resumed at {self.steps} timesteps; what the run made after them "
-            f"({len(self.files)} files, {len(self.later)} evaluations"
-            f"{', best_model.zip' if self.drop_best else ''}) is in {dest}",
-            file=sys.stderr,
-        )
+        if dest is not None:
+            print(
+                f"tpsm-train: resumed at {self.steps} timesteps; what the run made that this one does not "
+                f"continue ({len(moved)} files, {len(self.later)} evaluations) is in {dest}",
+                file=sys.stderr,
+            )
+        if self.best_at is None and self.kept:
+            print(
+                f"tpsm-train: no copy of the best kept evaluation's model ({_first_best(self.kept)} timesteps; "
+                "the run folder predates eval/best/): the next evaluation writes best_model.zip",
+                file=sys.stderr,
+            )
         return True
 
 
@@ -670,6 +717,13 @@ def train(
             f"{run_dir} holds a previous run ({', '.join(previous)}): give another --out, "
             "--resume to continue it, or --force to replace it"
         )
+    if previous and resume_path is not None:
+        for name in (*RUN_FILES, *RUN_FOLDERS):
+            if resume_path.resolve().is_relative_to((run_dir / name).resolve()):
+                raise BaselinesError(
+                    f"--force would set {run_dir / name} aside before resuming from {resume_path}: "
+                    "copy the model out of the folder first"
+                )
     created = not run_dir.exists()
     prepare_output_dir(run_dir)
     # --force: the previous run's files are set aside, put back if nothing gets trained,
@@ -814,7 +868,8 @@ def _train_into(
             "raise it with --timesteps"
         )
     (run_dir / "config.yaml").write_text(_dump_yaml(config))
-    callbacks, evaluator = _callbacks(config, run_dir, start)
+    callbacks, evaluator = _callbacks(config, run_dir, start, resume_path)
+    previous = read_sidecar(resume_path) if resume_path is not None else {}  # before Rewind moves run.json
     if progress and not progress_bar_available():
         print(
             "tpsm-train: no progress bar: stable-baselines3's needs tqdm and rich (pip install rich); "
@@ -836,7 +891,6 @@ def _train_into(
     if hasattr(model, "replay_buffer"):
         model.save_replay_buffer(run_dir / "model_replay_buffer.pkl")
     vec_env.close()
-    previous = read_sidecar(resume_path) if resume_path is not None else {}
     last = evaluator.history[-1]["model"] if evaluator.history else {}
     record = {
         "algo": config["algo"],

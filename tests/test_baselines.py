@@ -359,18 +359,21 @@ def test_training_end_to_end(ppo_run, tmp_path):
 
     assert PPO.load(ppo_run / "model.zip", device="cpu").num_timesteps == 3072
     aside = ppo_run / "discarded" / "after_1024_steps"
-    assert "after them" in rc.stderr and str(aside) in rc.stderr
+    assert "does not continue" in rc.stderr and str(aside) in rc.stderr
     assert sorted(p.name for p in (aside / "checkpoints").iterdir()) == ["model_1536_steps.zip", "model_2048_steps.zip"]
     assert {name: (aside / name).read_bytes() for name in before} == before
-    assert [h["timesteps"] for h in json.loads((aside / "evaluations.json").read_text())["history"]] == [2048]
+    branch = json.loads((aside / "eval" / "evaluations.json").read_text())
+    assert [(h["timesteps"], h["final"]) for h in branch["history"]] == [(1024, False), (2048, True)]
+    assert [h["final"] for h in evals["history"]] == [False, False, True]
     # best_model.zip is the model of the run's best evaluation, and scores it again.
     returns = {h["timesteps"]: h["model"]["return"]["mean"] for h in evals["history"]}
     best_at = evals["best_model_timesteps"]
     assert returns[best_at] == max(returns.values())
-    best = PPO.load(ppo_run / "best_model.zip", device="cpu")
-    assert best.num_timesteps == best_at
-    again = evaluate_policy(best, env, 1, seed=evals["seed"], deterministic=True)
-    assert again[0]["return"] == pytest.approx(returns[best_at], rel=1e-9)
+    for path in (ppo_run / "best_model.zip", ppo_run / "eval" / "best" / f"model_{best_at}_steps.zip"):
+        best = PPO.load(path, device="cpu")
+        assert best.num_timesteps == best_at
+        again = evaluate_policy(best, env, 1, seed=evals["seed"], deterministic=True)
+        assert again[0]["return"] == pytest.approx(returns[best_at], rel=1e-9)
 
     out = tmp_path / "eval"
     args = ["--env", "planar", "--policy", str(ppo_run / "model.zip"), "--episodes", "1", "--seeds", "0"]
@@ -378,38 +381,43 @@ def test_training_end_to_end(ppo_run, tmp_path):
     assert json.loads((out / "results.json").read_text())["policy_type"] == "ppo"
 
 
-def _fake_run(folder: Path, steps: list[int], returns: list[float], best_at: int | None, made: int) -> None:
-    """A run folder's files as :class:`baselines.train.Rewind` reads them (no training)."""
+def _fake_run(folder: Path, entries: list[tuple], best_at, made: int, copies: bool = True) -> None:
+    """A run folder's files as :class:`baselines.train.Rewind` reads them (no training).
+
+    ``entries``: (timesteps, return[, final]); a checkpoint at each timesteps; with
+    ``copies`` the eval/best/ copy of each best so far; ``best_at="absent"``: an
+    evaluations.json from before best_model_timesteps."""
     (folder / "checkpoints").mkdir(parents=True)
-    for n in steps:
+    (folder / "eval" / "best").mkdir(parents=True)
+    history, best = [], -np.inf
+    for n, r, *final in entries:
         (folder / "checkpoints" / f"model_{n}_steps.zip").write_bytes(f"ckpt {n}".encode())
-    (folder / "eval").mkdir()
-    history = [{"timesteps": n, "model": {"return": {"mean": r}}} for n, r in zip(steps, returns, strict=True)]
+        history.append({"timesteps": n, "model": {"return": {"mean": r}}, "final": bool(final and final[0])})
+        if r > best and copies:
+            best = r
+            (folder / "eval" / "best" / f"model_{n}_steps.zip").write_bytes(f"best {n}".encode())
     data = {"history": history, **({} if best_at == "absent" else {"best_model_timesteps": best_at})}
     (folder / "eval" / "evaluations.json").write_text(json.dumps(data))
-    (folder / "best_model.zip").write_bytes(b"best of the old branch")
+    (folder / "best_model.zip").write_bytes(f"best {best_at}".encode())
     (folder / "model.zip").write_bytes(b"final")
     (folder / "run.json").write_text(json.dumps({"num_timesteps": made}))
+    (folder / "config.yaml").write_text("seed: 0\n")
 
 
 @pytest.mark.parametrize(
-    ("resume_at", "steps", "returns", "best_at", "expect_best_at", "best_bytes"),
+    ("returns", "best_at", "copies", "expect_best_at", "best_bytes"),
     [
-        # the best is before the resume point: best_model.zip stays
-        (200, [100, 200, 300], [5.0, 1.0, 2.0], 100, 100, b"best of the old branch"),
-        # the best is after it: the checkpoint of the best kept evaluation replaces it
-        (200, [100, 200, 300], [1.0, 4.0, 9.0], 300, 200, b"ckpt 200"),
-        # an evaluations.json without best_model_timesteps (older runs): the first best
-        (200, [100, 200, 300], [1.0, 4.0, 9.0], "absent", 200, b"ckpt 200"),
+        ((5.0, 1.0, 2.0), 100, True, 100, b"best 100"),  # the best is before the resume point: it stays
+        ((1.0, 4.0, 9.0), 300, True, 200, b"best 200"),  # after it: the copy of the best kept one
+        ((5.0, 1.0, 2.0), "absent", False, 100, b"best absent"),  # a folder from before eval/best/: kept
+        ((1.0, 4.0, 9.0), "absent", False, None, None),  # ... or set aside, for the next evaluation to write
     ],
 )
-def test_a_rewound_resume_sets_the_later_branch_aside(
-    tmp_path, resume_at, steps, returns, best_at, expect_best_at, best_bytes
-):
+def test_a_rewound_resume_sets_the_later_branch_aside(tmp_path, returns, best_at, copies, expect_best_at, best_bytes):
     from baselines.train import Rewind
 
-    _fake_run(tmp_path, steps, returns, best_at, made=max(steps))
-    plan = Rewind.plan(tmp_path, resume_at)
+    _fake_run(tmp_path, list(zip((100, 200, 300), returns, strict=True)), best_at, made=300, copies=copies)
+    plan = Rewind.plan(tmp_path, 200)
     assert (tmp_path / "checkpoints" / "model_300_steps.zip").is_file()  # plan() touches nothing
     assert [h["timesteps"] for h in plan.kept] == [100, 200] and plan.best_at == expect_best_at
     assert plan.apply()
@@ -419,32 +427,66 @@ def test_a_rewound_resume_sets_the_later_branch_aside(
         "model_200_steps.zip",
     ]
     assert (aside / "checkpoints" / "model_300_steps.zip").read_bytes() == b"ckpt 300"
-    assert (aside / "model.zip").read_bytes() == b"final" and not (tmp_path / "model.zip").exists()
-    assert (tmp_path / "best_model.zip").read_bytes() == best_bytes
-    assert (aside / "best_model.zip").is_file() == (best_bytes != b"best of the old branch")
-    assert [h["timesteps"] for h in json.loads((aside / "evaluations.json").read_text())["history"]] == [300]
+    for name in ("model.zip", "run.json"):  # the branch's final model and its record
+        assert (aside / name).is_file() and not (tmp_path / name).exists()
+    assert (aside / "config.yaml").read_text() == "seed: 0\n"  # a checkpoint there can be resumed
+    branch = json.loads((aside / "eval" / "evaluations.json").read_text())
+    assert [h["timesteps"] for h in branch["history"]] == [100, 200, 300]
+    if best_bytes is None:
+        assert not (tmp_path / "best_model.zip").exists()
+    else:
+        assert (tmp_path / "best_model.zip").read_bytes() == best_bytes
+    assert (aside / "best_model.zip").is_file() == (best_bytes != f"best {best_at}".encode())
+    assert (aside / "eval" / "best" / "model_300_steps.zip").is_file() == (copies and returns[2] == 9.0)
 
 
-def test_a_rewound_resume_without_the_best_checkpoint_lets_the_next_evaluation_choose(tmp_path):
-    """The best kept evaluation (150) has no checkpoint: no best_model.zip from the
-    abandoned branch is left, and the next evaluation of the resumed run writes one."""
+def test_a_resume_from_the_last_checkpoint_drops_the_final_evaluation(tmp_path):
+    """From a review: the final evaluation at T scored model.zip, the model after the last
+    update, which model_T_steps.zip is not; a resume from that checkpoint keeps neither
+    that evaluation nor its best-model copy, and the best becomes the copy at 100."""
     from baselines.train import Rewind
 
-    _fake_run(tmp_path, [100, 150, 300], [1.0, 4.0, 9.0], 300, made=300)
-    (tmp_path / "checkpoints" / "model_150_steps.zip").unlink()
+    _fake_run(tmp_path, [(100, 1.0), (200, 3.0, True)], 200, made=200)
     plan = Rewind.plan(tmp_path, 200)
-    assert plan.best_at is None and plan.apply()
-    assert not (tmp_path / "best_model.zip").exists()
-    assert (tmp_path / "discarded" / "after_200_steps" / "best_model.zip").read_bytes() == b"best of the old branch"
-
-
-def test_resuming_at_the_end_of_a_run_sets_nothing_aside(tmp_path):
-    from baselines.train import Rewind
-
-    _fake_run(tmp_path, [100, 200], [1.0, 4.0], 200, made=200)
-    plan = Rewind.plan(tmp_path, 200)
+    assert [h["timesteps"] for h in plan.kept] == [100] and plan.best_at == 100
+    assert plan.apply()
+    aside = tmp_path / "discarded" / "after_200_steps"
+    assert (tmp_path / "best_model.zip").read_bytes() == b"best 100"
+    assert (aside / "eval" / "best" / "model_200_steps.zip").read_bytes() == b"best 200"
+    assert (aside / "model.zip").read_bytes() == b"final" and (
+        tmp_path / "checkpoints" / "model_200_steps.zip"
+    ).is_file()
+    # From model.zip itself the final evaluation is the resumed model's: nothing is set aside.
+    other = tmp_path / "other"
+    _fake_run(other, [(100, 1.0), (200, 3.0, True)], 200, made=200)
+    plan = Rewind.plan(other, 200, from_final=True)
     assert plan.best_at == 200 and not plan.needed and not plan.apply()
-    assert not (tmp_path / "discarded").exists() and (tmp_path / "model.zip").is_file()
+    assert not (other / "discarded").exists() and (other / "model.zip").is_file()
+
+
+def test_a_rewound_resume_restores_a_missing_best_model_from_its_copy(tmp_path):
+    from baselines.train import Rewind
+
+    _fake_run(tmp_path, [(100, 1.0), (200, 4.0)], 200, made=200)
+    (tmp_path / "best_model.zip").unlink()
+    plan = Rewind.plan(tmp_path, 200, from_final=True)
+    assert plan.best_at == 200 and plan.apply()
+    assert (tmp_path / "best_model.zip").read_bytes() == b"best 200" and not (tmp_path / "discarded").exists()
+
+
+def test_force_refuses_to_set_aside_the_model_it_resumes(tmp_path):
+    """From a review: --resume RUN/discarded/.../model.zip --out RUN --force moved discarded/
+    away before loading the model, and failed with a FileNotFoundError."""
+    _fake_run(tmp_path, [(100, 1.0)], 100, made=100)
+    branch = tmp_path / "discarded" / "after_0_steps"
+    branch.mkdir(parents=True)
+    (branch / "model.zip").write_bytes(b"x")
+    (branch / "run.json").write_text(json.dumps({"algo": "ppo", "env": "tpsm_envs/PlanarBarCarry-v0"}))
+    with pytest.raises(
+        BaselinesError, match=r"^--force would set .*discarded aside before resuming from .*copy the model"
+    ):
+        train(None, None, resume=branch / "model.zip", out=tmp_path, force=True, progress=False)
+    assert (branch / "model.zip").read_bytes() == b"x"
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
