@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import copy
 import datetime as _dt
+import filecmp
 import inspect
 import json
 import os
@@ -314,12 +315,14 @@ def _callbacks(
     run_dir: Path,
     start: Callable[[], None] | None = None,
     resume_path: Path | None = None,
+    config_before: str | None = None,
 ):
     """Checkpoints, cost logging and the evaluation against the analytic controller.
 
     ``start()`` is called at the first environment step of training: until then
     (SB3's and the callbacks' own setup) nothing counts as trained. ``resume_path``:
-    the model a resumed run continues (:class:`Rewind`).
+    the model a resumed run continues, ``config_before`` its run folder's
+    ``config.yaml`` before this run (:class:`Rewind`).
     """
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
@@ -385,8 +388,9 @@ def _callbacks(
             )
             # A resumed run continues its history from the model's timesteps; what the
             # run made after them is another branch, set aside at the first step.
-            from_final = resume_path is not None and resume_path.resolve() == (run_dir / "model.zip").resolve()
-            self.rewind = Rewind.plan(run_dir, self.num_timesteps, from_final)
+            final = run_dir / "model.zip"
+            from_final = resume_path is not None and final.is_file() and filecmp.cmp(resume_path, final, shallow=False)
+            self.rewind = Rewind.plan(run_dir, self.num_timesteps, from_final, config_before)
             self.history = self.rewind.kept
             self.best_at = self.rewind.best_at
             if self.best_at is not None:
@@ -496,18 +500,23 @@ class Rewind:
     the evaluations after it (and the final evaluation at ``steps`` itself, which
     scored ``model.zip``, when the resume is from a checkpoint: PPO, SAC and TD3
     update once more after the last checkpoint), their best-model copies
-    (``eval/best/``), and ``model.zip`` with its ``run.json`` unless the resume is
-    from that ``model.zip``. :meth:`plan` sorts them without touching a file;
-    :meth:`apply`, at the first training step and before any other callback, moves
-    them to ``DISCARDED/after_N_steps/``, laid out as a run folder (with a copy of
-    ``config.yaml`` and the branch's whole ``eval/evaluations.json``, so a checkpoint
-    there can be resumed). A later ``--resume`` of the newest checkpoint,
-    ``model.zip`` and ``best_model.zip`` then all belong to the resumed run:
-    ``best_model.zip`` becomes the copy, in ``eval/best/``, of the model of the best
-    kept evaluation; a run folder from before those copies were kept
-    (``best_model_timesteps`` absent) keeps its ``best_model.zip`` if it is from
-    ``steps`` or before, else sets it aside and lets the next evaluation write one.
-    The Monitor CSVs and TensorBoard logs keep the later branch's episodes.
+    (``eval/best/``), and ``model.zip`` with its ``run.json`` unless the resumed
+    file is that ``model.zip`` (compared by content). :meth:`plan` sorts them
+    without touching a file; :meth:`apply`, at the first training step and before
+    any other callback, moves them to ``DISCARDED/after_N_steps/``, laid out as a
+    run folder: the branch's ``config.yaml`` (as it was before the resumed run
+    rewrote it), its whole ``eval/evaluations.json`` and copies of ``eval/best/``,
+    so a checkpoint there resumes with the branch's settings and history. A later
+    ``--resume`` of the newest checkpoint, ``model.zip`` and ``best_model.zip``
+    then all belong to the resumed run: ``best_model.zip`` is made equal to the
+    copy, in ``eval/best/``, of the model of the best kept evaluation (a
+    ``best_model.zip`` that differs, e.g. after an interrupt between its save and
+    the record, is set aside). A run folder from before those copies keeps its
+    ``best_model.zip`` if it is the best kept evaluation's, else sets it aside and
+    lets the next evaluation write one; its entries have no ``final`` flag, and
+    the one at ``run.json``'s timesteps counts as final. The Monitor CSVs and
+    TensorBoard logs keep the later branch's episodes; ``eval/best/`` holds one
+    model per improvement of the best return (at most one per evaluation).
 
     Attributes:
         kept: The history entries that stay (the resumed model's ancestors').
@@ -524,18 +533,33 @@ class Rewind:
         self.best_at: int | None = None
         self.best_from: Path | None = None  # the eval/best/ copy to put in best_model.zip
         self.drop_best = False
+        self.rewrite = False  # evaluations.json names another best model
+        self.config_text: str | None = None
 
     @classmethod
-    def plan(cls, run_dir: Path, steps: int, from_final: bool = False) -> Rewind:
-        """What resuming ``run_dir`` at ``steps`` keeps and sets aside; ``from_final``: from its ``model.zip``."""
+    def plan(cls, run_dir: Path, steps: int, from_final: bool = False, config_text: str | None = None) -> Rewind:
+        """What resuming ``run_dir`` at ``steps`` keeps and sets aside (no file is touched).
+
+        Args:
+            run_dir: The run folder.
+            steps: The resumed model's timesteps.
+            from_final: The resumed model is the run's ``model.zip`` (or a copy of it).
+            config_text: The run's ``config.yaml`` before the resumed run rewrote it
+                (the branch's settings; None: the file as it is).
+        """
         self = cls(run_dir, steps)
+        self.config_text = config_text
         path = run_dir / "eval" / "evaluations.json"
         self.old = old = json.loads(path.read_text()) if path.is_file() else {}
         history = old.get("history", [])
+        record = run_dir / "run.json"  # written when a run finishes, with its model.zip
+        made = json.loads(record.read_text()).get("num_timesteps") if record.is_file() else None
 
         def kept(entry: dict[str, Any]) -> bool:
             t = entry["timesteps"]
-            return t < steps or (t == steps and (from_final or not entry.get("final", False)))
+            # (entries from before the flag: the one at run.json's timesteps was the final one)
+            final = entry.get("final", t == made)
+            return t < steps or (t == steps and (from_final or not final))
 
         self.kept = [h for h in history if kept(h)]
         self.later = [h for h in history if not kept(h)]
@@ -546,28 +570,30 @@ class Rewind:
                     n = _steps_of(p)
                     if n is not None and later(n):
                         self.files.append(p)
-        record = run_dir / "run.json"  # written when a run finishes, with its model.zip
-        made = json.loads(record.read_text()).get("num_timesteps") if record.is_file() else None
         if not from_final and isinstance(made, int) and made >= steps:
             names = ("model.zip", "model_replay_buffer.pkl", "run.json")
             self.files += [run_dir / name for name in names if (run_dir / name).is_file()]
         best = _first_best(self.kept)
-        has_best = (run_dir / "best_model.zip").is_file()
+        current = run_dir / "best_model.zip"
+        has_best = current.is_file()
         legacy = "best_model_timesteps" not in old
         old_best = _first_best(history) if legacy else old["best_model_timesteps"]
         copy = run_dir / BEST_COPIES / f"model_{best}_steps.zip"
-        if best is not None and has_best and old_best == best:
-            self.best_at = best  # best_model.zip is already that model
-        elif best is not None and copy.is_file():
-            self.best_at, self.best_from, self.drop_best = best, copy, has_best
-        else:  # no kept evaluation, or a run folder that kept no copies
+        if best is not None and copy.is_file():
+            self.best_at = best
+            if not (has_best and filecmp.cmp(current, copy, shallow=False)):
+                self.best_from, self.drop_best = copy, has_best
+        elif best is not None and has_best and old_best == best:
+            self.best_at = best  # a folder without copies: best_model.zip is already that model
+        else:  # no kept evaluation, or a folder without copies whose best is not kept
             self.drop_best = has_best
+        self.rewrite = not legacy and old_best != self.best_at
         return self
 
     @property
     def needed(self) -> bool:
-        """Whether :meth:`apply` has a file to move or copy."""
-        return bool(self.later or self.files or self.drop_best or self.best_from)
+        """Whether :meth:`apply` has a file to move or copy, or ``evaluations.json`` to correct."""
+        return bool(self.later or self.files or self.drop_best or self.best_from or self.rewrite)
 
     def apply(self) -> bool:
         """Set the later branch aside (see the class); returns :attr:`needed`."""
@@ -586,8 +612,15 @@ class Rewind:
                 target = dest / p.relative_to(self.run_dir)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 p.replace(target)
-            if (self.run_dir / "config.yaml").is_file():
+            # The branch as a run folder: its settings and the copies of its kept ancestors' best models.
+            if self.config_text is not None:
+                (dest / "config.yaml").write_text(self.config_text)
+            elif (self.run_dir / "config.yaml").is_file():
                 shutil.copyfile(self.run_dir / "config.yaml", dest / "config.yaml")
+            if (self.run_dir / BEST_COPIES).is_dir():
+                for p in (self.run_dir / BEST_COPIES).iterdir():
+                    (dest / BEST_COPIES).mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(p, dest / BEST_COPIES / p.name)
             if self.old:
                 (dest / "eval").mkdir(exist_ok=True)
                 (dest / "eval" / "evaluations.json").write_text(json.dumps(self.old, indent=1) + "\n")
@@ -624,8 +657,12 @@ def _replay_buffer_of(path: Path) -> Path | None:
 
 
 def _run_dir_of(path: Path) -> Path:
-    """The run folder of a model file (its folder, or the parent of ``checkpoints/``)."""
-    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    """The run folder of a model file: its folder, or the one holding ``checkpoints/`` or ``eval/best/``."""
+    if path.parent.name == "checkpoints":
+        return path.parent.parent
+    if path.parent.name == "best" and path.parent.parent.name == "eval":
+        return path.parent.parent.parent
+    return path.parent
 
 
 def train(
@@ -867,8 +904,9 @@ def _train_into(
             f"{resume_path} has already {start_steps} timesteps >= total_timesteps {config['total_timesteps']}; "
             "raise it with --timesteps"
         )
+    before = (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else None
     (run_dir / "config.yaml").write_text(_dump_yaml(config))
-    callbacks, evaluator = _callbacks(config, run_dir, start, resume_path)
+    callbacks, evaluator = _callbacks(config, run_dir, start, resume_path, before)
     previous = read_sidecar(resume_path) if resume_path is not None else {}  # before Rewind moves run.json
     if progress and not progress_bar_available():
         print(

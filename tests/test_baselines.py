@@ -417,7 +417,8 @@ def test_a_rewound_resume_sets_the_later_branch_aside(tmp_path, returns, best_at
     from baselines.train import Rewind
 
     _fake_run(tmp_path, list(zip((100, 200, 300), returns, strict=True)), best_at, made=300, copies=copies)
-    plan = Rewind.plan(tmp_path, 200)
+    (tmp_path / "config.yaml").write_text("seed: 0\nlearning_rate: 0.0\n")  # as the resumed run rewrites it
+    plan = Rewind.plan(tmp_path, 200, config_text="seed: 0\n")
     assert (tmp_path / "checkpoints" / "model_300_steps.zip").is_file()  # plan() touches nothing
     assert [h["timesteps"] for h in plan.kept] == [100, 200] and plan.best_at == expect_best_at
     assert plan.apply()
@@ -429,7 +430,9 @@ def test_a_rewound_resume_sets_the_later_branch_aside(tmp_path, returns, best_at
     assert (aside / "checkpoints" / "model_300_steps.zip").read_bytes() == b"ckpt 300"
     for name in ("model.zip", "run.json"):  # the branch's final model and its record
         assert (aside / name).is_file() and not (tmp_path / name).exists()
-    assert (aside / "config.yaml").read_text() == "seed: 0\n"  # a checkpoint there can be resumed
+    assert (aside / "config.yaml").read_text() == "seed: 0\n"  # the branch's settings, to resume it with
+    if copies:  # and the copies of its kept ancestors' best models (a checkpoint there resumes as a run)
+        assert (aside / "eval" / "best" / "model_100_steps.zip").read_bytes() == b"best 100"
     branch = json.loads((aside / "eval" / "evaluations.json").read_text())
     assert [h["timesteps"] for h in branch["history"]] == [100, 200, 300]
     if best_bytes is None:
@@ -472,6 +475,47 @@ def test_a_rewound_resume_restores_a_missing_best_model_from_its_copy(tmp_path):
     plan = Rewind.plan(tmp_path, 200, from_final=True)
     assert plan.best_at == 200 and plan.apply()
     assert (tmp_path / "best_model.zip").read_bytes() == b"best 200" and not (tmp_path / "discarded").exists()
+
+
+def test_a_rewound_resume_of_a_folder_without_final_flags_finds_the_final_evaluation(tmp_path):
+    """Entries from before the 'final' flag: the one at run.json's timesteps was the final one."""
+    from baselines.train import Rewind
+
+    _fake_run(tmp_path, [(100, 1.0), (200, 3.0)], 200, made=200)
+    data = json.loads((tmp_path / "eval" / "evaluations.json").read_text())
+    for entry in data["history"]:
+        del entry["final"]
+    (tmp_path / "eval" / "evaluations.json").write_text(json.dumps(data))
+    assert [h["timesteps"] for h in Rewind.plan(tmp_path, 200).kept] == [100]
+    assert [h["timesteps"] for h in Rewind.plan(tmp_path, 200, from_final=True).kept] == [100, 200]
+
+
+def test_best_model_zip_is_made_to_agree_with_its_record(tmp_path):
+    """From a review: an interrupt between saving best_model.zip and writing
+    evaluations.json left the two disagreeing; a folder whose copies are gone left
+    best_model_timesteps naming a file that is not there."""
+    from baselines.train import Rewind
+
+    _fake_run(tmp_path, [(100, 1.0), (200, 4.0)], 200, made=200)
+    (tmp_path / "best_model.zip").write_bytes(b"a newer best, not yet recorded")
+    plan = Rewind.plan(tmp_path, 200, from_final=True)
+    assert plan.best_at == 200 and plan.apply()
+    assert (tmp_path / "best_model.zip").read_bytes() == b"best 200"
+    assert (tmp_path / "discarded" / "after_200_steps" / "best_model.zip").read_bytes().startswith(b"a newer")
+
+    other = tmp_path / "other"
+    _fake_run(other, [(100, 1.0), (200, 4.0)], 200, made=200, copies=False)
+    (other / "best_model.zip").unlink()
+    plan = Rewind.plan(other, 200, from_final=True)
+    assert plan.best_at is None and plan.needed  # the evaluator rewrites best_model_timesteps
+
+
+def test_a_best_model_copy_resumes_in_its_run_folder():
+    from baselines.train import _run_dir_of
+
+    assert _run_dir_of(Path("runs/a/eval/best/model_10_steps.zip")) == Path("runs/a")
+    assert _run_dir_of(Path("runs/a/checkpoints/model_10_steps.zip")) == Path("runs/a")
+    assert _run_dir_of(Path("runs/a/model.zip")) == Path("runs/a")
 
 
 def test_force_refuses_to_set_aside_the_model_it_resumes(tmp_path):
