@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import copy
 import datetime as _dt
-import filecmp
 import inspect
 import json
 import os
@@ -389,7 +388,7 @@ def _callbacks(
             # A resumed run continues its history from the model's timesteps; what the
             # run made after them is another branch, set aside at the first step.
             final = run_dir / "model.zip"
-            from_final = resume_path is not None and final.is_file() and filecmp.cmp(resume_path, final, shallow=False)
+            from_final = resume_path is not None and final.is_file() and _same_model(resume_path, final)
             self.rewind = Rewind.plan(run_dir, self.num_timesteps, from_final, config_before)
             self.history = self.rewind.kept
             self.best_at = self.rewind.best_at
@@ -483,6 +482,19 @@ def _first_best(history: list[dict[str, Any]]) -> int | None:
     return at
 
 
+def _same_model(a: Path, b: Path) -> bool:
+    """Whether two stable-baselines3 ``.zip`` files hold the same model: the same members,
+    byte for byte (two saves of one model differ only in the zip's timestamps)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(a) as za, zipfile.ZipFile(b) as zb:
+            names = sorted(za.namelist())
+            return names == sorted(zb.namelist()) and all(za.read(n) == zb.read(n) for n in names)
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
 _STEPS = re.compile(r"_(\d+)_steps\.(zip|pkl)$")
 
 
@@ -501,7 +513,7 @@ class Rewind:
     scored ``model.zip``, when the resume is from a checkpoint: PPO, SAC and TD3
     update once more after the last checkpoint), their best-model copies
     (``eval/best/``), and ``model.zip`` with its ``run.json`` unless the resumed
-    file is that ``model.zip`` (compared by content). :meth:`plan` sorts them
+    file holds ``model.zip``'s model (:func:`_same_model`). :meth:`plan` sorts them
     without touching a file; :meth:`apply`, at the first training step and before
     any other callback, moves them to ``DISCARDED/after_N_steps/``, laid out as a
     run folder: the branch's ``config.yaml`` (as it was before the resumed run
@@ -581,7 +593,7 @@ class Rewind:
         copy = run_dir / BEST_COPIES / f"model_{best}_steps.zip"
         if best is not None and copy.is_file():
             self.best_at = best
-            if not (has_best and filecmp.cmp(current, copy, shallow=False)):
+            if not (has_best and _same_model(current, copy)):
                 self.best_from, self.drop_best = copy, has_best
         elif best is not None and has_best and old_best == best:
             self.best_at = best  # a folder without copies: best_model.zip is already that model

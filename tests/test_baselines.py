@@ -381,6 +381,21 @@ def test_training_end_to_end(ppo_run, tmp_path):
     assert json.loads((out / "results.json").read_text())["policy_type"] == "ppo"
 
 
+def _zip(path: Path, text: str, year: int = 2026) -> None:
+    """A stand-in for a stable-baselines3 model file: a zip with one member (dated ``year``)."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr(zipfile.ZipInfo("data", date_time=(year, 1, 1, 0, 0, 0)), text)
+
+
+def _unzip(path: Path) -> str:
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        return z.read("data").decode()
+
+
 def _fake_run(folder: Path, entries: list[tuple], best_at, made: int, copies: bool = True) -> None:
     """A run folder's files as :class:`baselines.train.Rewind` reads them (no training).
 
@@ -391,15 +406,15 @@ def _fake_run(folder: Path, entries: list[tuple], best_at, made: int, copies: bo
     (folder / "eval" / "best").mkdir(parents=True)
     history, best = [], -np.inf
     for n, r, *final in entries:
-        (folder / "checkpoints" / f"model_{n}_steps.zip").write_bytes(f"ckpt {n}".encode())
+        _zip(folder / "checkpoints" / f"model_{n}_steps.zip", f"ckpt {n}")
         history.append({"timesteps": n, "model": {"return": {"mean": r}}, "final": bool(final and final[0])})
         if r > best and copies:
             best = r
-            (folder / "eval" / "best" / f"model_{n}_steps.zip").write_bytes(f"best {n}".encode())
+            _zip(folder / "eval" / "best" / f"model_{n}_steps.zip", f"best {n}")
     data = {"history": history, **({} if best_at == "absent" else {"best_model_timesteps": best_at})}
     (folder / "eval" / "evaluations.json").write_text(json.dumps(data))
-    (folder / "best_model.zip").write_bytes(f"best {best_at}".encode())
-    (folder / "model.zip").write_bytes(b"final")
+    _zip(folder / "best_model.zip", f"best {best_at}")
+    _zip(folder / "model.zip", "final")
     (folder / "run.json").write_text(json.dumps({"num_timesteps": made}))
     (folder / "config.yaml").write_text("seed: 0\n")
 
@@ -407,9 +422,9 @@ def _fake_run(folder: Path, entries: list[tuple], best_at, made: int, copies: bo
 @pytest.mark.parametrize(
     ("returns", "best_at", "copies", "expect_best_at", "best_bytes"),
     [
-        ((5.0, 1.0, 2.0), 100, True, 100, b"best 100"),  # the best is before the resume point: it stays
-        ((1.0, 4.0, 9.0), 300, True, 200, b"best 200"),  # after it: the copy of the best kept one
-        ((5.0, 1.0, 2.0), "absent", False, 100, b"best absent"),  # a folder from before eval/best/: kept
+        ((5.0, 1.0, 2.0), 100, True, 100, "best 100"),  # the best is before the resume point: it stays
+        ((1.0, 4.0, 9.0), 300, True, 200, "best 200"),  # after it: the copy of the best kept one
+        ((5.0, 1.0, 2.0), "absent", False, 100, "best absent"),  # a folder from before eval/best/: kept
         ((1.0, 4.0, 9.0), "absent", False, None, None),  # ... or set aside, for the next evaluation to write
     ],
 )
@@ -427,19 +442,19 @@ def test_a_rewound_resume_sets_the_later_branch_aside(tmp_path, returns, best_at
         "model_100_steps.zip",
         "model_200_steps.zip",
     ]
-    assert (aside / "checkpoints" / "model_300_steps.zip").read_bytes() == b"ckpt 300"
+    assert _unzip(aside / "checkpoints" / "model_300_steps.zip") == "ckpt 300"
     for name in ("model.zip", "run.json"):  # the branch's final model and its record
         assert (aside / name).is_file() and not (tmp_path / name).exists()
     assert (aside / "config.yaml").read_text() == "seed: 0\n"  # the branch's settings, to resume it with
     if copies:  # and the copies of its kept ancestors' best models (a checkpoint there resumes as a run)
-        assert (aside / "eval" / "best" / "model_100_steps.zip").read_bytes() == b"best 100"
+        assert _unzip(aside / "eval" / "best" / "model_100_steps.zip") == "best 100"
     branch = json.loads((aside / "eval" / "evaluations.json").read_text())
     assert [h["timesteps"] for h in branch["history"]] == [100, 200, 300]
     if best_bytes is None:
         assert not (tmp_path / "best_model.zip").exists()
     else:
-        assert (tmp_path / "best_model.zip").read_bytes() == best_bytes
-    assert (aside / "best_model.zip").is_file() == (best_bytes != f"best {best_at}".encode())
+        assert _unzip(tmp_path / "best_model.zip") == best_bytes
+    assert (aside / "best_model.zip").is_file() == (best_bytes != f"best {best_at}")
     assert (aside / "eval" / "best" / "model_300_steps.zip").is_file() == (copies and returns[2] == 9.0)
 
 
@@ -454,11 +469,9 @@ def test_a_resume_from_the_last_checkpoint_drops_the_final_evaluation(tmp_path):
     assert [h["timesteps"] for h in plan.kept] == [100] and plan.best_at == 100
     assert plan.apply()
     aside = tmp_path / "discarded" / "after_200_steps"
-    assert (tmp_path / "best_model.zip").read_bytes() == b"best 100"
-    assert (aside / "eval" / "best" / "model_200_steps.zip").read_bytes() == b"best 200"
-    assert (aside / "model.zip").read_bytes() == b"final" and (
-        tmp_path / "checkpoints" / "model_200_steps.zip"
-    ).is_file()
+    assert _unzip(tmp_path / "best_model.zip") == "best 100"
+    assert _unzip(aside / "eval" / "best" / "model_200_steps.zip") == "best 200"
+    assert _unzip(aside / "model.zip") == "final" and (tmp_path / "checkpoints" / "model_200_steps.zip").is_file()
     # From model.zip itself the final evaluation is the resumed model's: nothing is set aside.
     other = tmp_path / "other"
     _fake_run(other, [(100, 1.0), (200, 3.0, True)], 200, made=200)
@@ -474,7 +487,7 @@ def test_a_rewound_resume_restores_a_missing_best_model_from_its_copy(tmp_path):
     (tmp_path / "best_model.zip").unlink()
     plan = Rewind.plan(tmp_path, 200, from_final=True)
     assert plan.best_at == 200 and plan.apply()
-    assert (tmp_path / "best_model.zip").read_bytes() == b"best 200" and not (tmp_path / "discarded").exists()
+    assert _unzip(tmp_path / "best_model.zip") == "best 200" and not (tmp_path / "discarded").exists()
 
 
 def test_a_rewound_resume_of_a_folder_without_final_flags_finds_the_final_evaluation(tmp_path):
@@ -497,17 +510,32 @@ def test_best_model_zip_is_made_to_agree_with_its_record(tmp_path):
     from baselines.train import Rewind
 
     _fake_run(tmp_path, [(100, 1.0), (200, 4.0)], 200, made=200)
-    (tmp_path / "best_model.zip").write_bytes(b"a newer best, not yet recorded")
+    _zip(tmp_path / "best_model.zip", "a newer best, not yet recorded")
     plan = Rewind.plan(tmp_path, 200, from_final=True)
     assert plan.best_at == 200 and plan.apply()
-    assert (tmp_path / "best_model.zip").read_bytes() == b"best 200"
-    assert (tmp_path / "discarded" / "after_200_steps" / "best_model.zip").read_bytes().startswith(b"a newer")
+    assert _unzip(tmp_path / "best_model.zip") == "best 200"
+    assert (tmp_path / "discarded" / "after_200_steps" / "best_model.zip").is_file()
 
     other = tmp_path / "other"
     _fake_run(other, [(100, 1.0), (200, 4.0)], 200, made=200, copies=False)
     (other / "best_model.zip").unlink()
     plan = Rewind.plan(other, 200, from_final=True)
     assert plan.best_at is None and plan.needed  # the evaluator rewrites best_model_timesteps
+
+
+def test_two_saves_of_one_model_count_as_the_same_model(tmp_path):
+    """A resume of best_model.zip that holds the final model counts as from model.zip (a review):
+    two saves of one model differ only in the zip's timestamps."""
+    from baselines.train import _same_model
+
+    _zip(tmp_path / "a.zip", "weights")
+    _zip(tmp_path / "b.zip", "weights", year=2027)
+    _zip(tmp_path / "c.zip", "other weights")
+    (tmp_path / "d.zip").write_bytes(b"not a zip")
+    assert (tmp_path / "a.zip").read_bytes() != (tmp_path / "b.zip").read_bytes()
+    assert _same_model(tmp_path / "a.zip", tmp_path / "b.zip")
+    assert not _same_model(tmp_path / "a.zip", tmp_path / "c.zip")
+    assert not _same_model(tmp_path / "a.zip", tmp_path / "d.zip")
 
 
 def test_a_best_model_copy_resumes_in_its_run_folder():
