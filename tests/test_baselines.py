@@ -538,6 +538,17 @@ def test_two_saves_of_one_model_count_as_the_same_model(tmp_path):
     assert not _same_model(tmp_path / "a.zip", tmp_path / "d.zip")
 
 
+def test_a_final_best_model_holds_model_zips_model(models):
+    """The PUMA run evaluates once, at its end: best_model.zip is then model.zip's model, so
+    a resume of it is a resume from the final model (nothing is set aside)."""
+    from baselines.train import _same_model
+
+    run = models["puma"].parent
+    assert json.loads((run / "eval" / "evaluations.json").read_text())["best_model_timesteps"] == 256
+    assert _same_model(run / "best_model.zip", run / "model.zip")
+    assert _same_model(run / "eval" / "best" / "model_256_steps.zip", run / "model.zip")
+
+
 def test_a_best_model_copy_resumes_in_its_run_folder():
     from baselines.train import _run_dir_of
 
