@@ -223,3 +223,25 @@ def test_the_random_policy_covers_the_whole_action_box():
     acts = np.array([policy.predict(env.observation_space.sample())[0] for _ in range(2000)])
     assert np.all(acts.min(axis=0) < -0.95) and np.all(acts.max(axis=0) > 0.95)
     assert np.all(np.abs(acts) <= 1.0)
+
+
+def test_results_csv_has_a_row_per_episode_with_the_reason_and_blanks_for_missing_values(monkeypatch, tmp_path):
+    """results.csv: one row per episode; time_to_finish of an unfinished episode is blank (not
+    "nan"), and the safe stop's reason is a column."""
+    import csv
+
+    real = evaluate_module.make_env
+    monkeypatch.setattr(evaluate_module, "make_env", lambda *a, **k: _StopAt(real(*a, **k)))
+    result = evaluate("analytic", "planar", seeds=[0], episodes=2, env_kwargs=FAST, max_episode_steps=15)
+    paths = evaluate_module.write_results(result, tmp_path)
+    rows = list(csv.DictReader(paths["csv"].open()))
+    assert len(rows) == 2 and [r["episode"] for r in rows] == ["0", "1"]
+    assert all(r["reason"] == "test" and r["time_to_finish"] == "" and r["abort"] == "1" for r in rows)
+    assert float(rows[0]["return"]) == pytest.approx(result["episodes"][0]["return"])
+
+
+def test_the_cli_defaults_are_the_documented_ones():
+    """tpsm-eval's help: 5 episodes per seed, seed 0, the model's own action mode, auto backend."""
+    args = eval_parser().parse_args(["--env", "planar", "--out", "x"])
+    assert (args.episodes, args.seeds, args.action_mode, args.backend) == (5, [0], None, "auto")
+    assert args.policy == "analytic" and args.max_episode_steps is None
