@@ -23,6 +23,7 @@ from tpsm_envs.supervisor import (
     JointPositionLimits,
     JointSpeedLimits,
     SlidingModeTask,
+    SpeedConstraint,
     Supervisor,
     SupervisorConfig,
     TrackingTask,
@@ -571,3 +572,112 @@ def test_stress_and_disturbance_settings_refuse_bools():
     assert StressConfig(control_dt=np.float32(0.02)).control_dt == pytest.approx(0.02)  # NumPy numbers are numbers
     with pytest.raises(ConfigurationError, match=r"disturbance\.amplitude"):
         SinusoidalDisturbance((True,) * 2, (1.0,) * 2, (0.0,) * 2)
+
+
+# ------------------------------------------- from a custom-robot review (2026-12-24)
+class Follow(SpeedConstraint):
+    """``qdot_0 + 0.1 = 0``: joint 0 follows a conveyor at -0.1 rad/s (a speed equality)."""
+
+    def __init__(self, speed: float = -0.1) -> None:
+        super().__init__("follow", 1, equality=True)
+        self.speed = speed
+
+    def compute(self, ctx):
+        lg = np.zeros((1, ctx.q.size))
+        lg[0, 0] = 1.0
+        return np.array([ctx.qdot[0] - self.speed]), lg
+
+
+def test_a_speed_row_that_rest_cannot_meet_counts_as_moving():
+    follow = Follow().evaluate(simple_context(np.zeros(2), [-0.1, 0.3], 0.0))
+    assert follow.phi == pytest.approx([0.0]) and np.all(follow.moving)
+    assert not np.any(Follow(speed=0.0).evaluate(simple_context(np.zeros(2), [0.2, 0.0], 0.0)).moving)
+    limits = JointSpeedLimits(1.0, n_joints=2).evaluate(simple_context(np.zeros(2), [0.9, -0.5], 0.0))
+    assert not np.any(limits.moving)  # |qdot| <= 1 holds at rest
+
+
+def test_after_a_safe_stop_the_robot_comes_to_rest_though_a_speed_equality_moves_it():
+    """Joint 0 follows a conveyor (a speed equality) into its lower limit: level 1 becomes
+    infeasible and the stop latches. The brake used to keep the equality (only rows with an
+    explicit time derivative counted as moving), and joint 0 went on at 0.1 rad/s past
+    the stop (Section 5.3.1: "the robots must be stopped"). Now it drops it, keeps the limit
+    and the robot is at rest within the brake's time."""
+    limit = JointPositionLimits([0], lower=[-0.05], upper=[10.0], approach_time=K, name="limit")
+    sup = system([Follow(), limit], path=ConstantPath((0.0, 0.0)))
+    q, qdot = np.zeros(2), np.array([-0.1, 0.0])
+    state = sup.initial_state(q, qdot)
+    stopped_at, worst = None, -np.inf
+    for k in range(4000):  # 2 s
+        info = sup.tick(state, q, qdot)
+        assert np.all(np.isfinite(info.qddot))
+        if info.aborted and stopped_at is None:
+            stopped_at = k
+        q, qdot = q + TS * qdot + 0.5 * TS**2 * info.qddot, qdot + TS * info.qddot
+        worst = max(worst, -0.05 - q[0])
+    assert stopped_at is not None and state.reason == "level1_infeasible"
+    assert np.abs(qdot).max() < 1e-6  # at rest (brake gain 50: e^-50 per second)
+    assert worst <= 0.0  # the kept limit held
+
+
+def test_a_non_finite_lower_level_is_a_safe_stop_not_an_exception():
+    """A Jacobian of level 2 going NaN raised LinAlgError ('SVD did not converge') out of tick;
+    now the stop latches with reason 'nonfinite' and the command is the finite joint brake."""
+    calls = {"n": 0}
+
+    def coordination(ctx):
+        calls["n"] += 1
+        jac = np.eye(ctx.q.size)
+        if calls["n"] > 3:
+            jac[0, 0] = np.nan
+        return ctx.q.copy(), jac
+
+    sup = system()
+    sup.tracking.coordination = coordination
+    state = sup.initial_state(np.zeros(2))
+    qdot = np.array([0.2, -0.1])
+    infos = [sup.tick(state, np.zeros(2), qdot) for _ in range(5)]
+    first = next(k for k, info in enumerate(infos) if info.aborted)
+    assert first >= 1 and state.reason == "nonfinite" and all(info.aborted for info in infos[first:])
+    np.testing.assert_array_equal(infos[first].qddot, -sup.config.brake_gain * qdot)  # the joint brake
+    for info in infos[first + 1 :]:  # then the brake below level 1 (no level 2 to evaluate)
+        np.testing.assert_allclose(info.qddot, -sup.config.brake_gain * qdot, rtol=1e-3)
+
+
+def test_infinite_joint_limits_are_refused_naming_the_side():
+    with pytest.raises(
+        ConfigurationError, match=r"^joint_limits\.lower: must be one finite number.*FunctionConstraint"
+    ):
+        JointPositionLimits([0], lower=-np.inf, upper=1.5)
+    with pytest.raises(ConfigurationError, match=r"^joint_limits\.upper: must be one finite number"):
+        JointPositionLimits([0, 1], lower=-1.0, upper=[1.0, np.inf])
+
+
+def test_a_path_that_reuses_its_output_buffer_gives_the_same_run():
+    """The tick kept v_ref(s) and J_pq without a copy: a path returning one buffer updated in
+    place made vdot_ref, vddot_ref and Jdot_pq of eq. (39) zero."""
+
+    class Buffered(RampPath):
+        def __call__(self, s):
+            out = self.__dict__.setdefault("_buf", np.zeros(2))
+            out[:] = super().__call__(s)
+            return out
+
+    runs = []
+    for path in (RampPath((1.0, 0.5), s_end=1.0), Buffered((1.0, 0.5), s_end=1.0)):
+        sup = system(path=path)
+        state = sup.initial_state(np.zeros(2))
+        runs.append(np.array([sup.tick(state, np.zeros(2), np.zeros(2)).qddot for _ in range(50)]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert np.abs(runs[0]).max() > 0.0
+
+
+def test_a_dh_chain_keeps_its_own_copy_of_base_and_tool_and_refuses_plain_tuples():
+    from tpsm_envs.kinematics import ModifiedDHChain
+
+    base = np.eye(4)
+    chain = ModifiedDHChain((DHLink(0.0, 0.0, 0.3), DHLink(np.pi / 2, 0.0, 0.0)), base=base)
+    before = chain.tool_pose([0.1, 0.2])
+    base[0, 3] = np.nan  # the caller edits its array afterwards
+    np.testing.assert_array_equal(chain.tool_pose([0.1, 0.2]), before)
+    with pytest.raises(ConfigurationError, match=r"^links\[1\]: must be a DHLink, got tuple"):
+        ModifiedDHChain((DHLink(0.0, 0.0, 0.3), (np.pi / 2, 0.0, 0.0)))

@@ -117,7 +117,7 @@ class ModifiedDHChain:
         if len(self.links) == 0:
             raise ConfigurationError("links", "needs at least one DH row")
         for name in ("base", "tool"):
-            t = np.asarray(getattr(self, name), dtype=float)
+            t = np.array(getattr(self, name), dtype=float)  # a copy: the caller's array may change
             if t.shape != (4, 4) or not np.all(np.isfinite(t)):
                 raise ConfigurationError(name, "must be a finite 4x4 homogeneous transform")
             r = t[:3, :3]
@@ -125,6 +125,9 @@ class ModifiedDHChain:
                 raise ConfigurationError(name, "rotation part is not a proper rotation")
             object.__setattr__(self, name, t)
         object.__setattr__(self, "links", tuple(self.links))
+        for i, link in enumerate(self.links):
+            if not isinstance(link, DHLink):
+                raise ConfigurationError(f"links[{i}]", f"must be a DHLink, got {type(link).__name__} {link!r}")
 
     @property
     def dof(self) -> int:

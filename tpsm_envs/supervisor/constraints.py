@@ -60,9 +60,12 @@ class ConstraintRows:
         lg: ``L_g phi = d(phi)/d(qdot)``, shape (m, n).
         sigma: The original constraint functions (``phi`` itself for speed
             constraints), shape (m,).
-        moving: Which rows have a nonzero explicit time derivative at this
-            state (a moving constraint, Section 6.4): they move whether the
-            robot does or not. False (none), True (all), or a mask of shape (m,).
+        moving: Which rows the robot cannot keep while it comes to rest: a
+            nonzero explicit time derivative at this state (a moving
+            constraint, Section 6.4: it moves whether the robot does or not),
+            or a speed row that ``qdot = 0`` does not meet (:class:`SpeedConstraint`).
+            The safe stop's brake does not keep them. False (none), True (all),
+            or a mask of shape (m,).
     """
 
     phi: NDArray[np.float64]
@@ -213,6 +216,12 @@ class SpeedConstraint(Constraint):
     """A constraint ``phi(q, qdot, t) <= 0`` on the joint speed (relative degree one).
 
     Subclasses implement :meth:`compute` returning ``(phi, d(phi)/d(qdot))``.
+    A row that the robot at rest would not meet, ``phi(q, 0) != 0`` for an
+    equality or ``> 0`` for an inequality (``phi(q, 0)`` taken to first order,
+    ``phi - L_g phi qdot``, exact for a constraint affine in ``qdot``), counts as
+    moving (:attr:`ConstraintRows.moving`): after a safe stop the brake does not
+    keep it, since a robot that keeps it cannot come to rest (Section 5.3.1),
+    e.g. an equality that makes the tool follow a conveyor.
     """
 
     @abstractmethod
@@ -221,7 +230,15 @@ class SpeedConstraint(Constraint):
 
     def evaluate(self, ctx: Context) -> ConstraintRows:
         phi, lg = self.compute(ctx)
-        return ConstraintRows(phi=phi, lg=lg, sigma=phi)
+        phi, lg = np.asarray(phi, dtype=float), np.asarray(lg, dtype=float)
+        with np.errstate(invalid="ignore", over="ignore"):
+            carried = lg @ np.asarray(ctx.qdot, dtype=float)
+            at_rest = phi - carried
+            if self.equality:  # zero up to the round-off of the subtraction
+                moving = np.abs(at_rest) > 1e-9 * (np.abs(phi) + np.abs(carried)) + 1e-300
+            else:
+                moving = at_rest > 0.0
+        return ConstraintRows(phi=phi, lg=lg, sigma=phi, moving=moving if np.any(moving) else False)
 
 
 class FunctionConstraint(PositionConstraint):
@@ -293,9 +310,13 @@ class JointPositionLimits(PositionConstraint):
         k = self.joints.size
         for side, value in (("lower", lower), ("upper", upper)):
             arr = real_array(value)
-            if arr is None or arr.ndim > 1 or arr.size not in (1, k) or np.any(np.isnan(arr)):
+            if arr is None or arr.ndim > 1 or arr.size not in (1, k) or not np.all(np.isfinite(arr)):
                 many = f" or {k} numbers (one per joint)" if k > 1 else ""
-                raise ConfigurationError(f"{name}.{side}", f"must be one number{many}, not NaN, got {shown(value)}")
+                raise ConfigurationError(
+                    f"{name}.{side}",
+                    f"must be one finite number{many}, got {shown(value)} (an infinite limit made phi = -inf, "
+                    "which the supervisor stops on as non-finite; for a one-sided limit use a FunctionConstraint)",
+                )
             setattr(self, side, np.broadcast_to(arr.ravel(), (k,)).copy())
         if np.any(~(self.lower < self.upper)):
             raise ConfigurationError(f"{name}.lower", "every lower limit must be below its upper limit")

@@ -582,15 +582,21 @@ class Supervisor:
         state.s = min(state.s + ts * sdot, path.s_end)
 
         # Reference and its discrete-time derivatives (Appendix).
-        v_path = np.asarray(path(state.s), dtype=float)
+        v_path = np.array(path(state.s), dtype=float)  # copies: kept as the next tick's "previous"
         vdot_ref = self.tracking.path_step(v_path, state.v_ref_prev) / ts
         vddot_ref = (vdot_ref - state.vdot_ref_prev) / ts
         v_set = v_path if command.offset is None else v_path + command.offset
         ref = ReferenceSample(v_set, vdot_ref, vddot_ref)
         v, jac = self.tracking.coordination(ctx)
+        jac = np.array(jac, dtype=float)  # (a path or coordination that reuses a buffer zeroed eq. 39's terms)
         jac_dot = (jac - state.jac_prev) / ts
         a2, b2, e, edot = self.tracking.equations(ctx, v, jac, jac_dot, ref)
 
+        lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower] if not state.aborted else []
+        # A non-finite matrix of a level below 1 (a Jacobian, a user's task) is a non-finite
+        # number too: the safe stop, not an SVD that fails (a review). (A non-finite b only
+        # makes a non-finite command, which the check below turns into the same stop.)
+        finite = finite and all(bool(np.all(np.isfinite(a))) for a, _ in lower)
         if not finite:
             qddot = self._joint_brake(qdot)
             active = rows.equality | (np.nan_to_num(rows.phi) > 0.0)
@@ -600,7 +606,6 @@ class Supervisor:
             if state.aborted:
                 qddot, active, residual, peak = self._brake(ctx, rows, drift)
             else:
-                lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower]
                 qddot, active, residual, peak = self._solve(rows, drift, lower)
 
         # Section 5.3.1: safe stop when level 1 is not met.
@@ -666,7 +671,8 @@ class Supervisor:
 
         Keeps as much of level 1 as can still be met: all of its rows that do
         not move; else the equalities among them; else none (a pure joint-space
-        brake). A moving constraint (a nonzero explicit time derivative, Section 6.4), equality
+        brake). A moving row (:attr:`ConstraintRows.moving`: a nonzero explicit time
+        derivative, Section 6.4, or a speed row that rest does not meet), equality
         or inequality, is not kept: a robot that follows it cannot come to rest
         ("the robots must be stopped", Section 5.3.1), and following it could
         carry the robot through the inequalities the brake gives up. Kept, a
