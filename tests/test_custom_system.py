@@ -681,3 +681,18 @@ def test_a_dh_chain_keeps_its_own_copy_of_base_and_tool_and_refuses_plain_tuples
     np.testing.assert_array_equal(chain.tool_pose([0.1, 0.2]), before)
     with pytest.raises(ConfigurationError, match=r"^links\[1\]: must be a DHLink, got tuple"):
         ModifiedDHChain((DHLink(0.0, 0.0, 0.3), (np.pi / 2, 0.0, 0.0)))
+
+
+def test_tracking_and_speed_limit_arguments_refuse_what_they_used_to_reshape():
+    """From the review: indices given as ``angular`` became a mask, 2-D weights and limits were
+    flattened, and ``n_joints=True`` meant one joint."""
+    with pytest.raises(ConfigurationError, match=r"^angular: must be a mask of 2 booleans .*not indices"):
+        TrackingTask(identity_coordination, ConstantPath((0.0, 0.0)), [1.0, 1.0], 1.0, 1.0, angular=[1, 2])
+    ok = TrackingTask(identity_coordination, ConstantPath((0.0, 0.0)), [1.0, 1.0], 1.0, 1.0, angular=[0, 1])
+    assert ok.angular.tolist() == [False, True]
+    with pytest.raises(ConfigurationError, match=r"^weights: must be numbers, one per coordinate"):
+        TrackingTask(identity_coordination, ConstantPath((0.0, 0.0)), [[1.0], [1.0]], 1.0, 1.0)
+    with pytest.raises(ConfigurationError, match=r"^joint_speed\.n_joints: must be an integer >= 1, got True"):
+        JointSpeedLimits(3.0, n_joints=True)
+    with pytest.raises(ConfigurationError, match=r"^joint_speed\.limits: must be one value or one per joint"):
+        JointSpeedLimits([[1.0, 2.0]])

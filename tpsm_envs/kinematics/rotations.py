@@ -59,7 +59,8 @@ def matrix_from_rpy(rpy: NDArray[np.float64]) -> NDArray[np.float64]:
 def rpy_from_matrix(r: NDArray[np.float64]) -> NDArray[np.float64]:
     """Angles ``(alpha, beta, gamma)`` [rad] with ``R = Rz(alpha) Ry(beta) Rx(gamma)``.
 
-    ``beta`` lies in [-pi/2, pi/2]; ``alpha`` and ``gamma`` in (-pi, pi].
+    ``beta`` lies in [-pi/2, pi/2]; ``alpha`` and ``gamma`` in [-pi, pi] (``arctan2``:
+    -pi where the sine is a negative zero, e.g. ``Rz(-pi) Rx(-pi)``).
     The representation is singular at ``|beta| = pi/2``.
     """
     alpha = np.arctan2(r[1, 0], r[0, 0])

@@ -356,11 +356,15 @@ class JointSpeedLimits(SpeedConstraint):
                 raise ConfigurationError(
                     f"{name}.limits", "one value needs n_joints (the number of joints), or give one limit per joint"
                 )
-            if not isinstance(n_joints, (int, np.integer)) or n_joints < 1:
+            if not isinstance(n_joints, (int, np.integer)) or isinstance(n_joints, bool) or n_joints < 1:
                 raise ConfigurationError(f"{name}.n_joints", f"must be an integer >= 1, got {n_joints!r}")
             arr = np.full(int(n_joints), float(arr))
         elif n_joints is not None and arr.size != n_joints:
             raise ConfigurationError(f"{name}.limits", f"has {arr.size} values for n_joints = {n_joints}")
+        if arr.ndim > 1:
+            raise ConfigurationError(
+                f"{name}.limits", f"must be one value or one per joint (n,), got shape {arr.shape}"
+            )
         self.limits = arr.ravel()
         if not np.all(np.isfinite(self.limits)) or np.any(self.limits <= 0):
             raise ConfigurationError(f"{name}.limits", f"must be finite and > 0, got {limits!r}")

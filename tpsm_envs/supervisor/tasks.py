@@ -220,8 +220,8 @@ class TrackingTask:
         self.coordination = coordination
         self.path = path
         arr = real_array(weights)
-        if arr is None:
-            raise ConfigurationError("weights", f"must be numbers, got {shown(weights)}")
+        if arr is None or arr.ndim > 1:
+            raise ConfigurationError("weights", f"must be numbers, one per coordinate (k,), got {shown(weights)}")
         self.weights = arr.ravel()
         k = self.weights.size
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
@@ -234,7 +234,12 @@ class TrackingTask:
             positive("u_plus", u_plus)
             positive("approach_time", approach_time)
         self.kp, self.kv = float(kp), float(kv)
-        self.angular = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular, dtype=bool).ravel()
+        raw = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular)
+        if raw.ndim > 1 or raw.dtype.kind not in "biuf" or not np.all((raw == 0) | (raw == 1)):
+            raise ConfigurationError(
+                "angular", f"must be a mask of {k} booleans (True for an angle; not indices), got {shown(angular)}"
+            )
+        self.angular = raw.astype(bool).ravel()
         if self.angular.size != k:
             raise ConfigurationError("angular", f"needs {k} entries, got {self.angular.size}")
         self.mode = mode
