@@ -391,7 +391,7 @@ def solve(sh, prm, qdot, brake_levels, keep, w):
                     entering += hit
             if has_speed_rows(sh):
                 for i in range(sh.m_task, m):  # joint-speed rows (inequalities): L_g phi = +-e_j
-                    if active[i] == 0.0 and keep != _KEEP_STATIC_EQ:
+                    if active[i] == 0.0 and _kept(sh, w, i, keep):
                         pred = psi[i] + ts * _speed_row_dot(sh.speed[i], x)
                         hit, best, best_i = _enter(active, i, pred, one_at_a_time, best, best_i)
                         entering += hit
