@@ -235,7 +235,7 @@ class SpeedConstraint(Constraint):
             carried = lg @ np.asarray(ctx.qdot, dtype=float)
             at_rest = phi - carried
             if self.equality:  # zero up to the round-off of the subtraction
-                moving = np.abs(at_rest) > 1e-9 * (np.abs(phi) + np.abs(carried)) + 1e-300
+                moving = np.abs(at_rest) > 1e-9 * (np.abs(phi) + np.abs(carried))
             else:
                 moving = at_rest > 0.0
         return ConstraintRows(phi=phi, lg=lg, sigma=phi, moving=moving if np.any(moving) else False)

@@ -592,7 +592,7 @@ class Supervisor:
         jac_dot = (jac - state.jac_prev) / ts
         a2, b2, e, edot = self.tracking.equations(ctx, v, jac, jac_dot, ref)
 
-        lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower] if not state.aborted else []
+        lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower] if finite and not state.aborted else []
         # A non-finite matrix of a level below 1 (a Jacobian, a user's task) is a non-finite
         # number too: the safe stop, not an SVD that fails (a review). (A non-finite b only
         # makes a non-finite command, which the check below turns into the same stop.)
