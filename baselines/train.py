@@ -76,7 +76,9 @@ __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "tra
 RUN_FILES = ("model.zip", "model_replay_buffer.pkl", "run.json", "config.yaml", "best_model.zip")
 #: The folder of a run folder where a resume from an earlier point keeps what followed it.
 DISCARDED = "discarded"
-#: The copies of each best model so far, ``model_N_steps.zip`` (what :class:`Rewind` restores).
+#: The periodic evaluations' record, and the copies of each best model so far,
+#: ``model_N_steps.zip`` (what :class:`Rewind` restores), in a run folder.
+EVALUATIONS = "eval/evaluations.json"
 BEST_COPIES = "eval/best"
 RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval", DISCARDED)
 
@@ -367,7 +369,7 @@ def _callbacks(
             self.freq = config["eval_freq"]
             self.n = config["eval_episodes"]
             self.seed = config["eval_seed"]
-            self.path = run_dir / "eval" / "evaluations.json"
+            self.path = run_dir / EVALUATIONS
             self.history: list[dict[str, Any]] = []
             self.best = -np.inf
             self.best_at: int | None = None  # the timesteps of the model in best_model.zip
@@ -388,7 +390,8 @@ def _callbacks(
             # A resumed run continues its history from the model's timesteps; what the
             # run made after them is another branch, set aside at the first step.
             final = run_dir / "model.zip"
-            from_final = resume_path is not None and final.is_file() and _same_model(resume_path, final)
+            from_final = resume_path is not None and final.is_file()
+            from_final = from_final and (resume_path.resolve() == final.resolve() or _same_model(resume_path, final))
             self.rewind = Rewind.plan(run_dir, self.num_timesteps, from_final, config_before)
             self.history = self.rewind.kept
             self.best_at = self.rewind.best_at
@@ -561,7 +564,7 @@ class Rewind:
         """
         self = cls(run_dir, steps)
         self.config_text = config_text
-        path = run_dir / "eval" / "evaluations.json"
+        path = run_dir / EVALUATIONS
         self.old = old = json.loads(path.read_text()) if path.is_file() else {}
         history = old.get("history", [])
         record = run_dir / "run.json"  # written when a run finishes, with its model.zip
@@ -630,12 +633,10 @@ class Rewind:
             elif (self.run_dir / "config.yaml").is_file():
                 shutil.copyfile(self.run_dir / "config.yaml", dest / "config.yaml")
             if (self.run_dir / BEST_COPIES).is_dir():
-                for p in (self.run_dir / BEST_COPIES).iterdir():
-                    (dest / BEST_COPIES).mkdir(parents=True, exist_ok=True)
-                    shutil.copy2(p, dest / BEST_COPIES / p.name)
+                shutil.copytree(self.run_dir / BEST_COPIES, dest / BEST_COPIES, dirs_exist_ok=True)
             if self.old:
-                (dest / "eval").mkdir(exist_ok=True)
-                (dest / "eval" / "evaluations.json").write_text(json.dumps(self.old, indent=1) + "\n")
+                (dest / EVALUATIONS).parent.mkdir(exist_ok=True)
+                (dest / EVALUATIONS).write_text(json.dumps(self.old, indent=1) + "\n")
         if self.best_from is not None:
             shutil.copyfile(self.best_from, self.run_dir / "best_model.zip")
         if dest is not None:
