@@ -23,7 +23,7 @@ in :data:`RUN_KEYS`, the algorithm's constructor arguments under
 * ``eval/evaluations.json`` and ``best_model.zip``: the periodic evaluation,
   each against the analytic controller on the same episodes, and the model of
   the best one (its timesteps: ``best_model_timesteps``; ``eval/best/`` keeps a
-  copy of each model that was the best so far);
+  copy of the best model as of each checkpoint, for a resume from it to restore);
 * ``discarded/after_N_steps/``: after ``--resume`` of a checkpoint at N timesteps
   into its own folder, what the run had made that the resumed one does not
   continue (later checkpoints, evaluations, models; :class:`Rewind`).
@@ -440,6 +440,7 @@ def _callbacks(
                 copy.parent.mkdir(parents=True, exist_ok=True)
                 self.model.save(copy)
                 shutil.copyfile(copy, run_dir / "best_model.zip")
+                _prune_best_copies(run_dir, self.history, self.best_at)
             self.write()
 
         def write(self) -> None:
@@ -483,6 +484,39 @@ def _first_best(history: list[dict[str, Any]]) -> int | None:
         if _return(entry) > best:
             best, at = _return(entry), int(entry["timesteps"])
     return at
+
+
+def _kept_at(entry: dict[str, Any], steps: int, from_final: bool = False, made: int | None = None) -> bool:
+    """Whether an ``evaluations.json`` entry is an ancestor's of the model at ``steps`` timesteps.
+
+    The final evaluation at ``steps`` scored ``model.zip`` (the model after the last
+    update), so it is an ancestor's only of that model (``from_final``), not of the
+    checkpoint at the same timesteps. Entries from before the ``final`` flag: the one
+    at ``made`` (``run.json``'s timesteps) was the final one.
+    """
+    t = entry["timesteps"]
+    final = entry.get("final", t == made)
+    return t < steps or (t == steps and (from_final or not final))
+
+
+def _prune_best_copies(run_dir: Path, history: list[dict[str, Any]], best_at: int) -> list[Path]:
+    """Delete the ``eval/best/`` copies no resume can need; returns the deleted files.
+
+    A resume from the checkpoint at N restores the copy of the best evaluation kept
+    at N (:class:`Rewind`), and one from the final model or a later checkpoint the
+    copy of ``best_at``; the other copies, bests that a later best replaced before
+    the next checkpoint, are deleted. So ``eval/best/`` holds at most one copy per
+    checkpoint, plus the current best.
+    """
+    folder, ckpts = run_dir / BEST_COPIES, run_dir / "checkpoints"
+    needed = {best_at}
+    if ckpts.is_dir():
+        for n in {_steps_of(p) for p in ckpts.glob("model_*_steps.zip")} - {None}:
+            needed.add(_first_best([h for h in history if _kept_at(h, n)]))
+    gone = [p for p in sorted(folder.glob("model_*_steps.zip")) if _steps_of(p) not in needed]
+    for p in gone:
+        p.unlink()
+    return gone
 
 
 def _same_model(a: Path, b: Path) -> bool:
@@ -530,8 +564,8 @@ class Rewind:
     ``best_model.zip`` if it is the best kept evaluation's, else sets it aside and
     lets the next evaluation write one; its entries have no ``final`` flag, and
     the one at ``run.json``'s timesteps counts as final. The Monitor CSVs and
-    TensorBoard logs keep the later branch's episodes; ``eval/best/`` holds one
-    model per improvement of the best return (at most one per evaluation).
+    TensorBoard logs keep the later branch's episodes; ``eval/best/`` holds the
+    best model as of each checkpoint and the current best (:func:`_prune_best_copies`).
 
     Attributes:
         kept: The history entries that stay (the resumed model's ancestors').
@@ -570,14 +604,8 @@ class Rewind:
         record = run_dir / "run.json"  # written when a run finishes, with its model.zip
         made = json.loads(record.read_text()).get("num_timesteps") if record.is_file() else None
 
-        def kept(entry: dict[str, Any]) -> bool:
-            t = entry["timesteps"]
-            # (entries from before the flag: the one at run.json's timesteps was the final one)
-            final = entry.get("final", t == made)
-            return t < steps or (t == steps and (from_final or not final))
-
-        self.kept = [h for h in history if kept(h)]
-        self.later = [h for h in history if not kept(h)]
+        self.kept = [h for h in history if _kept_at(h, steps, from_final, made)]
+        self.later = [h for h in history if not _kept_at(h, steps, from_final, made)]
         gone = {h["timesteps"] for h in self.later}
         for folder, later in (("checkpoints", lambda n: n > steps), (BEST_COPIES, lambda n: n in gone)):
             if (run_dir / folder).is_dir():

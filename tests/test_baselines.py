@@ -385,6 +385,7 @@ def _zip(path: Path, text: str, year: int = 2026) -> None:
     """A stand-in for a stable-baselines3 model file: a zip with one member (dated ``year``)."""
     import zipfile
 
+    path.parent.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(path, "w") as z:
         z.writestr(zipfile.ZipInfo("data", date_time=(year, 1, 1, 0, 0, 0)), text)
 
@@ -536,6 +537,59 @@ def test_two_saves_of_one_model_count_as_the_same_model(tmp_path):
     assert _same_model(tmp_path / "a.zip", tmp_path / "b.zip")
     assert not _same_model(tmp_path / "a.zip", tmp_path / "c.zip")
     assert not _same_model(tmp_path / "a.zip", tmp_path / "d.zip")
+
+
+def test_best_copies_are_pruned_to_those_a_resume_can_need(tmp_path):
+    """eval/best/ keeps the best model as of each checkpoint and the current best, and each
+    checkpoint's rewind still finds its copy; a final evaluation at a checkpoint's timesteps
+    scored model.zip, not that checkpoint."""
+    from baselines.train import Rewind, _prune_best_copies
+
+    for n in (200, 400, 600):
+        _zip(tmp_path / "checkpoints" / f"model_{n}_steps.zip", f"ckpt {n}")
+    history = []
+    for n in range(100, 700, 100):  # every evaluation a new best; the last one final
+        history.append({"timesteps": n, "model": {"return": {"mean": float(n)}}, "final": n == 600})
+        _zip(tmp_path / "eval" / "best" / f"model_{n}_steps.zip", f"best {n}")
+        _prune_best_copies(tmp_path, history, n)
+    names = sorted(p.name for p in (tmp_path / "eval" / "best").iterdir())
+    assert names == [f"model_{n}_steps.zip" for n in (200, 400, 500, 600)]
+    data = {"history": history, "best_model_timesteps": 600}
+    (tmp_path / "eval" / "evaluations.json").write_text(json.dumps(data))
+    _zip(tmp_path / "best_model.zip", "best 600")
+    (tmp_path / "run.json").write_text(json.dumps({"num_timesteps": 600}))
+    for n, best in ((200, 200), (400, 400), (600, 500)):
+        plan = Rewind.plan(tmp_path, n)
+        assert plan.best_at == best and plan.best_from == tmp_path / "eval" / "best" / f"model_{best}_steps.zip"
+    assert Rewind.plan(tmp_path, 600, from_final=True).best_at == 600
+
+
+def test_training_prunes_best_copies_no_checkpoint_needs(tmp_path, monkeypatch):
+    """Evaluations every 128 steps, every one a new best (patched returns), and a checkpoint
+    every 512: eval/best/ keeps the checkpoints' bests and the current one."""
+    import baselines.train as tr
+    from baselines.train import _steps_of
+
+    real, calls = tr.evaluate_policy, []
+
+    def rising(policy, *args, **kwargs):  # the model's returns rise at each evaluation
+        records = real(policy, *args, **kwargs)
+        if not isinstance(policy, tr.AnalyticPolicy):
+            calls.append(1)
+            records = [{**r, "return": float(len(calls))} for r in records]
+        return records
+
+    monkeypatch.setattr(tr, "evaluate_policy", rising)
+    overrides = {**TINY_PPO, "total_timesteps": 1024, "checkpoint_freq": 512, "eval_freq": 128}
+    train("ppo", "planar", overrides=overrides, out=tmp_path, progress=False)
+    record = json.loads((tmp_path / "eval" / "evaluations.json").read_text())
+    steps = [h["timesteps"] for h in record["history"]]
+    assert len(steps) == len(calls) >= 4 and record["best_model_timesteps"] == steps[-1] == 1024
+    # the bests as of the checkpoints at 512 and 1024 (the model before the last update) and
+    # the final model's; not those replaced in between
+    kept = sorted(_steps_of(p) for p in (tmp_path / "eval" / "best").iterdir())
+    assert steps == list(range(128, 1025, 128)) and kept == [512, 896, 1024]
+    assert tr._same_model(tmp_path / "best_model.zip", tmp_path / "eval" / "best" / "model_1024_steps.zip")
 
 
 def test_a_final_best_model_holds_model_zips_model(models):
