@@ -62,7 +62,7 @@ def test_kinematic_controller_rows_are_eq_39():
 
 def test_switching_law_rows_are_eq_35():
     """``L_g phi_2 qddot = -sign(phi_2) u_2+`` with ``L_g phi_2 = -K_2,1 J_pq`` (eq. 33)
-    and ``phi_2 = e + K_2,1 e_dot`` (eq. 30), weighted by W_2."""
+    and ``phi_2 = e + K_2,1 e_dot`` (eq. 30), weighted by W_2 and divided by -K_2,1."""
     rng = np.random.default_rng(35)
     w = np.array([1.0, 0.5, 0.1])
     task = TrackingTask(
@@ -80,8 +80,9 @@ def test_switching_law_rows_are_eq_35():
         ctx, v, jac, jac_dot, ref = sample_inputs(rng)
         a2, b2, e, edot = task.equations(ctx, v, jac, jac_dot, ref)
         phi2 = e + 0.2 * edot
-        np.testing.assert_allclose(a2, np.diag(w) @ (-0.2 * jac), atol=1e-14)
-        np.testing.assert_allclose(b2, -w * np.sign(phi2) * 7.0, atol=1e-14)
+        lg = -0.2 * jac  # eq. (33)
+        np.testing.assert_allclose(a2, np.diag(w) @ lg / -0.2, atol=1e-14)
+        np.testing.assert_allclose(b2, -w * np.sign(phi2) * 7.0 / -0.2, atol=1e-13)
 
 
 def test_tracking_error_wraps_angles_only():
@@ -207,6 +208,39 @@ def test_switching_law_reaches_the_surface_in_finite_time_then_slides():
     assert np.min(after) < -0.5 * ts * u2 and np.max(after) > 0.0  # two-sided chattering
     pred = e[first] * np.exp(-(t[first:] - t[first]) / k21)
     assert np.max(np.abs(e[first:] - pred)) <= np.max(np.abs(after)) * 1.05
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.3])
+def test_switching_law_rows_are_damped_as_the_kinematic_ones(damping):
+    """Eq. (35) enters the solve divided by -K21, as ``W2 J qddot = W2 sign(phi_2) u2+ / K21``:
+    the rows of eq. (39), so a level-2 damping lambda keeps ``s^2 / (s^2 + lambda^2)`` of
+    the command on both modes (here s = 1: 92 % at 0.3). On eq. (35)'s own rows,
+    K21 times smaller, it kept 10 % (s = 0.1), and the error was not removed (below)."""
+    u2, k21 = 10.0, 0.1
+    sup = small_supervisor(
+        far_limits(),
+        ConstantPath((1.0,)),
+        n=1,
+        damping=(0.0, damping),
+        tracking_kwargs={"mode": "switching", "u_plus": u2, "approach_time": k21},
+    )
+    run = run_closed_loop(sup, [0.0], [0.0], ticks=2)
+    assert run["qddot"][0, 0] == pytest.approx(u2 / k21 / (1.0 + damping**2), rel=1e-9)
+
+
+@pytest.mark.parametrize("engine", ["reference", "fast"])
+def test_switching_law_removes_the_planar_initial_error_at_the_scenarios_damping(engine):
+    """The planar scenario in eq. (35)'s mode at its own level-2 damping (0.3) removes the
+    initial error (0.22 m) about as fast as eq. (39) does: |e_xy| < 1 cm at 0.35 s (7 mm;
+    with the rows undivided it was 0.25 m)."""
+    import tpsm_envs
+    from tpsm_envs import scenarios
+
+    sc = scenarios.make("planar", level2_mode="switching")
+    tr = tpsm_envs.simulate(sc, duration=0.36, engine=engine)
+    k = int(np.searchsorted(tr.t, 0.35))
+    assert np.linalg.norm(tr.e[k, :2]) < 0.01
+    assert np.linalg.norm(tr.e[0, :2]) > 0.2
 
 
 def test_path_step_of_a_wrapping_angle_is_the_short_way_round():

@@ -230,7 +230,8 @@ def level2_rows(sh, prm, qdot, offset, st, w):
     """Level 2 into rows ``m:m + k`` of ``w.a``, ``w.b``, and ``e``, ``e_dot`` (eqs. 29, 39 or 35).
 
     Eq. (39): ``A_2 = W_2 J_pq``, ``b_2 = W_2 (vddot_ref + K_2,v e_dot + K_2,p e - Jdot_pq qdot)``;
-    eq. (35): ``A_2 = -K_2,1 W_2 J_pq``, ``b_2 = -W_2 sign(e + K_2,1 e_dot) u_2+``;
+    eq. (35) divided by ``-K_2,1`` (TrackingTask.equations): ``A_2 = W_2 J_pq``,
+    ``b_2 = W_2 sign(e + K_2,1 e_dot) u_2+ / K_2,1``;
     ``e = v_ref + offset - v`` (angles wrapped), ``e_dot = vdot_ref - J_pq qdot``.
     Stores ``J_pq`` as the next tick's ``jac_prev`` once used.
     """
@@ -243,11 +244,10 @@ def level2_rows(sh, prm, qdot, offset, st, w):
         e[r] = wrap_angle(err) if sh.ang[r] else err
         edot[r] = w.vdot[r] - _dot(jac[r], qdot)
         if sh.l2_switching:
-            scale = -sp[K21] * w2[r]
             for j in range(n):
-                a[m + r, j] = scale * jac[r, j]
+                a[m + r, j] = w2[r] * jac[r, j]
                 jp[r, j] = jac[r, j]
-            b[m + r] = -w2[r] * _sign(e[r] + sp[K21] * edot[r]) * sp[U2P]
+            b[m + r] = w2[r] * _sign(e[r] + sp[K21] * edot[r]) * (sp[U2P] / sp[K21])
         else:
             jdq = 0.0
             for j in range(n):

@@ -276,7 +276,11 @@ class TrackingTask:
         Returns:
             ``(A_2, b_2, e, e_dot)``: for eq. (39),
             ``A_2 = W_2 J_pq``, ``b_2 = W_2 (vddot_ref + K_2,v e_dot + K_2,p e - Jdot_pq qdot)``;
-            for eq. (35), ``A_2 = -K_2,1 W_2 J_pq``, ``b_2 = -W_2 sign(e + K_2,1 e_dot) u_2+``.
+            for eq. (35) divided by ``-K_2,1``, ``A_2 = W_2 J_pq``,
+            ``b_2 = W_2 sign(e + K_2,1 e_dot) u_2+ / K_2,1``: the same solution with an
+            exact pseudoinverse, and with the damped one (eq. 14) the rows of eq. (39), so
+            a level-2 damping acts alike in both modes (on eq. 35's own rows, ``K_2,1``
+            times smaller, a damping of 0.3 kept a tenth of the switching command).
         """
         e = self.error(ref.v_ref, v)
         edot = ref.vdot_ref - jac @ ctx.qdot
@@ -284,5 +288,7 @@ class TrackingTask:
         if self.mode == "kinematic":
             vddot_c = ref.vddot_ref + self.kv * edot + self.kp * e
             return w * jac, self.weights * (vddot_c - jac_dot @ ctx.qdot), e, edot
+        # eq. (35) divided by -K_2,1: the same solution with an exact pseudoinverse, and
+        # the rows of eq. (39), so that a level-2 damping means the same in both modes
         phi2 = e + self.approach_time * edot
-        return -self.approach_time * w * jac, -self.weights * np.sign(phi2) * self.u_plus, e, edot
+        return w * jac, self.weights * np.sign(phi2) * (self.u_plus / self.approach_time), e, edot
