@@ -696,3 +696,48 @@ def test_tracking_and_speed_limit_arguments_refuse_what_they_used_to_reshape():
         JointSpeedLimits(3.0, n_joints=True)
     with pytest.raises(ConfigurationError, match=r"^joint_speed\.limits: must be one value or one per joint"):
         JointSpeedLimits([[1.0, 2.0]])
+
+
+class _SpeedNorm(SpeedConstraint):
+    """``|qdot|^2 - c^2 <= 0``, curved in qdot."""
+
+    def __init__(self, c: float) -> None:
+        super().__init__("speed_norm", 1)
+        self.c = c
+
+    def compute(self, ctx):
+        qd = np.asarray(ctx.qdot, dtype=float)
+        return np.array([qd @ qd - self.c**2]), 2.0 * qd[None, :]
+
+
+class _SpeedDifference(SpeedConstraint):
+    """``qdot_0 - qdot_1 - c <= 0``, affine in qdot."""
+
+    def __init__(self, c: float) -> None:
+        super().__init__("speed_difference", 1)
+        self.c = c
+
+    def compute(self, ctx):
+        qd = np.asarray(ctx.qdot, dtype=float)
+        return np.array([qd[0] - qd[1] - self.c]), np.array([[1.0, -1.0]])
+
+
+@pytest.mark.parametrize(("ts", "low", "high"), [(5e-4, 1.1, 1.6), (2e-3, 4.0, 7.0)])
+def test_a_speed_constraint_curved_in_qdot_is_predicted_to_first_order(ts, low, high):
+    """docs/custom-system.md: the predictive switching extrapolates phi to first order, so a
+    speed-norm limit peaks 1.3 bands past zero at Ts = 0.5 ms and 5.5 at 2 ms, where an affine
+    speed row of the same run stays below zero; a stiff gain crosses the norm limit at rest
+    (where L_g phi = 0) in one tick, and the supervisor stops."""
+    u1 = 10.0
+    path = ConstantPath((5.0, -5.0))
+    peaks = {}
+    for row in (_SpeedNorm(1.0), _SpeedDifference(1.0)):
+        sup = small_supervisor([row], path, n=2, u_plus=u1, sample_time=ts, kp=25.0, kv=10.0, damping=0.0)
+        run = run_closed_loop(sup, [0.0, 0.0], [0.0, 0.0], ticks=int(1.0 / ts))
+        assert not any(run["aborted"])
+        peaks[row.name] = float(np.max(run["phi"][:, 0])) / (ts * u1)
+    assert low < peaks["speed_norm"] < high
+    assert peaks["speed_difference"] < 0.0
+    stiff = small_supervisor([_SpeedNorm(1.0)], path, n=2, u_plus=u1, sample_time=ts, kp=400.0, kv=40.0, damping=0.0)
+    run = run_closed_loop(stiff, [0.0, 0.0], [0.0, 0.0], ticks=3)
+    assert run["phi"][1, 0] > 0.5 and run["reason"][1] == "excursion"
