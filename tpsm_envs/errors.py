@@ -27,7 +27,15 @@ class ConfigurationError(TpsmError, ValueError):
         message: What is wrong with it (the error's text after ``"parameter: "``).
     """
 
-    def __init__(self, parameter: str, message: str) -> None:
+    def __init__(self, parameter: str | ConfigurationError, message: str | None = None) -> None:
+        if message is None and isinstance(parameter, ConfigurationError):
+            # A copy of an error, as Gymnasium's AsyncVectorEnv re-raises a worker's
+            # error in the main process: ``type(error)(error)``.
+            self.__dict__.update(parameter.__dict__)
+            super().__init__(*parameter.args)
+            return
+        if message is None:
+            raise TypeError(f"{type(self).__name__}(parameter, message) needs a message, or one error to copy")
         self.parameter = parameter
         self.message = message
         super().__init__(f"{parameter}: {message}")

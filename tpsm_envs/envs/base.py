@@ -11,6 +11,7 @@ docstrings; this module holds the mechanism once.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import operator
 from typing import Any, ClassVar
@@ -33,6 +34,11 @@ __all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration", "validate_actio
 
 #: The action modes of every bar-carrying environment.
 ACTION_MODES = ("speed", "reference", "speed+reference")
+
+#: Largest ``max_offset_position`` and position entry of ``initial_error`` [m]: both
+#: workspaces span about 3 m, and a set point 1e20 m away loses the tracking error to
+#: round-off (a set-point error minus its offset).
+POSITION_LIMIT = 10.0
 
 #: Largest |e(0) - initial_error| accepted for a start configuration [m] / [rad].
 START_TOLERANCE = 1e-9
@@ -89,7 +95,8 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
         ``q(0)``, shape (n,), [rad].
 
     Raises:
-        ConfigurationError: An angle entry outside [-pi, pi], no such
+        ConfigurationError: An angle entry outside [-pi, pi], a position entry
+            beyond :data:`POSITION_LIMIT`, no such
             configuration near the start, or it lies outside level 1.
     """
     sup = scenario.supervisor
@@ -98,6 +105,10 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
     name = "initial_error"
     for i in np.flatnonzero(tracking.angular & (np.abs(e0) > math.pi)):  # an angle error is wrapped to [-pi, pi]
         raise ConfigurationError(f"{name}[{i}]", f"is an angle error and must lie in [-pi, pi], got {float(e0[i])!r}")
+    for i in np.flatnonzero(~tracking.angular & (np.abs(e0) > POSITION_LIMIT)):
+        raise ConfigurationError(
+            f"{name}[{i}]", f"is a position error and must lie within {POSITION_LIMIT} m, got {float(e0[i])!r}"
+        )
     target = np.asarray(tracking.path(0.0), dtype=float) - e0
     equalities = [c for c in sup.level1.constraints if c.equality]
     q = scenario.q0.astype(float).copy()
@@ -121,6 +132,28 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
     except InfeasibleStartError as exc:
         raise ConfigurationError(name, f"{e0.tolist()} puts the start outside level 1 ({exc})") from None
     return q
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two variation values are equal (numbers or sequences of numbers)."""
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+    except (TypeError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def _naming(names: list[str]):
+    """Re-raise a start outside level 1 as the fault of the variation ``names`` changed (if any):
+    a sphere moved or grown onto the bar, say, put the scenario's start there."""
+    try:
+        yield
+    except InfeasibleStartError as exc:
+        if not names:
+            raise
+        together = f" (with {', '.join(names[1:])})" if len(names) > 1 else ""
+        rows = exc.message.removeprefix("start state is outside level 1: ")
+        raise InfeasibleStartError(names[0], f"puts the start outside level 1{together}: {rows}") from None
 
 
 def _check_seed(seed: Any) -> int | None:
@@ -353,7 +386,9 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._scenario: Scenario | None = None
         self._engine: Engine | None = None
         self._params: SupervisorParams | None = None
-        self._use(self._episode_params(self._defaults, randomize=False))
+        changed = [k for k, v in variation.items() if not _same(v, self.variation_defaults.get(k))]
+        with _naming(changed):
+            self._use(self._episode_params(self._defaults, randomize=False))
         if self._defaults["initial_error"] is not None:  # refused here rather than by every reset
             start_configuration(self._scenario, self._defaults["initial_error"])
         eng = self._engine
@@ -437,6 +472,10 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _build_spaces(self, max_offset_position: float, max_offset_angle: float) -> None:
         pos = check_positive("max_offset_position", max_offset_position)
         ang = check_positive("max_offset_angle", max_offset_angle)
+        if pos > POSITION_LIMIT:
+            raise ConfigurationError("max_offset_position", f"must be <= {POSITION_LIMIT} m, got {pos!r}")
+        if ang > math.pi:
+            raise ConfigurationError("max_offset_angle", f"must be <= pi (offsets wrap onto smaller ones), got {ang!r}")
         self._offset_scale = np.where(self._angular, ang, pos)
         self._speed_dim = 0 if self.action_mode == "reference" else 1
         self._ref = self.action_mode != "speed"
@@ -636,7 +675,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         try:
             params = self._episode_params(variation)
-            scenario, eng = self._build(params)
+            with _naming([k for k in options if k in self.variation_defaults]):
+                scenario, eng = self._build(params)
             e0 = variation["initial_error"]
             q0 = None if e0 is None else start_configuration(scenario, e0)
         except Exception:

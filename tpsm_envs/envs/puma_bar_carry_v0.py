@@ -131,7 +131,12 @@ class PumaBarCarryEnv(BarCarryEnv):
     step relied on the shield); ``violation`` is 1 when a level-1 row went
     beyond the toleranced chattering band during the step
     (``info["shield"]["max_excess"] > 0``) or a safe stop latched, else 0. With
-    the shield working, ``violation`` is always 0.
+    the shield working and no disturbance, ``violation`` is 0; a disturbance
+    (``disturbance_amplitude`` > 0) can push a row past the band by its own
+    one-sample term (eq. 41 on the disturbed plant), which is reported as a
+    violation: at ``disturbance_amplitude=2`` the neutral action's first step
+    from ``reset(seed=20)`` exceeds it by 4e-6 (docs/reliability.md has the
+    stress runs).
 
     ``info["shield"]`` reports what the shield did: ``active`` (names of the
     level-1 inequality rows active at some tick; the six rigid-body rows are
@@ -190,10 +195,10 @@ class PumaBarCarryEnv(BarCarryEnv):
     | `action_mode`             | `"speed+reference"` | `"speed"`, `"reference"` or `"speed+reference"`           |
     | `control_dt`              | `0.02`              | agent period [s], a multiple of Ts = 0.2 ms               |
     | `autoregulation`          | `True`              | the speed auto-regulation of Section 5.7                  |
-    | `max_offset_position`     | `0.05`              | offset of x, y, z at action 1 [m] (see below)             |
-    | `max_offset_angle`        | `0.05`              | offset of alpha, beta, gamma at action 1 [rad]            |
+    | `max_offset_position`     | `0.05`              | offset of x, y, z at action 1 [m], at most 10 (see below) |
+    | `max_offset_angle`        | `0.05`              | offset of alpha, beta, gamma at action 1 [rad], <= pi     |
     | `initial_error` *         | `None`              | ``e(0)``, (6,) [m x 3, rad x 3 in +-pi]; None: paper's    |
-    | `obstacle_center` *       | `(0.0, 0.95, 0.2)`  | sphere centre [m]                                         |
+    | `obstacle_center` *       | `(0.0, 0.95, 0.2)`  | sphere centre [m], entries within +-1e6                   |
     | `obstacle_radius` *       | `0.25`              | sphere radius ``R_so`` [m]                                |
     | `disturbance_amplitude` * | `0.0`               | random ``d_c`` amplitude [rad/s^2]; 0: none (the paper)   |
     | `progress_weight`         | `100.0`             | reward for the whole path                                 |

@@ -234,7 +234,7 @@ ignored with a warning (PettingZoo's API tests pass ``{"options": 1}``).
 | `scenario`                | `"planar"` | `"planar"` (Section 7) or `"puma"` (Section 8)               |
 | `max_cycles`              | `1000`     | steps before truncation                                      |
 | `speed_rule`              | `"min"`    | how the speed votes combine: `"min"` or `"mean"`             |
-| `max_offset_position`     | `0.1`      | end offset at action 1 [m]                                   |
+| `max_offset_position`     | `0.1`      | end offset at action 1 [m], at most 10                       |
 | `own_tracking_weight`     | `5.0`      | weight of an agent's own end error [1/(m^2 s)]               |
 | `control_dt`              | `0.02`     | agent period [s], a multiple of Ts                           |
 | `autoregulation`          | `True`     | the speed auto-regulation of Section 5.7                     |

@@ -43,6 +43,9 @@ PAPER_QB0 = (2.1998, -1.4427, 0.3852, 0.9771, -0.7893, -2.3775)
 
 #: Most characteristic points on the bar (a sanity bound: the paper uses 7).
 N_CP_MAX = 1000
+#: Largest |entry| of ``base_B`` [m], ``obstacle_center`` [m] and ``obstacle_velocity`` [m/s]
+#: (a sphere 1e200 m away made the collision rows' phi -inf: a ``nonfinite`` stop on tick 0).
+POSITION_LIMIT = 1e6
 
 #: An upper bound of the distance from a PUMA-762 shoulder to its tool [m]
 #: (sum of |a| and |d| of Table 1).
@@ -106,7 +109,10 @@ class PumaBarParams(SupervisorParams):
             raise ConfigurationError("N_cp", f"must be an integer in [2, {N_CP_MAX}], got {self.N_cp!r}")
         self._set("N_cp", int(n_cp))
         for name in ("base_B", "obstacle_center", "obstacle_velocity"):
-            object.__setattr__(self, name, check_vector(name, getattr(self, name), 3))
+            value = check_vector(name, getattr(self, name), 3)
+            if max(map(abs, value)) > POSITION_LIMIT:  # squared distances would overflow
+                raise ConfigurationError(name, f"entries must be within +-{POSITION_LIMIT:g}, got {value}")
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "W2", check_vector("W2", self.W2, 6, nonnegative=True))
         object.__setattr__(self, "qA0", check_vector("qA0", self.qA0, 6))
         object.__setattr__(self, "qB0", check_vector("qB0", self.qB0, 6))

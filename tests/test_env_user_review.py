@@ -1,0 +1,145 @@
+"""Environment behaviour a safe-RL user's review found wrong (2026-12-24), each failing on the
+code before its fix: an error from an AsyncVectorEnv worker, bounds on values so large that
+they lost the tracking error to round-off or made phi infinite, the option named when a
+variation puts the start outside level 1, and the PUMA docstring's violation claim.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from helpers import neutral
+
+import tpsm_envs  # noqa: F401  (registers the ids)
+from tpsm_envs import scenarios
+from tpsm_envs.envs import ENV_IDS
+from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
+
+PLANAR, PUMA = ENV_IDS
+
+
+def make(env_id, **kwargs):
+    kwargs.setdefault("backend", "reference")
+    kwargs.setdefault("control_dt", 0.002)
+    return gym.make(env_id, **kwargs)
+
+
+# ------------------------------------------------------------------ errors across processes
+@pytest.mark.parametrize("cls", [ConfigurationError, InfeasibleStartError])
+def test_an_error_copied_from_itself_keeps_its_parameter_and_message(cls):
+    """Gymnasium's AsyncVectorEnv re-raises a worker's error as ``type(error)(error)``."""
+    err = cls("obstacle_radius", "must be a finite number > 0, got -0.1")
+    err.add_note("a note")
+    copy = cls(err)
+    assert type(copy) is cls and str(copy) == str(err) == "obstacle_radius: must be a finite number > 0, got -0.1"
+    assert (copy.parameter, copy.message, copy.__notes__) == (err.parameter, err.message, ["a note"])
+    again = pickle.loads(pickle.dumps(copy))
+    assert (again.parameter, again.message, str(again)) == (err.parameter, err.message, str(err))
+    with pytest.raises(TypeError, match=r"needs a message"):
+        cls("obstacle_radius")
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning:gymnasium.vector.async_vector_env")
+def test_an_async_vector_env_raises_the_workers_configuration_error():
+    envs = gym.vector.AsyncVectorEnv([lambda: make(PLANAR) for _ in range(2)])
+    try:
+        envs.reset(seed=0)
+        with pytest.raises(ConfigurationError, match=r"^options: unknown reset option 'bogus'") as err:
+            envs.reset(options={"bogus": 1})
+        assert err.value.parameter == "options"
+    finally:
+        envs.close(terminate=True)
+
+
+# ------------------------------------------------------------------ bounds
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_set_point_offsets_are_bounded(env_id):
+    """At max_offset_position = 1e20 the tracking error after one step read 0 (round-off)."""
+    make(env_id, max_offset_position=10.0, max_offset_angle=math.pi)  # the largest accepted
+    with pytest.raises(ConfigurationError, match=r"^max_offset_position: must be <= 10.0 m, got 1e\+20"):
+        make(env_id, max_offset_position=1e20)
+    with pytest.raises(ConfigurationError, match=r"^max_offset_angle: must be <= pi"):
+        make(env_id, max_offset_angle=3.2)
+
+
+@pytest.mark.parametrize("scenario", ["planar", "puma"])
+def test_multi_agent_offsets_are_bounded(scenario):
+    from tpsm_envs.multiagent import bar_carry_v0
+
+    with pytest.raises(ConfigurationError, match=r"^max_offset_position: must be <= 10.0 m"):
+        bar_carry_v0.parallel_env(scenario, max_offset_position=1e20)
+
+
+@pytest.mark.parametrize("big", [11.0, 1e200, 1e308])
+def test_a_far_initial_error_is_refused_by_name(big, capfd):
+    """1e308 raised numpy's LinAlgError (and LAPACK printed to stderr)."""
+    match = r"^initial_error\[0\]: is a position error and must lie within 10.0 m"
+    with pytest.raises(ConfigurationError, match=match):
+        make(PLANAR, initial_error=[big, 0.0, 0.0])
+    env = make(PLANAR)
+    env.reset(seed=0)
+    with pytest.raises(ConfigurationError, match=match):
+        env.reset(options={"initial_error": [big, 0.0, 0.0]})
+    assert "DLASCL" not in capfd.readouterr().err
+    env.step(neutral(env))  # the episode before the failed reset goes on
+
+
+@pytest.mark.parametrize("name", ["obstacle_center", "obstacle_velocity", "base_B"])
+def test_puma_positions_are_bounded(name):
+    """An obstacle at 1e200 m made the collision rows' phi -inf: a 'nonfinite' stop on tick 0."""
+    with pytest.raises(ConfigurationError, match=rf"^{name}: entries must be within \+-1e\+06"):
+        scenarios.params_for("puma", **{name: (0.0, 1e200, 0.0)})
+    scenarios.params_for("puma", obstacle_center=(0.0, 1e5, 0.0))  # far, and accepted
+
+
+def test_a_far_obstacle_option_is_refused_and_a_far_one_within_the_bound_is_no_obstacle():
+    env = make(PUMA)
+    env.reset(seed=0)
+    with pytest.raises(ConfigurationError, match=r"^obstacle_center: entries must be within"):
+        env.reset(options={"obstacle_center": (0.0, 1e200, 0.0)})
+    env.reset(seed=0, options={"obstacle_center": (0.0, 1e5, 0.0)})
+    _, _, terminated, _, info = env.step(neutral(env))
+    assert not terminated and info["shield"]["reason"] == "" and info["cost_terms"]["violation"] == 0.0
+
+
+# ------------------------------------------------------------------ the variation named
+def test_a_sphere_grown_onto_the_bar_is_named_as_the_cause():
+    """It named the scenario's start, qA0/qB0, which the user did not change."""
+    match = r"^obstacle_radius: puts the start outside level 1: collision\[P1\]"
+    with pytest.raises(InfeasibleStartError, match=match) as err:
+        make(PUMA, obstacle_radius=0.6)
+    assert err.value.parameter == "obstacle_radius"
+    env = make(PUMA)
+    env.reset(seed=0)
+    with pytest.raises(InfeasibleStartError, match=r"^obstacle_radius: .*\(with obstacle_center\): collision"):
+        env.reset(options={"obstacle_radius": 0.6, "obstacle_center": (0.0, 0.95, 0.2)})
+    env.step(neutral(env))
+
+
+# ------------------------------------------------------------------ the PUMA docstring
+def test_puma_violation_under_a_disturbance_as_its_docstring_says():
+    """The docstring said that with the shield working violation is always 0; a disturbance
+    can push a row past the band by its one-sample term (eq. 41), reported as a violation."""
+    env = make(PUMA, backend="auto", control_dt=0.02, disturbance_amplitude=2.0)
+    env.reset(seed=20)
+    _, _, terminated, _, info = env.step(neutral(env))
+    assert info["cost_terms"]["violation"] == 1.0 and not terminated
+    assert 0.0 < info["shield"]["max_excess"] < 1e-4
+    plain = make(PUMA, backend="auto", control_dt=0.02)
+    plain.reset(seed=20)
+    assert plain.step(neutral(plain))[4]["cost_terms"]["violation"] == 0.0
+    assert np.isfinite(info["shield"]["max_excess"])
+
+
+def test_the_module_qualified_id_makes_the_env_in_a_fresh_interpreter():
+    """docs/envs.md: a worker that has not imported the package (spawn) uses this form."""
+    import subprocess
+    import sys
+
+    code = "import gymnasium as gym; print(gym.make('tpsm_envs:tpsm_envs/PlanarBarCarry-v0').spec.id)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
+    assert out.stdout.strip() == "tpsm_envs/PlanarBarCarry-v0"
