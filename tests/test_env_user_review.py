@@ -1,7 +1,9 @@
-"""Environment behaviour a safe-RL user's review found wrong (2026-12-24), each failing on the
-code before its fix: an error from an AsyncVectorEnv worker, bounds on values so large that
-they lost the tracking error to round-off or made phi infinite, the option named when a
-variation puts the start outside level 1, and the PUMA docstring's violation claim.
+"""Environment behaviour a safe-RL user's review found wrong (2026-12-24): an error from an
+AsyncVectorEnv worker, bounds on values so large that they lost the tracking error to
+round-off or made phi infinite, and the option named when a variation puts the start outside
+level 1 (each of these tests fails on the code before its fix); and two documentation
+claims checked as written: the PUMA docstring's violation under a disturbance, and the
+module-qualified id of docs/envs.md.
 """
 
 from __future__ import annotations
@@ -41,6 +43,13 @@ def test_an_error_copied_from_itself_keeps_its_parameter_and_message(cls):
     assert (again.parameter, again.message, str(again)) == (err.parameter, err.message, str(err))
     with pytest.raises(TypeError, match=r"needs a message"):
         cls("obstacle_radius")
+    copy.add_note("the copy's note")  # notes are the copy's own (a review)
+    assert err.__notes__ == ["a note"] and copy.__notes__ == ["a note", "the copy's note"]
+
+
+def test_an_error_is_not_copied_into_a_subclass():
+    with pytest.raises(TypeError, match=r"needs a message"):
+        InfeasibleStartError(ConfigurationError("p", "m"))
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning:gymnasium.vector.async_vector_env")
@@ -116,8 +125,23 @@ def test_a_sphere_grown_onto_the_bar_is_named_as_the_cause():
     env = make(PUMA)
     env.reset(seed=0)
     with pytest.raises(InfeasibleStartError, match=r"^obstacle_radius: .*\(with obstacle_center\): collision"):
-        env.reset(options={"obstacle_radius": 0.6, "obstacle_center": (0.0, 0.95, 0.2)})
+        env.reset(options={"obstacle_radius": 0.6, "obstacle_center": (0.0, 0.96, 0.2)})
+    # an option passed at its current value is not named (a review)
+    with pytest.raises(InfeasibleStartError, match=r"^obstacle_radius: puts the start outside level 1: collision"):
+        env.reset(options={"obstacle_center": (0.0, 0.95, 0.2), "obstacle_radius": 0.6})
     env.step(neutral(env))
+
+
+def test_a_start_the_overrides_put_outside_level_1_is_not_blamed_on_the_sphere():
+    """A review: with a harmless obstacle_radius beside a bad start in scenario_overrides,
+    the error named obstacle_radius for rigid-body rows the sphere has nothing to do with."""
+    q_b0 = list(scenarios.params_for("puma").qB0)
+    q_b0[0] += 0.3
+    bad = {"scenario_overrides": {"qB0": tuple(q_b0)}}
+    for kwargs in ({}, {"obstacle_radius": 0.2}):
+        with pytest.raises(InfeasibleStartError, match=r"^qA0/qB0: start state is outside level 1: rigid") as err:
+            make(PUMA, **bad, **kwargs)
+        assert err.value.parameter == "qA0/qB0"
 
 
 # ------------------------------------------------------------------ the PUMA docstring

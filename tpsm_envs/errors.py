@@ -28,14 +28,17 @@ class ConfigurationError(TpsmError, ValueError):
     """
 
     def __init__(self, parameter: str | ConfigurationError, message: str | None = None) -> None:
-        if message is None and isinstance(parameter, ConfigurationError):
+        if message is None and isinstance(parameter, type(self)):
             # A copy of an error, as Gymnasium's AsyncVectorEnv re-raises a worker's
             # error in the main process: ``type(error)(error)``.
             self.__dict__.update(parameter.__dict__)
+            if "__notes__" in self.__dict__:
+                self.__notes__ = list(self.__notes__)
             super().__init__(*parameter.args)
             return
         if message is None:
-            raise TypeError(f"{type(self).__name__}(parameter, message) needs a message, or one error to copy")
+            cls = type(self).__name__
+            raise TypeError(f"{cls}(parameter, message) needs a message, or one {cls} to copy")
         self.parameter = parameter
         self.message = message
         super().__init__(f"{parameter}: {message}")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import math
 import operator
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -143,17 +144,23 @@ def _same(a: Any, b: Any) -> bool:
 
 
 @contextlib.contextmanager
-def _naming(names: list[str]):
-    """Re-raise a start outside level 1 as the fault of the variation ``names`` changed (if any):
-    a sphere moved or grown onto the bar, say, put the scenario's start there."""
+def _naming(names: list[str], without: Callable[[], Any]):
+    """Re-raise a start outside level 1 as the fault of the variation ``names`` changed, when
+    the start is inside without them (``without()`` builds that scenario): a sphere moved or
+    grown onto the bar, say, put the scenario's start there. Otherwise the error is the
+    scenario's own (a start given in ``scenario_overrides``) and is raised as it is."""
     try:
         yield
     except InfeasibleStartError as exc:
         if not names:
             raise
+        try:
+            without()
+        except InfeasibleStartError:
+            raise exc from None
         together = f" (with {', '.join(names[1:])})" if len(names) > 1 else ""
         rows = exc.message.removeprefix("start state is outside level 1: ")
-        raise InfeasibleStartError(names[0], f"puts the start outside level 1{together}: {rows}") from None
+        raise InfeasibleStartError(names[0], f"puts the start outside level 1{together}: {rows}") from exc
 
 
 def _check_seed(seed: Any) -> int | None:
@@ -387,7 +394,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._engine: Engine | None = None
         self._params: SupervisorParams | None = None
         changed = [k for k, v in variation.items() if not _same(v, self.variation_defaults.get(k))]
-        with _naming(changed):
+        with _naming(changed, lambda: scenarios.make(self._base_params)):
             self._use(self._episode_params(self._defaults, randomize=False))
         if self._defaults["initial_error"] is not None:  # refused here rather than by every reset
             start_configuration(self._scenario, self._defaults["initial_error"])
@@ -675,7 +682,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         try:
             params = self._episode_params(variation)
-            with _naming([k for k in options if k in self.variation_defaults]):
+            changed = [k for k in options if k in self.variation_defaults and not _same(options[k], self._defaults[k])]
+            with _naming(changed, lambda: self._build(self._episode_params(self._defaults, randomize=False))):
                 scenario, eng = self._build(params)
             e0 = variation["initial_error"]
             q0 = None if e0 is None else start_configuration(scenario, e0)

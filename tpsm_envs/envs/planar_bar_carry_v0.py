@@ -175,7 +175,7 @@ class PlanarBarCarryEnv(BarCarryEnv):
     | `autoregulation`          | `True`              | the speed auto-regulation of Section 5.7                  |
     | `max_offset_position`     | `0.1`               | offset of x, y at action 1 [m], at most 10                |
     | `max_offset_angle`        | `0.1`               | offset of theta at action 1 [rad], at most pi             |
-    | `initial_error` *         | `None`              | ``e(0)``, (3,) [m, m, rad], angle in +-pi; None: paper's  |
+    | `initial_error` *         | `None`              | ``e(0)`` (3,) [m, m, rad], in +-10 m, +-pi; None: paper's |
     | `disturbance_amplitude` * | `0.0`               | random ``d_c`` amplitude [rad/s^2]; 0: none (the paper)   |
     | `progress_weight`         | `100.0`             | reward for the whole path                                 |
     | `tracking_weight`         | `10.0`              | weight of ``e^T W_2 e`` [1/(m^2 s)]                       |

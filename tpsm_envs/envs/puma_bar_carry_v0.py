@@ -197,7 +197,7 @@ class PumaBarCarryEnv(BarCarryEnv):
     | `autoregulation`          | `True`              | the speed auto-regulation of Section 5.7                  |
     | `max_offset_position`     | `0.05`              | offset of x, y, z at action 1 [m], at most 10 (see below) |
     | `max_offset_angle`        | `0.05`              | offset of alpha, beta, gamma at action 1 [rad], <= pi     |
-    | `initial_error` *         | `None`              | ``e(0)``, (6,) [m x 3, rad x 3 in +-pi]; None: paper's    |
+    | `initial_error` *         | `None`              | ``e(0)`` (6,) [m, rad], within 10 m, +-pi; None: paper's  |
     | `obstacle_center` *       | `(0.0, 0.95, 0.2)`  | sphere centre [m], entries within +-1e6                   |
     | `obstacle_radius` *       | `0.25`              | sphere radius ``R_so`` [m]                                |
     | `disturbance_amplitude` * | `0.0`               | random ``d_c`` amplitude [rad/s^2]; 0: none (the paper)   |

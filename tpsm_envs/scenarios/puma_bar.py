@@ -63,7 +63,8 @@ class PumaBarParams(SupervisorParams):
         base_B: Position of robot B's base [m] (8.1: 2 m along Y); B is rotated by pi about Z.
         obstacle_center: Sphere centre at t = 0 [m] (8.3 ii: (0, 0.95, 0.2)).
         obstacle_velocity: Sphere velocity [m/s], for a moving obstacle
-            (Section 6.4); the paper's is fixed (zero).
+            (Section 6.4); the paper's is fixed (zero). The entries of these three
+            lie within +-:data:`POSITION_LIMIT`.
         R_so: Sphere radius [m] (8.3 ii: 0.25).
         d_sm: Security margin [m] (8.3 ii: 0.1).
         N_cp: Number of characteristic points on the bar axis (8.3 ii: 7), at most :data:`N_CP_MAX`.
