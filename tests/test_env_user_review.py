@@ -167,3 +167,15 @@ def test_the_module_qualified_id_makes_the_env_in_a_fresh_interpreter():
     code = "import gymnasium as gym; print(gym.make('tpsm_envs:tpsm_envs/PlanarBarCarry-v0').spec.id)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
     assert out.stdout.strip() == "tpsm_envs/PlanarBarCarry-v0"
+
+
+def test_a_two_dimensional_vector_is_refused():
+    """A (1, 3) initial_error was read as its three entries (a review); so was a (1, 6) qA0."""
+    with pytest.raises(
+        ConfigurationError, match=r"^initial_error: must be 3 numbers in one dimension, got shape \(1, 3\)"
+    ):
+        make(PLANAR, initial_error=[[-0.1, -0.2, 0.0]])
+    q_a0 = np.array(scenarios.params_for("puma").qA0)
+    with pytest.raises(ConfigurationError, match=r"^qA0: must be 6 numbers in one dimension"):
+        scenarios.params_for("puma", qA0=q_a0[None, :])
+    make(PLANAR, initial_error=np.array([-0.1, -0.2, 0.0]))  # one dimension: accepted

@@ -54,6 +54,8 @@ def check_vector(
     arr = real_array(value)
     if arr is None:  # not bools, strings, complex or objects
         raise ConfigurationError(name, f"must be {size} numbers, got {shown(value)}")
+    if arr.ndim > 1:  # a (1, n) or (n, 1) array is not silently read as its n entries
+        raise ConfigurationError(name, f"must be {size} numbers in one dimension, got shape {arr.shape}")
     arr = arr.ravel()
     if arr.size != size:
         raise ConfigurationError(name, f"must have {size} entries, got {arr.size}")
