@@ -92,6 +92,21 @@ def test_planar_points_are_eqs_45_46(x0, links):
         np.testing.assert_allclose(chain.points(q), paper_planar_points(q, links, x0), atol=1e-14)
 
 
+def test_planar_base_angle_and_base_offset_move_every_point():
+    """``base_angle`` turns the chain (every absolute link angle shifted by it), and the
+    base translates it in x and y (the tests above had y = 0 and base_angle = 0)."""
+    links = (0.7, 1.3, 0.4)
+    rng = np.random.default_rng(47)
+    turned = PlanarChain(links, base=(0.2, -0.7), base_angle=0.4)
+    for _ in range(5):
+        q = rng.uniform(-np.pi, np.pi, 3)
+        shifted = q + np.array([0.4, 0.0, 0.0])  # q_1 carries the base angle into every sum
+        expected = paper_planar_points(shifted, links, 0.2) + np.array([0.0, -0.7])
+        np.testing.assert_allclose(turned.points(q), expected, atol=1e-14)
+        fd = fd_jacobian(turned.points, q)
+        assert_derivative_close(turned.point_jacobians(q), fd, what=f"turned planar Jacobians at {q}")
+
+
 def test_planar_point_jacobians_match_finite_differences():
     rng = np.random.default_rng(46)
     for links in [(1.0, 1.0, 1.0), (0.3, 1.7, 0.9, 0.5)]:
@@ -115,6 +130,13 @@ def test_planar_chain_validation():
     assert err.value.parameter == "link_lengths"
     with pytest.raises(ValueError):
         PlanarChain((1.0, 1.0, 1.0)).points(np.zeros(2))
+    with pytest.raises(ConfigurationError, match=r"^link_lengths: must be finite and > 0"):
+        PlanarChain((1.0, 0.0))  # a zero link
+    for base in [(np.nan, 0.0), (0.0, np.inf), (1.0,)]:
+        with pytest.raises(ConfigurationError, match=r"^base: must be two finite numbers"):
+            PlanarChain((1.0, 1.0), base=base)
+    with pytest.raises(ConfigurationError, match=r"^base_angle"):
+        PlanarChain((1.0, 1.0), base_angle=np.nan)
 
 
 # --------------------------------------------------------------------- modified DH
@@ -215,3 +237,17 @@ def test_dh_chain_validation():
     assert err.value.parameter == "tool"
     with pytest.raises(ValueError):
         puma762().compute(np.zeros(5))
+    sheared = np.eye(4)
+    sheared[0, 1] = 1e-4  # not a rotation, by far more than round-off
+    with pytest.raises(ConfigurationError, match=r"^base: rotation part is not a proper rotation"):
+        ModifiedDHChain(PUMA762_DH, base=sheared)
+
+
+def test_tool_pose_is_position_then_rpy():
+    chain = puma762()
+    q = np.array([0.3, -0.5, 0.8, 0.2, -0.9, 1.1])
+    st = chain.compute(q)
+    pose = chain.tool_pose(q)
+    np.testing.assert_array_equal(pose, st.pose)
+    np.testing.assert_allclose(pose, np.concatenate([st.position, st.rpy]), atol=0.0)
+    np.testing.assert_allclose(matrix_from_rpy(pose[3:]), st.rotation, atol=1e-12)

@@ -296,8 +296,8 @@ def chains(p: PumaBarParams) -> tuple[ModifiedDHChain, ModifiedDHChain]:
 
 
 def puma_geometry(params: PumaBarParams, q, t: float = 0.0) -> dict:
-    """Drawable geometry at configuration q: joint origins of each robot (7, 3),
-    bar ends (2, 3), characteristic points and the sphere."""
+    """Drawable geometry at configuration q: the base, the six joint frames' origins and
+    the tool point of each robot (8, 3), bar ends (2, 3), characteristic points and the sphere."""
     robots = chains(params)
     q = np.asarray(q, dtype=float)
     out = {}
