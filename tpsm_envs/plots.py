@@ -85,7 +85,7 @@ def _active_panel(ax, tr: Trajectory, rows: list[str], frames) -> None:
         act = tr.active[:, tr.row_names.index(name)]
         for t in frames:
             j = min(np.searchsorted(tr.t, t), len(tr) - 1)
-            if act[max(0, j - window) : j + window].any():
+            if act[max(0, j - window) : j + window + 1].any():  # +-window, both ends included
                 ax.plot(tr.t[j], i + 1, "o", mfc="none", mec="k", ms=7)
     ax.text(
         0.995,

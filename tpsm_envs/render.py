@@ -461,7 +461,8 @@ def draw_frame_sequence(
         trajectory: A :class:`~tpsm_envs.sim.Trajectory` of the scenario.
         scenario: The :class:`~tpsm_envs.scenarios.Scenario` it ran.
         path: Output PNG.
-        times: Frame instants [s] (each drawn at the nearest recorded tick).
+        times: Frame instants [s] (each drawn at the first recorded tick at or after it,
+            or the last tick).
         columns: Frames per row.
         window: A constraint counts as active at a frame when it is in the
             active set at some tick within +-window [s]: in a sliding regime
