@@ -492,10 +492,12 @@ def _three_inequalities_check(m: dict) -> Check:
 
 def _together_check(first: float | None, last: float | None) -> Check:
     """Frame 11 (8.7 s): an x-row and the bar angle "simultaneously active"; passes
-    when ours are active together at some instant within 8.7 +- 0.5 s."""
+    when the span from the first to the last instant at which ours are active together
+    overlaps 8.7 +- 0.5 s (first <= 9.2 s, last >= 8.2 s; a span, so two contacts on
+    either side of the window pass too)."""
     ok = first is not None and last is not None and first <= 9.2 and last >= 8.2
     ours = "never" if first is None or last is None else f"{first:.2f}-{last:.2f} s (first-last instant)"
-    return Check("x-limit and bar angle together", "t ~ 8.7 s", ours, ok, "together at some instant within +-0.5 s")
+    return Check("x-limit and bar angle together", "t ~ 8.7 s", ours, ok, "their first-last span overlaps +-0.5 s")
 
 
 def _bar_angle_check(longest: list[float] | None) -> Check:
