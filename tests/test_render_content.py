@@ -379,3 +379,19 @@ def test_active_panel_circles_rows_active_near_a_frame(planar, monkeypatch, tmp_
     for ln in ax.lines:
         if ln.get_marker() == "o":
             assert ln.get_xdata()[0] == pytest.approx(tr.t[j])
+
+
+def test_puma_equality_panel_draws_the_band_and_the_worst_rows(puma, monkeypatch, tmp_path):
+    """Fig. 9's third panel: max |phi_eq|, max |sigma_eq| over the six rigid-body rows and the
+    band T_s u1+ (eq. 41) as a horizontal line."""
+    tr = puma[1]
+    figs = saved_figures(monkeypatch)
+    plots.figure_puma_supervisor(tr, tmp_path / "f9.png", "Fig. 9", frames=[0.0])
+    ax = figs[0].axes[2]
+    lines = {ln.get_label(): ln for ln in ax.lines}
+    band = lines[r"$T_s u_1^+$"]
+    assert tr.band == pytest.approx(2e-3)  # Ts u1+ of Section 8.3
+    np.testing.assert_allclose(band.get_ydata(), [tr.band, tr.band])
+    eq = tr.equality
+    np.testing.assert_array_equal(lines[r"max $|\phi_{1,eq,i}|$"].get_ydata(), np.abs(tr.phi[:, eq]).max(axis=1))
+    np.testing.assert_array_equal(lines[r"max $|\sigma_{1,eq,i}|$"].get_ydata(), np.abs(tr.sigma[:, eq]).max(axis=1))
