@@ -240,3 +240,38 @@ def run_until_terminated(env, steps: int, policy: Callable = neutral) -> tuple[l
         if terminated or truncated:
             break
     return infos, terminated, truncated
+
+
+# ------------------------------------------------------------ report checks
+def passing_planar(band: float = 0.01) -> dict:
+    """Metrics of a 3R run that meet every report check (tpsm_envs.reproduce.checks), with
+    the chattering band ``band``; tests change one entry to fail one check."""
+    return {
+        "scenario": "planar",
+        "band": band,
+        "max_phi_ineq": 0.0,
+        "max_sigma_ineq": 0.0,
+        "reason": "",
+        "aborted": False,
+        "max_abs_qdot": [5.0, 5.0],
+        "e0": [-0.1, -0.2, 0.0],
+        "max_abs_phi_eq": band,
+        "max_abs_sigma_eq": band,
+        "t_end": 9.7,
+        "frac_f_ar_below_1": 0.6,
+        "max_active_inequalities": 3,
+        "max_active_level1": 5,
+        "active_intervals": {},
+        "events": {
+            "error_at_0.35": 0.005,
+            "error_at_1.0": 0.2,
+            "error_at_2.5": 0.005,
+            "error_at_3.7": 0.2,
+            "y_limit_both_end_effectors": 5.45,
+            "x_limit": 6.9,
+            "x_limit_any_link_end": 6.8,
+            "x_limit_and_bar_angle": 8.0,
+            "x_limit_and_bar_angle_last": 8.7,
+            "bar_angle_longest_interval": [7.0, 9.0],
+        },
+    }

@@ -12,6 +12,8 @@ replaced by fakes that record what they were given.
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 import tpsm_envs.reproduce
@@ -153,7 +155,7 @@ def test_stress_defaults_are_the_full_run_with_progress(tmp_path, stress):
     assert (config.seed, config.backend, config.jobs, config.scenario_overrides) == (0, "auto", 1, {})
     assert progress is True
     assert command == f"tpsm stress --out {out}"
-    assert out.read_text() == '{\n "passed": true\n}\n'
+    assert json.loads(out.read_text()) == {"passed": True}
 
 
 def test_stress_passes_every_option_into_its_config(tmp_path, stress):

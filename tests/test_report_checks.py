@@ -16,6 +16,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import passing_planar
 
 from tpsm_envs import simulate
 from tpsm_envs.reproduce import _at, checks, metrics, paper_frame_times
@@ -154,39 +155,6 @@ def test_the_last_tick_is_an_instant_the_run_reached(short_planar):
     tr = short_planar
     assert _at(tr, float(tr.t[-1])) == len(tr) - 1
     assert _at(tr, float(tr.t[-1]) + 1.0) is None
-
-
-def passing_planar():
-    """3R metrics that meet every check."""
-    return {
-        "scenario": "planar",
-        "band": BAND,
-        "max_phi_ineq": 0.0,
-        "max_sigma_ineq": 0.0,
-        "reason": "",
-        "aborted": False,
-        "max_abs_qdot": [5.0, 5.0],
-        "e0": [-0.1, -0.2, 0.0],
-        "max_abs_phi_eq": BAND,
-        "max_abs_sigma_eq": BAND,
-        "t_end": 9.7,
-        "frac_f_ar_below_1": 0.6,
-        "max_active_inequalities": 3,
-        "max_active_level1": 5,
-        "active_intervals": {},
-        "events": {
-            "error_at_0.35": 0.005,
-            "error_at_1.0": 0.2,
-            "error_at_2.5": 0.005,
-            "error_at_3.7": 0.2,
-            "y_limit_both_end_effectors": 5.45,
-            "x_limit": 6.9,
-            "x_limit_any_link_end": 6.8,
-            "x_limit_and_bar_angle": 8.0,
-            "x_limit_and_bar_angle_last": 8.7,
-            "bar_angle_longest_interval": [7.0, 9.0],
-        },
-    }
 
 
 def test_the_passing_planar_metrics_pass_every_check():

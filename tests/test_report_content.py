@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 import pytest
-from test_report_checks import passing_planar  # 3R metrics that meet every check
+from helpers import passing_planar
 
 import tpsm_envs.plots
 import tpsm_envs.reproduce as rp
@@ -421,3 +421,18 @@ def test_frame_times_are_clipped_to_a_run_shorter_than_them(runs, scenario):
     assert len(times) == len(titles) == 12
     assert np.all(times <= tr.t[-1])
     assert times[0] == 0.0 and times[-1] == pytest.approx(float(tr.t[-1]))
+
+
+@pytest.mark.parametrize("name", ["planar", "puma"])
+def test_the_committed_reproduction_checks_are_those_the_code_gives_its_metrics(name):
+    """docs/reproduction/NAME/metrics.json (the README's and docs/reproduction.md's figures)
+    holds the checks that tpsm_envs.reproduce.checks gives its own metrics: a change of a
+    check's rule, threshold or wording fails here until the committed run is redone."""
+    from pathlib import Path
+
+    from tpsm_envs.scenarios import params_for
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "reproduction" / name / "metrics.json"
+    committed = json.loads(path.read_text())
+    again = [dataclasses.asdict(c) for c in checks(committed, params_for(name).band_limit)]
+    assert again == committed["checks"]

@@ -44,11 +44,11 @@ def test_row_intervals_read_the_rows_own_column(short):
 
 @pytest.mark.parametrize(
     ("gap_ticks", "pieces"),
-    [(80, 1), (100, 1), (102, 2), (120, 2)],  # 0.04, 0.05, 0.051, 0.06 s between two active ticks
+    [(80, 1), (100, 1), (101, 2), (120, 2)],  # 0.04, 0.05, 0.0505, 0.06 s between two active ticks
 )
 def test_intervals_bridge_gaps_up_to_min_gap_by_default(short, gap_ticks, pieces):
     """The default ``min_gap`` is 0.05 s = 100 ticks of the 3R run: a gap of 100 ticks between
-    two active ticks is bridged, one of 102 is not."""
+    two active ticks is bridged, one of 101 is not."""
     mask = np.zeros(len(short), dtype=bool)
     mask[[50, 50 + gap_ticks]] = True
     got = short.intervals(mask)
