@@ -45,7 +45,7 @@ PAPER_QB0 = (2.1998, -1.4427, 0.3852, 0.9771, -0.7893, -2.3775)
 N_CP_MAX = 1000
 #: Largest |entry| of ``base_B`` [m], ``obstacle_center`` [m] and ``obstacle_velocity`` [m/s]
 #: (a sphere 1e200 m away made the collision rows' phi -inf: a ``nonfinite`` stop on tick 0).
-POSITION_LIMIT = 1e6
+COORDINATE_LIMIT = 1e6
 
 #: An upper bound of the distance from a PUMA-762 shoulder to its tool [m]
 #: (sum of |a| and |d| of Table 1).
@@ -64,7 +64,7 @@ class PumaBarParams(SupervisorParams):
         obstacle_center: Sphere centre at t = 0 [m] (8.3 ii: (0, 0.95, 0.2)).
         obstacle_velocity: Sphere velocity [m/s], for a moving obstacle
             (Section 6.4); the paper's is fixed (zero). The entries of these three
-            lie within +-:data:`POSITION_LIMIT`.
+            lie within +-:data:`COORDINATE_LIMIT`.
         R_so: Sphere radius [m] (8.3 ii: 0.25).
         d_sm: Security margin [m] (8.3 ii: 0.1).
         N_cp: Number of characteristic points on the bar axis (8.3 ii: 7), at most :data:`N_CP_MAX`.
@@ -111,8 +111,8 @@ class PumaBarParams(SupervisorParams):
         self._set("N_cp", int(n_cp))
         for name in ("base_B", "obstacle_center", "obstacle_velocity"):
             value = check_vector(name, getattr(self, name), 3)
-            if max(map(abs, value)) > POSITION_LIMIT:  # squared distances would overflow
-                raise ConfigurationError(name, f"entries must be within +-{POSITION_LIMIT:g}, got {value}")
+            if max(map(abs, value)) > COORDINATE_LIMIT:  # squared distances would overflow
+                raise ConfigurationError(name, f"entries must be within +-{COORDINATE_LIMIT:g}, got {value}")
             object.__setattr__(self, name, value)
         object.__setattr__(self, "W2", check_vector("W2", self.W2, 6, nonnegative=True))
         object.__setattr__(self, "qA0", check_vector("qA0", self.qA0, 6))
