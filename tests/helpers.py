@@ -272,6 +272,7 @@ def passing_planar(band: float = 0.01) -> dict:
             "x_limit_any_link_end": 6.8,
             "x_limit_and_bar_angle": 8.0,
             "x_limit_and_bar_angle_last": 8.7,
+            "x_limit_and_bar_angle_nearest_8.7": 8.7,
             "bar_angle_longest_interval": [7.0, 9.0],
         },
     }

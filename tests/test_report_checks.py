@@ -166,7 +166,7 @@ def test_the_passing_planar_metrics_pass_every_check():
     [
         ("events.error_at_0.35", 0.015, ["initial error removed by"]),  # R26
         ("events.y_limit_both_end_effectors", 6.0, ["y-limit, both end-effectors"]),  # R27
-        ("events.x_limit_and_bar_angle_last", 8.1, ["x-limit and bar angle together"]),  # R28
+        ("events.x_limit_and_bar_angle_nearest_8.7", 8.1, ["x-limit and bar angle together"]),  # R28
         ("events.bar_angle_longest_interval", [7.0, 9.6], ["bar-angle limit hit"]),  # R29
         ("events.x_limit_and_bar_angle", 6.9, ["event order y -> x -> x+angle -> end"]),  # R30: ties are no order
         ("max_abs_sigma_eq", 1.02 * BAND, ["bar-length error, abs sigma_1,R"]),  # R31: the band, no tolerance

@@ -14,7 +14,7 @@ Pinned (found by a mutation audit: each of these could be changed without a test
   ``peak_amplitude`` the largest, the PUMA's angle error after the sphere including
   gamma, the most inequalities active at once for both scenarios);
 * the 3R x-limit event counts either robot's end-effector; the "arms stretched" error is
-  at least 0.1 m; "x-limit and bar angle together" needs its first instant by 9.2 s;
+  at least 0.1 m; "x-limit and bar angle together" needs a tick within 8.7 +- 0.5 s, not a first-last span over it;
 * ``metrics.json`` is strict JSON (NaN and inf become null);
 * the frame instants are clipped to the run.
 
@@ -391,12 +391,32 @@ def test_arms_stretched_error_is_at_least_10_cm(key, quantity):
     assert _failing({key: 0.02}) == {quantity}
 
 
-def test_together_check_needs_its_first_instant_by_9_2_s():
-    """Frame 11 (8.7 s +- 0.5 s): an x-row and the bar angle first active together after
-    9.2 s fails, at 9.2 s passes."""
-    assert _failing({"x_limit_and_bar_angle": 9.2, "x_limit_and_bar_angle_last": 9.4}) == set()
-    failing = {"x_limit_and_bar_angle": 9.25, "x_limit_and_bar_angle_last": 9.4}
-    assert _failing(failing) == {"x-limit and bar angle together"}
+@pytest.mark.parametrize("nearest, ok", [(8.2, True), (9.2, True), (8.15, False), (9.25, False), (None, False)])
+def test_together_check_needs_a_tick_within_8_7_plus_minus_0_5_s(nearest, ok):
+    """Frame 11 (8.7 s +- 0.5 s): the check reads the together-instant nearest 8.7 s, so
+    a first-last span over the window (contacts at 7.0 s and 9.6 s) does not pass by itself."""
+    events = {
+        "x_limit_and_bar_angle": 7.0,
+        "x_limit_and_bar_angle_last": 9.6,
+        "x_limit_and_bar_angle_nearest_8.7": nearest,
+    }
+    assert _failing(events) == (set() if ok else {"x-limit and bar angle together"})
+
+
+def test_together_instant_is_the_one_nearest_8_7_s(short_planar):
+    """``x_limit_and_bar_angle_nearest_8.7`` is the tick nearest 8.7 s at which an x-row
+    and the bar angle are active together (hand-set rows of a 0.05 s run: ticks 10 and 40,
+    and an x-row alone at tick 45, which does not count)."""
+    tr = short_planar
+    active = np.zeros_like(tr.active)
+    x, angle = tr.row_names.index("x_max[2]"), tr.row_names.index("bar_angle")
+    active[[10, 40], x] = active[[10, 40], angle] = True
+    active[45, x] = True
+    ev = metrics(dataclasses.replace(tr, active=active))["events"]
+    assert ev["x_limit_and_bar_angle_nearest_8.7"] == pytest.approx(float(tr.t[40]))
+    assert ev["x_limit_and_bar_angle"] == pytest.approx(float(tr.t[10]))
+    assert ev["x_limit_and_bar_angle_last"] == pytest.approx(float(tr.t[40]))
+    assert metrics(tr)["events"]["x_limit_and_bar_angle_nearest_8.7"] is None  # never together in 0.05 s
 
 
 # ------------------------------------------------------------------ JSON and frames

@@ -260,8 +260,9 @@ def test_planar_checks_name_what_differs(planar):
     assert x_ee.ours == f"{ev['x_limit']:.3f} s" and not x_ee.ok
     assert x_ee.note == f"+-0.5 s; any link end: {ev['x_limit_any_link_end']:.3f} s"
     together = by_name["x-limit and bar angle together"]
-    t0, t1 = ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"]
-    assert together.ours == f"{t0:.2f}-{t1:.2f} s (first-last instant)" and not together.ok
+    t0, t1, near = (ev[f"x_limit_and_bar_angle{k}"] for k in ("", "_last", "_nearest_8.7"))
+    assert together.ours == f"{t0:.2f}-{t1:.2f} s (first-last instant; nearest 8.7 s: {near:.2f} s)"
+    assert near == t1 and not together.ok  # ours end by 5.72 s
     # 12 of 19 here; 10-12 over 16 round-off draws (the phi_R band check and the
     # count of active inequalities follow round-off, test_planar_level1_within_band).
     assert 10 <= sum(c.ok for c in by_name.values()) <= 12 and len(by_name) == 19

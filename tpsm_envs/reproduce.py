@@ -108,6 +108,12 @@ def _last(tr: Trajectory, mask: np.ndarray) -> float | None:
     return float(tr.t[idx[-1]]) if idx.size else None
 
 
+def _nearest(tr: Trajectory, mask: np.ndarray, t: float) -> float | None:
+    """The instant [s] of a tick in ``mask`` nearest ``t`` (the earlier of two as near); None if none."""
+    idx = np.flatnonzero(mask)
+    return float(tr.t[idx[np.argmin(np.abs(tr.t[idx] - t))]]) if idx.size else None
+
+
 def _at(tr: Trajectory, t: float) -> int | None:
     """Index of the first tick at or after ``t``; None if the run ended before ``t``."""
     i = int(np.searchsorted(tr.t, t))
@@ -247,6 +253,7 @@ def _planar_events(tr: Trajectory, live: np.ndarray) -> dict[str, Any]:
         "x_limit_any_link_end": _first(tr, x_any),
         "x_limit_and_bar_angle": _first(tr, x_any & angle),
         "x_limit_and_bar_angle_last": _last(tr, x_any & angle),
+        "x_limit_and_bar_angle_nearest_8.7": _nearest(tr, x_any & angle, 8.7),
         "bar_angle_longest_interval": longest,
         "s_at_y_limit_both": None if i_both is None else float(tr.s[i_both]),
     }
@@ -435,7 +442,9 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 _near(ev["x_limit"], 6.9, 0.5),
                 f"+-0.5 s; any link end: {_unit(ev['x_limit_any_link_end'], 's')}",
             ),
-            _together_check(ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"]),
+            _together_check(
+                ev["x_limit_and_bar_angle"], ev["x_limit_and_bar_angle_last"], ev["x_limit_and_bar_angle_nearest_8.7"]
+            ),
             _bar_angle_check(ev["bar_angle_longest_interval"]),
             Check("path end", "t ~ 9.7 s", _unit(m["t_end"], "s"), _near(m["t_end"], 9.7, 0.5), "+-0.5 s"),
             Check(
@@ -490,14 +499,16 @@ def _three_inequalities_check(m: dict) -> Check:
     return Check("active inequalities at once", "up to 3", str(n), n == 3, "exactly 3")
 
 
-def _together_check(first: float | None, last: float | None) -> Check:
+def _together_check(first: float | None, last: float | None, nearest: float | None) -> Check:
     """Frame 11 (8.7 s): an x-row and the bar angle "simultaneously active"; passes
-    when the span from the first to the last instant at which ours are active together
-    overlaps 8.7 +- 0.5 s (first <= 9.2 s, last >= 8.2 s; a span, so two contacts on
-    either side of the window pass too)."""
-    ok = first is not None and last is not None and first <= 9.2 and last >= 8.2
-    ours = "never" if first is None or last is None else f"{first:.2f}-{last:.2f} s (first-last instant)"
-    return Check("x-limit and bar angle together", "t ~ 8.7 s", ours, ok, "their first-last span overlaps +-0.5 s")
+    when ours are active together at some tick within 8.7 +- 0.5 s (``nearest``, the
+    instant nearest 8.7 s at which they are). The cell gives the first-last span too."""
+    ok = nearest is not None and _near(nearest, 8.7, 0.5)
+    if first is None or last is None or nearest is None:
+        ours = "never"
+    else:
+        ours = f"{first:.2f}-{last:.2f} s (first-last instant; nearest 8.7 s: {nearest:.2f} s)"
+    return Check("x-limit and bar angle together", "t ~ 8.7 s", ours, ok, "active together within +-0.5 s")
 
 
 def _bar_angle_check(longest: list[float] | None) -> Check:
