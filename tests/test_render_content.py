@@ -33,6 +33,7 @@ import dataclasses
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d import proj3d
 
 from tpsm_envs import plots, render, scenarios, simulate
 
@@ -83,7 +84,17 @@ def xyz(line):
 
 
 def sphere_vertices(scene):
-    return np.asarray(scene.sphere._faces, dtype=float).reshape(-1, 3)
+    """The drawn sphere's mesh points, shape (N, 3) [m], after checking that they are the
+    ones the surface was drawn from (its 2D projection, read through public API only)."""
+    x, y, z = scene.sphere_mesh
+    points = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+    scene.ax.figure.canvas.draw()
+    xs, ys, _ = proj3d.proj_transform(*points.T, scene.ax.get_proj())
+    projected = np.column_stack([xs, ys])
+    drawn = np.concatenate([path.vertices for path in scene.sphere.get_paths()])
+    gap = np.linalg.norm(drawn[:, None, :] - projected[None], axis=2)
+    assert gap.min(axis=1).max() < 1e-12 and gap.min(axis=0).max() < 1e-12  # the same points, both ways
+    return points
 
 
 def record_updates(monkeypatch, cls):

@@ -285,6 +285,12 @@ class PumaScene:
         limits: ``((x0, x1), (y0, y1), (z0, z1))`` of the view [m].
         view: ``(elevation, azimuth)`` of the camera [deg].
         show_text: Write the time and the active rows in the axes.
+
+    Attributes:
+        sphere: The surface of the sphere as last drawn (None before the first
+            :meth:`update`).
+        sphere_mesh: Its ``(x, y, z)`` grids [m], each of shape (14, 8), on the sphere
+            of the last geometry's ``obstacle_center`` and ``obstacle_radius``.
     """
 
     def __init__(
@@ -314,6 +320,7 @@ class PumaScene:
         self.bar = Poly3DCollection([], facecolor=c["bar3d"], edgecolor="0.2", linewidths=0.5, alpha=0.9)
         ax.add_collection3d(self.bar)
         self.sphere = None
+        self.sphere_mesh: tuple[NDArray[np.float64], ...] | None = None
         self._sphere_at: tuple | None = None
         self.text = ax.text2D(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=8) if show_text else None
 
@@ -323,7 +330,7 @@ class PumaScene:
             return
         if self.sphere is not None:
             self.sphere.remove()
-        x, y, z = _sphere_mesh(center, radius)
+        x, y, z = self.sphere_mesh = _sphere_mesh(center, radius)
         self.sphere = self.ax.plot_surface(x, y, z, color=COLORS["obstacle"], alpha=0.35, linewidth=0, shade=True)
         self._sphere_at = key
 
