@@ -53,6 +53,7 @@ import numpy as np
 
 from baselines.common import BaselinesError, cli_guard
 from baselines.evaluate import METRICS
+from baselines.train import EVALUATIONS
 from tpsm_envs._paths import check_output_dir
 
 __all__ = ["CONDITIONS", "DISTURBANCE", "SEEDS", "TRAIN", "headline", "main", "tabulate"]
@@ -413,7 +414,7 @@ def _main(argv: Sequence[str] | None) -> int:
                             train_dst = out / "train" / run.name
                             train_dst.mkdir(parents=True, exist_ok=True)
                             shutil.copy2(run / "run.json", train_dst / "run.json")
-                            _copy_json(run / "eval" / "evaluations.json", train_dst / "evaluations.json")
+                            _copy_json(run / EVALUATIONS, train_dst / Path(EVALUATIONS).name)
     if args.dry_run:
         return 0
     markdown, summary = tabulate(out)

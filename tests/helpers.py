@@ -276,3 +276,16 @@ def passing_planar(band: float = 0.01) -> dict:
             "bar_angle_longest_interval": [7.0, 9.0],
         },
     }
+
+
+# ------------------------------------------------------------ baselines
+#: Environment options of the baselines tests: a 2 ms control step (planar: 4 ticks a step).
+FAST_ENV = {"control_dt": 0.002}
+
+
+def small_env(name: str = "planar", mode: str = "speed", steps: int = 10, **env_kwargs):
+    """A baselines environment (``baselines.common.make_env``) with :data:`FAST_ENV`'s
+    control step, ``steps`` steps an episode and ``env_kwargs`` on top."""
+    from baselines.common import make_env
+
+    return make_env(name, action_mode=mode, max_episode_steps=steps, env_kwargs={**FAST_ENV, **env_kwargs})

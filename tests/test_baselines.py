@@ -21,6 +21,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 
+from helpers import FAST_ENV, small_env
+
 from baselines.common import BaselinesError, make_env, parse_assignments, resolve_env_id
 from baselines.evaluate import METRICS, evaluate_policy
 from baselines.evaluate import main as eval_main
@@ -32,7 +34,7 @@ pytestmark = pytest.mark.rl
 ENVS = ("planar", "puma")
 MODES = ("speed", "reference", "speed+reference")
 K = {"planar": 3, "puma": 6}  # size of the coordination vector
-FAST = {"control_dt": 0.002}
+FAST = FAST_ENV
 #: The fields issue 6 asks of results.json (aggregates), by name.
 FIELDS = (
     "return",
@@ -54,10 +56,6 @@ TINY_PPO = {
     "eval_episodes": 1,
     "env_kwargs": FAST,
 }
-
-
-def small_env(name: str, mode: str = "speed", steps: int = 10):
-    return make_env(name, action_mode=mode, max_episode_steps=steps, env_kwargs=FAST)
 
 
 def run_cli(module: str, *args: str) -> subprocess.CompletedProcess:

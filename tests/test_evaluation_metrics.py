@@ -19,8 +19,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+import helpers
+from helpers import FAST_ENV
+
 import baselines.evaluate as evaluate_module
-from baselines.common import BaselinesError, EpisodeCost, action_mode_from_dim, make_env
+from baselines.common import BaselinesError, EpisodeCost, action_mode_from_dim
 from baselines.evaluate import aggregate, evaluate, evaluate_policy, run_episode
 from baselines.evaluate import build_parser as eval_parser
 from baselines.evaluate import main as eval_main
@@ -28,13 +31,13 @@ from baselines.policies import AnalyticPolicy, RandomPolicy
 
 pytestmark = pytest.mark.rl
 
-FAST = {"control_dt": 0.002}
+FAST = FAST_ENV
 #: Slow joint-speed limits: the shield acts from the first steps, so the cost is > 0.
 LIMITED = {"scenario_overrides": {"qdot_max": 1.0}}
 
 
 def small_env(name="planar", mode="speed", steps=15, **kwargs):
-    return make_env(name, action_mode=mode, max_episode_steps=steps, env_kwargs={**FAST, **kwargs})
+    return helpers.small_env(name, mode, steps, **kwargs)
 
 
 @pytest.fixture(scope="module")
