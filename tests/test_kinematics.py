@@ -107,6 +107,31 @@ def test_planar_base_angle_and_base_offset_move_every_point():
         assert_derivative_close(turned.point_jacobians(q), fd, what=f"turned planar Jacobians at {q}")
 
 
+def test_planar_reach_is_the_largest_distance_any_link_end_reaches():
+    """``reach`` is the stretched chain's length: over random configurations (and a turned,
+    moved base) no link end is farther from the base, and q = 0 attains it."""
+    links = (0.7, 1.3, 0.4)
+    chain = PlanarChain(links, base=(0.2, -0.7), base_angle=0.4)
+    assert chain.reach == pytest.approx(2.4, abs=1e-15)
+    rng = np.random.default_rng(48)
+    far = max(np.linalg.norm(chain.points(q) - (0.2, -0.7), axis=1).max() for q in rng.uniform(-np.pi, np.pi, (200, 3)))
+    assert far <= chain.reach
+    assert np.linalg.norm(chain.points(np.zeros(3))[-1] - (0.2, -0.7)) == pytest.approx(chain.reach, abs=1e-14)
+
+
+def test_puma762_is_named_and_takes_its_base():
+    """``puma762()`` is the Table 1 chain named "puma762" (messages and plots use the name),
+    with the identity base unless one is given."""
+    chain = puma762()
+    assert chain.name == "puma762" and chain.links == tuple(PUMA762_DH)
+    np.testing.assert_array_equal(chain.base, np.eye(4))
+    base = np.eye(4)
+    base[:3, 3] = (1.6, 0.0, 0.0)
+    moved = puma762(base, name="robot_B")
+    assert moved.name == "robot_B"
+    np.testing.assert_array_equal(moved.base, base)
+
+
 def test_planar_point_jacobians_match_finite_differences():
     rng = np.random.default_rng(46)
     for links in [(1.0, 1.0, 1.0), (0.3, 1.7, 0.9, 0.5)]:
