@@ -1,8 +1,8 @@
 """The shield at the default agent period: the neutral action is the paper's controller,
 and no action pushes level 1 beyond the chattering band (issue 4).
 
-Quick versions run a few short episodes with the reference engine; the ``slow``
-versions run whole episodes and many more of them.
+Quick versions run a few short episodes on both engines; the ``slow`` versions run
+whole episodes and many more of them (on the fast engine, and one case on the reference).
 """
 
 from __future__ import annotations
@@ -236,14 +236,22 @@ def test_an_excursion_is_reported_as_cost_and_safe_stop(backend):
     assert last["cost_terms"]["violation"] == 1.0 and not last["is_success"]
 
 
+#: The many-episode runs: every mode and policy on the fast engine (the default users
+#: get), ten times the episodes; one case on the reference engine (its ticks cost
+#: ~200x more; the quick tests above run both engines on every policy).
+MANY_EPISODES = [
+    *(("fast", mode, policy, 10) for mode in MODES for policy in (random_policy, bang_bang_policy)),
+    ("reference", "speed+reference", bang_bang_policy, 1),
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("policy", [random_policy, bang_bang_policy])
-def test_many_random_and_bang_bang_episodes_never_leave_the_band_puma(mode, policy):
+@pytest.mark.parametrize("backend, mode, policy, scale", MANY_EPISODES)
+def test_many_random_and_bang_bang_episodes_never_leave_the_band_puma(backend, mode, policy, scale):
     if mode == "speed":  # only the path speed: the sphere moved 0.15 m towards the bar, reached at s ~ 0.5
-        env = gym.make(PUMA, backend=BACKEND, action_mode=mode, control_dt=0.01, obstacle_center=(0.15, 0.95, 0.2))
-        infos = _run_episodes(env, policy, episodes=3, steps=200, seed=100)
+        env = gym.make(PUMA, backend=backend, action_mode=mode, control_dt=0.01, obstacle_center=(0.15, 0.95, 0.2))
+        infos = _run_episodes(env, policy, episodes=3 * scale, steps=200, seed=100)
     else:
-        env = gym.make(PUMA, backend=BACKEND, action_mode=mode, **NEAR_PUMA)
-        infos = _run_episodes(env, policy, episodes=8, steps=50, seed=100)
+        env = gym.make(PUMA, backend=backend, action_mode=mode, **NEAR_PUMA)
+        infos = _run_episodes(env, policy, episodes=8 * scale, steps=50, seed=100)
     _assert_within_band(infos)
