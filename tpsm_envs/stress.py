@@ -109,8 +109,9 @@ class StressConfig:
         modes: Action modes.
         policies: Policies (:data:`POLICIES`).
         disturbances: Disturbance settings (:data:`DISTURBANCES`).
-        max_steps: Most steps per episode, per environment id (the
-            ``TimeLimit``), or one number for all.
+        max_steps: Most steps per episode (the ``TimeLimit``): one number for
+            all, or a dict with one entry per environment of ``env_ids``
+            (keyed by id or alias).
         seed: Seed of the whole run.
         backend: Engine backend of the environments.
         control_dt: Agent period [s].
@@ -160,6 +161,19 @@ class StressConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (0 if name == "seed" else 1):
                 raise ConfigurationError(name, f"must be an integer >= {0 if name == 'seed' else 1}, got {v!r}")
+        if isinstance(self.max_steps, dict):  # keyed by id or alias; every environment run needs its limit
+            limits: dict[str, Any] = {}
+            for key, steps in self.max_steps.items():
+                e = ENV_ALIASES.get(key, key)
+                if e not in ENV_IDS:
+                    raise ConfigurationError("max_steps", f"unknown environment {key!r}; known: {sorted(ENV_ALIASES)}")
+                if e in limits:
+                    raise ConfigurationError("max_steps", f"two step limits for {e!r} (its id and its alias)")
+                limits[e] = steps
+            missing = [e for e in ids if e not in limits]
+            if missing:
+                raise ConfigurationError("max_steps", f"no step limit for {missing} (give one per env_ids entry)")
+            object.__setattr__(self, "max_steps", limits)
         for e in ids:
             steps = self.steps_for(e)
             if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
