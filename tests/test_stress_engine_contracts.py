@@ -585,6 +585,14 @@ def test_report_verdict_passes_when_nothing_happened(monkeypatch):
     assert text.splitlines()[-1].startswith("PASSED: 16 episodes in ")
 
 
+def test_report_records_its_command_line_and_config(monkeypatch):
+    """The report names the command that made it (``tpsm stress`` passes its own) and its config."""
+    _, config = _fake_report(monkeypatch)
+    report = run_stress(config, progress=False, command="tpsm stress --episodes 8")
+    assert report["command"] == "tpsm stress --episodes 8"
+    assert json.loads(json.dumps(report["config"])) == json.loads(json.dumps(config.to_json()))
+
+
 # Episode 0 is (speed, random, none), episode 4 is (speed, random, beyond_eq20) in the fake config.
 @pytest.mark.parametrize(
     "changes",
