@@ -32,8 +32,8 @@ def is_number(value: object) -> bool:
 
 
 def _has_bool(value: object) -> bool:
-    """A bool anywhere in nested lists and tuples."""
-    if isinstance(value, (bool, np.bool_)):
+    """A bool anywhere in nested lists and tuples, also a boolean NumPy array among them."""
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, np.ndarray) and value.dtype.kind == "b"):
         return True
     return isinstance(value, (list, tuple)) and any(_has_bool(v) for v in value)
 

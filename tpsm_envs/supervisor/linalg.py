@@ -26,6 +26,12 @@ __all__ = ["DEFAULT_RTOL", "PrioritySolution", "damped_pinv", "pinv", "priority_
 DEFAULT_RTOL = 1e-8
 
 
+def _check_rtol(rtol: float) -> None:
+    """A rank tolerance is a real number >= 0 (NaN, which compares false, is refused too)."""
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float, np.integer, np.floating)) or not rtol >= 0:
+        raise ValueError(f"rtol must be a number >= 0, got {rtol!r}")
+
+
 def _check_matrix(h: NDArray[np.float64], name: str = "H") -> NDArray[np.float64]:
     h = np.asarray(h, dtype=float)
     if h.ndim != 2:
@@ -44,8 +50,7 @@ def pinv(h: NDArray[np.float64], rtol: float = DEFAULT_RTOL) -> NDArray[np.float
         ``H^dagger``, shape (n, m).
     """
     h = _check_matrix(h)
-    if rtol < 0:
-        raise ValueError(f"rtol must be >= 0, got {rtol}")
+    _check_rtol(rtol)
     if h.size == 0:
         return np.zeros((h.shape[1], h.shape[0]))
     u, s, vt = np.linalg.svd(h, full_matrices=False)
@@ -127,6 +132,7 @@ def priority_solve(
     """
     if len(levels) == 0:
         raise ValueError("priority_solve needs at least one level")
+    _check_rtol(rtol)
     first = np.asarray(levels[0][0])
     if first.ndim != 2:
         raise ValueError(f"level 1: A must be a matrix (m, n), got shape {first.shape}")
