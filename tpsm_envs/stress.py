@@ -145,10 +145,14 @@ class StressConfig:
         from tpsm_envs.envs import ENV_IDS
         from tpsm_envs.envs.base import ACTION_MODES
 
-        ids = tuple(ENV_ALIASES.get(e, e) for e in self.env_ids)
-        for e in ids:
+        def env_id(name: str, parameter: str) -> str:
+            """The registered id of an id or alias of ``env_ids`` or of a ``max_steps`` key."""
+            e = ENV_ALIASES.get(name, name)
             if e not in ENV_IDS:
-                raise ConfigurationError("env", f"unknown environment {e!r}; known: {sorted(ENV_ALIASES)}")
+                raise ConfigurationError(parameter, f"unknown environment {e!r}; known: {sorted(ENV_ALIASES)}")
+            return e
+
+        ids = tuple(env_id(e, "env") for e in self.env_ids)
         object.__setattr__(self, "env_ids", ids)
         for name, values, known in (
             ("modes", self.modes, ACTION_MODES),
@@ -164,9 +168,7 @@ class StressConfig:
         if isinstance(self.max_steps, dict):  # keyed by id or alias; every environment run needs its limit
             limits: dict[str, Any] = {}
             for key, steps in self.max_steps.items():
-                e = ENV_ALIASES.get(key, key)
-                if e not in ENV_IDS:
-                    raise ConfigurationError("max_steps", f"unknown environment {key!r}; known: {sorted(ENV_ALIASES)}")
+                e = env_id(key, "max_steps")
                 if e in limits:
                     raise ConfigurationError("max_steps", f"two step limits for {e!r} (its id and its alias)")
                 limits[e] = steps

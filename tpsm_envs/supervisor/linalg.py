@@ -27,7 +27,10 @@ DEFAULT_RTOL = 1e-8
 
 
 def _check_rtol(rtol: float) -> None:
-    """A rank tolerance is a real number >= 0 (NaN, which compares false, is refused too)."""
+    """A rank tolerance is a real number >= 0 (NaN, which compares false, is refused too).
+
+    Plain isinstance, not ``tpsm_envs._checks.is_number`` (~7 us a call, 30x this):
+    priority_solve runs it on every reference tick."""
     if isinstance(rtol, bool) or not isinstance(rtol, (int, float, np.integer, np.floating)) or not rtol >= 0:
         raise ValueError(f"rtol must be a number >= 0, got {rtol!r}")
 
