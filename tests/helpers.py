@@ -213,6 +213,35 @@ def small_supervisor(
     return Supervisor(simple_context, level1, tracking, [JointDamping(k3)], cfg)
 
 
+def wall(limit: float = 0.5, approach_time: float = 0.1):
+    """The wall ``q_0 <= limit`` of the hand-built two-joint system (a JointPositionLimits row)."""
+    from tpsm_envs.supervisor import JointPositionLimits
+
+    return JointPositionLimits([0], lower=[-10.0], upper=[limit], approach_time=approach_time, name="wall")
+
+
+def wall_system(constraints=None, path=None, u_plus: float = 10.0, sample_time: float = 5e-4, **config):
+    """Two free joints, ``v = q``, the :func:`wall` at 0.5 unless ``constraints`` are given,
+    a ramp to (1, 0.5) over s in [0, 1] unless ``path`` is: the path runs into the wall."""
+    return small_supervisor(
+        [wall()] if constraints is None else constraints,
+        RampPath((1.0, 0.5), s_end=1.0) if path is None else path,
+        n=2,
+        u_plus=u_plus,
+        sample_time=sample_time,
+        **config,
+    )
+
+
+def wall_scenario(sup=None, name: str = "mine"):
+    """A hand-built Scenario of ``sup`` (default :func:`wall_system`), at rest at q = 0;
+    only the reference engine runs it."""
+    from tpsm_envs.scenarios.base import Scenario
+
+    sup = wall_system() if sup is None else sup
+    return Scenario(name, None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),), ("wall",))
+
+
 # --------------------------------------------------------------- environments
 def neutral(env) -> NDArray[np.float32]:
     """The all-neutral action of a single-agent environment: full speed (when the action has a

@@ -7,6 +7,7 @@ a wall ``q_0 <= 0.5`` at level 1, a set point at level 2, joint damping at level
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
 from helpers import ConstantPath, RampPath, identity_coordination, run_closed_loop, simple_context, small_supervisor
@@ -34,22 +35,15 @@ BAND = TS * U_PLUS
 
 
 def wall(limit: float = 0.5):
-    return JointPositionLimits([0], lower=[-10.0], upper=[limit], approach_time=K, name="wall")
+    return helpers.wall(limit, approach_time=K)
 
 
 def system(constraints=None, path=None, **config) -> Supervisor:
-    return small_supervisor(
-        [wall()] if constraints is None else constraints,
-        RampPath((1.0, 0.5), s_end=1.0) if path is None else path,
-        n=2,
-        u_plus=U_PLUS,
-        sample_time=TS,
-        **config,
-    )
+    return helpers.wall_system(constraints, path, u_plus=U_PLUS, sample_time=TS, **config)
 
 
 def scenario(sup: Supervisor, name: str = "mine") -> Scenario:
-    return Scenario(name, None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),), ("wall",))
+    return helpers.wall_scenario(sup, name)
 
 
 # ------------------------------------------------------------- defaults

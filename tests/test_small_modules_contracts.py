@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import RampPath, small_supervisor
+from helpers import wall_scenario
 
 import tpsm_envs
 from tpsm_envs._checks import (
@@ -25,8 +25,6 @@ from tpsm_envs._checks import (
 from tpsm_envs.backends import make_engine
 from tpsm_envs.engine import ReferenceEngine
 from tpsm_envs.errors import ConfigurationError
-from tpsm_envs.scenarios.base import Scenario
-from tpsm_envs.supervisor import JointPositionLimits
 from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed_factor
 from tpsm_envs.supervisor.linalg import damped_pinv, pinv, priority_solve
 
@@ -254,29 +252,22 @@ def test_priority_solve_refuses_b_of_the_wrong_shape(b):
 
 
 # ------------------------------------------------------------------ backends
-def unsupported_scenario() -> Scenario:
-    """A hand-built scenario, which only the reference engine runs."""
-    wall = JointPositionLimits([0], lower=[-10.0], upper=[0.5], approach_time=0.1, name="wall")
-    sup = small_supervisor([wall], RampPath((1.0, 0.5), s_end=1.0), n=2)
-    return Scenario("mine", None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),), ("wall",))
-
-
 @pytest.mark.parametrize("backend", ["bogus", "Reference", ""])
 def test_make_engine_refuses_an_unknown_backend(backend):
     with pytest.raises(ConfigurationError) as err:
-        make_engine(unsupported_scenario(), backend)
+        make_engine(wall_scenario(), backend)
     assert err.value.parameter == "backend"
 
 
 def test_make_engine_fast_is_an_error_where_no_compiled_engine_exists():
     with pytest.raises(ConfigurationError) as err:
-        make_engine(unsupported_scenario(), "fast")
+        make_engine(wall_scenario(), "fast")
     assert err.value.parameter == "backend" and "mine" in err.value.message
 
 
 def test_make_engine_auto_falls_back_to_the_reference():
-    assert type(make_engine(unsupported_scenario(), "auto")) is ReferenceEngine
-    assert type(make_engine(unsupported_scenario())) is ReferenceEngine
+    assert type(make_engine(wall_scenario(), "auto")) is ReferenceEngine
+    assert type(make_engine(wall_scenario())) is ReferenceEngine
 
 
 def test_make_engine_reference_is_the_reference_even_where_a_fast_one_exists():

@@ -30,7 +30,7 @@ Pinned (each of these could be changed without an earlier test failing):
     verdict and columns.
 
 * :mod:`tpsm_envs.engine` (reference engine): every :class:`~tpsm_envs.engine.StepSummary` field
-  against the recorded ticks (the wall system of test_custom_system.py and the planar task with its
+  against the recorded ticks (the wall system of tests/helpers.py and the planar task with its
   equality row), recorded ``qddot`` the integrated one; a run of no ticks; a recorder filled by two
   runs and refused when full; ``nbytes``; state copies independent both ways; ``excess`` never
   negative and ``|phi|`` of equalities; start and ``ticks`` checks; the path end and a latched stop
@@ -57,6 +57,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import wall_scenario, wall_system
 
 import tpsm_envs.stress as stress
 from tpsm_envs.engine import Recorder
@@ -909,19 +910,6 @@ def test_joint_action_maps_the_live_agents_and_passes_deterministic():
 
 
 # ================================================================ reference engine
-def _wall_scenario(u_plus: float = 10.0):
-    """tests/test_custom_system.py's system: two free joints, ``v = q``, a wall ``q_0 <= 0.5``, a ramp
-    to (1, 0.5) over s in [0, 1]; the path runs into the wall."""
-    from helpers import RampPath, small_supervisor
-
-    from tpsm_envs.scenarios.base import Scenario
-    from tpsm_envs.supervisor import JointPositionLimits
-
-    wall = JointPositionLimits([0], lower=[-10.0], upper=[0.5], approach_time=0.1, name="wall")
-    sup = small_supervisor([wall], RampPath((1.0, 0.5), s_end=1.0), n=2, u_plus=u_plus, sample_time=5e-4)
-    return Scenario("mine", None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),), ("wall",))
-
-
 def _check_summary_against_recording(eng, before, summary, arr):
     """Every StepSummary field that the recorded ticks determine, computed here."""
     eq, ts = eng.equality, eng.sample_time
@@ -955,7 +943,7 @@ def test_reference_summary_is_what_its_ticks_recorded_wall():
     """From the start (f_ar rising from f_ar0, nothing active) into the wall (active, regulated)."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     rec = Recorder(1000, eng.n, eng.k, eng.m)
     for ticks in (150, 850):  # the wall is active from ~0.25 s
         before = {"t": eng.t, "s": eng.s, "f_ar": eng.f_ar}
@@ -990,7 +978,7 @@ def test_a_run_of_no_ticks():
     """StepSummary: ``peak_amplitude`` is 1 when no tick ran, ``max_sigma_ineq`` NaN; nothing moves."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     last = eng.run(7)
     state = eng.get_state()
     s = eng.run(0)
@@ -1011,7 +999,7 @@ def test_recorder_arrays_are_trimmed_and_nbytes_counts_every_field():
     n, k, m, c = 2, 2, 2, 10
     rec = Recorder(c, n, k, m)
     assert rec.nbytes == c * (8 * (3 * n + 2 * k + 2 * m + 6) + m + 1)
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     eng.run(3, recorder=rec)
     arr = rec.arrays()
     assert set(arr) == set(Recorder.FIELDS) and all(len(v) == 3 for v in arr.values())
@@ -1021,7 +1009,7 @@ def test_engine_state_copies_are_independent():
     """get_state is a deep copy, and set_state takes a copy: editing either later changes nothing."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     eng.run(20)
     state = eng.get_state()
     q, qdot = eng.q, eng.qdot
@@ -1041,7 +1029,7 @@ def test_engine_excess_is_never_negative_and_takes_equalities_in_magnitude():
     """``max(phi - band, |phi_eq| - band, 0)`` (StepSummary.max_excess)."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     assert eng.excess(np.array([-1.0, 0.5 * eng.band_limit])) == 0.0
     assert eng.excess(np.array([-1.0, 3.0 * eng.band_limit])) == pytest.approx(2.0 * eng.band_limit)
     env = gym.make(PLANAR, backend="reference")
@@ -1056,7 +1044,7 @@ def test_engine_start_and_ticks_are_checked():
     unchanged); run: ticks an integer >= 0, not a bool."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     eng.run(5)
     state = eng.get_state()
     for kwargs, name in (
@@ -1079,7 +1067,7 @@ def test_the_path_end_ends_the_run_and_the_next_is_empty():
     """Started near the end of the path: the run ends on the tick s reaches s_end; then no tick runs."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario())
+    eng = ReferenceEngine(wall_scenario())
     state = eng.get_state()
     state["supervisor"].s = 1.0 - 1e-3  # the path speed is about 1 per second: ~2 ticks from the end
     eng.set_state(state)
@@ -1094,7 +1082,7 @@ def test_a_latched_stop_brakes_on_in_the_next_runs_until_rest():
     earlier), until the joints are at rest; at rest no tick runs."""
     from tpsm_envs.engine import ReferenceEngine
 
-    eng = ReferenceEngine(_wall_scenario(u_plus=0.05))
+    eng = ReferenceEngine(wall_scenario(wall_system(u_plus=0.05)))
     eng.reset(q0=[0.45, 0.0], qdot0=[0.4, 0.0])  # towards the wall, u1+ far too small to hold it
     state = eng.get_state()
     rec = Recorder(400, eng.n, eng.k, eng.m)
