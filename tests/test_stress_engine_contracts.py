@@ -23,8 +23,10 @@ Pinned (each of these could be changed without an earlier test failing):
     the excursion limit without a stop is counted;
   * the documented defaults: ``d_c`` amplitudes 1 and 30 rad/s^2, a brake of at most 2 s;
   * a safe stop's ``latch_tick``, ``latch_row``, ``latch_excess``, ``stop_max_excess`` and
-    ``stop_ticks`` against a replay written here, and the brake stops at ``stop_seconds``;
-  * the report (episodes replaced by fakes): the verdict's every condition, the counts
+    ``stop_ticks`` against a replay written here, ``stop_max_excess`` over the ticks after the
+    latch only (a hand-made replay), and the brake stops at ``stop_seconds``;
+  * the report (episodes replaced by fakes): episodes in spec order whatever order the worker
+    processes finish in, the verdict's every condition, the counts
     per setting and per mode, the stop counts at their boundaries, the flagged episodes
     outside ``beyond_eq20`` first and without tracebacks, strict JSON, and ``format_report``'s
     verdict and columns.
@@ -75,6 +77,7 @@ from tpsm_envs.stress import (
 )
 
 PLANAR, PUMA = ENV_ALIASES["planar"], ENV_ALIASES["puma"]
+ENV_ALIASES_BY_ID = {v: k for k, v in ENV_ALIASES.items()}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -418,6 +421,45 @@ def test_safe_stop_analysis_against_a_replay_written_here(monkeypatch):
     assert a["replay_identical"]
 
 
+def test_stop_max_excess_counts_only_the_ticks_after_the_latch(monkeypatch):
+    """A hand-made replay: the worst excess is on the latch tick and before it, not after.
+
+    The documented ``stop_max_excess`` is the worst over the ticks after the latch, to rest;
+    ``latch_excess`` is the latch tick's own. In the natural runs the excess grows after the
+    latch, so only a replay written here tells the two apart.
+    """
+    env = gym.make(PLANAR, backend="reference")
+    env.reset(seed=0)
+    u = env.unwrapped
+    eng = u.engine
+    m = eng.m
+    band = np.broadcast_to(np.asarray(eng.band_limit, dtype=float), (m,))
+    row = int(np.flatnonzero(~eng.equality)[0])
+    # excess on row `row` per tick: 3 before the latch, 2 on it, then 0.5 and 0.25
+    excess = np.array([3.0, 2.0, 0.5, 0.25])
+    phi = np.full((4, m), -1.0)
+    phi[:, eng.equality] = 0.0
+    phi[:, row] = band[row] + excess
+    sigma = np.full((4, m), -1.0)
+    sigma[:, eng.equality] = 0.0
+    sigma[:, row] = [0.3, 0.2, 0.1, 0.05]
+    arr = {
+        "aborted": np.array([False, True, True, True]),
+        "phi": phi,
+        "sigma": sigma,
+        "qdot": np.zeros((4, eng.n)),
+    }
+    summary = dataclasses.replace(eng.run(1, u._command(np.zeros(u.action_space.shape))[0]), stopped=True)
+    monkeypatch.setattr(stress, "_replay", lambda *args: (arr, summary, True))
+    a = stress._analyse_stop(env, {}, np.zeros(u.action_space.shape), {}, stop_seconds=1.0)
+    assert a["latch_tick"] == 1
+    assert a["latch_excess"] == pytest.approx(2.0, rel=1e-12)
+    assert a["stop_max_excess"] == pytest.approx(0.5, rel=1e-12)
+    assert a["stop_max_sigma_ineq"] == pytest.approx(0.1, rel=1e-12)
+    assert a["stop_ticks"] == 2 and a["stopped"]
+    env.close()
+
+
 def test_the_brake_after_a_stop_runs_at_most_stop_seconds(monkeypatch):
     """0.05 s (100 ticks) is shorter than this brake needs (~200 ticks): it stops there, not at rest."""
     config = _stop_config(stop_seconds=0.05)
@@ -549,11 +591,10 @@ def _fake_report(monkeypatch, changes=None, config=None):
         max_steps=3,
         backend="reference",
     )
-    short = {v: k for k, v in ENV_ALIASES.items()}
 
     def fake(spec, config):
         res = EpisodeResult(spec=dataclasses.asdict(spec), steps=3, ticks=30, truncated=True)
-        for k, v in changes.get((short[spec.env_id], spec.episode), {}).items():
+        for k, v in changes.get((ENV_ALIASES_BY_ID[spec.env_id], spec.episode), {}).items():
             setattr(res, k, v)
         return res
 
@@ -592,6 +633,49 @@ def test_report_records_its_command_line_and_config(monkeypatch):
     report = run_stress(config, progress=False, command="tpsm stress --episodes 8")
     assert report["command"] == "tpsm stress --episodes 8"
     assert json.loads(json.dumps(report["config"])) == json.loads(json.dumps(config.to_json()))
+
+
+def test_results_with_several_workers_come_back_in_episode_order(monkeypatch):
+    """With ``jobs > 1`` the chunks finish in any order; the report lists episodes in spec order.
+
+    The pool is replaced by one that runs each chunk at once and hands the futures back last
+    first, the worst order ``as_completed`` can give.
+    """
+    from concurrent.futures import Future
+
+    class InlinePool:
+        def __init__(self, max_workers):
+            assert max_workers == 2
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def submit(self, fn, *args):
+            future = Future()
+            future.set_result(fn(*args))
+            return future
+
+    monkeypatch.setattr(stress, "ProcessPoolExecutor", InlinePool)
+    monkeypatch.setattr(stress, "as_completed", lambda futures: list(futures)[::-1])
+    config = StressConfig(
+        env_ids=("planar", "puma"),
+        episodes=8,
+        modes=("speed", "reference"),
+        policies=("random", "bang_bang"),
+        disturbances=("none",),
+        max_steps=3,
+        backend="reference",
+        jobs=2,
+    )
+    flagged = {("planar", 0), ("planar", 5), ("puma", 1), ("puma", 6)}
+    report, _ = _fake_report(monkeypatch, {key: {"excursion_steps": 1} for key in flagged}, config=config)
+    specs = episode_specs(config)
+    want = [(s.env_id, s.episode) for s in specs if (ENV_ALIASES_BY_ID[s.env_id], s.episode) in flagged]
+    assert [(f["spec"]["env_id"], f["spec"]["episode"]) for f in report["flagged"]] == want
+    assert report["totals"]["all"]["episodes"] == len(specs)
 
 
 # Episode 0 is (speed, random, none), episode 4 is (speed, random, beyond_eq20) in the fake config.
