@@ -121,6 +121,33 @@ def test_stress_override_outside_level_1_fails_before_any_episode(tmp_path, no_r
     assert err.startswith("tpsm: error:") and "\n" not in err
 
 
+@pytest.mark.parametrize("from_sys_argv", [False, True])
+def test_stress_report_records_the_command_that_made_it(tmp_path, monkeypatch, from_sys_argv):
+    """The JSON report names the ``tpsm stress ...`` command as typed (quoted like a shell would),
+    from ``main``'s argument or, for the console script, from ``sys.argv``; and the config it ran."""
+    import dataclasses
+    import json
+    import shlex
+    import sys
+
+    def fake(spec, config):  # no simulation: the episodes are not what this test is about
+        return tpsm_envs.stress.EpisodeResult(spec=dataclasses.asdict(spec), steps=1, ticks=10, truncated=True)
+
+    monkeypatch.setattr(tpsm_envs.stress, "run_episode", fake)
+    out = tmp_path / "a dir" / "s.json"  # a space, so the command needs quoting
+    argv = ["stress", "--small", "--env", "planar", "--episodes", "3", "--quiet", "--out", str(out)]
+    if from_sys_argv:
+        monkeypatch.setattr(sys, "argv", ["/venv/bin/tpsm", *argv])
+        assert main() == 0
+    else:
+        assert main(argv) == 0
+    report = json.loads(out.read_text())
+    assert report["command"] == f"tpsm stress --small --env planar --episodes 3 --quiet --out {shlex.quote(str(out))}"
+    assert "'" in report["command"]
+    assert report["config"]["episodes"] == 3 and report["config"]["max_steps"] == 20  # --small's
+    assert report["config"]["env_ids"] == [tpsm_envs.stress.ENV_ALIASES["planar"]]
+
+
 # --------------------------------------------------------------- tpsm reproduce
 def test_reproduce_unusable_out_is_one_line(blocker, capsys):
     assert main(["reproduce", "planar", "--quiet", "--out", str(blocker / "x")]) == 2

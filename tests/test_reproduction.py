@@ -424,6 +424,48 @@ def test_supervisor_figures_show_each_active_row_and_keep_legends_off_the_data(p
         plt.close(fig)
 
 
+def test_error_figures_label_and_style_each_component_as_the_paper(puma, planar, monkeypatch, tmp_path):
+    """Figs. 4 and 8: one line per component of e = v_ref - v, in the order of v, styled as the
+    captions say (e_x / e_alpha solid blue, e_y / e_beta dashed magenta, e_z / e_theta /
+    e_gamma dotted red), and each legend lists its lines in that order."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgb
+
+    from tpsm_envs import plots
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    plots.figure_errors(planar[1], tmp_path / "fig4.png", "3R")
+    plots.figure_errors(puma[1], tmp_path / "fig8.png", "PUMA")
+    monkeypatch.undo()
+    panels = {
+        "3R": (planar[1], [["$e_x$ [m]", "$e_y$ [m]", r"$e_\theta$ [rad]"]]),
+        "PUMA": (puma[1], [["$e_x$", "$e_y$", "$e_z$"], [r"$e_\alpha$", r"$e_\beta$", r"$e_\gamma$"]]),
+    }
+
+    def hue(line):
+        r, g, b = to_rgb(line.get_color())
+        if b > max(r, g):
+            return "blue"
+        if r > g and b > g and b > 0.5 * r:
+            return "magenta"
+        return "red" if r > max(g, b) else "other"
+
+    for fig, (tr, labels) in zip(figures, panels.values(), strict=True):
+        assert len(fig.axes) == len(labels)
+        for p, (ax, want) in enumerate(zip(fig.axes, labels, strict=True)):
+            lines = ax.get_lines()
+            assert [line.get_label() for line in lines] == want
+            assert [t.get_text() for t in ax.get_legend().get_texts()] == want
+            assert [line.get_linestyle() for line in lines] == ["-", "--", ":"]
+            assert [hue(line) for line in lines] == ["blue", "magenta", "red"]
+            for j, line in enumerate(lines):
+                np.testing.assert_array_equal(line.get_xdata(), tr.t)
+                np.testing.assert_array_equal(line.get_ydata(), tr.e[:, 3 * p + j])
+        plt.close(fig)
+    assert (tmp_path / "fig4.png").stat().st_size > 0 and (tmp_path / "fig8.png").stat().st_size > 0
+
+
 def test_metrics_json_fields(planar):
     _, _, m = planar
     for key in (
