@@ -104,6 +104,9 @@ class Constraint(ABC):
         self.equality = as_flag(f"{name}.equality", equality)
         if row_names is None:
             row_names = [name] if size == 1 else [f"{name}[{i}]" for i in range(size)]
+        if isinstance(row_names, str) or not all(isinstance(r, str) for r in row_names):
+            raise ConfigurationError(f"{name}.row_names", f"must be a list of {size} strings, got {row_names!r}")
+        row_names = list(row_names)
         if len(row_names) != size:
             raise ConfigurationError(f"{name}.row_names", f"needs {size} labels, got {len(row_names)}")
         self.row_names = list(row_names)
@@ -351,13 +354,15 @@ class JointSpeedLimits(SpeedConstraint):
         arr = real_array(limits)
         if arr is None:
             raise ConfigurationError(f"{name}.limits", f"must be numbers, got {shown(limits)}")
+        if n_joints is not None and (
+            not isinstance(n_joints, (int, np.integer)) or isinstance(n_joints, bool) or n_joints < 1
+        ):
+            raise ConfigurationError(f"{name}.n_joints", f"must be an integer >= 1, got {n_joints!r}")
         if arr.ndim == 0:
             if n_joints is None:
                 raise ConfigurationError(
                     f"{name}.limits", "one value needs n_joints (the number of joints), or give one limit per joint"
                 )
-            if not isinstance(n_joints, (int, np.integer)) or isinstance(n_joints, bool) or n_joints < 1:
-                raise ConfigurationError(f"{name}.n_joints", f"must be an integer >= 1, got {n_joints!r}")
             arr = np.full(int(n_joints), float(arr))
         elif n_joints is not None and arr.size != n_joints:
             raise ConfigurationError(f"{name}.limits", f"has {arr.size} values for n_joints = {n_joints}")

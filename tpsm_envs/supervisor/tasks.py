@@ -14,7 +14,7 @@ Each task contributes one acceleration equality ``A qddot_c = b`` (eq. 12):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -108,8 +108,11 @@ class SlidingModeTask(Task):
         name: Level name.
     """
 
-    def __init__(self, constraints: Sequence[Constraint], u_plus: float, name: str = "level1") -> None:
-        if isinstance(constraints, Constraint) or len(constraints) == 0:
+    def __init__(self, constraints: Iterable[Constraint], u_plus: float, name: str = "level1") -> None:
+        if isinstance(constraints, Constraint) or not isinstance(constraints, Iterable):
+            raise ConfigurationError("constraints", "a sliding-mode level needs a list of at least one constraint")
+        constraints = list(constraints)  # a generator too
+        if len(constraints) == 0:
             raise ConfigurationError("constraints", "a sliding-mode level needs a list of at least one constraint")
         bad = [c for c in constraints if not isinstance(c, Constraint)]
         if bad:
@@ -192,8 +195,8 @@ class TrackingTask:
             where it jumps by more than pi, shape (k,).
         mode: ``"kinematic"`` for eq. (39) (the paper's simulations) or
             ``"switching"`` for the sliding-mode law of eq. (35).
-        u_plus: ``u_2+`` of eq. (35) (switching mode only).
-        approach_time: ``K_2,1`` of eq. (30) [s] (switching mode only).
+        u_plus: ``u_2+`` of eq. (35), > 0 (used in the switching mode only).
+        approach_time: ``K_2,1`` of eq. (30) [s], > 0 (used in the switching mode only).
     """
 
     name = "tracking"
@@ -230,9 +233,10 @@ class TrackingTask:
             nonnegative(name, val)
         if mode not in ("kinematic", "switching"):
             raise ConfigurationError("mode", f"must be 'kinematic' (eq. 39) or 'switching' (eq. 35), got {mode!r}")
-        if mode == "switching":
-            positive("u_plus", u_plus)
-            positive("approach_time", approach_time)
+        # Checked in either mode: the kinematic mode does not use them, but the fast
+        # engine packs both, and a bad value is a mistake worth naming now.
+        positive("u_plus", u_plus)
+        positive("approach_time", approach_time)
         self.kp, self.kv = float(kp), float(kv)
         raw = np.zeros(k, dtype=bool) if angular is None else np.asarray(angular)
         if raw.ndim > 1 or raw.dtype.kind not in "biuf" or not np.all((raw == 0) | (raw == 1)):
