@@ -185,12 +185,18 @@ def run_closed_loop(
     return out
 
 
+#: The small hand-built systems' sample time Ts [s], level-1 amplitude u1+ and approach
+#: time K [s] (Section 7.3's Ts, u1+ and K_1,i), and the band Ts u1+ of eq. (41).
+TS, U_PLUS, K = 5e-4, 10.0, 0.1
+BAND = TS * U_PLUS
+
+
 def small_supervisor(
     constraints,
     path,
     n: int,
-    u_plus: float = 10.0,
-    sample_time: float = 5e-4,
+    u_plus: float = U_PLUS,
+    sample_time: float = TS,
     kp: float = 25.0,
     kv: float = 10.0,
     k3: float = 1.0,
@@ -213,14 +219,14 @@ def small_supervisor(
     return Supervisor(simple_context, level1, tracking, [JointDamping(k3)], cfg)
 
 
-def wall(limit: float = 0.5, approach_time: float = 0.1):
+def wall(limit: float = 0.5, approach_time: float = K):
     """The wall ``q_0 <= limit`` of the hand-built two-joint system (a JointPositionLimits row)."""
     from tpsm_envs.supervisor import JointPositionLimits
 
     return JointPositionLimits([0], lower=[-10.0], upper=[limit], approach_time=approach_time, name="wall")
 
 
-def wall_system(constraints=None, path=None, u_plus: float = 10.0, sample_time: float = 5e-4, **config):
+def wall_system(constraints=None, path=None, u_plus: float = U_PLUS, sample_time: float = TS, **config):
     """Two free joints, ``v = q``, the :func:`wall` at 0.5 unless ``constraints`` are given,
     a ramp to (1, 0.5) over s in [0, 1] unless ``path`` is: the path runs into the wall."""
     return small_supervisor(

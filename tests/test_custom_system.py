@@ -10,7 +10,18 @@ from __future__ import annotations
 import helpers
 import numpy as np
 import pytest
-from helpers import ConstantPath, RampPath, identity_coordination, run_closed_loop, simple_context, small_supervisor
+from helpers import (
+    BAND,
+    TS,
+    U_PLUS,
+    ConstantPath,
+    K,
+    RampPath,
+    identity_coordination,
+    run_closed_loop,
+    simple_context,
+    small_supervisor,
+)
 
 import tpsm_envs
 from tpsm_envs.engine import ReferenceEngine
@@ -29,9 +40,6 @@ from tpsm_envs.supervisor import (
     SupervisorConfig,
     TrackingTask,
 )
-
-TS, U_PLUS, K = 5e-4, 10.0, 0.1
-BAND = TS * U_PLUS
 
 
 def wall(limit: float = 0.5):

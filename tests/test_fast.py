@@ -588,7 +588,13 @@ def test_speed_command_is_the_ceiling_of_f_ar(name, autoregulation):
 
 @pytest.mark.parametrize(
     ("field", "index", "value"),
-    [("qdot", 2, np.nan), ("qdot", 1, np.inf), ("v_ref_prev", 0, np.nan), ("lgx_prev", 0, np.nan)],
+    [
+        ("qdot", 2, np.nan),
+        ("qdot", 1, np.inf),
+        ("q", 4, np.nan),
+        ("v_ref_prev", 0, np.nan),
+        ("lgx_prev", 0, np.nan),
+    ],
 )
 def test_nonfinite_state_latches_nonfinite(planar, field, index, value):
     """A non-finite joint speed, or a non-finite memory that makes the command non-finite:
@@ -602,9 +608,9 @@ def test_nonfinite_state_latches_nonfinite(planar, field, index, value):
     row = planar.supervisor.level1.row_names.index("bar_length")
     sup.phi_prev[row] -= 3 * planar.band * np.sign(state["phi"][row] or 1.0)
     state = {**state, "supervisor": sup}
-    if field == "qdot":
-        state["qdot"] = state["qdot"].copy()
-        state["qdot"][index] = value
+    if field in ("q", "qdot"):
+        state[field] = state[field].copy()
+        state[field][index] = value
     else:
         sup = state["supervisor"].copy()
         getattr(sup, field)[index] = value
@@ -624,6 +630,27 @@ def test_nonfinite_state_latches_nonfinite(planar, field, index, value):
     np.testing.assert_array_equal(got["f_ar"], want["f_ar"])
     assert got["amplitude"].tolist() == want["amplitude"].tolist() == [1.0]
     assert a.peak_amplitude == b.peak_amplitude == 1.0
+
+
+def test_a_joint_brake_beyond_the_largest_float_is_held_at_it_alike_on_both_engines(planar):
+    """A finite joint speed so large that ``-k qdot`` overflows (1e307 rad/s, k = 50): the safe stop
+    latches and the brake that reaches the joints is finite, held at the largest float on that
+    joint, the same on both engines (it was -inf: the final check re-applied the same product)."""
+    ref, fast = ReferenceEngine(planar), FastEngine(planar)
+    ref.run(50)
+    state = ref.get_state()
+    state["qdot"] = state["qdot"].copy()
+    state["qdot"][1] = 1e307
+    ref.set_state(state)
+    fast.set_state(state)
+    ra, fa = Recorder(1, 6, 3, 14), Recorder(1, 6, 3, 14)
+    with np.errstate(all="ignore"):  # the overflow itself is real: the rows are ~1e306
+        a = ref.run(1, recorder=ra)
+    b = fast.run(1, recorder=fa)
+    assert a.aborted and b.aborted and a.reason == b.reason
+    want, got = ra.arrays()["qddot"][0], fa.arrays()["qddot"][0]
+    assert np.all(np.isfinite(want)) and want[1] == -np.finfo(float).max
+    np.testing.assert_array_equal(got, want)
 
 
 def test_supports():

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import ConstantPath, RampPath, run_closed_loop, small_supervisor
+from helpers import BAND, TS, U_PLUS, ConstantPath, K, RampPath, run_closed_loop, small_supervisor
 
 from tpsm_envs import scenarios
 from tpsm_envs.backends import make_engine
@@ -30,9 +30,7 @@ from tpsm_envs.supervisor.autoregulation import repeated_violation, update_speed
 
 SWITCHING = ["current", "predictive"]
 
-# The small problems: Ts = 0.5 ms, u+ = 10, K = 0.1 s, so the band Ts u+ = 5e-3.
-TS, U_PLUS, K = 5e-4, 10.0, 0.1
-BAND = TS * U_PLUS
+# The small problems (tests/helpers.py): Ts = 0.5 ms, u+ = 10, K = 0.1 s, so the band Ts u+ = 5e-3.
 #: Relative slack on the band: the predictive rule leaves a second-order error.
 BAND_SLACK = 1.05
 

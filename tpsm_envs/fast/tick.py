@@ -23,6 +23,7 @@ Nothing here allocates: every array is a view of the engine's buffers
 from __future__ import annotations
 
 import math
+import sys
 
 from tpsm_envs.fast import views
 from tpsm_envs.fast._jit import kernel
@@ -149,7 +150,7 @@ def level1_rows(sh, prm, q, qdot, t, w):
     ``phi = sigma = +-qdot_j - limit`` and ``L_g phi = +-e_j``.
 
     Returns:
-        Whether ``phi``, ``L_g phi`` and ``qdot`` are all finite.
+        Whether ``q``, ``qdot``, ``phi`` and ``L_g phi`` are all finite.
     """
     own = _own_rows(sh)
     sigma, phi, lg, limit = w.sigma, w.phi, w.lg, prm.limit
@@ -166,7 +167,7 @@ def level1_rows(sh, prm, q, qdot, t, w):
                 lg[i, jj] = 0.0
             lg[i, j] = side
     if sh.kind == PLANAR:
-        return planar_rows(sh.absolute, prm, q, qdot, not finite, w) and finite
+        return planar_rows(sh.absolute, prm, q, qdot, not finite, w) and finite and _all_finite(q)
     puma_rows(prm.geo, q, t, own, w)
     grad, dsdt, k1 = w.grad, w.dsdt, prm.k1
     chk = 0.0  # stays 0 while every phi and L_g phi is finite (0 * inf and 0 * nan are nan)
@@ -179,7 +180,7 @@ def level1_rows(sh, prm, q, qdot, t, w):
             x = gain * g[j]
             li[j] = x
             chk += x * 0.0
-    return finite and chk == 0.0
+    return finite and chk == 0.0 and _all_finite(q)
 
 
 @kernel
@@ -293,6 +294,8 @@ def _amplitude(sp, sgn, drift):
 #: safe stop, the brake below the level-1 rows that do not move, below the equalities
 #: among them, and (:func:`solve_or_brake`) the pure joint-space brake.
 _KEEP_ALL, _KEEP_STATIC, _KEEP_STATIC_EQ = 0, 1, 2
+#: The largest float: the joint brake is held within it (``Supervisor._joint_brake``).
+FLOAT_MAX = sys.float_info.max
 
 
 @kernel
@@ -450,10 +453,11 @@ def solve_or_brake(sh, prm, qdot, aborted, st, w):
 
 @kernel
 def joint_brake(sp, qdot, qddot):
-    """``qddot = -k qdot`` on the finite joint speeds, zero on the others (``Supervisor._joint_brake``)."""
+    """``qddot = -k qdot`` on the finite joint speeds, zero on the others, held within the
+    largest float (``Supervisor._joint_brake``)."""
     for j in range(qdot.shape[0]):
         qj = qdot[j]
-        qddot[j] = -sp[BRAKE] * (qj if math.isfinite(qj) else 0.0)
+        qddot[j] = min(max(-sp[BRAKE] * (qj if math.isfinite(qj) else 0.0), -FLOAT_MAX), FLOAT_MAX)
 
 
 @kernel

@@ -44,6 +44,9 @@ from tpsm_envs.supervisor.constraints import Context
 from tpsm_envs.supervisor.linalg import DEFAULT_RTOL, priority_solve
 from tpsm_envs.supervisor.tasks import ReferenceSample, SlidingModeTask, Task, TrackingTask
 
+#: The largest float: the joint brake is held within it.
+_FLOAT_MAX = np.finfo(float).max
+
 __all__ = [
     "AbortReason",
     "Command",
@@ -555,8 +558,6 @@ class Supervisor:
         Returns:
             The :class:`TickInfo` with ``qddot`` to send to the joint controllers.
         """
-        cfg = self.config
-        ts = cfg.sample_time
         # Refuse bad input before anything in ``state`` changes.
         require_command(command)
         q = np.asarray(q, dtype=float)
@@ -567,9 +568,25 @@ class Supervisor:
                 raise ConfigurationError(name, f"must have shape ({n},), got {value.shape}")
         if command.offset is not None and command.offset.shape != state.v_ref_prev.shape:
             raise ConfigurationError("offset", f"must have shape {state.v_ref_prev.shape}, got {command.offset.shape}")
+        if np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)):
+            return self._tick(state, q, qdot, command)
+        # A non-finite state is the safe stop (reason "nonfinite"): the 0 * inf met on the way
+        # there (a gradient or Jacobian times an infinite speed) is expected, not a warning.
+        with np.errstate(invalid="ignore", over="ignore"):
+            return self._tick(state, q, qdot, command)
+
+    def _tick(self, state: SupervisorState, q, qdot, command: Command) -> TickInfo:
+        """The tick of checked inputs (:meth:`tick`)."""
+        cfg = self.config
+        ts = cfg.sample_time
         ctx = self.context(q, qdot, state.t)
         rows = self.level1.rows(ctx)
-        finite = bool(np.all(np.isfinite(rows.phi)) and np.all(np.isfinite(rows.lg)) and np.all(np.isfinite(qdot)))
+        finite = bool(
+            np.all(np.isfinite(rows.phi))
+            and np.all(np.isfinite(rows.lg))
+            and np.all(np.isfinite(qdot))
+            and np.all(np.isfinite(q))  # also a joint that no level-1 row reads
+        )
 
         # Eqs. (42)-(44): speed auto-regulation, then the path parameter.
         violated = repeated_violation(rows.phi, state.phi_prev, self._counted_ineq, self._counted_eq, self.band_limit)
@@ -663,8 +680,11 @@ class Supervisor:
         return AbortReason.NONE
 
     def _joint_brake(self, qdot: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``qddot = -k qdot`` on the finite joint speeds, zero on the others (always finite)."""
-        return -self.config.brake_gain * np.nan_to_num(qdot, nan=0.0, posinf=0.0, neginf=0.0)
+        """``qddot = -k qdot`` on the finite joint speeds, zero on the others (always finite:
+        a product beyond the largest float is held at it)."""
+        with np.errstate(over="ignore"):
+            qddot = -self.config.brake_gain * np.nan_to_num(qdot, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.clip(qddot, -_FLOAT_MAX, _FLOAT_MAX)
 
     def _brake(self, ctx: Context, rows, drift) -> tuple[NDArray[np.float64], NDArray[np.bool_], float, float]:
         """The brake manoeuvre of Section 5.3.1: ``qddot = -k qdot`` below what level 1 still allows.
