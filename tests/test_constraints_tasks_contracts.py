@@ -460,3 +460,18 @@ def test_a_level_takes_its_constraints_from_any_iterable():
     with pytest.raises(ConfigurationError) as err:
         SlidingModeTask(3, u_plus=1.0)
     assert err.value.parameter == "constraints"
+
+
+def test_joint_position_limits_approach_time_defaults_to_the_papers_k_and_may_be_per_row():
+    """The docstring: K of eq. (24) defaults to 0.1 s (Section 7.3 iii), or one per row (2k rows:
+    the upper limits, then the lower ones): phi = sigma + K sigma_dot row by row."""
+    assert JointPositionLimits([0, 1], -1.0, 1.0).approach_time.tolist() == [0.1] * 4
+    lim = JointPositionLimits([0, 1], -1.0, 1.0, approach_time=[0.1, 0.2, 0.3, 0.4])
+    rows = lim.evaluate(simple_context([0.5, -0.5], [1.0, 2.0], 0.0))
+    sigma = np.array([0.5 - 1.0, -0.5 - 1.0, -1.0 - 0.5, -1.0 + 0.5])
+    sigma_dot = np.array([1.0, 2.0, -1.0, -2.0])
+    np.testing.assert_allclose(rows.sigma, sigma)
+    np.testing.assert_allclose(rows.phi, sigma + np.array([0.1, 0.2, 0.3, 0.4]) * sigma_dot)
+    with pytest.raises(ConfigurationError) as err:
+        JointPositionLimits([0, 1], -1.0, 1.0, approach_time=[0.1, 0.2])
+    assert err.value.parameter == "joint_limits.approach_time"

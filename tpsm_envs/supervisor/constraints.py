@@ -292,13 +292,15 @@ class FunctionConstraint(PositionConstraint):
 
 
 class JointPositionLimits(PositionConstraint):
-    """``lower <= q <= upper`` on selected joints, as ``2k`` inequality rows.
+    """``lower <= q <= upper`` on selected joints, as ``2k`` inequality rows: first
+    ``q_j - upper_j <= 0`` (rows ``name.max[j]``), then ``lower_j - q_j <= 0`` (``name.min[j]``).
 
     Args:
         joints: Indices of the limited joints (k distinct integers >= 0; the
             supervisor checks them against the system's joint count at the start).
         lower, upper: Limits, one value or shape (k,), [rad].
-        approach_time: ``K`` of eq. (24), [s].
+        approach_time: ``K`` of eq. (24), one value or one per row (2k), [s];
+            default 0.1 s, the paper's ``K_1,i`` (Section 7.3 iii).
         name: Group name.
     """
 
