@@ -9,7 +9,7 @@ safe stop of Section 5.3.1: every non-finite case (a NaN position of a joint no
 level-1 row reads too) stops the path without a RuntimeWarning, reports an
 infinite residual and a finite joint brake (zero on a non-finite speed, held at
 the largest float beyond it); the
-latch tick reports f_AR = 0; the brake's tolerance is in units of u1+ and its
+latch tick reports f_AR = 0 and a latched reason is kept; the brake's tolerance is in units of u1+ and its
 gain is ``brake_gain``.
 
 Expected values come from the paper (equation numbers cited), the docstrings and
@@ -384,6 +384,22 @@ def test_a_non_finite_memory_is_a_nonfinite_stop_with_the_path_stopped():
     np.testing.assert_array_equal(info.qddot, -sup.config.brake_gain * qdot)
     assert info.f_ar == 0.0 and state.f_ar == 0.0
     assert info.level1_residual == np.inf
+
+
+def test_a_latched_reason_is_kept_when_a_later_command_is_not_finite():
+    """Section 5.3.1: the stop latches once, with the reason of that tick. Latched on an
+    excursion (phi = 0.06 at rest, beyond ten bands), a later tick at 1e307 rad/s (finite
+    rows, phi ~ 1e306, but a brake ``-k qdot`` that overflows) gets the joint brake held at
+    the largest float and keeps ``excursion``, not ``nonfinite``."""
+    sup = limit_system()
+    state = sup.initial_state([0.56], check=False, f_ar=1.0)
+    assert sup.tick(state, np.array([0.56]), np.array([0.0])).reason == AbortReason.EXCURSION
+    with np.errstate(all="ignore"):
+        info = sup.tick(state, np.array([0.56]), np.array([1e307]))
+    assert np.isfinite(info.phi).all()
+    assert info.aborted and info.reason == AbortReason.EXCURSION == state.reason
+    assert info.qddot.tolist() == [-np.finfo(float).max]
+    assert info.level1_residual == np.inf and info.f_ar == 0.0
 
 
 def _twin_inequalities(**config) -> Supervisor:
