@@ -8,9 +8,9 @@ pushed to its negative side, the excursion limit as an exceedance, and the
 safe stop of Section 5.3.1: every non-finite case (a NaN position of a joint no
 level-1 row reads too) stops the path without a RuntimeWarning, reports an
 infinite residual and a finite joint brake (zero on a non-finite speed, held at
-the largest float beyond it); the
-latch tick reports f_AR = 0 and a latched reason is kept; the brake's tolerance is in units of u1+ and its
-gain is ``brake_gain``.
+the largest float beyond it); the latch tick reports f_AR = 0 and a latched
+reason is kept; the brake's tolerance is in units of u1+ and its gain is
+``brake_gain``.
 
 Expected values come from the paper (equation numbers cited), the docstrings and
 docs, hand-built systems of one or two free joints and independent computations in
