@@ -431,7 +431,7 @@ def test_a_tracking_amplitude_or_approach_time_that_is_not_positive_is_named_in_
     assert err.value.parameter == parameter
 
 
-@pytest.mark.parametrize("row_names", ["ab", ["a", 2], [b"a", b"b"]])
+@pytest.mark.parametrize("row_names", ["ab", ["a", 2], [b"a", b"b"], 2, (r for r in ["a", 1])])
 def test_row_names_are_a_list_of_strings(row_names):
     """Found by the audit: the string ``"ab"`` was read as the two labels ``a`` and ``b``."""
     with pytest.raises(ConfigurationError) as err:
@@ -439,6 +439,11 @@ def test_row_names_are_a_list_of_strings(row_names):
     assert err.value.parameter == "pair.row_names"
     ok = FunctionConstraint("pair", lambda q, t: q, lambda q, t: np.eye(2), 2, 0.1, row_names=("a", "b"))
     assert ok.row_names == ["a", "b"]
+    names = (r for r in ["c", "d"])  # a generator is read once
+    assert FunctionConstraint("pair", lambda q, t: q, lambda q, t: np.eye(2), 2, 0.1, row_names=names).row_names == [
+        "c",
+        "d",
+    ]
 
 
 @pytest.mark.parametrize("n_joints", [True, 0, 1.0])

@@ -17,7 +17,7 @@ eq. 51); groups are what the active-set reports and plots name.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -104,12 +104,12 @@ class Constraint(ABC):
         self.equality = as_flag(f"{name}.equality", equality)
         if row_names is None:
             row_names = [name] if size == 1 else [f"{name}[{i}]" for i in range(size)]
-        if isinstance(row_names, str) or not all(isinstance(r, str) for r in row_names):
+        names = list(row_names) if isinstance(row_names, Iterable) and not isinstance(row_names, str) else None
+        if names is None or not all(isinstance(r, str) for r in names):
             raise ConfigurationError(f"{name}.row_names", f"must be a list of {size} strings, got {row_names!r}")
-        row_names = list(row_names)
-        if len(row_names) != size:
-            raise ConfigurationError(f"{name}.row_names", f"needs {size} labels, got {len(row_names)}")
-        self.row_names = list(row_names)
+        if len(names) != size:
+            raise ConfigurationError(f"{name}.row_names", f"needs {size} labels, got {len(names)}")
+        self.row_names = names  # a copy: the caller's list may change
 
     @abstractmethod
     def evaluate(self, ctx: Context) -> ConstraintRows:
