@@ -65,6 +65,16 @@ def as_flag(name: str, value: object) -> bool:
     raise ConfigurationError(name, f"must be True or False, got {value!r}")
 
 
+def integer_at_least(name: str, value: object, minimum: int, unit: str = "") -> int:
+    """``value`` as an int; ConfigurationError(name) unless it is an integer (not a bool) >= ``minimum``.
+
+    ``unit`` is shown in the message, e.g. ``"pixel"``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        shown_unit = f" [{unit}]" if unit else ""
+        raise ConfigurationError(name, f"must be an integer >= {minimum}{shown_unit}, got {value!r}")
+    return int(value)
+
+
 def positive(name: str, value: object) -> float:
     """``value`` as a float; ConfigurationError(name) unless it is a finite number > 0."""
     if not (is_number(value) and np.isfinite(value) and value > 0):

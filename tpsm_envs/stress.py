@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tpsm_envs._checks import positive
+from tpsm_envs._checks import integer_at_least, positive
 from tpsm_envs.errors import ConfigurationError, TpsmError
 
 __all__ = [
@@ -162,9 +162,7 @@ class StressConfig:
             if not values or any(v not in known for v in values):
                 raise ConfigurationError(name, f"must be a non-empty subset of {known}, got {values!r}")
         for name in ("episodes", "jobs", "seed"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (0 if name == "seed" else 1):
-                raise ConfigurationError(name, f"must be an integer >= {0 if name == 'seed' else 1}, got {v!r}")
+            integer_at_least(name, getattr(self, name), 0 if name == "seed" else 1)
         if isinstance(self.max_steps, dict):  # keyed by id or alias; every environment run needs its limit
             limits: dict[str, Any] = {}
             for key, steps in self.max_steps.items():
@@ -177,9 +175,7 @@ class StressConfig:
                 raise ConfigurationError("max_steps", f"no step limit for {missing} (give one per env_ids entry)")
             object.__setattr__(self, "max_steps", limits)
         for e in ids:
-            steps = self.steps_for(e)
-            if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-                raise ConfigurationError("max_steps", f"must be an integer >= 1, got {steps!r}")
+            integer_at_least("max_steps", self.steps_for(e), 1)
         if not isinstance(self.scenario_overrides, dict):
             raise ConfigurationError(
                 "scenario_overrides", f"must be a dict of scenario fields, got {self.scenario_overrides!r}"

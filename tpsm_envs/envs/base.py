@@ -23,7 +23,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from tpsm_envs import scenarios
-from tpsm_envs._checks import shown
+from tpsm_envs._checks import integer_at_least, shown
 from tpsm_envs.backends import BACKENDS, make_engine
 from tpsm_envs.engine import Engine
 from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
@@ -337,8 +337,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if not isinstance(autoregulation, (bool, np.bool_)):
             raise ConfigurationError("autoregulation", f"must be True or False, got {autoregulation!r}")
         for name, value in (("width", width), ("height", height)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 16:
-                raise ConfigurationError(name, f"must be an integer >= 16 [pixel], got {value!r}")
+            integer_at_least(name, value, 16, "pixel")
         unknown = sorted(set(variation) - set(self.variation_defaults))
         if unknown:
             known = sorted({k for k in self._init_kwargs if k not in variation} | set(self.variation_defaults))

@@ -268,6 +268,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 from pettingzoo.utils.wrappers import BaseWrapper
 
+from tpsm_envs._checks import integer_at_least
 from tpsm_envs.envs.base import BarCarryEnv, validate_action
 from tpsm_envs.errors import ActionError, ConfigurationError
 from tpsm_envs.kinematics.rotations import matrix_from_rpy, rpy_from_matrix, skew, wrap_angle
@@ -431,8 +432,7 @@ class BarCarryParallelEnv(ParallelEnv):
             raise ConfigurationError("scenario", f"must be one of {SCENARIOS}, got {scenario!r}")
         if speed_rule not in SPEED_RULES:
             raise ConfigurationError("speed_rule", f"must be one of {SPEED_RULES}, got {speed_rule!r}")
-        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
-            raise ConfigurationError("max_cycles", f"must be an integer >= 1 [steps], got {max_cycles!r}")
+        integer_at_least("max_cycles", max_cycles, 1, "steps")
         fixed = [name for name in _FIXED if name in kwargs]
         if fixed:
             raise ConfigurationError(

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tpsm_envs._checks import as_flag, is_number, real_array, shown
+from tpsm_envs._checks import as_flag, integer_at_least, is_number, real_array, shown
 from tpsm_envs.errors import ConfigurationError
 
 __all__ = [
@@ -97,10 +97,8 @@ class Constraint(ABC):
     """
 
     def __init__(self, name: str, size: int, equality: bool = False, row_names: list[str] | None = None) -> None:
-        if not isinstance(size, (int, np.integer)) or isinstance(size, bool) or size < 1:
-            raise ConfigurationError(f"{name}.size", f"must be an integer >= 1, got {size!r}")
+        self.size = integer_at_least(f"{name}.size", size, 1)
         self.name = name
-        self.size = int(size)
         self.equality = as_flag(f"{name}.equality", equality)
         if row_names is None:
             row_names = [name] if size == 1 else [f"{name}[{i}]" for i in range(size)]
@@ -356,10 +354,8 @@ class JointSpeedLimits(SpeedConstraint):
         arr = real_array(limits)
         if arr is None:
             raise ConfigurationError(f"{name}.limits", f"must be numbers, got {shown(limits)}")
-        if n_joints is not None and (
-            not isinstance(n_joints, (int, np.integer)) or isinstance(n_joints, bool) or n_joints < 1
-        ):
-            raise ConfigurationError(f"{name}.n_joints", f"must be an integer >= 1, got {n_joints!r}")
+        if n_joints is not None:
+            integer_at_least(f"{name}.n_joints", n_joints, 1)
         if arr.ndim == 0:
             if n_joints is None:
                 raise ConfigurationError(
