@@ -23,7 +23,18 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import BAND, TS, U_PLUS, ConstantPath, K, run_closed_loop, simple_context, small_supervisor, wall_system
+from helpers import (
+    BAND,
+    TS,
+    U_PLUS,
+    ConstantPath,
+    K,
+    run_closed_loop,
+    simple_context,
+    small_supervisor,
+    wall,
+    wall_system,
+)
 
 from tpsm_envs.errors import ConfigurationError, InfeasibleStartError
 from tpsm_envs.supervisor import (
@@ -45,8 +56,7 @@ from tpsm_envs.supervisor.constraints import Constraint
 def limit_system(limit: float = 0.5, target: float = 1.5, **config) -> Supervisor:
     """One free joint, level 1 ``sigma = q - limit <= 0`` (eq. 24, K = 0.1 s), level 2 driving q
     to ``target`` (K2p = 25, K2v = 10), level 3 joint damping."""
-    row = JointPositionLimits([0], lower=[-10.0], upper=[limit], approach_time=K)
-    return small_supervisor([row], ConstantPath((target,)), n=1, u_plus=U_PLUS, sample_time=TS, **config)
+    return small_supervisor([wall(limit)], ConstantPath((target,)), n=1, u_plus=U_PLUS, sample_time=TS, **config)
 
 
 # ------------------------------------------------------------- configuration

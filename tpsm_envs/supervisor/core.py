@@ -569,24 +569,20 @@ class Supervisor:
         if command.offset is not None and command.offset.shape != state.v_ref_prev.shape:
             raise ConfigurationError("offset", f"must have shape {state.v_ref_prev.shape}, got {command.offset.shape}")
         if np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)):
-            return self._tick(state, q, qdot, command)
+            return self._tick(state, q, qdot, command, finite_state=True)
         # A non-finite state is the safe stop (reason "nonfinite"): the 0 * inf met on the way
         # there (a gradient or Jacobian times an infinite speed) is expected, not a warning.
         with np.errstate(invalid="ignore", over="ignore"):
-            return self._tick(state, q, qdot, command)
+            return self._tick(state, q, qdot, command, finite_state=False)
 
-    def _tick(self, state: SupervisorState, q, qdot, command: Command) -> TickInfo:
-        """The tick of checked inputs (:meth:`tick`)."""
+    def _tick(self, state: SupervisorState, q, qdot, command: Command, finite_state: bool) -> TickInfo:
+        """The tick of checked inputs (:meth:`tick`); ``finite_state``: q and qdot are finite."""
         cfg = self.config
         ts = cfg.sample_time
         ctx = self.context(q, qdot, state.t)
         rows = self.level1.rows(ctx)
-        finite = bool(
-            np.all(np.isfinite(rows.phi))
-            and np.all(np.isfinite(rows.lg))
-            and np.all(np.isfinite(qdot))
-            and np.all(np.isfinite(q))  # also a joint that no level-1 row reads
-        )
+        # q too: also a joint that no level-1 row reads
+        finite = bool(finite_state and np.all(np.isfinite(rows.phi)) and np.all(np.isfinite(rows.lg)))
 
         # Eqs. (42)-(44): speed auto-regulation, then the path parameter.
         violated = repeated_violation(rows.phi, state.phi_prev, self._counted_ineq, self._counted_eq, self.band_limit)
