@@ -151,7 +151,10 @@ def _main(argv: Sequence[str] | None) -> int:
         configure(str(args.out / "log"), ["csv"]) if args.out is not None else Logger(folder=None, output_formats=[])
     )
     start = time.perf_counter()
-    model.learn(total_timesteps=args.timesteps)
+    try:
+        model.learn(total_timesteps=args.timesteps)
+    finally:
+        model.logger.close()  # its progress.csv: SB3 leaves the file open
     train_time = time.perf_counter() - start
     env = _make(args)
     agents = env.possible_agents

@@ -813,8 +813,13 @@ def test_train_multiagent_version(capsys):
 def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     pytest.importorskip("stable_baselines3")  # the [rl] extra
     monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # where SB3's default logger would go
+    from stable_baselines3.common.logger import CSVOutputFormat
+
     from baselines import train_multiagent
 
+    closed = []
+    original_close = CSVOutputFormat.close
+    monkeypatch.setattr(CSVOutputFormat, "close", lambda self: closed.append(self) or original_close(self))
     out = tmp_path / "run"
     argv = ["--scenario", "puma", "--timesteps", "300", "--n-steps", "64", "--max-cycles", "30", "--episodes", "1"]
     assert train_multiagent.main([*argv, "--out", str(out)]) == 0
@@ -824,6 +829,8 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
     assert "bar_carry_v0 puma: 512 PPO steps (asked 300; whole rollouts of 64 x 4) in" in text
     assert "ppo (shared)" in text and "neutral (paper)" in text
     assert f"wrote {out / 'model.zip'}, {out / 'results.json'}" in text
+    # the log's progress.csv is closed (it was left open, a ResourceWarning that failed a later test)
+    assert len(closed) == 1 and closed[0].file.closed
     assert train_multiagent.main([*argv[:3], "64", *argv[4:]]) == 0  # no --out: says that nothing is kept
     assert "model not saved (give --out DIR to keep it)" in capsys.readouterr().out
     result = json.loads((out / "results.json").read_text())
