@@ -262,6 +262,95 @@ def test_shapes_that_do_not_fit_the_system_are_named_at_the_start(build, paramet
     assert words in str(err.value)
 
 
+class _BadTask:
+    name = "bad_task"
+
+    def equations(self, ctx):
+        return np.eye(3), np.zeros(3)  # three columns on a two-joint system
+
+
+def _with(sup: Supervisor, **parts) -> Supervisor:
+    fields = {"context": sup.context, "level1": sup.level1, "tracking": sup.tracking, "lower": sup.lower}
+    fields.update(parts)
+    return Supervisor(fields["context"], fields["level1"], fields["tracking"], fields["lower"], sup.config)
+
+
+def _raising_constraint():
+    return FunctionConstraint("broken", lambda q, t: [1.0 / 0.0], lambda q, t: [[1.0, 0.0]], 1, K)
+
+
+def _failing_context(q, qdot, t):
+    raise IndexError("index 2 is out of bounds")
+
+
+def _short_coordination(ctx):
+    return ctx.q[:1], np.eye(1, 2)
+
+
+@pytest.mark.parametrize(
+    "build, call, parameter, message",
+    [
+        (system, {"q": "ab"}, "q0", "q0: must be numbers, got 'ab'"),
+        (system, {"q": [[0.0, 0.0]]}, "q0", "q0: must be a vector, got shape (1, 2)"),
+        (
+            system,
+            {"q": [0.0, 0.0], "qdot": [0.0, 0.0, 0.0]},
+            "qdot0",
+            "qdot0: must have the shape of q0, (2,), got (3,)",
+        ),
+        (system, {"q": [0.0, np.nan]}, "q0", "q0: start state must be finite, got [0.0, nan]"),
+        (
+            system,
+            {"q": [0.0, 0.0], "qdot": [np.inf, 0.0]},
+            "qdot0",
+            "qdot0: start state must be finite, got [inf, 0.0]",
+        ),
+        (
+            system,
+            {"q": [0.0, 0.0], "qdot": "x", "parameter": "qA0", "speed_parameter": "qdotA0"},
+            "qdotA0",
+            "qdotA0: must be numbers, got 'x'",
+        ),
+        (
+            lambda: _with(system(), context=_failing_context),
+            {"q": [0.0, 0.0]},
+            "context",
+            "context: failed on the start state (q0 of shape (2,)): IndexError: index 2 is out of bounds",
+        ),
+        (
+            lambda: system([_raising_constraint()]),
+            {"q": [0.0, 0.0]},
+            "constraint 'broken'",
+            "constraint 'broken': failed on the start state: ZeroDivisionError: float division by zero",
+        ),
+        (
+            lambda: _with(
+                system(),
+                tracking=TrackingTask(_short_coordination, RampPath((1.0, 0.5), s_end=1.0), [1.0, 1.0], 25, 10),
+            ),
+            {"q": [0.0, 0.0]},
+            "coordination",
+            "coordination: returned v of shape (1,) and J_pq of shape (1, 2), expected (2,) and (2, 2) "
+            "(k = 2 weights of W2) (system of n = 2 joints)",
+        ),
+        (
+            lambda: _with(system(), lower=[_BadTask()]),
+            {"q": [0.0, 0.0]},
+            "level 3 task 'bad_task'",
+            "level 3 task 'bad_task': returned A of shape (3, 3) and b of shape (3,), expected (m, 2) and (m,) "
+            "(system of n = 2 joints)",
+        ),
+    ],
+)
+def test_a_bad_start_or_part_is_refused_with_the_whole_message(build, call, parameter, message):
+    """The exact messages of ``initial_state``'s checks and of its shape check (``_check_shapes``):
+    the parameter first, then what it got and what was expected."""
+    with pytest.raises(ConfigurationError) as err:
+        build().initial_state(**call)
+    assert err.value.parameter == parameter
+    assert str(err.value) == message
+
+
 class _Namespace:
     def __init__(self, **fields):
         self.__dict__.update(fields)
