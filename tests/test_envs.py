@@ -666,6 +666,23 @@ def test_termination_on_path_end():
     env.step(neutral(env))
 
 
+def test_episode_state_is_checked_before_the_action():
+    """A step before reset or after the end raises ResetNeeded whatever the action, as the
+    PettingZoo environment does (a malformed action raised ActionError first; the unwrapped
+    env, since gym.make's OrderEnforcing hides the before-reset case)."""
+    env = make(PLANAR, scenario_overrides={"s_end": 0.02}).unwrapped
+    bad = np.ones(env.action_space.shape[0] + 1)
+    with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        env.step(bad)
+    env.reset()
+    with pytest.raises(ActionError):
+        env.step(bad)
+    while not env.step(neutral(env))[2]:
+        pass
+    with pytest.raises(gym.error.ResetNeeded, match="terminated"):
+        env.step(bad)
+
+
 def test_termination_on_safe_stop():
     # Far too weak to hold level 1 (eq. 20), with eq. (27) as written (no amplitude beyond u1+).
     env = make(PLANAR, scenario_overrides={"u1_plus": 0.05, "max_amplitude": 1.0})

@@ -750,11 +750,11 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 the episode terminated (the path finished or a safe stop), as
                 the PettingZoo environment does.
         """
-        ceiling, offset = self._speed_offset(action)
         if self._needs_reset:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._ended:
             raise gym.error.ResetNeeded("the episode has terminated (path finished or safe stop): call reset()")
+        ceiling, offset = self._speed_offset(action)
         eng = self._engine
         if eng is not self._bound:
             self._bind(eng)
