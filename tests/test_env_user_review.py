@@ -60,8 +60,23 @@ def test_an_async_vector_env_raises_the_workers_configuration_error():
         with pytest.raises(ConfigurationError, match=r"^options: unknown reset option 'bogus'") as err:
             envs.reset(options={"bogus": 1})
         assert err.value.parameter == "options"
+        with pytest.raises(AttributeError):  # docs/envs.md: Gymnasium has shut the workers down
+            envs.reset(seed=1)
     finally:
         envs.close(terminate=True)
+
+
+def test_sb3_keeps_bad_reset_options_until_they_are_replaced():
+    """docs/envs.md: after a bad ``set_options`` every ``reset()`` raises, until good options are set."""
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    envs = vec_env.DummyVecEnv([lambda: make(PLANAR)])
+    envs.set_options({"bogus": 1})
+    for _ in range(2):
+        with pytest.raises(ConfigurationError, match=r"^options: unknown reset option 'bogus'"):
+            envs.reset()
+    envs.set_options({})
+    assert envs.reset().shape == (1, *envs.observation_space.shape)
+    envs.close()
 
 
 # ------------------------------------------------------------------ bounds
