@@ -237,6 +237,24 @@ def test_puma_collision_highlight_marks_point_k(puma, ks):
     np.testing.assert_allclose(xyz(scene.points)[[k - 1 for k in ks]], expected, atol=1e-12)
 
 
+def red_pixels(frame) -> int:
+    """Pixels of the highlight colour (tab:red, (214, 39, 40)), within a small tolerance."""
+    return int(np.sum(np.all(np.abs(frame.astype(int) - (214, 39, 40)) <= 12, axis=-1)))
+
+
+def test_puma_collision_highlight_is_visible_in_the_frame(puma):
+    """The marks on the active points are drawn, not hidden inside the bar (the prism, a
+    collection, was drawn over them: the rendered frame had no red pixel; a review)."""
+    sc, _ = puma
+    renderer = render.SceneRenderer("puma", sc.params, width=640, height=480)
+    g = sc.geometry(sc.q0, 0.0)
+    try:
+        assert red_pixels(renderer.frame(g, active=["rigid.L"])) == 0
+        assert red_pixels(renderer.frame(g, active=["collision[P3]", "collision[P4]"])) > 40
+    finally:
+        renderer.close()
+
+
 def test_puma_robots_drawn_through_all_joint_origins(puma):
     """Each robot polyline passes through every row of its geometry (base, joint origins, tool)."""
     sc, _ = puma

@@ -316,7 +316,9 @@ class PumaScene:
         self.robots = [ax.plot([], [], [], "-o", color=col, lw=2.5, ms=3)[0] for col in (c["robot_a"], c["robot_b"])]
         (self.bases,) = ax.plot([], [], [], "^", color=c["base"], ms=9)
         (self.points,) = ax.plot([], [], [], "o", color=c["point"], ms=2.5)
-        (self.hits,) = ax.plot([], [], [], "o", color=c["active"], ms=6)
+        # Above the bar and the sphere: mplot3d orders only collections by depth, from zorder
+        # 1.5 on, so at a line's default zorder 2 the bar drawn around the points hid them.
+        (self.hits,) = ax.plot([], [], [], "o", color=c["active"], ms=6, zorder=10)
         self.bar = Poly3DCollection([], facecolor=c["bar3d"], edgecolor="0.2", linewidths=0.5, alpha=0.9)
         ax.add_collection3d(self.bar)
         self.sphere = None
