@@ -127,3 +127,48 @@ def test_docs_links_resolve():
 def tomllib_loads(text: str) -> dict:
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     return tomllib.loads(text)
+
+
+RESULTS = DOC.parent / "results"
+
+
+def _episodes(run: str) -> list[dict]:
+    import json
+
+    return json.loads((RESULTS / "disturbed" / run / "results.json").read_text())["episodes"]
+
+
+def test_results_pages_training_time_is_the_sum_of_the_runs():
+    """docs/results.md's total training time is the runs' wall_time_s summed, as tables.md
+    (it said 74 min, adding the planar benchmark's evaluations to the PUMA training)."""
+    import json
+
+    seconds = {"planar": 0.0, "puma": 0.0}
+    for run in (RESULTS / "train").glob("*/run.json"):
+        seconds["planar" if "-planar-" in run.parent.name else "puma"] += json.loads(run.read_text())["wall_time_s"]
+    total = round(sum(seconds.values()) / 60)
+    text = (DOC.parent / "results.md").read_text()
+    assert f"Total training wall time: {total} min on one core" in text
+    assert f"Total training wall time: {total} min on one core." in (RESULTS / "tables.md").read_text()
+    assert f"{round(seconds['planar'] / 60)} min of training" in text
+    assert f"joint-speed limits, {round(seconds['puma'] / 60)} min, on one core" in text
+
+
+def test_ppo_speed_mode_slows_only_the_disturbed_planar_episodes_the_pages_say():
+    """README and docs/results.md: PPO's speed-mode episodes finish with the analytic ones but
+    for 11 of 45 disturbed planar episodes, which end up to 6.257 s against 6.208 s."""
+    for env in ("planar", "puma"):
+        analytic = [e["time_to_finish"] for e in _episodes(f"{env}-speed-analytic")]
+        ppo = [e["time_to_finish"] for s in range(3) for e in _episodes(f"ppo-{env}-speed-s{s}")]
+        later = [p for i, p in enumerate(ppo) if p > analytic[i % len(analytic)] + 1e-9]
+        earlier = [p for i, p in enumerate(ppo) if p < analytic[i % len(analytic)] - 1e-9]
+        assert not earlier
+        if env == "puma":
+            assert not later
+        else:
+            assert len(ppo) == 45 and len(later) == 11 and max(later) == pytest.approx(6.257, abs=5e-4)
+            assert max(analytic) == min(analytic) == pytest.approx(6.208, abs=5e-4)
+    readme = (DOC.parents[1] / "README.md").read_text()
+    for text in (readme, (DOC.parent / "results.md").read_text()):
+        assert "11 of its 45 disturbed planar episodes" in " ".join(text.split())
+        assert "up to 6.257 s against 6.208 s" in " ".join(text.split())
