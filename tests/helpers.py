@@ -324,3 +324,11 @@ def small_env(name: str = "planar", mode: str = "speed", steps: int = 10, **env_
     from baselines.common import make_env
 
     return make_env(name, action_mode=mode, max_episode_steps=steps, env_kwargs={**FAST_ENV, **env_kwargs})
+
+
+def add_note(error: BaseException, note: str) -> None:
+    """``error.add_note(note)`` (Python >= 3.11); on 3.10, the ``__notes__`` list it appends to."""
+    if hasattr(error, "add_note"):
+        error.add_note(note)
+    else:
+        error.__notes__ = [*getattr(error, "__notes__", []), note]

@@ -788,7 +788,7 @@ def test_train_refuses_a_folder_with_a_previous_run(ppo_run, tmp_path):
 @pytest.mark.parametrize(
     ("setting", "message"),
     [
-        ({"learning_rate": "abc"}, "AssertionError: The learning rate schedule must be a float"),
+        ({"learning_rate": "abc"}, "AssertionError: "),  # SB3 >= 2.7 adds "The learning rate schedule must be a float"
         ({"n_steps": 0}, "AssertionError: .*n_steps"),
         ({"policy_kwargs": {"net_arch": "abc"}}, "TypeError: "),  # from torch, worded by its version
         ({"device": "tpu"}, "RuntimeError: .*tpu"),

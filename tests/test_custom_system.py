@@ -17,6 +17,7 @@ from helpers import (
     ConstantPath,
     K,
     RampPath,
+    add_note,
     identity_coordination,
     run_closed_loop,
     simple_context,
@@ -397,7 +398,7 @@ def test_configuration_errors_survive_a_process_boundary():
     from tpsm_envs.errors import InfeasibleStartError
 
     for error in (ConfigurationError("duration", "must be > 0"), InfeasibleStartError("q0", "outside level 1")):
-        error.add_note("while building the scenario")
+        add_note(error, "while building the scenario")
         copy = pickle.loads(pickle.dumps(error))
         assert type(copy) is type(error)
         assert (copy.parameter, copy.message, str(copy)) == (error.parameter, error.message, str(error))

@@ -14,7 +14,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import neutral
+from helpers import add_note, neutral
 
 import tpsm_envs  # noqa: F401  (registers the ids)
 from tpsm_envs import scenarios
@@ -35,7 +35,7 @@ def make(env_id, **kwargs):
 def test_an_error_copied_from_itself_keeps_its_parameter_and_message(cls):
     """Gymnasium's AsyncVectorEnv re-raises a worker's error as ``type(error)(error)``."""
     err = cls("obstacle_radius", "must be a finite number > 0, got -0.1")
-    err.add_note("a note")
+    add_note(err, "a note")
     copy = cls(err)
     assert type(copy) is cls and str(copy) == str(err) == "obstacle_radius: must be a finite number > 0, got -0.1"
     assert (copy.parameter, copy.message, copy.__notes__) == (err.parameter, err.message, ["a note"])
@@ -43,7 +43,7 @@ def test_an_error_copied_from_itself_keeps_its_parameter_and_message(cls):
     assert (again.parameter, again.message, str(again)) == (err.parameter, err.message, str(err))
     with pytest.raises(TypeError, match=r"needs a message"):
         cls("obstacle_radius")
-    copy.add_note("the copy's note")  # notes are the copy's own (a review)
+    add_note(copy, "the copy's note")  # notes are the copy's own (a review)
     assert err.__notes__ == ["a note"] and copy.__notes__ == ["a note", "the copy's note"]
 
 

@@ -735,28 +735,45 @@ def test_kernel_compiles_without_loop_unrolling_and_nothing_else_does():
     """LLVM's loop unrolling is off for the kernel's compilation only: the pipeline
     options llvmlite makes inside the switch have it off, the factories are llvmlite's
     own again afterwards (also after an error), and with unrolling allowed nothing is
-    wrapped."""
+    wrapped. The new pass manager's factory (llvmlite >= 0.44) or the legacy one, whichever
+    this llvmlite has."""
     import llvmlite.binding as llvm
 
     from tpsm_envs.fast import engine as eng
 
     assert eng._LOOP_UNROLLING is False  # the kernel's setting (see _compile_inlined)
-    factory = llvm.create_pipeline_tuning_options
-    assert factory().loop_unrolling is True  # LLVM's default
+    if hasattr(llvm, "create_pipeline_tuning_options"):
+        name, kwargs, level = "create_pipeline_tuning_options", {"speed_level": 3}, "speed_level"
+
+        def unrolls(options):
+            return options.loop_unrolling
+    else:  # llvmlite < 0.44: the legacy PassManagerBuilder
+        name, kwargs, level = "create_pass_manager_builder", {}, "opt_level"
+
+        def unrolls(options):
+            return not options.disable_unroll_loops
+
+    factory = getattr(llvm, name)
+    assert unrolls(factory()) is True  # LLVM's default
     with eng._loop_unrolling(False):
-        assert llvm.create_pipeline_tuning_options is not factory
-        pto = llvm.create_pipeline_tuning_options(speed_level=3)
-        assert pto.loop_unrolling is False and pto.speed_level == 3
-    assert llvm.create_pipeline_tuning_options is factory
-    assert llvm.create_pipeline_tuning_options().loop_unrolling is True
+        assert getattr(llvm, name) is not factory
+        options = getattr(llvm, name)(**kwargs)
+        assert unrolls(options) is False
+        if kwargs:
+            assert getattr(options, level) == 3
+    assert getattr(llvm, name) is factory
+    assert unrolls(getattr(llvm, name)()) is True
     with pytest.raises(RuntimeError, match="inside"), eng._loop_unrolling(False):
         raise RuntimeError("inside")
-    assert llvm.create_pipeline_tuning_options is factory
+    assert getattr(llvm, name) is factory
     with eng._loop_unrolling(True):
-        assert llvm.create_pipeline_tuning_options is factory
+        assert getattr(llvm, name) is factory
     legacy = SimpleNamespace(disable_unroll_loops=False)  # a legacy PassManagerBuilder
     eng._no_unrolling(legacy)
     assert legacy.disable_unroll_loops is True
+    new_pm = SimpleNamespace(loop_unrolling=True)  # a new pass manager's PipelineTuningOptions
+    eng._no_unrolling(new_pm)
+    assert new_pm.loop_unrolling is False
 
 
 def test_numba_builds_its_pipelines_through_the_wrapped_factory(monkeypatch):

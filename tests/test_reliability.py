@@ -360,6 +360,7 @@ def test_a_failed_first_reset_leaves_the_environment_usable(how):
 
 
 @pytest.mark.xfail(
+    tuple(int(part) for part in gym.__version__.split(".")[:2]) >= (1, 4),  # 1.0-1.3 do not have the bug
     strict=True,
     raises=TypeError,
     reason="Gymnasium 1.4 PassiveEnvChecker (gym.make(..., disable_env_checker=False)): when the first "
