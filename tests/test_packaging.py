@@ -148,7 +148,46 @@ def test_sdist_holds_what_its_tests_need(tmp_path):
         "benchmarks/puma_readings.py",
         "configs/ppo.yaml",
         ".ci/run",
+        ".ci/oldest.txt",
+        ".ci/oldest-rl.txt",
         "tpsm_envs/fast/tick.py",
     ):
         assert name in names, name
     assert not [n for n in names if "__pycache__" in n or n.endswith((".pyc", ".nbi", ".nbc"))]
+
+
+def _pins(path: Path) -> dict[str, str]:
+    pins = {}
+    for line in path.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, version = line.split("==")
+            pins[name.strip().lower()] = version.strip()
+    return pins
+
+
+def _release(version: str) -> tuple[int, ...]:
+    parts = tuple(int(x) for x in version.split("."))
+    return parts + (0,) * (3 - len(parts))
+
+
+def test_the_oldest_versions_ci_runs_are_the_lower_bounds_pyproject_gives():
+    """.ci/oldest.txt (run by .ci/run on Python 3.10) and .ci/oldest-rl.txt pin every
+    dependency of the core, dev and rl sets at its lower bound, so a bound raised or
+    lowered in one place and not the other fails here."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"]
+    bounds = {}
+    for spec in [*project["dependencies"], *extras["dev"], *extras["rl"]]:
+        name, low = spec.split(">=")
+        assert "," not in low and "<" not in low, f"{spec}: a lower bound only"
+        bounds[name.strip().lower()] = low.strip()
+    assert project["requires-python"] == ">=3.10"
+    core_dev = _pins(ROOT / ".ci" / "oldest.txt")
+    rl = _pins(ROOT / ".ci" / "oldest-rl.txt")
+    assert set(core_dev) | set(rl) == set(bounds) and not set(core_dev) & set(rl)
+    assert set(rl) == {spec.split(">=")[0].strip().lower() for spec in extras["rl"]}
+    for name, pinned in {**core_dev, **rl}.items():
+        assert _release(pinned) == _release(bounds[name]), f"{name}: pinned {pinned}, pyproject says >={bounds[name]}"
+    assert extras["video"] == [spec for spec in extras["dev"] if spec.startswith("moviepy")]
+    assert "3.10" in (ROOT / ".ci" / "run").read_text() and "oldest.txt" in (ROOT / ".ci" / "run").read_text()
