@@ -330,5 +330,5 @@ def add_note(error: BaseException, note: str) -> None:
     """``error.add_note(note)`` (Python >= 3.11); on 3.10, the ``__notes__`` list it appends to."""
     if hasattr(error, "add_note"):
         error.add_note(note)
-    else:
-        error.__notes__ = [*getattr(error, "__notes__", []), note]
+    else:  # in place, as add_note does: a copy that shares the list must show it
+        error.__dict__.setdefault("__notes__", []).append(note)

@@ -17,10 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from packaging.version import Version
 
 pytest.importorskip("stable_baselines3")
 
 
+import stable_baselines3
 from helpers import FAST_ENV, small_env
 
 from baselines.common import BaselinesError, make_env, parse_assignments, resolve_env_id
@@ -788,7 +790,12 @@ def test_train_refuses_a_folder_with_a_previous_run(ppo_run, tmp_path):
 @pytest.mark.parametrize(
     ("setting", "message"),
     [
-        ({"learning_rate": "abc"}, "AssertionError: "),  # SB3 >= 2.7 adds "The learning rate schedule must be a float"
+        (  # SB3 asserted without a message before 2.7
+            {"learning_rate": "abc"},
+            "AssertionError: The learning rate schedule must be a float"
+            if Version(stable_baselines3.__version__) >= Version("2.7")
+            else r"AssertionError: \)",
+        ),
         ({"n_steps": 0}, "AssertionError: .*n_steps"),
         ({"policy_kwargs": {"net_arch": "abc"}}, "TypeError: "),  # from torch, worded by its version
         ({"device": "tpu"}, "RuntimeError: .*tpu"),

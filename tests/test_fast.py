@@ -731,43 +731,43 @@ def test_no_writable_cache_folder_compiles_without_the_cache():
     assert lines[1] == UNCACHED_MESSAGE
 
 
+def _unrolls(options) -> bool:
+    """Whether pass-pipeline options let LLVM unroll loops: a new pass manager's
+    ``PipelineTuningOptions`` or a legacy ``PassManagerBuilder``."""
+    if hasattr(options, "loop_unrolling"):
+        return options.loop_unrolling
+    return not options.disable_unroll_loops
+
+
 def test_kernel_compiles_without_loop_unrolling_and_nothing_else_does():
     """LLVM's loop unrolling is off for the kernel's compilation only: the pipeline
     options llvmlite makes inside the switch have it off, the factories are llvmlite's
     own again afterwards (also after an error), and with unrolling allowed nothing is
-    wrapped. The new pass manager's factory (llvmlite >= 0.44) or the legacy one, whichever
-    this llvmlite has."""
+    wrapped. Every factory this llvmlite has: the new pass manager's (llvmlite >= 0.44),
+    the legacy one (before 0.45), or both."""
     import llvmlite.binding as llvm
 
     from tpsm_envs.fast import engine as eng
 
     assert eng._LOOP_UNROLLING is False  # the kernel's setting (see _compile_inlined)
-    if hasattr(llvm, "create_pipeline_tuning_options"):
-        name, kwargs, level = "create_pipeline_tuning_options", {"speed_level": 3}, "speed_level"
-
-        def unrolls(options):
-            return options.loop_unrolling
-    else:  # llvmlite < 0.44: the legacy PassManagerBuilder
-        name, kwargs, level = "create_pass_manager_builder", {}, "opt_level"
-
-        def unrolls(options):
-            return not options.disable_unroll_loops
-
-    factory = getattr(llvm, name)
-    assert unrolls(factory()) is True  # LLVM's default
-    with eng._loop_unrolling(False):
-        assert getattr(llvm, name) is not factory
-        options = getattr(llvm, name)(**kwargs)
-        assert unrolls(options) is False
-        if kwargs:
-            assert getattr(options, level) == 3
-    assert getattr(llvm, name) is factory
-    assert unrolls(getattr(llvm, name)()) is True
-    with pytest.raises(RuntimeError, match="inside"), eng._loop_unrolling(False):
-        raise RuntimeError("inside")
-    assert getattr(llvm, name) is factory
-    with eng._loop_unrolling(True):
-        assert getattr(llvm, name) is factory
+    names = [name for name in eng._PIPELINE_FACTORIES if hasattr(llvm, name)]
+    assert names, "llvmlite has neither pass-pipeline factory"
+    for name in names:
+        factory = getattr(llvm, name)
+        assert _unrolls(factory()) is True, name  # LLVM's default
+        with eng._loop_unrolling(False):
+            assert getattr(llvm, name) is not factory, name
+            assert _unrolls(getattr(llvm, name)()) is False, name
+        assert getattr(llvm, name) is factory, name
+        assert _unrolls(getattr(llvm, name)()) is True, name
+        with pytest.raises(RuntimeError, match="inside"), eng._loop_unrolling(False):
+            raise RuntimeError("inside")
+        assert getattr(llvm, name) is factory, name
+        with eng._loop_unrolling(True):
+            assert getattr(llvm, name) is factory, name
+    if "create_pipeline_tuning_options" in names:  # the wrapper passes the caller's arguments on
+        with eng._loop_unrolling(False):
+            assert llvm.create_pipeline_tuning_options(speed_level=3).speed_level == 3
     legacy = SimpleNamespace(disable_unroll_loops=False)  # a legacy PassManagerBuilder
     eng._no_unrolling(legacy)
     assert legacy.disable_unroll_loops is True
@@ -786,7 +786,8 @@ def test_numba_builds_its_pipelines_through_the_wrapped_factory(monkeypatch):
 
     seen = []
     original = eng._no_unrolling
-    monkeypatch.setattr(eng, "_no_unrolling", lambda options: (seen.append(options), original(options)))
+    # Read at once: a legacy PassManagerBuilder is disposed of after its pipeline is built.
+    monkeypatch.setattr(eng, "_no_unrolling", lambda options: (original(options), seen.append(_unrolls(options))))
 
     def horner(c, x):
         acc = 0.0
@@ -797,7 +798,7 @@ def test_numba_builds_its_pipelines_through_the_wrapped_factory(monkeypatch):
     with eng._loop_unrolling(False):
         compiled = njit(cache=False)(horner)
         assert compiled(np.array([1.0, 2.0, 3.0]), 2.0) == 11.0
-    assert seen and all(getattr(o, "loop_unrolling", False) is False for o in seen)
+    assert seen and not any(seen)
 
 
 def test_cached_kernels_are_dropped_when_the_compiler_options_change(tmp_path, monkeypatch):

@@ -109,7 +109,9 @@ def test_max_cycles_test(scenario):
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_pettingzoo_seed_tests(scenario):
     kw = {"disturbance_amplitude": 3.0, "control_dt": FAST_DT}
-    # PettingZoo < 1.24.2 has no num_cycles argument here (it steps its default count)
+    # PettingZoo < 1.24.2 has no num_cycles argument here (it runs 500), and before 1.28 it
+    # stops after the first step (any() of the terminations dict reads its keys), so
+    # test_multistep_determinism_under_seeds below is the multi-step check there.
     cycles = {"num_cycles": 200} if "num_cycles" in inspect.signature(parallel_seed_test).parameters else {}
     parallel_seed_test(lambda: make(scenario, **kw), **cycles)
     seed_test(lambda: bar_carry_v0.env(scenario, backend="auto", **kw), num_cycles=100)

@@ -40,6 +40,7 @@ from gymnasium.utils.env_checker import data_equivalence
 from helpers import ConstantPath, moved_starts, neutral, run_closed_loop, run_until_terminated, small_supervisor
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from packaging.version import Version
 
 import tpsm_envs
 from tpsm_envs import scenarios
@@ -360,7 +361,7 @@ def test_a_failed_first_reset_leaves_the_environment_usable(how):
 
 
 @pytest.mark.xfail(
-    tuple(int(part) for part in gym.__version__.split(".")[:2]) >= (1, 4),  # 1.0-1.3 do not have the bug
+    Version(gym.__version__) >= Version("1.4"),  # 1.0-1.3 do not have the bug
     strict=True,
     raises=TypeError,
     reason="Gymnasium 1.4 PassiveEnvChecker (gym.make(..., disable_env_checker=False)): when the first "
