@@ -17,6 +17,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+from packaging.version import Version
 
 ROOT = Path(__file__).resolve().parent.parent
 tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
@@ -161,14 +164,11 @@ def _pins(path: Path) -> dict[str, str]:
     for line in path.read_text().splitlines():
         line = line.split("#", 1)[0].strip()
         if line:
-            name, version = line.split("==")
-            pins[name.strip().lower()] = version.strip()
+            req = Requirement(line)
+            (spec,) = req.specifier
+            assert spec.operator == "==" and not req.extras and req.marker is None, line
+            pins[canonicalize_name(req.name)] = spec.version
     return pins
-
-
-def _release(version: str) -> tuple[int, ...]:
-    parts = tuple(int(x) for x in version.split("."))
-    return parts + (0,) * (3 - len(parts))
 
 
 def test_the_oldest_versions_ci_runs_are_the_lower_bounds_pyproject_gives():
@@ -177,17 +177,26 @@ def test_the_oldest_versions_ci_runs_are_the_lower_bounds_pyproject_gives():
     lowered in one place and not the other fails here."""
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     extras = project["optional-dependencies"]
-    bounds = {}
-    for spec in [*project["dependencies"], *extras["dev"], *extras["rl"]]:
-        name, low = spec.split(">=")
-        assert "," not in low and "<" not in low, f"{spec}: a lower bound only"
-        bounds[name.strip().lower()] = low.strip()
+
+    def bounds(specs: list[str]) -> dict[str, str]:
+        out = {}
+        for text in specs:
+            req = Requirement(text)
+            (spec,) = req.specifier
+            assert spec.operator == ">=" and req.marker is None, f"{text}: one lower bound, no marker"
+            out[canonicalize_name(req.name)] = spec.version
+        return out
+
+    core_dev, rl = bounds([*project["dependencies"], *extras["dev"]]), bounds(extras["rl"])
     assert project["requires-python"] == ">=3.10"
-    core_dev = _pins(ROOT / ".ci" / "oldest.txt")
-    rl = _pins(ROOT / ".ci" / "oldest-rl.txt")
-    assert set(core_dev) | set(rl) == set(bounds) and not set(core_dev) & set(rl)
-    assert set(rl) == {spec.split(">=")[0].strip().lower() for spec in extras["rl"]}
-    for name, pinned in {**core_dev, **rl}.items():
-        assert _release(pinned) == _release(bounds[name]), f"{name}: pinned {pinned}, pyproject says >={bounds[name]}"
-    assert extras["video"] == [spec for spec in extras["dev"] if spec.startswith("moviepy")]
-    assert "3.10" in (ROOT / ".ci" / "run").read_text() and "oldest.txt" in (ROOT / ".ci" / "run").read_text()
+    for pinned, wanted in ((_pins(ROOT / ".ci" / "oldest.txt"), core_dev), (_pins(ROOT / ".ci" / "oldest-rl.txt"), rl)):
+        assert set(pinned) == set(wanted)
+        for name, version in pinned.items():
+            assert Version(version) == Version(wanted[name]), f"{name}: pinned {version}, pyproject >={wanted[name]}"
+    assert bounds(extras["video"]) == {"moviepy": core_dev["moviepy"]}
+    # .ci/run installs with these pins on Python 3.10 and runs the README's test command there too.
+    commands = [line.split("#", 1)[0].strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    commands = [c for c in commands if c]
+    assert any(c.startswith('"$python310" -m venv') for c in commands)
+    assert 'python -m pip install --quiet -c .ci/oldest.txt -e ".[dev]"' in commands
+    assert sum(c.endswith("python -m pytest -q") for c in commands) == 2
