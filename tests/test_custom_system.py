@@ -7,6 +7,8 @@ a wall ``q_0 <= 0.5`` at level 1, a set point at level 2, joint damping at level
 
 from __future__ import annotations
 
+import dataclasses
+
 import helpers
 import numpy as np
 import pytest
@@ -270,12 +272,6 @@ class _BadTask:
         return np.eye(3), np.zeros(3)  # three columns on a two-joint system
 
 
-def _with(sup: Supervisor, **parts) -> Supervisor:
-    fields = {"context": sup.context, "level1": sup.level1, "tracking": sup.tracking, "lower": sup.lower}
-    fields.update(parts)
-    return Supervisor(fields["context"], fields["level1"], fields["tracking"], fields["lower"], sup.config)
-
-
 def _raising_constraint():
     return FunctionConstraint("broken", lambda q, t: [1.0 / 0.0], lambda q, t: [[1.0, 0.0]], 1, K)
 
@@ -313,7 +309,7 @@ def _short_coordination(ctx):
             "qdotA0: must be numbers, got 'x'",
         ),
         (
-            lambda: _with(system(), context=_failing_context),
+            lambda: dataclasses.replace(system(), context=_failing_context),
             {"q": [0.0, 0.0]},
             "context",
             "context: failed on the start state (q0 of shape (2,)): IndexError: index 2 is out of bounds",
@@ -325,7 +321,7 @@ def _short_coordination(ctx):
             "constraint 'broken': failed on the start state: ZeroDivisionError: float division by zero",
         ),
         (
-            lambda: _with(
+            lambda: dataclasses.replace(
                 system(),
                 tracking=TrackingTask(_short_coordination, RampPath((1.0, 0.5), s_end=1.0), [1.0, 1.0], 25, 10),
             ),
@@ -335,7 +331,7 @@ def _short_coordination(ctx):
             "(k = 2 weights of W2) (system of n = 2 joints)",
         ),
         (
-            lambda: _with(system(), lower=[_BadTask()]),
+            lambda: dataclasses.replace(system(), lower=[_BadTask()]),
             {"q": [0.0, 0.0]},
             "level 3 task 'bad_task'",
             "level 3 task 'bad_task': returned A of shape (3, 3) and b of shape (3,), expected (m, 2) and (m,) "
@@ -369,7 +365,7 @@ def test_a_context_without_the_start_state_is_named(context, words):
     """A context must carry q and qdot as arrays of the start's shape (the Context protocol);
     one that does not used to fail with a bare AttributeError."""
     sup = system()
-    sup = Supervisor(context, sup.level1, sup.tracking, sup.lower, sup.config)
+    sup = dataclasses.replace(sup, context=context)
     with pytest.raises(ConfigurationError) as err:
         sup.initial_state(np.zeros(2))
     assert err.value.parameter == "context"
@@ -469,7 +465,7 @@ def test_plain_forms_of_valid_arguments_are_accepted():
             return np.eye(ctx.q.size), -ctx.qdot
 
     sup = small_supervisor([wall()], ConstantPath((0.0, 0.0)), n=2, sample_time=TS)
-    sup = Supervisor(sup.context, sup.level1, sup.tracking, [Still()], sup.config)
+    sup = dataclasses.replace(sup, lower=[Still()])
     sup.tick(sup.initial_state([0.0, 0.0]), [0.0, 0.0], [0.0, 0.0])
     sc = Scenario("x", None, sup, [0.0, 0.0], None, [slice(0, 2)], ())
     assert sc.q0.dtype == float and sc.qdot0.tolist() == [0.0, 0.0] and sc.joints == (slice(0, 2),)

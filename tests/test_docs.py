@@ -3,6 +3,7 @@ the links of README.md and docs/ resolve (README's as absolute URLs, for PyPI)."
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -133,16 +134,12 @@ RESULTS = DOC.parent / "results"
 
 
 def _episodes(run: str) -> list[dict]:
-    import json
-
     return json.loads((RESULTS / "disturbed" / run / "results.json").read_text())["episodes"]
 
 
 def test_results_pages_training_time_is_the_sum_of_the_runs():
     """docs/results.md's total training time is the runs' wall_time_s summed, as tables.md
     (it said 74 min, adding the planar benchmark's evaluations to the PUMA training)."""
-    import json
-
     seconds = {"planar": 0.0, "puma": 0.0}
     for run in (RESULTS / "train").glob("*/run.json"):
         seconds["planar" if "-planar-" in run.parent.name else "puma"] += json.loads(run.read_text())["wall_time_s"]

@@ -109,10 +109,9 @@ class SlidingModeTask(Task):
     """
 
     def __init__(self, constraints: Iterable[Constraint], u_plus: float, name: str = "level1") -> None:
-        if isinstance(constraints, Constraint) or not isinstance(constraints, Iterable):
-            raise ConfigurationError("constraints", "a sliding-mode level needs a list of at least one constraint")
-        constraints = list(constraints)  # a generator too
-        if len(constraints) == 0:
+        iterable = isinstance(constraints, Iterable) and not isinstance(constraints, Constraint)
+        constraints = list(constraints) if iterable else []  # a generator too
+        if not constraints:
             raise ConfigurationError("constraints", "a sliding-mode level needs a list of at least one constraint")
         bad = [c for c in constraints if not isinstance(c, Constraint)]
         if bad:
