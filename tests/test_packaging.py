@@ -153,10 +153,35 @@ def test_sdist_holds_what_its_tests_need(tmp_path):
         ".ci/run",
         ".ci/oldest.txt",
         ".ci/oldest-rl.txt",
+        "CITATION.cff",
         "tpsm_envs/fast/tick.py",
     ):
         assert name in names, name
     assert not [n for n in names if "__pycache__" in n or n.endswith((".pyc", ".nbi", ".nbc"))]
+
+
+def test_one_version_and_one_author_order_everywhere():
+    """pyproject.toml, ``tpsm_envs.__version__`` and CITATION.cff give one version, and
+    the paper's authors are named in the order of its title page (Gracia, Sala,
+    Garelli) in the citation file, the README and the package's docstrings."""
+    import tpsm_envs
+
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    cff = (ROOT / "CITATION.cff").read_text()
+    (cff_version,) = (line.split(":", 1)[1].strip() for line in cff.splitlines() if line.startswith("version:"))
+    assert tpsm_envs.__version__ == version == cff_version
+    families = [line.split(":", 1)[1].strip() for line in cff.splitlines() if "family-names:" in line]
+    assert families == ["Gracia", "Sala", "Garelli"]
+    readme = (ROOT / "README.md").read_text()
+    assert readme.count("Gracia, Sala and Garelli") == 1 and "F. Garelli" in readme
+    for path in (
+        ROOT / "README.md",
+        ROOT / "pyproject.toml",
+        *(ROOT / "tpsm_envs").rglob("*.py"),
+        *(ROOT / "docs").rglob("*.md"),
+    ):
+        text = " ".join(path.read_text().split())
+        assert "Gracia, Garelli" not in text, path
 
 
 def _pins(path: Path) -> dict[str, str]:

@@ -1,6 +1,6 @@
 """tpsm-envs: the task-priority sliding-mode coordination supervisor as safe-RL environments.
 
-Implements Gracia, Garelli and Sala, "Robot Coordination Using Task-Priority and
+Implements Gracia, Sala and Garelli, "Robot Coordination Using Task-Priority and
 Sliding-Mode Techniques": a robot-agnostic supervisor (:mod:`tpsm_envs.supervisor`),
 robot models (:mod:`tpsm_envs.kinematics`), the paper's two scenarios
 (:mod:`tpsm_envs.scenarios`), and Gymnasium / PettingZoo environments in which

@@ -13,7 +13,7 @@ class PlanarBarCarryEnv(BarCarryEnv):
 
     Two planar 3R robots, their first joints 1 m apart, carry a rigid bar of 1 m
     whose midpoint and angle must follow the closed reference path of eq. (54)
-    (Section 7 of Gracia, Garelli and Sala, "Robot Coordination Using
+    (Section 7 of Gracia, Sala and Garelli, "Robot Coordination Using
     Task-Priority and Sliding-Mode Techniques"). The path leaves the robots'
     reach and crosses the workspace limits, so following it exactly is not
     possible.

@@ -31,8 +31,8 @@ class PumaBarCarryEnv(BarCarryEnv):
     Two 6R PUMA-762 robots, their bases 2 m apart and facing each other, carry
     a rigid bar (0.6 x 0.08 x 0.04 m) whose midpoint and orientation must
     follow the straight line of eq. (70) while a sphere obstacle (radius
-    0.25 m at (0, 0.95, 0.2) m) lies in the way (Section 8 of Gracia, Garelli
-    and Sala, "Robot Coordination Using Task-Priority and Sliding-Mode
+    0.25 m at (0, 0.95, 0.2) m) lies in the way (Section 8 of Gracia, Sala
+    and Garelli, "Robot Coordination Using Task-Priority and Sliding-Mode
     Techniques").
 
     The paper's coordination supervisor is a **safety shield** here: every

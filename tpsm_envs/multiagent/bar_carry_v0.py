@@ -12,7 +12,7 @@ r"""``bar_carry_v0``: two robots carry a bar, one agent each, one shield for bot
 
 ## Description
 
-The paper's two bar-carrying tasks (Gracia, Garelli and Sala, "Robot
+The paper's two bar-carrying tasks (Gracia, Sala and Garelli, "Robot
 Coordination Using Task-Priority and Sliding-Mode Techniques": two planar 3R
 robots, Section 7, ``scenario="planar"``; two PUMA-762 robots and a sphere,
 Section 8, ``scenario="puma"``) as a cooperative multi-agent benchmark: each
