@@ -154,6 +154,7 @@ def test_sdist_holds_what_its_tests_need(tmp_path):
         ".ci/oldest.txt",
         ".ci/oldest-rl.txt",
         "CITATION.cff",
+        "CHANGELOG.md",
         "tpsm_envs/fast/tick.py",
     ):
         assert name in names, name
@@ -161,15 +162,18 @@ def test_sdist_holds_what_its_tests_need(tmp_path):
 
 
 def test_one_version_and_one_author_order_everywhere():
-    """pyproject.toml, ``tpsm_envs.__version__`` and CITATION.cff give one version, and
-    the paper's authors are named in the order of its title page (Gracia, Sala,
-    Garelli) in the citation file, the README and the package's docstrings."""
+    """pyproject.toml, ``tpsm_envs.__version__``, CITATION.cff and CHANGELOG.md's newest
+    entry give one version, and the paper's authors are named in the order of its title
+    page (Gracia, Sala, Garelli) in the citation file, the README and the docstrings."""
     import tpsm_envs
 
     version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     cff = (ROOT / "CITATION.cff").read_text()
     (cff_version,) = (line.split(":", 1)[1].strip() for line in cff.splitlines() if line.startswith("version:"))
     assert tpsm_envs.__version__ == version == cff_version
+    changelog = (ROOT / "CHANGELOG.md").read_text()
+    releases = [line.split()[1] for line in changelog.splitlines() if line.startswith("## ")]
+    assert releases[0] == version, "CHANGELOG.md's newest entry is not pyproject's version"
     families = [line.split(":", 1)[1].strip() for line in cff.splitlines() if "family-names:" in line]
     assert families == ["Gracia", "Sala", "Garelli"]
     readme = (ROOT / "README.md").read_text()
