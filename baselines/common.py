@@ -13,13 +13,13 @@ import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 import tpsm_envs  # noqa: F401  (registers the environments)
-from tpsm_envs.envs.base import ACTION_MODES
+from tpsm_envs.envs.base import ACTION_MODES, BarCarryEnv
 from tpsm_envs.errors import TpsmError
 
 __all__ = [
@@ -83,11 +83,12 @@ def short_name(env_id: str) -> str:
     return next(k for k, v in ENV_IDS.items() if v == full)
 
 
-def env_class(env_id: str) -> type:
+def env_class(env_id: str) -> type[BarCarryEnv]:
     """The environment class registered under an id or short name (not instantiated)."""
     from gymnasium.envs.registration import load_env_creator
 
-    return load_env_creator(gym.spec(resolve_env_id(env_id)).entry_point)
+    entry_point = gym.spec(resolve_env_id(env_id)).entry_point  # "module:Class" (tpsm_envs.envs)
+    return cast("type[BarCarryEnv]", load_env_creator(str(entry_point)))
 
 
 def action_mode_from_dim(env_id: str, dim: int) -> str:
@@ -214,6 +215,8 @@ def parse_assignments(items: Sequence[str] | None, what: str = "setting") -> dic
     Raises:
         BaselinesError: An item without ``=`` or with an empty key.
     """
+    parse: Callable[[str], Any]
+    errors: tuple[type[Exception], ...]
     try:
         import yaml
 
@@ -288,9 +291,10 @@ def cli_guard(prog: str, main: Callable[[Sequence[str] | None], int], argv: Sequ
         yaml_errors: tuple[type[BaseException], ...] = (yaml.YAMLError,)
     except ImportError:  # the rl extra is not installed: only what needs it fails
         yaml_errors = ()
+    caught: tuple[type[BaseException], ...] = (TpsmError, FileNotFoundError, *yaml_errors)
     try:
         return int(main(argv) or 0)
-    except (TpsmError, FileNotFoundError, *yaml_errors) as exc:
+    except caught as exc:
         message = " ".join(str(exc).split())
         print(f"{prog}: error: {message}", file=sys.stderr)
         return EXIT_USAGE

@@ -38,7 +38,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -55,6 +55,7 @@ from baselines.common import (
 )
 from baselines.policies import Policy, SB3Policy, load_policy
 from tpsm_envs._paths import check_output_dir
+from tpsm_envs.envs.base import BarCarryEnv
 
 __all__ = [
     "METRICS",
@@ -104,7 +105,7 @@ METRICS: tuple[Metric, ...] = (
 
 def _angular_mask(env: gym.Env) -> np.ndarray:
     """Which entries of the coordination vector are angles, shape (k,) bool."""
-    return np.asarray(env.unwrapped.scenario.supervisor.tracking.angular, dtype=bool)
+    return np.asarray(cast(BarCarryEnv, env.unwrapped).scenario.supervisor.tracking.angular, dtype=bool)
 
 
 def run_episode(
@@ -220,7 +221,7 @@ def evaluate_policy(
     if space is not None and space.shape != env.action_space.shape:
         raise BaselinesError(
             f"the policy acts with shape {space.shape}, the environment (action_mode "
-            f"{env.unwrapped.action_mode!r}) with shape {env.action_space.shape}"
+            f"{cast(BarCarryEnv, env.unwrapped).action_mode!r}) with shape {env.action_space.shape}"
         )
     space = getattr(policy, "observation_space", None)
     if space is not None and space.shape != env.observation_space.shape:
@@ -362,15 +363,16 @@ def evaluate(
     if max_episode_steps is not None and max_episode_steps < 1:
         raise BaselinesError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
     spec = policy if isinstance(policy, (str, Path)) else None
-    loaded: Policy | None = policy if spec is None else None
+    loaded: Policy | None = None if isinstance(policy, (str, Path)) else policy
     if spec is not None:
         spec = str(spec)
         if spec not in ("analytic", "random"):
-            loaded = load_policy(spec)
-            trained_on = loaded.metadata.get("env")
+            model = cast(SB3Policy, load_policy(spec))  # a model file
+            trained_on = model.metadata.get("env")
             if trained_on and trained_on != env_id:
                 raise BaselinesError(f"{spec} was trained on {trained_on}, not {env_id}")
-            _warn_if_not_as_trained(spec, env_id, loaded.metadata, env_kwargs, max_episode_steps)
+            _warn_if_not_as_trained(spec, env_id, model.metadata, env_kwargs, max_episode_steps)
+            loaded = model
     if action_mode is None:
         space = getattr(loaded, "action_space", None)
         if isinstance(loaded, SB3Policy):
@@ -387,6 +389,7 @@ def evaluate(
     bar = None  # made after the first environment: a bad env_kwargs fails before the bar
 
     def tick(record: dict[str, Any]) -> None:
+        assert bar is not None  # made before the first episode
         bar.update(1)
         bar.set_postfix(seed=record["seed"], ret=f"{record['return']:.1f}", cost=f"{record['cost']:.1f}")
 
@@ -411,11 +414,12 @@ def evaluate(
                     unit="ep",
                     disable=not progress,
                 )
-            if video:
+            if video_dir is not None:
                 e = _video_env(e, Path(video_dir), f"{env_id.rsplit('/', 1)[-1]}-seed{seed}")
             try:
                 if spec in ("analytic", "random"):  # built for this environment's action space
                     loaded = load_policy(spec, e, seed=seed)
+                assert loaded is not None  # given, loaded from its file above, or built just now
                 recs = evaluate_policy(
                     loaded, e, episodes, seed=seed, deterministic=deterministic, trace_first=True, on_episode=tick
                 )

@@ -23,7 +23,7 @@ import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, cast, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -31,6 +31,10 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from baselines.common import ACTION_MODES, BaselinesError, action_mode_from_dim
+from tpsm_envs.envs.base import BarCarryEnv
+
+if TYPE_CHECKING:  # the rl extra
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 __all__ = [
     "ALGORITHMS",
@@ -52,6 +56,11 @@ _ALGO_KEYS = {
     "td3": ("policy_delay", "target_noise_clip"),
     "sac": ("target_entropy", "ent_coef"),
 }
+
+
+def _action_mode(env: gym.Env) -> str:
+    """The ``action_mode`` of a (wrapped) bar-carrying environment."""
+    return cast(BarCarryEnv, env.unwrapped).action_mode
 
 
 @runtime_checkable
@@ -138,7 +147,7 @@ class AnalyticPolicy(_BoxPolicy):
     @classmethod
     def from_env(cls, env: gym.Env) -> AnalyticPolicy:
         """The analytic policy for an environment (its action space and ``action_mode``)."""
-        return cls(env.action_space, env.unwrapped.action_mode, env.observation_space)
+        return cls(cast(spaces.Box, env.action_space), _action_mode(env), env.observation_space)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """The neutral action, shape (a,) for one observation or (B, a) for a batch of B.
@@ -180,7 +189,7 @@ class RandomPolicy(_BoxPolicy):
     @classmethod
     def from_env(cls, env: gym.Env, seed: int | None = None) -> RandomPolicy:
         """A random policy for an environment's action space."""
-        return cls(env.action_space, seed, env.observation_space)
+        return cls(cast(spaces.Box, env.action_space), seed, env.observation_space)
 
     def set_seed(self, seed: int | None) -> None:
         """Restart the generator from ``seed`` (the evaluation does so once per seed)."""
@@ -290,7 +299,7 @@ def detect_algorithm(path: str | Path) -> str:
     raise BaselinesError(f"{path}: cannot tell the algorithm; supported: {', '.join(ALGORITHMS)}")
 
 
-def algorithm_class(algo: str) -> type:
+def algorithm_class(algo: str) -> type[BaseAlgorithm]:
     """The stable-baselines3 class of ``"ppo"``, ``"sac"`` or ``"td3"``.
 
     Raises:
@@ -344,7 +353,7 @@ def load_policy(spec: str | Path, env: gym.Env | None = None, *, seed: int | Non
         raise BaselinesError(f"cannot load {algo.upper()} model {path}: {exc}") from None
     policy = SB3Policy(model=model, algo=algo, path=path, metadata=read_sidecar(path))
     if env is not None and policy.action_space.shape != env.action_space.shape:
-        mode = env.unwrapped.action_mode
+        mode = _action_mode(env)
         raise BaselinesError(
             f"{path} acts with shape {policy.action_space.shape} but the environment's action_mode {mode!r} "
             f"has shape {env.action_space.shape}; pass the action mode the model was trained in"

@@ -48,7 +48,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -70,6 +70,10 @@ from baselines.policies import ALGORITHMS, AnalyticPolicy, algorithm_class, dete
 from tpsm_envs._paths import prepare_output_dir
 from tpsm_envs.errors import TpsmError
 
+if TYPE_CHECKING:  # the rl extra
+    import gymnasium as gym
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
 __all__ = ["CONFIG_DIR", "RUN_KEYS", "build_parser", "load_config", "main", "train"]
 
 #: What a run writes into its folder (the module docstring): ``--force`` removes these.
@@ -86,7 +90,7 @@ RUN_FOLDERS = ("checkpoints", "monitor", "tb", "eval", DISCARDED)
 #: as the package :mod:`baselines.configs`, so a wheel finds the same files as a clone.
 #: (An editable install made before that falls back to the repository's folder.)
 try:
-    from baselines import configs as _configs
+    from baselines import configs as _configs  # type: ignore[attr-defined]  # configs/ mapped at install
 
     CONFIG_DIR = Path(_configs.__file__).resolve().parent
 except ImportError:  # pip install -e . again to map baselines.configs
@@ -347,7 +351,7 @@ def _callbacks(
             return True
 
         def _on_rollout_end(self) -> None:
-            buf = [ep for ep in self.model.ep_info_buffer if "episode_cost" in ep]
+            buf = [ep for ep in self.model.ep_info_buffer or () if "episode_cost" in ep]
             if buf:
                 self.logger.record("rollout/ep_cost_mean", float(np.mean([ep["episode_cost"] for ep in buf])))
                 self.logger.record(
@@ -377,10 +381,10 @@ def _callbacks(
             self.analytic: dict[str, Any] = {}
             self.last = 0
             self.updates_at_eval: int | None = None
-            self.env = None
+            self.env: gym.Env | None = None
 
         def _on_training_start(self) -> None:
-            self.env = make_env(
+            self.env = env = make_env(
                 config["env"],
                 action_mode=config["action_mode"],
                 backend=config["backend"],
@@ -390,15 +394,18 @@ def _callbacks(
             # A resumed run continues its history from the model's timesteps; what the
             # run made after them is another branch, set aside at the first step.
             final = run_dir / "model.zip"
-            from_final = resume_path is not None and final.is_file()
-            from_final = from_final and (resume_path.resolve() == final.resolve() or _same_model(resume_path, final))
+            from_final = (
+                resume_path is not None
+                and final.is_file()
+                and (resume_path.resolve() == final.resolve() or _same_model(resume_path, final))
+            )
             self.rewind = Rewind.plan(run_dir, self.num_timesteps, from_final, config_before)
             self.history = self.rewind.kept
             self.best_at = self.rewind.best_at
             if self.best_at is not None:
                 self.best = next(_return(h) for h in self.history if h["timesteps"] == self.best_at)
-            policy = AnalyticPolicy.from_env(self.env)
-            self.analytic = aggregate(evaluate_policy(policy, self.env, self.n, seed=self.seed))
+            policy = AnalyticPolicy.from_env(env)
+            self.analytic = aggregate(evaluate_policy(policy, env, self.n, seed=self.seed))
             self.last = self.num_timesteps
 
         def _on_step(self) -> bool:
@@ -418,23 +425,27 @@ def _callbacks(
             updated = getattr(self.model, "_n_updates", None) != self.updates_at_eval
             if not self.history or self.history[-1]["timesteps"] != self.num_timesteps or updated:
                 self.evaluate(final=True)
-            self.env.close()
+            if self.env is not None:
+                self.env.close()
 
         def evaluate(self, final: bool = False) -> None:
             self.last = self.num_timesteps
             self.updates_at_eval = getattr(self.model, "_n_updates", None)
+            assert self.env is not None  # made by _on_training_start
             agg = aggregate(evaluate_policy(self.model, self.env, self.n, seed=self.seed, deterministic=True))
             for key in ("return", "cost", "success_rate", "violations", "time_to_finish", "rms_tracking_error"):
                 for prefix, src in (("eval", agg), ("analytic", self.analytic)):
                     if src[key]["mean"] is not None:
                         self.logger.record(f"{prefix}/{key}", src[key]["mean"])
-            gap = agg["return"]["mean"] - self.analytic["return"]["mean"]
+            mean_return = agg["return"]["mean"]
+            assert mean_return is not None  # n >= 1 episodes
+            gap = mean_return - self.analytic["return"]["mean"]
             self.logger.record("eval/return_minus_analytic", gap)
             self.logger.dump(self.num_timesteps)
             # final: the model after the last update, model.zip's (no checkpoint holds it)
             self.history.append({"timesteps": int(self.num_timesteps), "model": agg, "final": final})
-            if agg["return"]["mean"] > self.best:
-                self.best = agg["return"]["mean"]
+            if mean_return > self.best:
+                self.best = mean_return
                 self.best_at = int(self.num_timesteps)
                 copy = run_dir / BEST_COPIES / f"model_{self.best_at}_steps.zip"
                 copy.parent.mkdir(parents=True, exist_ok=True)
@@ -509,9 +520,9 @@ def _prune_best_copies(run_dir: Path, history: list[dict[str, Any]], best_at: in
     checkpoint, plus the current best.
     """
     folder, ckpts = run_dir / BEST_COPIES, run_dir / "checkpoints"
-    needed = {best_at}
+    needed: set[int | None] = {best_at}
     if ckpts.is_dir():
-        for n in {_steps_of(p) for p in ckpts.glob("model_*_steps.zip")} - {None}:
+        for n in {steps for p in ckpts.glob("model_*_steps.zip") if (steps := _steps_of(p)) is not None}:
             needed.add(_first_best([h for h in history if _kept_at(h, n)]))
     gone = [p for p in sorted(folder.glob("model_*_steps.zip")) if _steps_of(p) not in needed]
     for p in gone:
@@ -912,7 +923,7 @@ def _train_into(
             raise BaselinesError(f"cannot resume from {resume_path}: {exc}") from None
         buffer = _replay_buffer_of(resume_path)
         if hasattr(model, "replay_buffer") and buffer is not None:
-            model.load_replay_buffer(buffer)
+            cast("OffPolicyAlgorithm", model).load_replay_buffer(buffer)
         replay_loaded = int(model.replay_buffer.size()) if hasattr(model, "replay_buffer") else None
         start_steps = int(model.num_timesteps)
     else:
@@ -968,7 +979,7 @@ def _train_into(
     wall = time.perf_counter() - started
     model.save(run_dir / "model.zip")
     if hasattr(model, "replay_buffer"):
-        model.save_replay_buffer(run_dir / "model_replay_buffer.pkl")
+        cast("OffPolicyAlgorithm", model).save_replay_buffer(run_dir / "model_replay_buffer.pkl")
     vec_env.close()
     last = evaluator.history[-1]["model"] if evaluator.history else {}
     record = {

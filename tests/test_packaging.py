@@ -229,3 +229,5 @@ def test_the_oldest_versions_ci_runs_are_the_lower_bounds_pyproject_gives():
     assert any(c.startswith('"$python310" -m venv') for c in commands)
     assert 'python -m pip install --quiet -c .ci/oldest.txt -e ".[dev]"' in commands
     assert sum(c.endswith("python -m pytest -q") for c in commands) == 2
+    # and lints and type-checks the tree first (mypy with pyproject.toml's setup)
+    assert {"ruff check .", "mypy"} <= set(commands)

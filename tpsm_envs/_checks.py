@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -24,7 +26,7 @@ def shown(value: object) -> str:
     return repr(_plain(value))
 
 
-def is_number(value: object) -> bool:
+def is_number(value: Any) -> bool:
     """A real scalar: a Python or NumPy number or a 0-d numeric array, not a bool or a string."""
     if isinstance(value, (bool, np.bool_, str, bytes)) or np.ndim(value) != 0:
         return False
@@ -75,21 +77,21 @@ def integer_at_least(name: str, value: object, minimum: int, unit: str = "") -> 
     return int(value)
 
 
-def positive(name: str, value: object) -> float:
+def positive(name: str, value: Any) -> float:
     """``value`` as a float; ConfigurationError(name) unless it is a finite number > 0."""
     if not (is_number(value) and np.isfinite(value) and value > 0):
         raise ConfigurationError(name, f"must be a finite number > 0, got {shown(value)}")
     return float(value)
 
 
-def nonnegative(name: str, value: object) -> float:
+def nonnegative(name: str, value: Any) -> float:
     """``value`` as a float; ConfigurationError(name) unless it is a finite number >= 0."""
     if not (is_number(value) and np.isfinite(value) and value >= 0):
         raise ConfigurationError(name, f"must be a finite number >= 0, got {shown(value)}")
     return float(value)
 
 
-def amplitude_ceiling(value: object) -> float:
+def amplitude_ceiling(value: Any) -> float:
     """``max_amplitude`` (``SupervisorConfig``, ``SupervisorParams``) as a float: a finite number >= 1.
 
     Raises:

@@ -30,8 +30,10 @@ def make_engine(scenario: Scenario, backend: str = "auto") -> Engine:
     try:
         from tpsm_envs.fast import FastEngine, supports
     except ImportError:
-        FastEngine = None
-    if FastEngine is not None and supports(scenario):
+        compiled = False
+    else:
+        compiled = supports(scenario)
+    if compiled:
         return FastEngine(scenario)
     if backend == "fast":
         raise ConfigurationError("backend", f"no compiled engine is available for scenario {scenario.name!r}")

@@ -408,7 +408,7 @@ class ReferenceEngine(Engine):
         stopped = st.aborted and float(np.max(np.abs(qdot))) < self.stop_speed
         # The run changes the state only when it has ended: a run that raises midway (a user's
         # constraint, path or disturbance failing) leaves the engine and the recorder as they were.
-        row0 = None if recorder is None else recorder.size
+        row0 = 0 if recorder is None else recorder.size
         for _ in range(int(ticks)):
             if finished or stopped:
                 break

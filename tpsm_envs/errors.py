@@ -32,8 +32,8 @@ class ConfigurationError(TpsmError, ValueError):
             # A copy of an error, as Gymnasium's AsyncVectorEnv re-raises a worker's
             # error in the main process: ``type(error)(error)``.
             self.__dict__.update(parameter.__dict__)
-            if "__notes__" in self.__dict__:
-                self.__notes__ = list(self.__notes__)
+            if "__notes__" in self.__dict__:  # a list of its own, as add_note would append to it
+                self.__dict__["__notes__"] = list(self.__dict__["__notes__"])
             super().__init__(*parameter.args)
             return
         if message is None:

@@ -45,6 +45,7 @@ def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
     """Tracking error e = v_ref - v (Fig. 4 for 3R; Fig. 8 for PUMA, two panels)."""
     plt = _plt()
     k = tr.e.shape[1]
+    labels: tuple[str, ...]
     if k == 3:
         labels = (r"$e_x$ [m]", r"$e_y$ [m]", r"$e_\theta$ [rad]")
         fig, axes = plt.subplots(1, 1, figsize=(8, 3.2))

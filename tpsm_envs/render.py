@@ -115,7 +115,9 @@ def _interactive_backend() -> bool:
 
         interactive = backend_registry.list_builtin(BackendFilter.INTERACTIVE)
     except ImportError:  # pragma: no cover - older matplotlib
-        from matplotlib.rcsetup import interactive_bk as interactive
+        from matplotlib import rcsetup
+
+        interactive = rcsetup.interactive_bk  # type: ignore[attr-defined]  # removed in 3.11
     return matplotlib.get_backend().lower() in [b.lower() for b in interactive]
 
 
@@ -357,12 +359,12 @@ class PumaScene:
         """
         active = list(active)
         p = self.params
-        bases = []
+        base_points = []
         for line, key in zip(self.robots, ("robot_0", "robot_1"), strict=True):
             pts = np.asarray(geometry[key])
             line.set_data_3d(pts[:, 0], pts[:, 1], pts[:, 2])
-            bases.append(pts[0])
-        bases = np.array(bases)
+            base_points.append(pts[0])
+        bases = np.array(base_points)
         self.bases.set_data_3d(bases[:, 0], bases[:, 1], bases[:, 2])
         bar = np.asarray(geometry["bar"])
         self.bar.set_verts(_prism_faces(bar, np.asarray(geometry["bar_rotation"]), p.bar_width, p.bar_height))
@@ -449,7 +451,9 @@ def render_rgb(
     """One frame from scratch, uint8 (height, width, 3); for many frames use :class:`SceneRenderer`."""
     renderer = SceneRenderer(kind, params, width, height)
     try:
-        return renderer.frame(geometry, followed=followed, active=active, t=t)
+        frame = renderer.frame(geometry, followed=followed, active=active, t=t)
+        assert frame is not None  # not in human mode
+        return frame
     finally:
         renderer.close()
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -282,6 +283,7 @@ def simulate(
     tracking = sup.tracking
     v0, _ = tracking.coordination(sup.context(scenario.q0, scenario.qdot0, 0.0))
     e0 = tracking.error(np.asarray(tracking.path(0.0), dtype=float), np.asarray(v0, dtype=float))
+    series: dict[str, Any] = rec.arrays()  # the time series, one field each
     return Trajectory(
         scenario=scenario.name,
         e0=e0,
@@ -295,5 +297,5 @@ def simulate(
         joints=scenario.joints,
         backend=eng.backend,
         wall_time_s=wall,
-        **rec.arrays(),
+        **series,
     )

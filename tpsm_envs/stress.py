@@ -186,7 +186,7 @@ class StressConfig:
     @classmethod
     def small(cls, **changes: Any) -> StressConfig:
         """The CI preset: one short episode per combination and environment (well under 2 minutes)."""
-        base = {"episodes": 27, "max_steps": 20}
+        base: dict[str, Any] = {"episodes": 27, "max_steps": 20}
         base.update(changes)
         return cls(**base)
 
@@ -580,13 +580,14 @@ def _env(env_id: str, mode: str, config: StressConfig):
     overrides = config.scenario_overrides
     key = (env_id, mode, config.backend, config.control_dt, config.steps_for(env_id), repr(sorted(overrides.items())))
     if key not in _ENVS:
+        extra: dict[str, Any] = {"scenario_overrides": dict(overrides)} if overrides else {}
         env = gym.make(
             env_id,
             action_mode=mode,
             backend=config.backend,
             control_dt=config.control_dt,
             max_episode_steps=config.steps_for(env_id),
-            **({"scenario_overrides": dict(overrides)} if overrides else {}),
+            **extra,
         )
         # A first reset at the default start: run_stress's pre-flight check. A bad scenario
         # override or a start outside level 1 raises here, once, before any episode.
@@ -884,9 +885,9 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
     # setting flags nearly every episode and would otherwise fill the first MAX_FLAGGED).
     flagged = [dataclasses.asdict(r) for r in results if r.flagged and r.spec["disturbance"] != "beyond_eq20"]
     flagged += [dataclasses.asdict(r) for r in results if r.flagged and r.spec["disturbance"] == "beyond_eq20"]
-    for f in flagged:
-        if f["exception"] is not None:
-            f["exception"] = {k: v for k, v in f["exception"].items() if k != "traceback"}
+    for episode in flagged:
+        if episode["exception"] is not None:
+            episode["exception"] = {k: v for k, v in episode["exception"].items() if k != "traceback"}
     first_tb = next((r.exception["traceback"] for r in results if r.exception is not None), None)
     all_ = totals["all"]
     outside_beyond = sum(r.excursion_steps for r in results if r.spec["disturbance"] != "beyond_eq20")

@@ -15,7 +15,7 @@ import contextlib
 import math
 import operator
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -29,7 +29,10 @@ from tpsm_envs.engine import Engine
 from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
 from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegative, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
-from tpsm_envs.supervisor import Command
+from tpsm_envs.supervisor import Command, PositionConstraint
+
+if TYPE_CHECKING:  # imported by the first render(): Matplotlib is slow to import
+    from tpsm_envs.render import SceneRenderer
 
 __all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration", "validate_action"]
 
@@ -111,7 +114,8 @@ def start_configuration(scenario: Scenario, initial_error: NDArray[np.float64]) 
             f"{name}[{i}]", f"is a position error and must lie within {POSITION_LIMIT} m, got {float(e0[i])!r}"
         )
     target = np.asarray(tracking.path(0.0), dtype=float) - e0
-    equalities = [c for c in sup.level1.constraints if c.equality]
+    # The scenarios' equalities are position constraints (the rigid-body rows).
+    equalities = [cast(PositionConstraint, c) for c in sup.level1.constraints if c.equality]
     q = scenario.q0.astype(float).copy()
     zero = np.zeros_like(q)
     for _ in range(_START_ITERATIONS):
@@ -241,6 +245,14 @@ class _Trace:
         return self.data[: self.size]
 
 
+class _Compiled(Protocol):
+    """What step() reads of the compiled engine (:class:`tpsm_envs.fast.FastEngine`)."""
+
+    def _summary_row(self) -> Any: ...
+
+    def _advance_only(self, ticks: int, speed: float, offset: Any, recorder: Any, until_stopped: bool) -> None: ...
+
+
 class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     """Base of the bar-carrying environments (see the subclasses for the manual).
 
@@ -269,7 +281,11 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         **variation: The subclass's own variation parameters (defaults per episode).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    _scenario: Scenario  # of the current episode (set in __init__ by _use, then by reset)
+    _engine: Engine
+    _params: SupervisorParams
 
     #: ``"planar"`` or ``"puma"`` (:func:`tpsm_envs.scenarios.make`).
     scenario_name: ClassVar[str] = ""
@@ -389,9 +405,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             defaults={**self.variation_defaults},
         )
         # The scenario of the default episode (no disturbance yet): sizes, names, start checked.
-        self._scenario: Scenario | None = None
-        self._engine: Engine | None = None
-        self._params: SupervisorParams | None = None
+        # _use sets _scenario, _engine and _params (the class annotates them).
         changed = [k for k, v in variation.items() if not _same(v, self.variation_defaults.get(k))]
         with _naming(changed, lambda: scenarios.make(self._base_params)):
             self._use(self._episode_params(self._defaults, randomize=False))
@@ -424,7 +438,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._fast: tuple | None = None
         self._mask_subsets: dict[bytes, tuple] = {}
         self._trace = _Trace(self._trace_dim())
-        self._renderer = None
+        self._renderer: SceneRenderer | None = None  # made by the first render()
 
     # ----------------------------------------------------------- variation
     def _validate_variation(self, values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
@@ -459,12 +473,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _build(self, params: SupervisorParams) -> tuple[Scenario, Engine]:
         """The scenario and engine of these parameters: the current ones when unchanged, else new ones."""
-        if (
-            self._params is not None
-            and params == self._params
-            and params.disturbance == self._params.disturbance
-            and self._engine is not None
-        ):
+        current = self.__dict__.get("_params")  # None on the first call, from __init__
+        if current is not None and params == current and params.disturbance == current.disturbance:
             return self._scenario, self._engine
         scenario = scenarios.make(params)
         return scenario, make_engine(scenario, self._backend)
@@ -688,7 +698,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             q0 = None if e0 is None else start_configuration(scenario, e0)
         except Exception:
             self._np_random, state, self._np_random_seed = rng_state
-            if rng is not None:
+            if rng is not None and state is not None:  # state is None exactly when rng is
                 rng.bit_generator.state = state
             raise
         self._scenario, self._engine, self._params = scenario, eng, params
@@ -760,8 +770,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._bind(eng)
         # The summary's values as Python int / float / bool / str, its arrays only read.
         if self._fast is not None:  # the compiled engine: read from its buffers, no StepSummary built
-            read, scalars, masks, phi, phi_obs, e_set, edot, q, qdot, reasons = self._fast
-            eng._advance_only(self._ticks, ceiling, offset, None, True)
+            advance_only, read, scalars, masks, phi, phi_obs, e_set, edot, q, qdot, reasons = self._fast
+            advance_only(self._ticks, ceiling, offset, None, True)
             ticks, t, s, ds, f_ar, f_ar_min, regulated, intervention, max_excess, sigma_ineq, sigma_eq, *rest = read(
                 scalars.tolist()  # the scalars are Python floats already
             )
@@ -851,14 +861,15 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._bound = eng
         self._fast = None
         self._mask_subsets = {}
-        summary_row = getattr(eng, "_summary_row", None)
-        if summary_row is None:
+        if getattr(eng, "_summary_row", None) is None:
             return
-        r = summary_row()
+        compiled = cast(_Compiled, eng)
+        r = compiled._summary_row()
         at = r.at
         read = operator.itemgetter(*(at[name] for name in _SUMMARY_FIELDS))
         m = self._m_obs
-        self._fast = (read, r.scalars, r.masks, r.phi, r.phi[:m], r.e, r.edot, r.q, r.qdot, r.reasons)
+        row = (r.scalars, r.masks, r.phi, r.phi[:m], r.e, r.edot, r.q, r.qdot, r.reasons)
+        self._fast = (compiled._advance_only, read, *row)
 
     def _add_mask_subsets(self, key: bytes) -> tuple[tuple[str, ...], tuple[tuple[str, int], ...], tuple[str, ...]]:
         """The active rows' names, ``(name, row)`` pairs and the last tick's names, of one summary mask
@@ -880,7 +891,9 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # -------------------------------------------------------------- render
     def _geometry(self) -> dict:
         """Drawable geometry at the engine's configuration."""
-        return self._scenario.geometry(self._engine.q)
+        geometry = self._scenario.geometry
+        assert geometry is not None, "the paper's scenarios have a geometry"
+        return geometry(self._engine.q)
 
     def render(self):
         """The scene (Fig. 6 / Fig. 10): uint8 (height, width, 3) in ``"rgb_array"`` mode, None in ``"human"``."""

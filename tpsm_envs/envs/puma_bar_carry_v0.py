@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,8 +16,8 @@ __all__ = ["PumaBarCarryEnv"]
 
 _FIELDS = {f.name: f for f in dataclasses.fields(PumaBarParams)}
 #: The paper's sphere (Section 8.3 ii) [m].
-PAPER_OBSTACLE_CENTER: tuple[float, float, float] = _FIELDS["obstacle_center"].default
-PAPER_OBSTACLE_RADIUS: float = _FIELDS["R_so"].default
+PAPER_OBSTACLE_CENTER = cast(tuple[float, float, float], _FIELDS["obstacle_center"].default)
+PAPER_OBSTACLE_RADIUS = cast(float, _FIELDS["R_so"].default)
 
 #: Bounds of the obstacle observations [m].
 OBSTACLE_POSITION_LIMIT = 3.0
@@ -267,17 +267,23 @@ class PumaBarCarryEnv(BarCarryEnv):
         high = np.array([lim, lim, lim, OBSTACLE_RADIUS_LIMIT])
         return low, high, ("obstacle_x", "obstacle_y", "obstacle_z", "obstacle_radius")
 
+    _params: PumaBarParams
     #: The parameters whose sphere :attr:`_obstacle` holds.
     _obstacle_of: PumaBarParams | None = None
+    #: ``((x, vx), (y, vy), (z, vz), R_so)`` of the sphere [m, m/s], as Python floats.
+    _obstacle: tuple[tuple[float, float], tuple[float, float], tuple[float, float], float]
 
     def _extra_observation(self, out: NDArray[np.float64], t: float) -> None:
         p = self._params
         if p is not self._obstacle_of:  # centre and velocity as Python floats, once per episode's parameters
             centre, velocity = (np.asarray(v).tolist() for v in (p.obstacle_center, p.obstacle_velocity))
-            self._obstacle, self._obstacle_of = (*zip(centre, velocity, strict=True), p.R_so), p
+            (cx, vx), (cy, vy), (cz, vz) = zip(centre, velocity, strict=True)
+            self._obstacle, self._obstacle_of = ((cx, vx), (cy, vy), (cz, vz), p.R_so), p
         (c0, v0), (c1, v1), (c2, v2), radius = self._obstacle
         # p.obstacle_at(t), centre + t velocity, with the same float operations
         out[0], out[1], out[2], out[3] = c0 + t * v0, c1 + t * v1, c2 + t * v2, radius
 
     def _geometry(self) -> dict:
-        return self._scenario.geometry(self._engine.q, self._engine.t)
+        geometry = self._scenario.geometry
+        assert geometry is not None, "the paper's scenarios have a geometry"
+        return geometry(self._engine.q, self._engine.t)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
@@ -22,7 +22,7 @@ class SafetyGymnasiumWrapper(gym.Wrapper):
         >>> obs, reward, cost, terminated, truncated, info = env.step(env.action_space.sample())
     """
 
-    def step(self, action: Any) -> tuple[Any, float, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
         """Step the environment; the cost comes out of ``info["cost"]``."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, float(info["cost"]), terminated, truncated, info

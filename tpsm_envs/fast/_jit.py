@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 from numba import njit
 
@@ -18,7 +19,7 @@ log = logging.getLogger("tpsm_envs.fast")
 #: and without it passing arrays and array views between functions costs no atomic
 #: reference-count updates. No ``fastmath``: it would change rounding and NaN
 #: semantics, and the kernels must reproduce the NumPy reference to round-off.
-_OPTIONS = {"error_model": "numpy", "boundscheck": False, "_nrt": False}
+_OPTIONS: dict[str, Any] = {"error_model": "numpy", "boundscheck": False, "_nrt": False}
 _cached = njit(cache=True, **_OPTIONS)
 _uncached = njit(cache=False, **_OPTIONS)
 

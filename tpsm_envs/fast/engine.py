@@ -20,6 +20,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -305,7 +306,7 @@ class BatchSummary:
 
     def copy_summary(self, i: int) -> StepSummary:
         """The :class:`~tpsm_envs.engine.StepSummary` of copy i."""
-        values = {}
+        values: dict[str, Any] = {}
         for name in StepSummary.__dataclass_fields__:
             v = getattr(self, name)[i]
             values[name] = v.copy() if isinstance(v, np.ndarray) else (v if isinstance(v, str) else v.item())
@@ -386,7 +387,7 @@ class BatchEngine:
         self._out = np.zeros((b, size["out"]))
         self._work = np.zeros(size["work"])
         self._no_record = np.zeros((0, size["rec"]))
-        self._record = None  # allocated by the first recording call
+        self._record: NDArray[np.float64] | None = None  # allocated by the first recording call
         blk = lay.block
         st = self._st
         #: Named views of the state rows, shape (B, ...).
@@ -583,20 +584,21 @@ class BatchEngine:
             )
         if self._record is None:
             self._record = np.zeros((_RECORD_CHUNK, self.layout.sizes["rec"]))
+        record = self._record
         left, fresh = ticks, True
         while True:
             chunk = min(left, _RECORD_CHUNK)
             before = int(self._out[0, self._scalar_at[0][1]]) if not fresh else 0
-            kernel(*args, self._record[:chunk], chunk, until_stopped, fresh, variant)
+            kernel(*args, record[:chunk], chunk, until_stopped, fresh, variant)
             done = int(self._out[0, self._scalar_at[0][1]]) - before
-            self._copy_record(recorder, done)
+            self._copy_record(recorder, record[:done])
             left -= done
             if done < chunk or left == 0:
                 return
             fresh = False
 
-    def _copy_record(self, recorder: Recorder, done: int) -> None:
-        rows = self._record[:done]
+    def _copy_record(self, recorder: Recorder, rows: NDArray[np.float64]) -> None:
+        done = len(rows)
         i0, i1 = recorder.size, recorder.size + done
         n, k, m, blk = self.n, self.k, self.m, self.layout.block
         ix = self._ix

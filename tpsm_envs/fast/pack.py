@@ -8,7 +8,8 @@ the robot models from the scenario module's chain builders. Imports no Numba.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +40,7 @@ def _coordination_ok(scenario: Scenario, fn) -> bool:
 
 
 _CONTEXTS = {"planar": planar_bar.PlanarContext, "puma": puma_bar.PumaContext}
-_CHAINS = {"planar": planar_bar.chains, "puma": puma_bar.chains}
+_CHAINS: dict[str, Callable[[Any], Sequence[Any]]] = {"planar": planar_bar.chains, "puma": puma_bar.chains}
 
 
 def _chain_data(chain) -> NDArray[np.float64]:
@@ -97,7 +98,13 @@ def supports(scenario: Scenario) -> bool:
 
 
 def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
-    bar, wx, wy = scenario.supervisor.level1.constraints[:3]
+    # supports() has checked the groups: the scenario builder's own (eqs. 50-52 first).
+    groups = scenario.supervisor.level1.constraints
+    bar, wx, wy = (
+        cast(planar_bar.BarLength, groups[0]),
+        cast(planar_bar.WorkspaceX, groups[1]),
+        cast(planar_bar.WorkspaceY, groups[2]),
+    )
     geo = np.zeros(L.N_PLANAR)
     for c, chain in enumerate(planar_bar.chains(scenario.params)):
         if chain.dof != 3:
@@ -111,8 +118,9 @@ def _planar_geometry(scenario: Scenario) -> NDArray[np.float64]:
 
 
 def _puma_geometry(scenario: Scenario) -> NDArray[np.float64]:
-    rigid, sphere = scenario.supervisor.level1.constraints[:2]
-    fractions = np.asarray(sphere.fractions, dtype=float)
+    groups = scenario.supervisor.level1.constraints  # checked by supports(): eqs. 58-63, 67 first
+    rigid, sphere = cast(puma_bar.RigidBody, groups[0]), cast(puma_bar.SphereAvoidance, groups[1])
+    fractions = np.asarray(sphere.fractions, dtype=np.float64)
     geo = np.zeros(L.PU_FRAC + fractions.size)
     for c, chain in enumerate(puma_bar.chains(scenario.params)):
         if chain.dof != 6:
@@ -146,7 +154,7 @@ def _scalars(scenario: Scenario, disturbed: bool) -> NDArray[np.float64]:
     sp[L.MAX_EXC] = sup.excursion_limit
     sp[L.BRAKE] = cfg.brake_gain
     sp[L.STOP_SPEED] = cfg.stop_speed
-    sp[L.K3] = sup.lower[0].gain
+    sp[L.K3] = cast(JointDamping, sup.lower[0]).gain
     sp[L.K2P] = tr.kp
     sp[L.K2V] = tr.kv
     sp[L.U2P] = tr.u_plus
@@ -172,7 +180,7 @@ def _row_masks(scenario: Scenario) -> tuple[NDArray[np.bool_], NDArray[np.float6
             limit += [*c.limits, *c.limits]
             speed += [*joints, *(-joints)]
         else:
-            limit += [c.limit if is_abs else 0.0] * c.size
+            limit += [cast(AbsoluteLimit, c).limit if is_abs else 0.0] * c.size
             speed += [0] * c.size
     return np.array(absolute, dtype=bool), np.array(limit, dtype=float), np.array(speed, dtype=np.int64)
 
@@ -233,8 +241,8 @@ def pack(
     for sc in scenarios[1:]:
         if not np.array_equal(_layout(sc).ix, layout.ix):
             raise ConfigurationError("scenarios", "batched copies must share kind, rows, switching and level-2 mode")
-    if disturbances is None:
-        disturbances = [sc.disturbance for sc in scenarios]
+    if disturbances is None:  # supports() has checked that each is a SinusoidalDisturbance or None
+        disturbances = [cast("SinusoidalDisturbance | None", sc.disturbance) for sc in scenarios]
     if len(disturbances) != len(scenarios):
         raise ConfigurationError(
             "disturbances", f"needs one entry per copy ({len(scenarios)}), got {len(disturbances)}"

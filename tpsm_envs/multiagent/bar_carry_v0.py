@@ -258,7 +258,7 @@ from __future__ import annotations
 import inspect
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -476,7 +476,7 @@ class BarCarryParallelEnv(ParallelEnv):
         inner = self._env
         d, n = self._d, inner.n
         nr = n // 2
-        base = inner.observation_space
+        base = cast(spaces.Box, inner.observation_space)
         lim = np.full(2 * d, END_ERROR_LIMIT, dtype=np.float32)
         self.state_space = spaces.Box(
             np.concatenate([base.low, -lim]), np.concatenate([base.high, lim]), dtype=np.float32
@@ -491,7 +491,9 @@ class BarCarryParallelEnv(ParallelEnv):
         self._index: dict[str, NDArray[np.intp]] = {}
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._obs_names: dict[str, tuple[str, ...]] = {}
-        self._act_spaces = {agent: spaces.Box(-1.0, 1.0, (1 + d,), dtype=np.float32) for agent in AGENTS}
+        self._act_spaces: dict[str, spaces.Box] = {
+            agent: spaces.Box(-1.0, 1.0, (1 + d,), dtype=np.float32) for agent in AGENTS
+        }
         for i, agent in enumerate(AGENTS):
             own = np.arange(i * nr, (i + 1) * nr)
             idx = np.concatenate([own, n + own, 2 * n + own, n_inner + i * d + np.arange(d), shared])

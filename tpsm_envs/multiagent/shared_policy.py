@@ -157,6 +157,7 @@ class SharedPolicyVecEnv(VecEnv):
             dtype=np.float32,
         )
         self._actions: NDArray | None = None
+        self._obs_shape: tuple[int, ...] = observation_space.shape
         super().__init__(len(self.envs) * na, observation_space, act0)
 
     # ------------------------------------------------------------- helpers
@@ -175,7 +176,7 @@ class SharedPolicyVecEnv(VecEnv):
     # ----------------------------------------------------------------- API
     def reset(self) -> NDArray[np.float32]:
         """Reset every copy (with the seeds and options set by ``seed()`` / ``set_options()``)."""
-        out = np.empty((self.num_envs, *self.observation_space.shape), dtype=np.float32)
+        out = np.empty((self.num_envs, *self._obs_shape), dtype=np.float32)
         na = self.n_agents
         for c in range(len(self.envs)):
             rows, infos = self._reset_copy(c)
@@ -195,7 +196,7 @@ class SharedPolicyVecEnv(VecEnv):
             raise gym.error.ResetNeeded("step_async() before step_wait()")
         actions, self._actions = self._actions, None
         na = self.n_agents
-        obs = np.empty((self.num_envs, *self.observation_space.shape), dtype=np.float32)
+        obs = np.empty((self.num_envs, *self._obs_shape), dtype=np.float32)
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]

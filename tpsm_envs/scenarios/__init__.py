@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from tpsm_envs.errors import ConfigurationError
@@ -26,7 +27,7 @@ __all__ = [
 ]
 
 #: Scenario name -> (parameter class, builder).
-SCENARIOS = {
+SCENARIOS: dict[str, tuple[type[SupervisorParams], Callable[[Any], Scenario]]] = {
     "planar": (PlanarBarParams, build_planar),
     "puma": (PumaBarParams, build_puma),
 }

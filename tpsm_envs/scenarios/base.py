@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -149,6 +149,17 @@ class SupervisorParams:
     brake_gain: float = 50.0
     qdot_max: float | tuple[float, ...] | None = None
 
+    if TYPE_CHECKING:  # fields that each scenario's parameters define (PlanarBarParams, PumaBarParams)
+
+        @property
+        def W2(self) -> tuple[float, ...]: ...
+        @property
+        def q0(self) -> Sequence[float] | NDArray[np.float64]: ...
+        @property
+        def qdot0(self) -> Sequence[float] | NDArray[np.float64]: ...
+        @property
+        def disturbance(self) -> SinusoidalDisturbance | None: ...
+
     def _validate_supervisor(self) -> None:
         """Check the shared fields and store the numbers as floats (junk raises ConfigurationError)."""
         for name in ("Ts", "u1_plus", "K1", "sdot_max", "tau_ar", "brake_gain", "u2_plus", "K21"):
@@ -233,7 +244,13 @@ class SupervisorParams:
         consecutive samples often enough to stop the path at once
         (docs/reproduction.md, deviation 4); that reading is not offered.
         """
-        base = {"damping": 0.01, "switching": "current", "f_ar0": 1.0, "count_equalities": False, "max_amplitude": 1.0}
+        base: dict[str, Any] = {
+            "damping": 0.01,
+            "switching": "current",
+            "f_ar0": 1.0,
+            "count_equalities": False,
+            "max_amplitude": 1.0,
+        }
         base.update(changes)
         return cls(**base)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -295,12 +296,12 @@ def chains(p: PumaBarParams) -> tuple[ModifiedDHChain, ModifiedDHChain]:
     return puma762(name="robot_A"), puma762(transform(rot_z(np.pi), p.base_B), name="robot_B")
 
 
-def puma_geometry(params: PumaBarParams, q, t: float = 0.0) -> dict:
+def puma_geometry(params: PumaBarParams, q, t: float = 0.0) -> dict[str, Any]:
     """Drawable geometry at configuration q: the base, the six joint frames' origins and
     the tool point of each robot (8, 3), bar ends (2, 3), characteristic points and the sphere."""
     robots = chains(params)
     q = np.asarray(q, dtype=float)
-    out = {}
+    out: dict[str, Any] = {}
     for r, (chain, sl) in enumerate(zip(robots, (slice(0, 6), slice(6, 12)), strict=False)):
         st = chain.compute(q[sl])
         out[f"robot_{r}"] = np.vstack([chain.base[:3, 3], st.frames[:, :3, 3], st.position])

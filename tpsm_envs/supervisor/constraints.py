@@ -19,7 +19,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -141,8 +141,11 @@ class PositionConstraint(Constraint):
         self.approach_time = _positive_vector(approach_time, self.size, f"{name}.approach_time")
 
     @abstractmethod
-    def compute(self, ctx: Context) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
-        """``(sigma (m,), grad sigma (m, n), explicit d(sigma)/dt (m,) or None)``."""
+    def compute(self, ctx: Any) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+        """``(sigma (m,), grad sigma (m, n), explicit d(sigma)/dt (m,) or None)``.
+
+        ``ctx`` is the system's context (a :class:`Context`; a subclass may annotate
+        its own context class, which is why this signature says ``Any``)."""
 
     def evaluate(self, ctx: Context) -> ConstraintRows:
         sigma, grad, dsdt = self.compute(ctx)
@@ -193,8 +196,9 @@ class AbsoluteLimit(PositionConstraint):
         self.limit = float(limit)
 
     @abstractmethod
-    def value(self, ctx: Context) -> tuple[float, NDArray[np.float64]]:
-        """``(g, grad g (n,))`` at the context's configuration."""
+    def value(self, ctx: Any) -> tuple[float, NDArray[np.float64]]:
+        """``(g, grad g (n,))`` at the context's configuration (``ctx``: as in
+        :meth:`PositionConstraint.compute`)."""
 
     def compute(self, ctx: Context):
         g, grad = self.value(ctx)
@@ -226,8 +230,8 @@ class SpeedConstraint(Constraint):
     """
 
     @abstractmethod
-    def compute(self, ctx: Context) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(phi (m,), d(phi)/d(qdot) (m, n))``."""
+    def compute(self, ctx: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(phi (m,), d(phi)/d(qdot) (m, n))`` (``ctx``: as in :meth:`PositionConstraint.compute`)."""
 
     def evaluate(self, ctx: Context) -> ConstraintRows:
         phi, lg = self.compute(ctx)
@@ -301,6 +305,9 @@ class JointPositionLimits(PositionConstraint):
             default 0.1 s, the paper's ``K_1,i`` (Section 7.3 iii).
         name: Group name.
     """
+
+    lower: NDArray[np.float64]  # shape (k,) [rad]
+    upper: NDArray[np.float64]
 
     def __init__(self, joints, lower, upper, approach_time: ArrayLike = 0.1, name: str = "joint_limits") -> None:
         raw = np.atleast_1d(np.asarray(joints))

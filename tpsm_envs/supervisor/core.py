@@ -433,28 +433,28 @@ class Supervisor:
             raise ConfigurationError(parameter, f"must be numbers, got {shown(q)}")
         if qdot is not None and qdot_arr is None:
             raise ConfigurationError(speed_parameter, f"must be numbers, got {shown(qdot)}")
-        q, qdot = q_arr, np.zeros_like(q_arr) if qdot_arr is None else qdot_arr
-        if q.ndim != 1:
-            raise ConfigurationError(parameter, f"must be a vector, got shape {q.shape}")
-        if qdot.shape != q.shape:
+        q0, qdot0 = q_arr, np.zeros_like(q_arr) if qdot_arr is None else qdot_arr
+        if q0.ndim != 1:
+            raise ConfigurationError(parameter, f"must be a vector, got shape {q0.shape}")
+        if qdot0.shape != q0.shape:
             raise ConfigurationError(
-                speed_parameter, f"must have the shape of {parameter}, {q.shape}, got {qdot.shape}"
+                speed_parameter, f"must have the shape of {parameter}, {q0.shape}, got {qdot0.shape}"
             )
-        for name, value in ((parameter, q), (speed_parameter, qdot)):
-            if not np.all(np.isfinite(value)):
-                raise ConfigurationError(name, f"start state must be finite, got {value.tolist()}")
+        for name, start in ((parameter, q0), (speed_parameter, qdot0)):
+            if not np.all(np.isfinite(start)):
+                raise ConfigurationError(name, f"start state must be finite, got {start.tolist()}")
         try:
-            ctx = self.context(q, qdot, t)
+            ctx = self.context(q0, qdot0, t)
         except Exception as exc:  # e.g. a start of the wrong size for the robots' kinematics
             raise ConfigurationError(
-                "context", f"failed on the start state ({parameter} of shape {q.shape}): {type(exc).__name__}: {exc}"
+                "context", f"failed on the start state ({parameter} of shape {q0.shape}): {type(exc).__name__}: {exc}"
             ) from exc
-        for name, value in (("q", q), ("qdot", qdot)):
+        for name, start in (("q", q0), ("qdot", qdot0)):
             got = getattr(ctx, name, None)
-            if not isinstance(got, np.ndarray) or got.shape != value.shape:
+            if not isinstance(got, np.ndarray) or got.shape != start.shape:
                 raise ConfigurationError(
                     "context",
-                    f"must return an object whose .{name} is an array of shape {value.shape} (the start's {name}), "
+                    f"must return an object whose .{name} is an array of shape {start.shape} (the start's {name}), "
                     f"got {type(ctx).__name__} with .{name} = {shown(got)}",
                 )
         evals, v_ref, jac = self._check_shapes(ctx, float(s))
@@ -473,8 +473,8 @@ class Supervisor:
                 ]
                 message = "start state is outside level 1: " + ", ".join(names)
                 # Would the configuration at rest be inside? Then the speed is at fault.
-                rest = np.zeros_like(q)
-                if np.any(qdot != rest) and not np.any(outside(self.level1.rows(self.context(q, rest, t)))):
+                rest = np.zeros_like(q0)
+                if np.any(qdot0 != rest) and not np.any(outside(self.level1.rows(self.context(q0, rest, t)))):
                     message += f" ({parameter} at rest would be inside: the speed takes it out)"
                     raise InfeasibleStartError(speed_parameter, message)
                 raise InfeasibleStartError(parameter, message)
@@ -486,7 +486,7 @@ class Supervisor:
             v_ref_prev=v_ref.copy(),
             vdot_ref_prev=np.zeros_like(v_ref, dtype=float),
             jac_prev=np.array(jac, dtype=float),
-            qddot_prev=np.zeros_like(q),
+            qddot_prev=np.zeros_like(q0),
             lgx_prev=np.zeros_like(rows.phi),
         )
 

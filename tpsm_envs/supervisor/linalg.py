@@ -113,7 +113,7 @@ class PrioritySolution:
 
 def priority_solve(
     levels: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
-    damping: float | Sequence[float] = 0.0,
+    damping: float | Sequence[float] | NDArray[np.float64] = 0.0,
     rtol: float = DEFAULT_RTOL,
 ) -> PrioritySolution:
     """Hierarchical least squares, eq. (13), with the damped solution of eq. (14).

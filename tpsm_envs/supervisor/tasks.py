@@ -227,7 +227,7 @@ class TrackingTask:
         self.weights = arr.ravel()
         k = self.weights.size
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
-            raise ConfigurationError("weights", f"must be finite and >= 0, got {weights}")
+            raise ConfigurationError("weights", f"must be finite and >= 0, got {shown(weights)}")
         for name, val in (("kp", kp), ("kv", kv)):
             nonnegative(name, val)
         if mode not in ("kinematic", "switching"):
