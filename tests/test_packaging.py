@@ -9,6 +9,7 @@ itself: built from this tree, it must hold every module, the configs and the lic
 from __future__ import annotations
 
 import fnmatch
+import re
 import shutil
 import subprocess
 import sys
@@ -172,7 +173,8 @@ def test_one_version_and_one_author_order_everywhere():
     (cff_version,) = (line.split(":", 1)[1].strip() for line in cff.splitlines() if line.startswith("version:"))
     assert tpsm_envs.__version__ == version == cff_version
     changelog = (ROOT / "CHANGELOG.md").read_text()
-    releases = [line.split()[1] for line in changelog.splitlines() if line.startswith("## ")]
+    # "## 0.1.0 (unreleased)" or Keep a Changelog's "## [0.1.0] - date"; an "## [Unreleased]" section is skipped
+    releases = [m.group(1) for line in changelog.splitlines() if (m := re.match(r"## \[?(\d[^\]\s]*)", line))]
     assert releases[0] == version, "CHANGELOG.md's newest entry is not pyproject's version"
     families = [line.split(":", 1)[1].strip() for line in cff.splitlines() if "family-names:" in line]
     assert families == ["Gracia", "Sala", "Garelli"]

@@ -110,8 +110,9 @@ class Constraint(ABC):
         self.row_names = names  # a copy: the caller's list may change
 
     @abstractmethod
-    def evaluate(self, ctx: Context) -> ConstraintRows:
-        """Rows ``phi``, ``L_g phi`` and ``sigma`` at the context's state."""
+    def evaluate(self, ctx: Any) -> ConstraintRows:
+        """Rows ``phi``, ``L_g phi`` and ``sigma`` at the context's state (``ctx``: as in
+        :meth:`PositionConstraint.compute`)."""
 
     def __repr__(self) -> str:
         kind = "equality" if self.equality else "inequality"

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["DEFAULT_RTOL", "PrioritySolution", "damped_pinv", "pinv", "priority_solve"]
 
@@ -35,14 +36,14 @@ def _check_rtol(rtol: float) -> None:
         raise ValueError(f"rtol must be a number >= 0, got {rtol!r}")
 
 
-def _check_matrix(h: NDArray[np.float64], name: str = "H") -> NDArray[np.float64]:
+def _check_matrix(h: ArrayLike, name: str = "H") -> NDArray[np.float64]:
     h = np.asarray(h, dtype=float)
     if h.ndim != 2:
         raise ValueError(f"{name} must be a 2-D matrix, got shape {h.shape}")
     return h
 
 
-def pinv(h: NDArray[np.float64], rtol: float = DEFAULT_RTOL) -> NDArray[np.float64]:
+def pinv(h: ArrayLike, rtol: float = DEFAULT_RTOL) -> NDArray[np.float64]:
     """Moore-Penrose pseudoinverse with a relative rank tolerance.
 
     Args:
@@ -63,7 +64,7 @@ def pinv(h: NDArray[np.float64], rtol: float = DEFAULT_RTOL) -> NDArray[np.float
     return (vt.T * inv) @ u.T
 
 
-def damped_pinv(h: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
+def damped_pinv(h: ArrayLike, damping: float) -> NDArray[np.float64]:
     """Damped least-squares pseudoinverse, eq. (14).
 
     ``H^# = H^T (H H^T + lambda^2 I)^-1 = (H^T H + lambda^2 I)^-1 H^T``; the
@@ -89,7 +90,7 @@ def damped_pinv(h: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
     lam2 = damping * damping
     if m <= n:
         return h.T @ np.linalg.solve(h @ h.T + lam2 * np.eye(m), np.eye(m))
-    return np.linalg.solve(h.T @ h + lam2 * np.eye(n), h.T)
+    return cast("NDArray[np.float64]", np.linalg.solve(h.T @ h + lam2 * np.eye(n), h.T))
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,7 @@ class PrioritySolution:
 
 
 def priority_solve(
-    levels: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
+    levels: Sequence[tuple[ArrayLike, ArrayLike]],
     damping: float | Sequence[float] | NDArray[np.float64] = 0.0,
     rtol: float = DEFAULT_RTOL,
 ) -> PrioritySolution:

@@ -16,7 +16,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,8 +43,10 @@ class Task(ABC):
     name: str = "task"
 
     @abstractmethod
-    def equations(self, ctx: Context) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(A (m, n), b (m,))`` at the context's state."""
+    def equations(self, ctx: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(A (m, n), b (m,))`` at the context's state (``ctx``: the system's
+        :class:`~tpsm_envs.supervisor.constraints.Context`; a subclass may annotate its own
+        context class, which is why this signature says ``Any``)."""
 
 
 class JointDamping(Task):
@@ -202,7 +204,7 @@ class TrackingTask:
 
     def __init__(
         self,
-        coordination: Callable[[Context], tuple[NDArray[np.float64], NDArray[np.float64]]],
+        coordination: Callable[[Any], tuple[NDArray[np.float64], NDArray[np.float64]]],
         path: Path,
         weights: ArrayLike,
         kp: float,
