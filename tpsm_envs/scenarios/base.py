@@ -72,6 +72,11 @@ def check_vector(
 class SupervisorParams:
     """Supervisor parameters shared by both of the paper's scenarios (Section 7.3).
 
+    The base of :class:`~tpsm_envs.scenarios.PlanarBarParams` and
+    :class:`~tpsm_envs.scenarios.PumaBarParams`, which add each scenario's own fields
+    (among them ``W2``, ``q0``, ``qdot0`` and ``disturbance``, which this class's methods
+    read and declare for type checkers only); it is not a scenario by itself.
+
     Attributes:
         Ts: Sampling period of the supervisor [s] (7.3 vii: 0.5 ms; 8.3 iv: 0.2 ms).
         u1_plus: Switching amplitude of level 1, ``u_1+`` (7.3 iii: 10).
