@@ -27,12 +27,13 @@ from tpsm_envs._checks import integer_at_least, shown
 from tpsm_envs.backends import BACKENDS, make_engine
 from tpsm_envs.engine import Engine
 from tpsm_envs.errors import ActionError, ConfigurationError, InfeasibleStartError
-from tpsm_envs.scenarios.base import Scenario, SupervisorParams, check_nonnegative, check_positive, check_vector
+from tpsm_envs.scenarios.base import Scenario, check_nonnegative, check_positive, check_vector
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
 from tpsm_envs.supervisor import Command, PositionConstraint
 
-if TYPE_CHECKING:  # imported by the first render(): Matplotlib is slow to import
-    from tpsm_envs.render import SceneRenderer
+if TYPE_CHECKING:
+    from tpsm_envs.render import SceneRenderer  # imported by the first render(): Matplotlib is slow to import
+    from tpsm_envs.scenarios import PlanarBarParams, PumaBarParams
 
 __all__ = ["ACTION_MODES", "BarCarryEnv", "start_configuration", "validate_action"]
 
@@ -285,7 +286,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     _scenario: Scenario  # of the current episode (set in __init__ by _use, then by reset)
     _engine: Engine
-    _params: SupervisorParams
+    _params: PlanarBarParams | PumaBarParams
 
     #: ``"planar"`` or ``"puma"`` (:func:`tpsm_envs.scenarios.make`).
     scenario_name: ClassVar[str] = ""
@@ -381,7 +382,8 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         }
         self._weight_values = tuple(self._weights[name] for name in REWARD_TERMS)
         overrides.setdefault("qdot_max", self.default_qdot_max)
-        self._base_params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
+        params = scenarios.params_for(self.scenario_name, autoregulation=bool(autoregulation), **overrides)
+        self._base_params = cast("PlanarBarParams | PumaBarParams", params)  # the scenario_name's class
         self._ts = float(self._base_params.Ts)
         dt = check_positive("control_dt", control_dt)
         if not dt / self._ts <= MAX_TICKS_PER_STEP:
@@ -464,14 +466,14 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Scenario fields set by the subclass's variation parameters."""
         return {}
 
-    def _episode_params(self, variation: dict[str, Any], randomize: bool = True) -> SupervisorParams:
+    def _episode_params(self, variation: dict[str, Any], randomize: bool = True) -> PlanarBarParams | PumaBarParams:
         amp = variation["disturbance_amplitude"]
         dist = None
         if randomize and amp > 0:
             dist = SinusoidalDisturbance.random(len(self._base_params.q0), amp, self.np_random)
         return self._base_params.replace(disturbance=dist, **self._scenario_changes(variation))
 
-    def _build(self, params: SupervisorParams) -> tuple[Scenario, Engine]:
+    def _build(self, params: PlanarBarParams | PumaBarParams) -> tuple[Scenario, Engine]:
         """The scenario and engine of these parameters: the current ones when unchanged, else new ones."""
         current = self.__dict__.get("_params")  # None on the first call, from __init__
         if current is not None and params == current and params.disturbance == current.disturbance:
@@ -479,7 +481,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         scenario = scenarios.make(params)
         return scenario, make_engine(scenario, self._backend)
 
-    def _use(self, params: SupervisorParams) -> None:
+    def _use(self, params: PlanarBarParams | PumaBarParams) -> None:
         """Build the scenario and engine of these parameters (kept when unchanged)."""
         self._scenario, self._engine = self._build(params)
         self._params = params

@@ -32,6 +32,12 @@ from tpsm_envs.supervisor import (
 )
 from tpsm_envs.supervisor.core import EXCURSION_BANDS
 
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self is Python 3.11+
+
+    from tpsm_envs.scenarios.planar_bar import PlanarBarParams
+    from tpsm_envs.scenarios.puma_bar import PumaBarParams
+
 __all__ = ["Scenario", "SupervisorParams", "check_finite", "check_nonnegative", "check_positive", "check_vector"]
 
 
@@ -74,8 +80,8 @@ class SupervisorParams:
 
     The base of :class:`~tpsm_envs.scenarios.PlanarBarParams` and
     :class:`~tpsm_envs.scenarios.PumaBarParams`, which add each scenario's own fields
-    (among them ``W2``, ``q0``, ``qdot0`` and ``disturbance``, which this class's methods
-    read and declare for type checkers only); it is not a scenario by itself.
+    (among them ``W2``, ``q0``, ``qdot0`` and ``disturbance``); it is not a scenario by
+    itself.
 
     Attributes:
         Ts: Sampling period of the supervisor [s] (7.3 vii: 0.5 ms; 8.3 iv: 0.2 ms).
@@ -154,17 +160,6 @@ class SupervisorParams:
     brake_gain: float = 50.0
     qdot_max: float | tuple[float, ...] | None = None
 
-    if TYPE_CHECKING:  # fields that each scenario's parameters define (PlanarBarParams, PumaBarParams)
-
-        @property
-        def W2(self) -> tuple[float, ...]: ...
-        @property
-        def q0(self) -> Sequence[float] | NDArray[np.float64]: ...
-        @property
-        def qdot0(self) -> Sequence[float] | NDArray[np.float64]: ...
-        @property
-        def disturbance(self) -> SinusoidalDisturbance | None: ...
-
     def _validate_supervisor(self) -> None:
         """Check the shared fields and store the numbers as floats (junk raises ConfigurationError)."""
         for name in ("Ts", "u1_plus", "K1", "sdot_max", "tau_ar", "brake_gain", "u2_plus", "K21"):
@@ -217,9 +212,9 @@ class SupervisorParams:
             return None
         return np.broadcast_to(np.asarray(self.qdot_max, dtype=float), (n,)).copy()
 
-    def _check_disturbance(self, n: int) -> None:
-        """``disturbance`` is None or a :class:`SinusoidalDisturbance` of ``n`` joints."""
-        d = self.disturbance
+    @staticmethod
+    def _check_disturbance(d: object, n: int) -> None:
+        """``disturbance`` ``d`` is None or a :class:`SinusoidalDisturbance` of ``n`` joints."""
         if d is None:
             return
         if not isinstance(d, SinusoidalDisturbance):
@@ -287,7 +282,7 @@ class SupervisorParams:
             brake_gain=self.brake_gain,
         )
 
-    def replace(self, **changes: Any):
+    def replace(self, **changes: Any) -> Self:
         """A copy with some fields changed (validated again)."""
         names = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(changes) - names)
@@ -415,7 +410,7 @@ class ContextBuilder:
 
 def assemble(
     name: str,
-    params: SupervisorParams,
+    params: PlanarBarParams | PumaBarParams,
     context: Callable[..., Any],
     constraints: list,
     coordination: Callable[..., Any],

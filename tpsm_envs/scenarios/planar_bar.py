@@ -89,7 +89,7 @@ class PlanarBarParams(SupervisorParams):
         if self.theta_max >= np.pi / 2:
             raise ConfigurationError("theta_max", f"must be below pi/2, got {self.theta_max}")
         self._check_speed_limit(6)
-        self._check_disturbance(6)
+        self._check_disturbance(self.disturbance, 6)
 
 
 class PlanarContext:

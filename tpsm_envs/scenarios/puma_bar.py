@@ -125,7 +125,7 @@ class PumaBarParams(SupervisorParams):
         if self.L_bar > span:
             raise ConfigurationError("L_bar", f"{self.L_bar} m is longer than the arms can reach ({span:.3f} m)")
         self._check_speed_limit(12)
-        self._check_disturbance(12)
+        self._check_disturbance(self.disturbance, 12)
 
     @property
     def q0(self) -> NDArray[np.float64]:
