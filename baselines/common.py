@@ -29,6 +29,7 @@ __all__ = [
     "BaselinesError",
     "EpisodeCost",
     "action_mode_from_dim",
+    "bar_env",
     "cli_guard",
     "env_class",
     "load_yaml",
@@ -81,6 +82,11 @@ def short_name(env_id: str) -> str:
     """``"planar"`` or ``"puma"`` for an environment id or short name."""
     full = resolve_env_id(env_id)
     return next(k for k, v in ENV_IDS.items() if v == full)
+
+
+def bar_env(env: gym.Env) -> BarCarryEnv:
+    """The bar-carrying environment under any wrappers (``env.unwrapped``, typed)."""
+    return cast(BarCarryEnv, env.unwrapped)
 
 
 def env_class(env_id: str) -> type[BarCarryEnv]:

@@ -48,6 +48,7 @@ from baselines.common import (
     ACTION_MODES,
     BaselinesError,
     action_mode_from_dim,
+    bar_env,
     cli_guard,
     make_env,
     parse_assignments,
@@ -55,7 +56,6 @@ from baselines.common import (
 )
 from baselines.policies import Policy, SB3Policy, load_policy
 from tpsm_envs._paths import check_output_dir
-from tpsm_envs.envs.base import BarCarryEnv
 
 __all__ = [
     "METRICS",
@@ -105,7 +105,7 @@ METRICS: tuple[Metric, ...] = (
 
 def _angular_mask(env: gym.Env) -> np.ndarray:
     """Which entries of the coordination vector are angles, shape (k,) bool."""
-    return np.asarray(cast(BarCarryEnv, env.unwrapped).scenario.supervisor.tracking.angular, dtype=bool)
+    return np.asarray(bar_env(env).scenario.supervisor.tracking.angular, dtype=bool)
 
 
 def run_episode(
@@ -221,7 +221,7 @@ def evaluate_policy(
     if space is not None and space.shape != env.action_space.shape:
         raise BaselinesError(
             f"the policy acts with shape {space.shape}, the environment (action_mode "
-            f"{cast(BarCarryEnv, env.unwrapped).action_mode!r}) with shape {env.action_space.shape}"
+            f"{bar_env(env).action_mode!r}) with shape {env.action_space.shape}"
         )
     space = getattr(policy, "observation_space", None)
     if space is not None and space.shape != env.observation_space.shape:
@@ -362,17 +362,19 @@ def evaluate(
         raise BaselinesError(f"seeds must be distinct, got {seeds}")
     if max_episode_steps is not None and max_episode_steps < 1:
         raise BaselinesError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
-    spec = policy if isinstance(policy, (str, Path)) else None
-    loaded: Policy | None = None if isinstance(policy, (str, Path)) else policy
-    if spec is not None:
-        spec = str(spec)
-        if spec not in ("analytic", "random"):
-            model = cast(SB3Policy, load_policy(spec))  # a model file
-            trained_on = model.metadata.get("env")
-            if trained_on and trained_on != env_id:
-                raise BaselinesError(f"{spec} was trained on {trained_on}, not {env_id}")
-            _warn_if_not_as_trained(spec, env_id, model.metadata, env_kwargs, max_episode_steps)
-            loaded = model
+    spec: str | None
+    loaded: Policy | None
+    if isinstance(policy, (str, Path)):
+        spec, loaded = str(policy), None
+    else:
+        spec, loaded = None, policy
+    if spec is not None and spec not in ("analytic", "random"):
+        model = cast(SB3Policy, load_policy(spec))  # a model file
+        trained_on = model.metadata.get("env")
+        if trained_on and trained_on != env_id:
+            raise BaselinesError(f"{spec} was trained on {trained_on}, not {env_id}")
+        _warn_if_not_as_trained(spec, env_id, model.metadata, env_kwargs, max_episode_steps)
+        loaded = model
     if action_mode is None:
         space = getattr(loaded, "action_space", None)
         if isinstance(loaded, SB3Policy):
@@ -434,7 +436,7 @@ def evaluate(
     per_seed = {str(s): aggregate([r for r in records if r["seed"] == s]) for s in seeds}
     return {
         "env": env_id,
-        "policy": str(spec) if spec is not None else repr(policy),
+        "policy": spec if spec is not None else repr(policy),
         "policy_type": _policy_type(loaded),
         "action_mode": action_mode,
         "seeds": seeds,

@@ -30,8 +30,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from baselines.common import ACTION_MODES, BaselinesError, action_mode_from_dim
-from tpsm_envs.envs.base import BarCarryEnv
+from baselines.common import ACTION_MODES, BaselinesError, action_mode_from_dim, bar_env
 
 if TYPE_CHECKING:  # the rl extra
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -56,11 +55,6 @@ _ALGO_KEYS = {
     "td3": ("policy_delay", "target_noise_clip"),
     "sac": ("target_entropy", "ent_coef"),
 }
-
-
-def _action_mode(env: gym.Env) -> str:
-    """The ``action_mode`` of a (wrapped) bar-carrying environment."""
-    return cast(BarCarryEnv, env.unwrapped).action_mode
 
 
 @runtime_checkable
@@ -147,7 +141,7 @@ class AnalyticPolicy(_BoxPolicy):
     @classmethod
     def from_env(cls, env: gym.Env) -> AnalyticPolicy:
         """The analytic policy for an environment (its action space and ``action_mode``)."""
-        return cls(cast(spaces.Box, env.action_space), _action_mode(env), env.observation_space)
+        return cls(cast(spaces.Box, env.action_space), bar_env(env).action_mode, env.observation_space)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """The neutral action, shape (a,) for one observation or (B, a) for a batch of B.
@@ -353,7 +347,7 @@ def load_policy(spec: str | Path, env: gym.Env | None = None, *, seed: int | Non
         raise BaselinesError(f"cannot load {algo.upper()} model {path}: {exc}") from None
     policy = SB3Policy(model=model, algo=algo, path=path, metadata=read_sidecar(path))
     if env is not None and policy.action_space.shape != env.action_space.shape:
-        mode = _action_mode(env)
+        mode = bar_env(env).action_mode
         raise BaselinesError(
             f"{path} acts with shape {policy.action_space.shape} but the environment's action_mode {mode!r} "
             f"has shape {env.action_space.shape}; pass the action mode the model was trained in"

@@ -891,11 +891,15 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return subsets
 
     # -------------------------------------------------------------- render
-    def _geometry(self) -> dict:
-        """Drawable geometry at the engine's configuration."""
+    def _geometry_function(self) -> Callable[..., dict]:
+        """The scenario's ``geometry`` (the paper's scenarios have one)."""
         geometry = self._scenario.geometry
         assert geometry is not None, "the paper's scenarios have a geometry"
-        return geometry(self._engine.q)
+        return geometry
+
+    def _geometry(self) -> dict:
+        """Drawable geometry at the engine's configuration."""
+        return self._geometry_function()(self._engine.q)
 
     def render(self):
         """The scene (Fig. 6 / Fig. 10): uint8 (height, width, 3) in ``"rgb_array"`` mode, None in ``"human"``."""

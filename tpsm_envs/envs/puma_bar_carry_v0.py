@@ -284,6 +284,4 @@ class PumaBarCarryEnv(BarCarryEnv):
         out[0], out[1], out[2], out[3] = c0 + t * v0, c1 + t * v1, c2 + t * v2, radius
 
     def _geometry(self) -> dict:
-        geometry = self._scenario.geometry
-        assert geometry is not None, "the paper's scenarios have a geometry"
-        return geometry(self._engine.q, self._engine.t)
+        return self._geometry_function()(self._engine.q, self._engine.t)
