@@ -54,7 +54,7 @@ def test_an_error_is_not_copied_into_a_subclass():
 
 @pytest.mark.filterwarnings("ignore::UserWarning:gymnasium.vector.async_vector_env")
 def test_an_async_vector_env_raises_the_workers_configuration_error():
-    envs = gym.vector.AsyncVectorEnv([lambda: make(PLANAR) for _ in range(2)])
+    envs = gym.vector.AsyncVectorEnv([lambda: make(PLANAR) for _ in range(2)], context="spawn")
     try:
         envs.reset(seed=0)
         with pytest.raises(ConfigurationError, match=r"^options: unknown reset option 'bogus'") as err:

@@ -562,13 +562,15 @@ def test_simulate_takes_a_scenario_name_and_checks_its_arguments():
 
 def test_scenarios_go_to_a_process_pool_and_their_trajectories_come_back():
     """``pool.map(simulate, scenarios)``: a built scenario pickles (it held closures, which
-    failed with "Can't pickle local object 'build_planar.<locals>.context'")."""
+    failed with "Can't pickle local object 'build_planar.<locals>.context'"). The workers are
+    started by ``spawn`` (macOS's and Windows' default), so the function is pickled too."""
+    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
     from functools import partial
 
     jobs = [scenarios.make("planar", theta_max=0.12), scenarios.make("puma", obstacle_center=(0.0, 0.9, 0.2))]
     run = partial(tpsm_envs.simulate, duration=0.01, engine="reference", progress=False)
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
         remote = list(pool.map(run, jobs))
     for sc, tr in zip(jobs, remote, strict=True):
         here = run(sc)

@@ -29,7 +29,8 @@ Pinned (each of these could be changed without an earlier test failing):
     processes finish in, the verdict's every condition, the counts
     per setting and per mode, the stop counts at their boundaries, the flagged episodes
     outside ``beyond_eq20`` first and without tracebacks, strict JSON, and ``format_report``'s
-    verdict and columns.
+    verdict and columns;
+  * real episodes in two worker processes started by ``spawn`` report what one process does.
 
 * :mod:`tpsm_envs.engine` (reference engine): every :class:`~tpsm_envs.engine.StepSummary` field
   against the recorded ticks (the wall system of tests/helpers.py and the planar task with its
@@ -676,6 +677,45 @@ def test_results_with_several_workers_come_back_in_episode_order(monkeypatch):
     want = [(s.env_id, s.episode) for s in specs if (ENV_ALIASES_BY_ID[s.env_id], s.episode) in flagged]
     assert [(f["spec"]["env_id"], f["spec"]["episode"]) for f in report["flagged"]] == want
     assert report["totals"]["all"]["episodes"] == len(specs)
+
+
+def test_worker_processes_give_the_single_process_report(monkeypatch):
+    """``jobs=2`` in real worker processes started by ``spawn`` (macOS's and Windows' default;
+    Python 3.14's forkserver also pickles everything it sends): the report equals ``jobs=1``'s
+    but for the clocks, so a chunk's specs, config and results pickle and come back whole."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+
+    def counts(report):
+        def drop_seconds(summary):
+            return {k: v for k, v in summary.items() if k != "seconds"}
+
+        return (
+            {k: drop_seconds(v) for k, v in report["totals"].items()},
+            [drop_seconds(v) for v in report["by_setting"]],
+            [drop_seconds(v) for v in report["by_mode"]],
+            [{k: v for k, v in f.items() if k != "seconds"} for f in report["flagged"]],
+        )
+
+    config = StressConfig(
+        env_ids=("planar", "puma"),
+        episodes=4,
+        modes=("speed", "reference"),
+        policies=("random",),
+        disturbances=("none", "beyond_eq20"),
+        max_steps=3,
+        backend="reference",
+    )
+    single = run_stress(config, progress=False)
+    monkeypatch.setattr(
+        stress, "ProcessPoolExecutor", partial(ProcessPoolExecutor, mp_context=multiprocessing.get_context("spawn"))
+    )
+    pooled = run_stress(dataclasses.replace(config, jobs=2), progress=False)
+    assert single["totals"]["all"]["episodes"] == pooled["totals"]["all"]["episodes"] == 8
+    assert single["totals"]["all"]["steps"] == 8 * 3
+    assert counts(pooled) == counts(single)
+    assert pooled["passed"] == single["passed"]
 
 
 # Episode 0 is (speed, random, none), episode 4 is (speed, random, beyond_eq20) in the fake config.
