@@ -230,6 +230,8 @@ def test_the_oldest_versions_ci_runs_are_the_lower_bounds_pyproject_gives():
     commands = [c for c in commands if c]
     assert any(c.startswith('"$python310" -m venv') for c in commands)
     assert 'python -m pip install --quiet -c .ci/oldest.txt -e ".[dev]"' in commands
-    assert sum(c.endswith("python -m pytest -q") for c in commands) == 2
+    # and on Python 3.13 with the newest releases (the main stage runs the development Python)
+    assert any(c.startswith('"$python313" -m venv') for c in commands)
+    assert sum(c.endswith("python -m pytest -q") for c in commands) == 3
     # and lints and type-checks the tree first (mypy with pyproject.toml's setup)
     assert {"ruff check .", "mypy"} <= set(commands)
