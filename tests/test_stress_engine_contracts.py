@@ -30,7 +30,7 @@ Pinned (each of these could be changed without an earlier test failing):
     per setting and per mode, the stop counts at their boundaries, the flagged episodes
     outside ``beyond_eq20`` first and without tracebacks, strict JSON, and ``format_report``'s
     verdict and columns;
-  * real episodes in two worker processes started by ``spawn`` report what one process does.
+  * real episodes in two worker processes (started by ``spawn``) report what one process does.
 
 * :mod:`tpsm_envs.engine` (reference engine): every :class:`~tpsm_envs.engine.StepSummary` field
   against the recorded ticks (the wall system of tests/helpers.py and the planar task with its
@@ -645,8 +645,8 @@ def test_results_with_several_workers_come_back_in_episode_order(monkeypatch):
     from concurrent.futures import Future
 
     class InlinePool:
-        def __init__(self, max_workers):
-            assert max_workers == 2
+        def __init__(self, max_workers, mp_context):
+            assert max_workers == 2 and mp_context.get_start_method() == "spawn"
 
         def __enter__(self):
             return self
@@ -679,13 +679,10 @@ def test_results_with_several_workers_come_back_in_episode_order(monkeypatch):
     assert report["totals"]["all"]["episodes"] == len(specs)
 
 
-def test_worker_processes_give_the_single_process_report(monkeypatch):
-    """``jobs=2`` in real worker processes started by ``spawn`` (macOS's and Windows' default;
-    Python 3.14's forkserver also pickles everything it sends): the report equals ``jobs=1``'s
-    but for the clocks, so a chunk's specs, config and results pickle and come back whole."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    from functools import partial
+def test_worker_processes_give_the_single_process_report():
+    """``jobs=2`` in real worker processes (started by ``spawn`` on every platform): the report
+    equals ``jobs=1``'s but for the clocks, so a chunk's specs, config and results pickle and
+    come back whole."""
 
     def counts(report):
         def drop_seconds(summary):
@@ -708,9 +705,6 @@ def test_worker_processes_give_the_single_process_report(monkeypatch):
         backend="reference",
     )
     single = run_stress(config, progress=False)
-    monkeypatch.setattr(
-        stress, "ProcessPoolExecutor", partial(ProcessPoolExecutor, mp_context=multiprocessing.get_context("spawn"))
-    )
     pooled = run_stress(dataclasses.replace(config, jobs=2), progress=False)
     assert single["totals"]["all"]["episodes"] == pooled["totals"]["all"]["episodes"] == 8
     assert single["totals"]["all"]["steps"] == 8 * 3

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
 import os
 import platform
 import time
@@ -118,7 +119,7 @@ class StressConfig:
         bounded_amplitude: ``d_c`` amplitude of the ``"bounded"`` setting [rad/s^2].
         beyond_amplitude: ``d_c`` amplitude of the ``"beyond_eq20"`` setting [rad/s^2].
         stop_seconds: Longest simulated brake after a safe stop [s].
-        jobs: Worker processes (1: run in this process).
+        jobs: Worker processes (1: run in this process), started by ``spawn``.
         scenario_overrides: Scenario fields set in every environment
             (``scenario_overrides`` of :class:`~tpsm_envs.envs.base.BarCarryEnv`),
             e.g. ``{"qdot_max": None}`` to run without the joint-speed limits.
@@ -856,7 +857,10 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
     else:
         chunk = max(1, min(20, len(specs) // (4 * config.jobs) or 1))
         chunks = [specs[i : i + chunk] for i in range(0, len(specs), chunk)]
-        with ProcessPoolExecutor(max_workers=config.jobs) as pool:
+        # Workers started by spawn on every platform: fork from this process, which runs
+        # threads (tqdm's monitor, the BLAS pool), can deadlock, and Python 3.12+ warns of it.
+        spawn = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=config.jobs, mp_context=spawn) as pool:
             futures = [pool.submit(_run_chunk, c, config) for c in chunks]
             for f in as_completed(futures):
                 out = f.result()
