@@ -205,6 +205,24 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"tpsm {tpsm_envs.__version__}"
 
 
+def test_python_dash_m_tpsm_envs_is_the_tpsm_command(tmp_path):
+    """``python -m tpsm_envs`` (where the scripts directory is not on PATH) runs ``tpsm``: its
+    version, and its exit status and one-line error on a bad argument."""
+    import subprocess
+    import sys
+
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "tpsm_envs", *args], capture_output=True, text=True, timeout=120, cwd=tmp_path
+        )
+
+    proc = run("--version")
+    assert proc.returncode == 0 and proc.stdout.strip() == f"tpsm {tpsm_envs.__version__}"
+    proc = run("reproduce", "planar", "--quiet", "--out", "")
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "tpsm: error: --out: is empty: give a folder (e.g. results)"
+
+
 # ------------------------------------------------------- without the rl extra
 _HIDE_RL = (
     "import sys\n"
