@@ -30,7 +30,7 @@ Pinned (each of these could be changed without an earlier test failing):
     per setting and per mode, the stop counts at their boundaries, the flagged episodes
     outside ``beyond_eq20`` first and without tracebacks, strict JSON, and ``format_report``'s
     verdict and columns;
-  * real episodes in two worker processes (started by ``spawn``) report what one process does.
+  * real episodes in two worker processes (forkserver or spawn, not fork) report what one process does.
 
 * :mod:`tpsm_envs.engine` (reference engine): every :class:`~tpsm_envs.engine.StepSummary` field
   against the recorded ticks (the wall system of tests/helpers.py and the planar task with its
@@ -55,6 +55,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import multiprocessing
 from pathlib import Path
 
 import gymnasium as gym
@@ -646,7 +647,7 @@ def test_results_with_several_workers_come_back_in_episode_order(monkeypatch):
 
     class InlinePool:
         def __init__(self, max_workers, mp_context):
-            assert max_workers == 2 and mp_context.get_start_method() == "spawn"
+            assert max_workers == 2 and mp_context.get_start_method() in {"forkserver", "spawn"}
 
         def __enter__(self):
             return self
@@ -680,9 +681,12 @@ def test_results_with_several_workers_come_back_in_episode_order(monkeypatch):
 
 
 def test_worker_processes_give_the_single_process_report():
-    """``jobs=2`` in real worker processes (started by ``spawn`` on every platform): the report
-    equals ``jobs=1``'s but for the clocks, so a chunk's specs, config and results pickle and
-    come back whole."""
+    """``jobs=2`` in real worker processes, not forked (forkserver where the platform has it,
+    else spawn, as stable-baselines3's SubprocVecEnv): the report equals ``jobs=1``'s but for
+    the clocks."""
+    assert stress.worker_context().get_start_method() == (
+        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    )
 
     def counts(report):
         def drop_seconds(summary):

@@ -119,7 +119,8 @@ class StressConfig:
         bounded_amplitude: ``d_c`` amplitude of the ``"bounded"`` setting [rad/s^2].
         beyond_amplitude: ``d_c`` amplitude of the ``"beyond_eq20"`` setting [rad/s^2].
         stop_seconds: Longest simulated brake after a safe stop [s].
-        jobs: Worker processes (1: run in this process), started by ``spawn``.
+        jobs: Worker processes (1: run in this process), started as
+            :func:`worker_context` says.
         scenario_overrides: Scenario fields set in every environment
             (``scenario_overrides`` of :class:`~tpsm_envs.envs.base.BarCarryEnv`),
             e.g. ``{"qdot_max": None}`` to run without the joint-speed limits.
@@ -811,6 +812,19 @@ def _machine() -> dict[str, Any]:
     }
 
 
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The multiprocessing context of ``run_stress``'s workers: forkserver where the
+    platform has it, else spawn (stable-baselines3's ``SubprocVecEnv`` chooses the same).
+
+    Not fork: the harness runs threads (tqdm's monitor, the BLAS pool), and a fork of a
+    threaded process can deadlock (Python 3.12+ warns of it). Each worker imports the
+    package and loads the compiled kernels from their cache when it starts, which costs
+    about a second (and a compilation where no cache can be written, ``tpsm cache``).
+    """
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    return multiprocessing.get_context(method)
+
+
 def run_stress(config: StressConfig, progress: bool = True, command: str = "") -> dict[str, Any]:
     """Run every episode of ``config`` and summarise.
 
@@ -830,6 +844,10 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
         exception, a NaN, an observation outside its space, an unreported
         excursion or an unstopped one beyond the limit, and every excursion
         happened under the ``"beyond_eq20"`` disturbance.
+
+    With ``config.jobs > 1`` the workers are started as :func:`worker_context` says, so
+    a script that calls this must do so under ``if __name__ == "__main__":``, as for
+    any multiprocessing start but fork (the ``tpsm stress`` command does).
 
     Raises:
         ConfigurationError: A scenario override is unknown or invalid, or the default
@@ -857,10 +875,7 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
     else:
         chunk = max(1, min(20, len(specs) // (4 * config.jobs) or 1))
         chunks = [specs[i : i + chunk] for i in range(0, len(specs), chunk)]
-        # Workers started by spawn on every platform: fork from this process, which runs
-        # threads (tqdm's monitor, the BLAS pool), can deadlock, and Python 3.12+ warns of it.
-        spawn = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=config.jobs, mp_context=spawn) as pool:
+        with ProcessPoolExecutor(max_workers=config.jobs, mp_context=worker_context()) as pool:
             futures = [pool.submit(_run_chunk, c, config) for c in chunks]
             for f in as_completed(futures):
                 out = f.result()
