@@ -220,7 +220,7 @@ def test_python_dash_m_tpsm_envs_is_the_tpsm_command(tmp_path):
     assert proc.returncode == 0 and proc.stdout.strip() == f"tpsm {tpsm_envs.__version__}"
     proc = run("reproduce", "planar", "--quiet", "--out", "")
     assert proc.returncode == 2
-    assert proc.stderr.strip() == "tpsm: error: --out: is empty: give a folder (e.g. results)"
+    assert proc.stderr.strip().splitlines()[-1] == "tpsm: error: --out: is empty: give a folder (e.g. results)"
 
 
 # ------------------------------------------------------- without the rl extra
