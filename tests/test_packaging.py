@@ -228,10 +228,13 @@ def test_the_oldest_versions_ci_runs_are_the_lower_bounds_pyproject_gives():
     # .ci/run installs with these pins on Python 3.10 and runs the README's test command there too.
     commands = [line.split("#", 1)[0].strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     commands = [c for c in commands if c]
-    assert any(c.startswith('"$python310" -m venv') for c in commands)
-    assert 'python -m pip install --quiet -c .ci/oldest.txt -e ".[dev]"' in commands
+    # (run_suite: a fresh venv of the given Python, the dev extra with the extra pip arguments,
+    # then the README's test command)
+    assert 'python -m pip install --quiet "$@" -e ".[dev]"' in commands
+    assert 'run_suite "$python310" .venv-oldest "oldest supported versions" -c .ci/oldest.txt' in commands
     # and on Python 3.13 with the newest releases (the main stage runs the development Python)
-    assert any(c.startswith('"$python313" -m venv') for c in commands)
-    assert sum(c.endswith("python -m pytest -q") for c in commands) == 3
+    assert 'run_suite "$python313" .venv-newest "newest releases"' in commands
+    assert '"$python" -m venv "$venv"' in commands
+    assert sum(c.endswith("python -m pytest -q") for c in commands) == 2  # the main stage's and run_suite's
     # and lints and type-checks the tree first (mypy with pyproject.toml's setup)
     assert {"ruff check .", "mypy"} <= set(commands)
