@@ -11,6 +11,7 @@ import runpy
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
@@ -97,3 +98,93 @@ def test_planar_roundoff_study_reports_every_setting(tmp_path, monkeypatch, caps
             assert s["safe_stops"] == {} and s["finished"] == 3
             assert 6.2 < s["t_end_range"][0] <= s["t_end_range"][1] < 6.3
     assert "starts of the paper's 3R run" in capsys.readouterr().out
+
+
+def _random_levels(rng, n=6, rows=(2, 3, 6)):
+    return [(rng.standard_normal((m, n)), rng.standard_normal(m)) for m in rows]
+
+
+@pytest.mark.parametrize("scheme", ["smin", "smin-all", "filter"])
+def test_damping_schemes_reduce_to_the_constant_damping_at_their_limits(scheme):
+    """benchmarks/puma_damping_schemes.py swaps eq. (13)'s solve for a variable damping:
+    with eps far above every singular value it damps by lambda_max everywhere, with
+    eps = 0 not at all, and in between by less than lambda_max. Level 1 keeps its own."""
+    from tpsm_envs.supervisor import priority_solve
+
+    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
+    solve = mod["variable_solve"]
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        levels = _random_levels(rng)
+        x = solve(levels, (0.001, 0.01, 0.01), 1e-8, scheme, 0.3, 1e9).x
+        assert np.allclose(x, priority_solve(levels, (0.001, 0.3, 0.3), 1e-8).x, rtol=1e-9, atol=1e-12)
+        x = solve(levels, (0.001, 0.01, 0.01), 1e-8, scheme, 0.3, 0.0).x
+        assert np.allclose(x, priority_solve(levels, (0.001, 0.0, 0.0), 1e-8).x, rtol=1e-9, atol=1e-12)
+    # eps between the singular values: the damping acts, but below lambda_max.
+    levels = _random_levels(rng)
+    mid = solve(levels, (0.001,), 1e-8, scheme, 0.3, 1.0).x
+    for lam in (0.0, 0.3):
+        assert not np.allclose(mid, priority_solve(levels, (0.001, lam, lam), 1e-8).x)
+    with pytest.raises(ValueError, match="scheme"):
+        solve(levels, (0.001,), 1e-8, "nakamura", 0.3, 1.0)
+
+
+def test_damping_schemes_study_runs_and_restores_the_engine(tmp_path, monkeypatch, capsys):
+    """Two short rows of the study through its command line; afterwards the reference
+    engine solves with the package's priority_solve again, also after an error."""
+    import tpsm_envs.supervisor.core as core
+
+    original = core.priority_solve
+    out = tmp_path / "rows.json"
+    _run("puma_damping_schemes.py", ["--limit", "2", "--duration", "0.2", "--quiet", "--out", str(out)], monkeypatch)
+    rows = json.loads(out.read_text())
+    assert [(r["scheme"], r["lambda_max"], r["eps"]) for r in rows] == [("smin", 0.1, 0.03), ("smin", 0.1, 0.05)]
+    for r in rows:
+        assert r["of"] == 15 and r["passed"] + len(r["failed"]) == 15
+        assert 0.0 < r["max_abs_qdot_B"] < 1.0  # the free motion of the first 0.2 s
+    assert "| smin | 0.1 | 0.03 |" in capsys.readouterr().out
+    assert core.priority_solve is original
+    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
+    with pytest.raises(RuntimeError), mod["damping_scheme"]("smin", 0.1, 0.05):
+        assert core.priority_solve is not original
+        raise RuntimeError
+    assert core.priority_solve is original
+
+
+def _committed_damping_rows():
+    return json.loads((BENCH / "results" / "puma_damping.json").read_text())
+
+
+def test_committed_damping_study_is_the_grid_and_says_what_the_docs_say():
+    """benchmarks/results/puma_damping.json, which docs/reproduction.md quotes: one row per
+    run of the grid; none passes all fifteen checks; each with max |qdot_B| < 2 rad/s
+    misses an active-interval check."""
+    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
+    rows = _committed_damping_rows()
+    assert [(r["scheme"], r["lambda_max"], r["eps"]) for r in rows] == [tuple(g) for g in mod["GRID"]]
+    assert max(r["passed"] for r in rows) == 14
+    under = [r for r in rows if r["max_abs_qdot_B"] < 2.0]
+    assert len(under) == 35
+    for r in under:
+        assert {"collision constraints active", "bar_tilt constraints active"} & set(r["failed"]), r
+    tilt_met = [r for r in under if "bar_tilt constraints active" not in r["failed"]]
+    assert len(tilt_met) == 6
+    assert 7.82 < min(r["collision"][-1][1] for r in tilt_met) <= max(r["collision"][-1][1] for r in tilt_met) < 8.0
+
+
+@pytest.mark.slow
+def test_closest_variable_damping_run_still_misses_the_bar_tilt_onset():
+    """The run docs/reproduction.md calls the closest (s_min over every singular value,
+    lambda_max = 0.1, eps = 0.04), rerun on the reference engine (~50 s): robot B stays
+    under 2 rad/s but the bar-tilt constraint becomes active 0.25 s after the paper's
+    4.4 s, as the committed row says."""
+    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
+    row = mod["run"](("smin-all", 0.1, 0.04))
+    (committed,) = [
+        r for r in _committed_damping_rows() if (r["scheme"], r["lambda_max"], r["eps"]) == ("smin-all", 0.1, 0.04)
+    ]
+    assert row["failed"] == committed["failed"] == ["bar_tilt constraints active"]
+    assert row["max_abs_qdot_B"] == pytest.approx(committed["max_abs_qdot_B"], abs=0.005)
+    assert row["max_abs_qdot_B"] < 2.0
+    assert row["bar_tilt"][0][0] == pytest.approx(4.65, abs=0.02)
+    assert row["collision"][-1][1] == pytest.approx(8.22, abs=0.02)
