@@ -14,18 +14,24 @@ constant lambda_1 = 0.001) and scores each run with the report's headline checks
   above the rank tolerance (``smin``), or over every singular value of the product
   (``smin-all``: 0 whenever level 1 leaves level 2 fewer than six directions, so the
   damping is then lambda_max);
-* ``filter``: each direction damped by its own singular value s, ``lambda^2 =
-  lambda_max^2 (1 - (s / eps)^2)`` for s < eps, else 0 (numerical filtering).
+* ``selective``: each direction damped by its own singular value s, ``lambda^2 =
+  lambda_max^2 (1 - (s / eps)^2)`` for s < eps, else 0. Numerical filtering as the
+  literature usually gives it damps the smallest singular value's direction only; this
+  is its per-direction form.
+
+Only level 2 is affected in this run: levels 1 and 2 have at least twelve rows on the
+twelve joints, so nothing is left to level 3 (N2 = 0). The safe stop's brake, which
+never acts in these runs, would be solved the same way.
 
 The schemes are not part of the package: this script swaps the reference engine's
 ``priority_solve`` for :func:`variable_solve` while a run lasts, so it runs on the
-NumPy reference engine only, about 50 s per run.
+NumPy reference engine only, 35-50 s per run on the project's 2-core VM.
 
 Usage::
 
-    python benchmarks/puma_damping_schemes.py                # 67 runs, ~55 min on one core
+    python benchmarks/puma_damping_schemes.py                # 67 runs, ~45 min on one core
     python benchmarks/puma_damping_schemes.py --jobs 2       # the same on two cores
-    python benchmarks/puma_damping_schemes.py --out rows.json
+    python benchmarks/puma_damping_schemes.py --out rows.json    # the rows and the machine, as JSON
 
 Prints a Markdown table (one row per run), then the rows with max |qdot_B| < 2 rad/s.
 """
@@ -36,6 +42,7 @@ import argparse
 import contextlib
 import json
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -49,9 +56,11 @@ from tpsm_envs.scenarios import make
 from tpsm_envs.sim import simulate
 from tpsm_envs.supervisor.linalg import PrioritySolution
 
-SCHEMES = ("smin", "smin-all", "filter")
+SCHEMES = ("smin", "smin-all", "selective")
 
-#: The runs of the study: (scheme, lambda_max, eps).
+#: The runs of the study: (scheme, lambda_max, eps). A coarse grid of each scheme and a
+#: finer one of ``smin-all``, the only scheme with runs near every check (rows of 14 of
+#: 15 both above and below 2 rad/s).
 GRID: tuple[tuple[str, float, float], ...] = (
     *(("smin", lm, e) for lm in (0.1, 0.15, 0.2, 0.3) for e in (0.03, 0.05, 0.07, 0.1)),
     *(
@@ -59,7 +68,7 @@ GRID: tuple[tuple[str, float, float], ...] = (
         for lm in (0.1, 0.15, 0.18, 0.2, 0.22, 0.25)
         for e in (0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.1)
     ),
-    *(("filter", lm, e) for lm in (0.1, 0.2, 0.3) for e in (0.03, 0.05, 0.1)),
+    *(("selective", lm, e) for lm in (0.1, 0.2, 0.3) for e in (0.03, 0.05, 0.1)),
 )
 
 
@@ -106,7 +115,7 @@ def variable_solve(
             sk = s[keep]
             if i == 0:
                 lam2 = np.full_like(sk, lam1 * lam1)
-            elif scheme == "filter":
+            elif scheme == "selective":
                 lam2 = lambda_max**2 * np.clip(1.0 - (sk / eps) ** 2, 0.0, None) if eps > 0 else np.zeros_like(sk)
             else:
                 smin = float(s.min()) if scheme == "smin-all" else float(sk.min(initial=np.inf))
@@ -142,7 +151,7 @@ def run(spec: tuple[str, float, float], duration: float | None = None) -> dict[s
     scheme, lambda_max, eps = spec
     sc = make("puma")
     with damping_scheme(scheme, lambda_max, eps):
-        tr = simulate(sc, duration=duration or DEFAULT_DURATION["puma"], engine="reference")
+        tr = simulate(sc, duration=DEFAULT_DURATION["puma"] if duration is None else duration, engine="reference")
     m = metrics(tr)
     results = checks(m, sc.band_limit)
     t, e = np.asarray(tr.t), np.asarray(tr.e)
@@ -194,7 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.limit is not None and args.limit < 1:
+        ap.error(f"--limit must be >= 1, got {args.limit}")
+    if args.duration is not None and not args.duration > 0:
+        ap.error(f"--duration must be > 0 s, got {args.duration}")
     specs = list(GRID[: args.limit] if args.limit else GRID)
+    start = time.perf_counter()
     from functools import partial
 
     from tqdm.auto import tqdm
@@ -225,7 +239,17 @@ def main(argv: list[str] | None = None) -> int:
     if under:
         print(table(under))
     if args.out is not None:
-        args.out.write_text(json.dumps(rows, indent=1))
+        from tpsm_envs.stress import _machine
+
+        report = {
+            "machine": _machine(),
+            "command": " ".join(
+                ["python", "benchmarks/puma_damping_schemes.py", *(sys.argv[1:] if argv is None else argv)]
+            ),
+            "seconds": round(time.perf_counter() - start, 1),
+            "rows": rows,
+        }
+        args.out.write_text(json.dumps(report, indent=1))
     return 0
 
 

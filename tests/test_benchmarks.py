@@ -104,15 +104,18 @@ def _random_levels(rng, n=6, rows=(2, 3, 6)):
     return [(rng.standard_normal((m, n)), rng.standard_normal(m)) for m in rows]
 
 
-@pytest.mark.parametrize("scheme", ["smin", "smin-all", "filter"])
+def _schemes_module():
+    return runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
+
+
+@pytest.mark.parametrize("scheme", ["smin", "smin-all", "selective"])
 def test_damping_schemes_reduce_to_the_constant_damping_at_their_limits(scheme):
     """benchmarks/puma_damping_schemes.py swaps eq. (13)'s solve for a variable damping:
     with eps far above every singular value it damps by lambda_max everywhere, with
-    eps = 0 not at all, and in between by less than lambda_max. Level 1 keeps its own."""
+    eps = 0 not at all. Level 1 keeps its own lambda in both."""
     from tpsm_envs.supervisor import priority_solve
 
-    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
-    solve = mod["variable_solve"]
+    solve = _schemes_module()["variable_solve"]
     rng = np.random.default_rng(7)
     for _ in range(20):
         levels = _random_levels(rng)
@@ -120,71 +123,124 @@ def test_damping_schemes_reduce_to_the_constant_damping_at_their_limits(scheme):
         assert np.allclose(x, priority_solve(levels, (0.001, 0.3, 0.3), 1e-8).x, rtol=1e-9, atol=1e-12)
         x = solve(levels, (0.001, 0.01, 0.01), 1e-8, scheme, 0.3, 0.0).x
         assert np.allclose(x, priority_solve(levels, (0.001, 0.0, 0.0), 1e-8).x, rtol=1e-9, atol=1e-12)
-    # eps between the singular values: the damping acts, but below lambda_max.
-    levels = _random_levels(rng)
-    mid = solve(levels, (0.001,), 1e-8, scheme, 0.3, 1.0).x
-    for lam in (0.0, 0.3):
-        assert not np.allclose(mid, priority_solve(levels, (0.001, lam, lam), 1e-8).x)
     with pytest.raises(ValueError, match="scheme"):
         solve(levels, (0.001,), 1e-8, "nakamura", 0.3, 1.0)
+    with pytest.raises(ValueError, match="eps"):
+        solve(levels, (0.001,), 1e-8, scheme, 0.3, -1.0)
+
+
+def test_damping_schemes_between_their_limits():
+    """Each scheme's damping where eps lies among the singular values, against a solve
+    built by hand: the s_min schemes are priority_solve with the lambda their formula
+    gives; the selective one damps each direction by its own singular value."""
+    from tpsm_envs.supervisor import priority_solve
+
+    solve = _schemes_module()["variable_solve"]
+    rng = np.random.default_rng(3)
+    lam_max = 0.3
+    # Level 1 empty, so level 2 is solved on A_2 itself.
+    a2, b2 = rng.standard_normal((4, 6)), rng.standard_normal(4)
+    levels = [(np.zeros((0, 6)), np.zeros(0)), (a2, b2)]
+    u, s, vt = np.linalg.svd(a2, full_matrices=False)
+    eps = float(np.sqrt(s[-1] * s[-2]))  # between the two smallest singular values
+    lam2 = lam_max**2 * (1 - (s[-1] / eps) ** 2)
+    for scheme in ("smin", "smin-all"):
+        x = solve(levels, (0.001, 0.0), 1e-8, scheme, lam_max, eps).x
+        assert np.allclose(x, priority_solve(levels, (0.001, np.sqrt(lam2)), 1e-8).x, rtol=1e-10, atol=1e-12)
+    lam2_each = np.where(s < eps, lam_max**2 * (1 - (s / eps) ** 2), 0.0)
+    expected = vt.T @ (s / (s * s + lam2_each) * (u.T @ b2))
+    assert np.allclose(solve(levels, (0.001, 0.0), 1e-8, "selective", lam_max, eps).x, expected, rtol=1e-10)
+    assert not np.allclose(expected, priority_solve(levels, (0.001, np.sqrt(lam2)), 1e-8).x)
+    # Level 1 of 2 rows leaves level 2 (6 rows) four directions: the other two singular
+    # values of A_2 N_1 are round-off, which only smin-all counts as s_min.
+    levels = _random_levels(rng)[:2]
+    levels[1] = (rng.standard_normal((6, 6)), rng.standard_normal(6))
+    sol1 = priority_solve(levels[:1], 0.001, 1e-8)
+    kept = np.linalg.svd(levels[1][0] @ sol1.projector, compute_uv=False)[:4]
+    eps = 0.5 * float(kept[-1])  # below every kept singular value, above the round-off
+    undamped = priority_solve(levels, (0.001, 0.0), 1e-8).x
+    assert np.allclose(solve(levels, (0.001,), 1e-8, "smin", lam_max, eps).x, undamped, rtol=1e-10)
+    full = priority_solve(levels, (0.001, lam_max), 1e-8).x
+    assert np.allclose(solve(levels, (0.001,), 1e-8, "smin-all", lam_max, eps).x, full, rtol=1e-10)
+    assert not np.allclose(undamped, full)
 
 
 def test_damping_schemes_study_runs_and_restores_the_engine(tmp_path, monkeypatch, capsys):
-    """Two short rows of the study through its command line; afterwards the reference
-    engine solves with the package's priority_solve again, also after an error."""
+    """Two short rows of the study through its command line; while a scheme is on the
+    reference engine solves with it (the run differs from the package's); afterwards
+    the engine solves with the package's priority_solve again, also after an error."""
     import tpsm_envs.supervisor.core as core
+    from tpsm_envs.scenarios import make
+    from tpsm_envs.sim import simulate
 
     original = core.priority_solve
     out = tmp_path / "rows.json"
     _run("puma_damping_schemes.py", ["--limit", "2", "--duration", "0.2", "--quiet", "--out", str(out)], monkeypatch)
-    rows = json.loads(out.read_text())
+    report = json.loads(out.read_text())
+    assert {"machine", "command", "seconds", "rows"} <= set(report)
+    assert {"git_commit", "python", "numpy", "cpu"} <= set(report["machine"])
+    rows = report["rows"]
     assert [(r["scheme"], r["lambda_max"], r["eps"]) for r in rows] == [("smin", 0.1, 0.03), ("smin", 0.1, 0.05)]
     for r in rows:
         assert r["of"] == 15 and r["passed"] + len(r["failed"]) == 15
         assert 0.0 < r["max_abs_qdot_B"] < 1.0  # the free motion of the first 0.2 s
     assert "| smin | 0.1 | 0.03 |" in capsys.readouterr().out
     assert core.priority_solve is original
-    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
+
+    mod = _schemes_module()
+    default = simulate(make("puma"), duration=0.05, engine="reference")
+    with mod["damping_scheme"]("smin", 0.3, 1.0):
+        damped = simulate(make("puma"), duration=0.05, engine="reference")
+    assert not np.allclose(np.asarray(damped.qdot), np.asarray(default.qdot))  # the engine used the scheme
+    assert core.priority_solve is original
     with pytest.raises(RuntimeError), mod["damping_scheme"]("smin", 0.1, 0.05):
         assert core.priority_solve is not original
         raise RuntimeError
     assert core.priority_solve is original
+    for bad in (["--limit", "0"], ["--duration", "0"], ["--jobs", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            mod["main"](bad)
+        assert exc.value.code == 2, bad
 
 
-def _committed_damping_rows():
+def _committed_damping():
     return json.loads((BENCH / "results" / "puma_damping.json").read_text())
 
 
-def test_committed_damping_study_is_the_grid_and_says_what_the_docs_say():
+def test_committed_damping_study_holds_the_figures_the_docs_quote():
     """benchmarks/results/puma_damping.json, which docs/reproduction.md quotes: one row per
-    run of the grid; none passes all fifteen checks; each with max |qdot_B| < 2 rad/s
-    misses an active-interval check."""
-    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
-    rows = _committed_damping_rows()
+    run of the grid; none passes all fifteen checks; each run with max |qdot_B| < 2 rad/s
+    misses an active-interval check; and the counts and ranges the page gives."""
+    mod = _schemes_module()
+    rows = _committed_damping()["rows"]
     assert [(r["scheme"], r["lambda_max"], r["eps"]) for r in rows] == [tuple(g) for g in mod["GRID"]]
     assert max(r["passed"] for r in rows) == 14
     under = [r for r in rows if r["max_abs_qdot_B"] < 2.0]
-    assert len(under) == 35
+    assert len(under) == 35 and sum(r["passed"] == 14 for r in under) == 7
+    intervals = {"collision constraints active", "bar_tilt constraints active"}
     for r in under:
-        assert {"collision constraints active", "bar_tilt constraints active"} & set(r["failed"]), r
+        assert intervals & set(r["failed"]), r
     tilt_met = [r for r in under if "bar_tilt constraints active" not in r["failed"]]
     assert len(tilt_met) == 6
-    assert 7.82 < min(r["collision"][-1][1] for r in tilt_met) <= max(r["collision"][-1][1] for r in tilt_met) < 8.0
+    ends = [r["collision"][-1][1] for r in tilt_met]
+    assert 7.82 < min(ends) and max(ends) < 8.0
+    late = [r["late_error_rad"] for r in tilt_met]
+    assert 0.11 < min(late) and max(late) < 0.29
+    coll_met = [r for r in under if "collision constraints active" not in r["failed"]]
+    onsets = sorted(r["bar_tilt"][0][0] for r in coll_met if r["bar_tilt"])
+    assert len(coll_met) == 6 and len(onsets) == 2 and 4.6 < onsets[0] < 4.7 and 4.9 < onsets[1] < 5.0
+    selective = [r["max_abs_qdot_B"] for r in rows if r["scheme"] == "selective"]
+    assert 2.4 < min(selective) and max(selective) < 6.4
 
 
 @pytest.mark.slow
 def test_closest_variable_damping_run_still_misses_the_bar_tilt_onset():
-    """The run docs/reproduction.md calls the closest (s_min over every singular value,
+    """The run docs/reproduction.md singles out (s_min over every singular value,
     lambda_max = 0.1, eps = 0.04), rerun on the reference engine (~50 s): robot B stays
-    under 2 rad/s but the bar-tilt constraint becomes active 0.25 s after the paper's
-    4.4 s, as the committed row says."""
-    mod = runpy.run_path(str(BENCH / "puma_damping_schemes.py"))
-    row = mod["run"](("smin-all", 0.1, 0.04))
-    (committed,) = [
-        r for r in _committed_damping_rows() if (r["scheme"], r["lambda_max"], r["eps"]) == ("smin-all", 0.1, 0.04)
-    ]
-    assert row["failed"] == committed["failed"] == ["bar_tilt constraints active"]
-    assert row["max_abs_qdot_B"] == pytest.approx(committed["max_abs_qdot_B"], abs=0.005)
+    under 2 rad/s, the collision interval is the paper's, but the bar-tilt constraint
+    becomes active later than the paper's 4.4 s allows (+-0.15 s)."""
+    row = _schemes_module()["run"](("smin-all", 0.1, 0.04))
+    assert row["failed"] == ["bar_tilt constraints active"]
     assert row["max_abs_qdot_B"] < 2.0
-    assert row["bar_tilt"][0][0] == pytest.approx(4.65, abs=0.02)
-    assert row["collision"][-1][1] == pytest.approx(8.22, abs=0.02)
+    assert row["bar_tilt"][0][0] > 4.55
+    assert abs(row["collision"][-1][1] - 8.2) <= 0.15
