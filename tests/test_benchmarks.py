@@ -217,11 +217,19 @@ def test_committed_damping_study_holds_the_figures_the_docs_quote():
     assert max(r["passed"] for r in rows) == 14
     under = [r for r in rows if r["max_abs_qdot_B"] < 2.0]
     assert len(under) == 35 and sum(r["passed"] == 14 for r in under) == 7
+    assert [sum(r["scheme"] == k for r in rows) for k in mod["SCHEMES"]] == [16, 42, 9]
     intervals = {"collision constraints active", "bar_tilt constraints active"}
     for r in under:
         assert intervals & set(r["failed"]), r
+    fourteen = [r for r in under if r["passed"] == 14]
+    assert {r["scheme"] for r in fourteen} == {"smin-all"}
     tilt_met = [r for r in under if "bar_tilt constraints active" not in r["failed"]]
-    assert len(tilt_met) == 6
+    assert len(tilt_met) == 6 and all(r in fourteen for r in tilt_met)
+    assert {r["lambda_max"] for r in tilt_met} <= {0.18, 0.2, 0.22, 0.25}
+    (closest,) = [r for r in fourteen if r not in tilt_met]
+    assert (closest["lambda_max"], closest["eps"]) == (0.1, 0.04)
+    assert round(closest["max_abs_qdot_B"], 3) == 1.983 and round(closest["late_error_rad"], 3) == 0.024
+    assert round(closest["bar_tilt"][0][0], 2) == 4.65 and round(closest["collision"][-1][1], 2) == 8.22
     ends = [r["collision"][-1][1] for r in tilt_met]
     assert 7.82 < min(ends) and max(ends) < 8.0
     late = [r["late_error_rad"] for r in tilt_met]
