@@ -4,8 +4,8 @@ Not a speed benchmark: a study behind docs/reproduction.md ("Why max |qdot_B| is
 above 2 rad/s"). Section 4.1.1 says the damping "can be a small constant [30] or other
 more sophisticated proposals in the literature can also be considered [31, 32]". The
 package damps with a constant per level (eq. 14). This runs the Section 8 experiment
-with two of the classical variable schemes at levels 2 and 3 instead (level 1 keeps its
-constant lambda_1 = 0.001) and scores each run with the report's headline checks
+with variable schemes at levels 2 and 3 instead (level 1 keeps its constant lambda_1 =
+0.001) and scores each run with the report's headline checks
 (:func:`tpsm_envs.reproduce.checks`):
 
 * ``smin``: one lambda for the level from the smallest singular value s_min of
