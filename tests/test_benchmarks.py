@@ -241,6 +241,36 @@ def test_committed_damping_study_holds_the_figures_the_docs_quote():
     assert 2.4 < min(selective) and max(selective) < 6.4
 
 
+def _qdot_b_section() -> str:
+    text = (BENCH.parent / "docs" / "reproduction.md").read_text()
+    return text.split("### Why max |qdot_B| is above 2 rad/s", 1)[1].split("\n## ", 1)[0]
+
+
+def _summary_row(section: str, start: str) -> list[str]:
+    (line,) = [ln for ln in section.splitlines() if ln.startswith(f"| {start}")]
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_qdot_b_summary_table_agrees_with_the_studies_it_sums_up():
+    """docs/reproduction.md opens "Why max |qdot_B| ..." with a table of what was varied.
+    Its constant-damping row sums up the lambda_2 sweep further down the same section,
+    its variable-damping row the committed benchmarks/results/puma_damping.json."""
+    section = _qdot_b_section()
+    sweep = [
+        _summary_row(section, lam)
+        for lam in ("0.01 (the paper", "0.05 |", "**0.1 (default)**", "0.15 |", "0.19 |", "0.2 |", "0.3 |")
+    ]
+    qb = [float(r[1].split(",")[1].strip(" *")) for r in sweep]
+    runs, span, best = _summary_row(section, "constant lambda_2")[1:4]
+    assert runs == str(len(sweep)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
+    assert best.startswith(max(r[5] for r in sweep)), (best, [r[5] for r in sweep])
+    rows = _committed_damping()["rows"]
+    qb = [r["max_abs_qdot_B"] for r in rows]
+    runs, span, best = _summary_row(section, "variable level-2 damping")[1:4]
+    assert runs == str(len(rows)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
+    assert best == f"{max(r['passed'] for r in rows)} of 15"
+
+
 @pytest.mark.slow
 def test_closest_variable_damping_run_still_misses_the_bar_tilt_onset():
     """The run docs/reproduction.md singles out (s_min over every singular value,
