@@ -15,7 +15,9 @@ Section 8 experiment and scores each run with the report's headline checks
 Usage::
 
     python benchmarks/puma_readings.py                  # 96 runs, ~2-3 min with the compiled engine
-    python benchmarks/puma_readings.py --out grid.json  # also write every row as JSON
+    python benchmarks/puma_readings.py --out grid.json  # also write the rows and the machine as JSON
+
+The committed results are ``benchmarks/results/puma_readings.json``.
 
 Prints a Markdown table (one row per combination), then the best rows.
 """
@@ -26,6 +28,7 @@ import argparse
 import itertools
 import json
 import sys
+import time
 from pathlib import Path
 
 from tpsm_envs.reproduce import DEFAULT_DURATION, checks, metrics
@@ -96,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="write the rows as JSON to this file")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
+    start = time.perf_counter()
     rows = grid(engine=args.engine, progress=not args.quiet)
     print(table(rows))
     best = max(r["passed"] for r in rows)
@@ -107,7 +111,15 @@ def main(argv: list[str] | None = None) -> int:
         f"{max((r['passed'] for r in under), default=0)}"
     )
     if args.out is not None:
-        args.out.write_text(json.dumps(rows, indent=1))
+        from tpsm_envs.stress import _machine
+
+        report = {
+            "machine": _machine(),
+            "command": " ".join(["python", "benchmarks/puma_readings.py", *(sys.argv[1:] if argv is None else argv)]),
+            "seconds": round(time.perf_counter() - start, 1),
+            "rows": rows,
+        }
+        args.out.write_text(json.dumps(report, indent=1))
     return 0
 
 
