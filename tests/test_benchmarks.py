@@ -6,6 +6,7 @@ timed test; this only keeps the scripts from rotting.
 
 from __future__ import annotations
 
+import itertools
 import json
 import runpy
 import sys
@@ -239,6 +240,32 @@ def test_committed_damping_study_holds_the_figures_the_docs_quote():
     assert len(coll_met) == 6 and len(onsets) == 2 and 4.6 < onsets[0] < 4.7 and 4.9 < onsets[1] < 5.0
     selective = [r["max_abs_qdot_B"] for r in rows if r["scheme"] == "selective"]
     assert 2.4 < min(selective) and max(selective) < 6.4
+
+
+def test_committed_readings_grid_holds_the_figures_the_docs_quote():
+    """benchmarks/results/puma_readings.json, which docs/reproduction.md quotes ("Nor does
+    any combination of them"): every combination once; 14 of 15 at best, only with
+    lambda = (0.001, 0.1) and predictive switching, missing qdot_B alone; the two runs
+    under 2 rad/s (the paper's lambda_2, the Appendix's switching, the path from rest)
+    pass 9; every predictive run keeps robot B at 2.085 rad/s or more."""
+    mod = runpy.run_path(str(BENCH / "puma_readings.py"))
+    rows = json.loads((BENCH / "results" / "puma_readings.json").read_text())["rows"]
+    keys = list(mod["READINGS"])
+    assert [tuple(r[k] for k in keys) for r in rows] == list(itertools.product(*mod["READINGS"].values()))
+    best = [r for r in rows if r["passed"] == max(r["passed"] for r in rows)]
+    assert {r["passed"] for r in best} == {14} and len(best) == 4
+    assert {(r["lambda_1"], r["lambda_2"], r["switching"]) for r in best} == {(0.001, 0.1, "predictive")}
+    assert all(r["failed"] == ["max abs qdot_B"] and round(r["max_abs_qdot_B"], 3) == 2.125 for r in best)
+    under = [r for r in rows if r["max_abs_qdot_B"] < 2.0]
+    assert {(r["lambda_1"], r["lambda_2"], r["switching"], r["f_ar0"]) for r in under} == {
+        (0.001, 0.01, "current", 0.0)
+    }
+    assert len(under) == 2 and all(r["passed"] == 9 and round(r["max_abs_qdot_B"], 3) == 1.998 for r in under)
+    assert round(min(r["max_abs_qdot_B"] for r in rows if r["switching"] == "predictive"), 3) == 2.085
+    runs, span, checks_ = _summary_row(_qdot_b_section(), "the five open readings")[1:4]
+    qb = [r["max_abs_qdot_B"] for r in rows]
+    assert (runs, span) == (str(len(rows)), f"{min(qb):.3f}-{max(qb):.2f}")
+    assert checks_.startswith(f"{best[0]['passed']} of 15")
 
 
 def _qdot_b_section() -> str:
