@@ -80,6 +80,12 @@ def test_puma_readings_grid_scores_each_combination():
     assert 1.99 < appendix_switching["max_abs_qdot_B"] < 2.05
     assert "max phi_1 (inequalities)" in appendix_switching["failed"]
     assert "path end (full speed)" in appendix_switching["failed"]
+    # The committed grid (benchmarks/results/puma_readings.json) is the same code's: the
+    # predictive rows, which do not follow round-off, agree with this run.
+    committed = json.loads((BENCH / "results" / "puma_readings.json").read_text())["rows"]
+    for r in rows[::2]:
+        (c,) = [c for c in committed if all(c[k] == r[k] for k in readings)]
+        assert c["passed"] == r["passed"] and c["max_abs_qdot_B"] == pytest.approx(r["max_abs_qdot_B"], abs=5e-3)
     text = mod["table"](rows)
     qa, qb = default["max_abs_qdot_A"], default["max_abs_qdot_B"]
     assert text.count("\n") == len(rows) + 1
@@ -278,10 +284,11 @@ def _summary_row(section: str, start: str) -> list[str]:
     return [c.strip() for c in line.strip("|").split("|")]
 
 
-def test_qdot_b_summary_table_agrees_with_the_studies_it_sums_up():
+def test_qdot_b_summary_tables_damping_rows_agree_with_the_sweep_and_the_study():
     """docs/reproduction.md opens "Why max |qdot_B| ..." with a table of what was varied.
     Its constant-damping row sums up the lambda_2 sweep further down the same section,
-    its variable-damping row the committed benchmarks/results/puma_damping.json."""
+    its variable-damping row the committed benchmarks/results/puma_damping.json (the
+    96-combination row: the next test; the other rows quote one-off experiments)."""
     section = _qdot_b_section()
     sweep = [
         _summary_row(section, lam)
@@ -290,7 +297,8 @@ def test_qdot_b_summary_table_agrees_with_the_studies_it_sums_up():
     qb = [float(r[1].split(",")[1].strip(" *")) for r in sweep]
     runs, span, best = _summary_row(section, "constant lambda_2")[1:4]
     assert runs == str(len(sweep)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
-    assert best.startswith(max(r[5] for r in sweep)), (best, [r[5] for r in sweep])
+    most = max(int(r[5].split()[0]) for r in sweep)
+    assert best.startswith(f"{most} of 15"), (best, [r[5] for r in sweep])
     rows = _committed_damping()["rows"]
     qb = [r["max_abs_qdot_B"] for r in rows]
     runs, span, best = _summary_row(section, "variable level-2 damping")[1:4]
