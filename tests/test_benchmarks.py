@@ -80,12 +80,14 @@ def test_puma_readings_grid_scores_each_combination():
     assert 1.99 < appendix_switching["max_abs_qdot_B"] < 2.05
     assert "max phi_1 (inequalities)" in appendix_switching["failed"]
     assert "path end (full speed)" in appendix_switching["failed"]
-    # The committed grid (benchmarks/results/puma_readings.json) is the same code's: the
-    # predictive rows, which do not follow round-off, agree with this run.
+    # The committed grid (benchmarks/results/puma_readings.json) is the same code's: its
+    # predictive rows agree with this run. With q(0) moved by up to 1e-7 rad (8 draws),
+    # max |qdot_B| spread over 2.124-2.125 at lambda_2 = 0.1 and 2.979-3.012 at 0.01,
+    # which peaks at the bar-tilt release, hence the tolerances.
     committed = json.loads((BENCH / "results" / "puma_readings.json").read_text())["rows"]
-    for r in rows[::2]:
+    for r, tol in zip(rows[::2], (5e-3, 0.05), strict=True):
         (c,) = [c for c in committed if all(c[k] == r[k] for k in readings)]
-        assert c["passed"] == r["passed"] and c["max_abs_qdot_B"] == pytest.approx(r["max_abs_qdot_B"], abs=5e-3)
+        assert c["passed"] == r["passed"] and c["max_abs_qdot_B"] == pytest.approx(r["max_abs_qdot_B"], abs=tol)
     text = mod["table"](rows)
     qa, qb = default["max_abs_qdot_A"], default["max_abs_qdot_B"]
     assert text.count("\n") == len(rows) + 1
