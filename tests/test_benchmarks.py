@@ -260,7 +260,8 @@ def test_committed_readings_grid_holds_the_figures_the_docs_quote():
     rows = json.loads((BENCH / "results" / "puma_readings.json").read_text())["rows"]
     keys = list(mod["READINGS"])
     assert [tuple(r[k] for k in keys) for r in rows] == list(itertools.product(*mod["READINGS"].values()))
-    best = [r for r in rows if r["passed"] == max(r["passed"] for r in rows)]
+    most = max(r["passed"] for r in rows)
+    best = [r for r in rows if r["passed"] == most]
     assert {r["passed"] for r in best} == {14} and len(best) == 4
     assert {(r["lambda_1"], r["lambda_2"], r["switching"]) for r in best} == {(0.001, 0.1, "predictive")}
     assert all(r["failed"] == ["max abs qdot_B"] and round(r["max_abs_qdot_B"], 3) == 2.125 for r in best)
@@ -270,10 +271,10 @@ def test_committed_readings_grid_holds_the_figures_the_docs_quote():
     }
     assert len(under) == 2 and all(r["passed"] == 9 and round(r["max_abs_qdot_B"], 3) == 1.998 for r in under)
     assert round(min(r["max_abs_qdot_B"] for r in rows if r["switching"] == "predictive"), 3) == 2.085
-    runs, span, checks_ = _summary_row(_qdot_b_section(), "the five open readings")[1:4]
+    variants, span, checks_ = _summary_row(_qdot_b_section(), "the five open readings")[1:4]
     qb = [r["max_abs_qdot_B"] for r in rows]
-    assert (runs, span) == (str(len(rows)), f"{min(qb):.3f}-{max(qb):.2f}")
-    assert checks_.startswith(f"{best[0]['passed']} of 15")
+    assert (variants, span) == (str(len(rows)), f"{min(qb):.3f}-{max(qb):.2f}")
+    assert checks_.startswith(f"{most} of 15")
 
 
 def _qdot_b_section() -> str:
@@ -297,14 +298,14 @@ def test_qdot_b_summary_tables_damping_rows_agree_with_the_sweep_and_the_study()
         for lam in ("0.01 (the paper", "0.05 |", "**0.1 (default)**", "0.15 |", "0.19 |", "0.2 |", "0.3 |")
     ]
     qb = [float(r[1].split(",")[1].strip(" *")) for r in sweep]
-    runs, span, best = _summary_row(section, "constant lambda_2")[1:4]
-    assert runs == str(len(sweep)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
+    variants, span, best = _summary_row(section, "constant lambda_2")[1:4]
+    assert variants == str(len(sweep)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
     most = max(int(r[5].split()[0]) for r in sweep)
     assert best.startswith(f"{most} of 15"), (best, [r[5] for r in sweep])
     rows = _committed_damping()["rows"]
     qb = [r["max_abs_qdot_B"] for r in rows]
-    runs, span, best = _summary_row(section, "variable level-2 damping")[1:4]
-    assert runs == str(len(rows)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
+    variants, span, best = _summary_row(section, "variable level-2 damping")[1:4]
+    assert variants == str(len(rows)) and span == f"{min(qb):.2f}-{max(qb):.2f}"
     assert best == f"{max(r['passed'] for r in rows)} of 15"
 
 
