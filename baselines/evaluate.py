@@ -61,6 +61,7 @@ __all__ = [
     "METRICS",
     "Metric",
     "aggregate",
+    "check_policy_fits",
     "evaluate",
     "evaluate_policy",
     "format_table",
@@ -182,6 +183,25 @@ def run_episode(
     return record
 
 
+def check_policy_fits(policy: Policy, env: gym.Env) -> None:
+    """Raise if ``policy``'s spaces (where it has them) do not fit ``env``'s.
+
+    Raises:
+        BaselinesError: The action or observation shapes differ.
+    """
+    space = getattr(policy, "action_space", None)
+    if space is not None and space.shape != env.action_space.shape:
+        raise BaselinesError(
+            f"the policy acts with shape {space.shape}, the environment (action_mode "
+            f"{bar_env(env).action_mode!r}) with shape {env.action_space.shape}"
+        )
+    space = getattr(policy, "observation_space", None)
+    if space is not None and space.shape != env.observation_space.shape:
+        raise BaselinesError(
+            f"the policy observes shape {space.shape}, the environment gives shape {env.observation_space.shape}"
+        )
+
+
 def evaluate_policy(
     policy: Policy,
     env: gym.Env,
@@ -217,17 +237,7 @@ def evaluate_policy(
     """
     if n_episodes < 1:
         raise BaselinesError(f"episodes must be >= 1, got {n_episodes}")
-    space = getattr(policy, "action_space", None)
-    if space is not None and space.shape != env.action_space.shape:
-        raise BaselinesError(
-            f"the policy acts with shape {space.shape}, the environment (action_mode "
-            f"{bar_env(env).action_mode!r}) with shape {env.action_space.shape}"
-        )
-    space = getattr(policy, "observation_space", None)
-    if space is not None and space.shape != env.observation_space.shape:
-        raise BaselinesError(
-            f"the policy observes shape {space.shape}, the environment gives shape {env.observation_space.shape}"
-        )
+    check_policy_fits(policy, env)
     set_seed = getattr(policy, "set_seed", None)
     if callable(set_seed) and seed is not None:
         set_seed(seed)
@@ -388,7 +398,7 @@ def evaluate(
     start = time.perf_counter()
     records: list[dict[str, Any]] = []
     traces = []
-    bar = None  # made after the first environment: a bad env_kwargs fails before the bar
+    bar = None  # made after the first environment and policy: a bad env_kwargs or policy fails before it
 
     def tick(record: dict[str, Any]) -> None:
         assert bar is not None  # made before the first episode
@@ -409,19 +419,20 @@ def evaluate(
                 render_mode="rgb_array" if video else None,
                 env_kwargs=env_kwargs,
             )
-            if bar is None:
-                bar = tqdm(
-                    total=len(seeds) * episodes,
-                    desc=f"eval {spec or type(policy).__name__}",
-                    unit="ep",
-                    disable=not progress,
-                )
             if video_dir is not None:
                 e = _video_env(e, Path(video_dir), f"{env_id.rsplit('/', 1)[-1]}-seed{seed}")
             try:
                 if spec in ("analytic", "random"):  # built for this environment's action space
                     loaded = load_policy(spec, e, seed=seed)
                 assert loaded is not None  # given, loaded from its file above, or built just now
+                if bar is None:  # once the policy is known to fit: a refusal shows no bar
+                    check_policy_fits(loaded, e)
+                    bar = tqdm(
+                        total=len(seeds) * episodes,
+                        desc=f"eval {spec or type(policy).__name__}",
+                        unit="ep",
+                        disable=not progress,
+                    )
                 recs = evaluate_policy(
                     loaded, e, episodes, seed=seed, deterministic=deterministic, trace_first=True, on_episode=tick
                 )

@@ -967,6 +967,14 @@ def _train_into(
             file=sys.stderr,
         )
         progress = False
+    warmup = getattr(model, "learning_starts", None)  # SAC and TD3: no gradient step until past it
+    if warmup is not None and config["total_timesteps"] <= warmup:
+        print(
+            f"tpsm-train: warning: total_timesteps {config['total_timesteps']} <= learning_starts {warmup}: "
+            f"{config['algo'].upper()} only collects transitions and makes no gradient step, so the saved "
+            "model is its initial policy; raise --timesteps or lower learning_starts (--set learning_starts=N)",
+            file=sys.stderr,
+        )
     started = time.perf_counter()
     model.learn(
         total_timesteps=remaining,
@@ -991,6 +999,8 @@ def _train_into(
         "seed": config["seed"],
         "total_timesteps": config["total_timesteps"],
         "num_timesteps": int(model.num_timesteps),
+        # SB3's train/n_updates, over the whole run: PPO's epochs, SAC's and TD3's gradient steps
+        "n_updates": int(getattr(model, "_n_updates", 0)),
         "wall_time_s": wall,  # of this invocation
         "wall_time_before_s": float(previous.get("wall_time_before_s", 0.0)) + float(previous.get("wall_time_s", 0.0)),
         "fps": (model.num_timesteps - start_steps) / wall if wall > 0 else None,
@@ -1084,7 +1094,7 @@ def _main(argv: Sequence[str] | None) -> int:
     ev, an = record["final_eval"] or {}, record["analytic_eval"]
     print(
         f"trained {record['algo'].upper()} on {record['env']} ({record['action_mode']}) to "
-        f"{record['num_timesteps']} timesteps in {record['wall_time_s']:.0f} s; "
+        f"{record['num_timesteps']} timesteps (n_updates {record['n_updates']}) in {record['wall_time_s']:.0f} s; "
         f"eval return {ev.get('return', float('nan')):.2f} (analytic {an['return']:.2f}), "
         f"cost {ev.get('cost', float('nan')):.2f} (analytic {an['cost']:.2f})"
     )

@@ -348,9 +348,12 @@ def test_training_end_to_end(ppo_run, tmp_path):
         timeout=600,
     )
     assert rc.returncode == 0, rc.stderr
-    assert "3072 timesteps" in rc.stdout
+    # Rollouts of 256 steps x 2 envs, 2 epochs each. The count goes on from the checkpoint's: SB3
+    # saves it at step 1024, after the second rollout is collected and before it is trained on
+    # (1 rollout trained, 2 updates), and the resumed run trains 4 more (1024 -> 3072): 10.
+    assert "3072 timesteps (n_updates 10) in" in rc.stdout and "learning_starts" not in rc.stderr
     run = json.loads((ppo_run / "run.json").read_text())
-    assert run["resumed_at_timesteps"] == 1024 and run["num_timesteps"] == 3072
+    assert run["resumed_at_timesteps"] == 1024 and run["num_timesteps"] == 3072 and run["n_updates"] == 10
     assert (ppo_run / "checkpoints" / "model_3072_steps.zip").is_file()
     assert not list((ppo_run / "tb").glob("PPO_2"))  # the same TensorBoard run continues
     evals = json.loads((ppo_run / "eval" / "evaluations.json").read_text())
@@ -627,7 +630,21 @@ def test_force_refuses_to_set_aside_the_model_it_resumes(tmp_path):
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
-def test_off_policy_resume_restores_replay_buffer(algo, tmp_path):
+def test_off_policy_run_within_learning_starts_warns_and_records_no_update(algo, tmp_path, capsys):
+    """Found by a review: ``--timesteps 200`` with SAC's learning_starts of 1000 reported a
+    trained model that had made no gradient step. tpsm-train now says so, and run.json
+    records SB3's update count."""
+    overrides = {"total_timesteps": 60, "learning_starts": 100, "checkpoint_freq": 0, "eval_freq": 0}
+    overrides |= {"eval_episodes": 1, "max_episode_steps": 30, "env_kwargs": FAST}
+    record = train(algo, "planar", overrides=overrides, out=tmp_path, progress=False)
+    err = capsys.readouterr().err
+    assert f"total_timesteps 60 <= learning_starts 100: {algo.upper()} only collects transitions" in err, err
+    assert record["num_timesteps"] == 60 and record["n_updates"] == 0
+    assert json.loads((tmp_path / "run.json").read_text())["n_updates"] == 0
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_off_policy_resume_restores_replay_buffer(algo, tmp_path, capsys):
     overrides = {
         "total_timesteps": 300,
         "learning_starts": 100,
@@ -640,6 +657,8 @@ def test_off_policy_resume_restores_replay_buffer(algo, tmp_path):
     }
     first = train(algo, "planar", overrides=overrides, out=tmp_path, progress=False)
     assert first["num_timesteps"] == 300
+    # Past learning_starts: a rollout of train_freq = 4 steps, then gradient_steps = 2, from step 100.
+    assert first["n_updates"] == (300 - 100) // 4 * 2 and "learning_starts" not in capsys.readouterr().err
     assert (tmp_path / "model_replay_buffer.pkl").is_file()
     ckpt = tmp_path / "checkpoints" / "model_150_steps.zip"
     assert (tmp_path / "checkpoints" / "model_replay_buffer_150_steps.pkl").is_file()
@@ -858,6 +877,21 @@ def test_cli_output_folder_checked_before_any_work(tmp_path):
     # A command that fails on another argument creates no --out folder.
     proc = run_cli("baselines.evaluate", "--env", "cartpole", "--out", str(tmp_path / "new" / "sub"))
     assert proc.returncode == 2 and not (tmp_path / "new").exists()
+
+
+def test_cli_policy_of_another_action_mode_refused_before_the_progress_bar(models, tmp_path):
+    """Found by a review: tpsm-eval drew its progress bar before it refused a model whose
+    action size does not fit --action-mode. The error must be the only line on stderr."""
+    proc = run_cli(
+        "baselines.evaluate",
+        *("--env", "planar", "--policy", str(models["planar"]), "--action-mode", "reference"),
+        *("--env-kwargs", "control_dt=0.002", "--max-episode-steps", "50"),  # as trained: no warning
+        *("--episodes", "1", "--out", str(tmp_path / "eval")),
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tpsm-eval: error: the policy acts with shape (1,)"), lines
+    assert "'reference') with shape (3,)" in lines[0], lines
 
 
 def module_prog(module: str) -> str:
