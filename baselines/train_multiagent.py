@@ -16,7 +16,8 @@ means of the team return (sum of the team reward), the mean of the agents'
 returns, the safety cost (sum of ``info["cost"]``), level-1 violations beyond
 the chattering band (steps with ``info["shield"]["max_excess"] > 0``), safe
 stops, success (path finished) and path progress. ``--out DIR`` writes
-``model.zip``, ``results.json`` and the training log ``log/progress.csv``.
+``model.zip``, ``results.json`` and the training log ``log/progress.csv``; an
+``--out`` that already holds them is refused unless ``--force`` replaces them.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.common import cli_guard
+from baselines.common import BaselinesError, cli_guard
 from tpsm_envs._paths import check_output_dir
 from tpsm_envs.backends import BACKENDS
 from tpsm_envs.multiagent import bar_carry_v0
@@ -116,7 +117,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_at_least(1), default=3, help="evaluation episodes per policy")
     p.add_argument("--seed", type=_at_least(0), default=0)
     p.add_argument("--out", type=Path, default=None, help="directory for model.zip, results.json and log/progress.csv")
+    p.add_argument("--force", action="store_true", help="train into an --out that holds a previous run (replaces it)")
     return p
+
+
+#: What a run writes into ``--out``; one of them there marks a previous run.
+RUN_FILES = ("model.zip", "results.json", "log/progress.csv")
 
 
 def _make(args: argparse.Namespace):
@@ -129,6 +135,11 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.out is not None:
         check_output_dir(args.out)  # before training, not after it
+        previous = [name for name in RUN_FILES if (args.out / name).is_file()]
+        if previous and not args.force:  # as tpsm-train: a finished run is not overwritten unasked
+            raise BaselinesError(
+                f"{args.out} holds a previous run ({', '.join(previous)}): give another --out, or --force to replace it"
+            )
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger, configure
     from stable_baselines3.common.vec_env import VecMonitor

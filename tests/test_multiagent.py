@@ -854,3 +854,13 @@ def test_train_multiagent_script(tmp_path, capsys, monkeypatch):
         capsys.readouterr().err.strip()
         == f"train_multiagent: error: --out: cannot create the folder '{blocker / 'x'}': '{blocker}' is a file"
     )
+    # A finished run is not overwritten unasked (a review found it was, silently, unlike tpsm-train's).
+    before = (out / "results.json").read_bytes()
+    assert train_multiagent.main([*argv[:3], "64", *argv[4:], "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"train_multiagent: error: {out} holds a previous run (model.zip, results.json, log/progress.csv): "
+        "give another --out, or --force to replace it"
+    )
+    assert (out / "results.json").read_bytes() == before
+    assert train_multiagent.main([*argv[:3], "64", *argv[4:], "--out", str(out), "--force"]) == 0
+    assert json.loads((out / "results.json").read_text())["args"]["timesteps"] == 64
