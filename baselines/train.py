@@ -907,8 +907,26 @@ def _train_into(
     import torch
 
     torch.set_num_threads(config["torch_threads"])
-    cls = algorithm_class(config["algo"])
     vec_env = _make_vec_env(config, run_dir / "monitor", append=resume_path is not None)
+    try:  # closed however the run ends: a failure in SB3's setup left the Monitor files open
+        return _train_on(vec_env, run_dir, config, overrides, resume_path, progress, verbose, command, start)
+    finally:
+        vec_env.close()
+
+
+def _train_on(
+    vec_env: Any,
+    run_dir: Path,
+    config: dict[str, Any],
+    overrides: dict[str, Any],
+    resume_path: Path | None,
+    progress: bool,
+    verbose: int,
+    command: str,
+    start: Callable[[], None],
+) -> dict[str, Any]:
+    """:func:`_train_into` on its vectorised environment (which it closes)."""
+    cls = algorithm_class(config["algo"])
     action_dim = int(vec_env.action_space.shape[0])
     tb = str(run_dir / "tb")
     if resume_path is not None:
@@ -941,10 +959,8 @@ def _train_into(
                 **hyperparams,
             )
         except TpsmError:  # ours (an environment's), not a refusal of the settings
-            vec_env.close()
             raise
         except (AssertionError, ValueError, TypeError, RuntimeError) as exc:  # SB3's and torch's argument checks
-            vec_env.close()
             raise BaselinesError(
                 f"stable-baselines3 refused the {config['algo'].upper()} settings ({type(exc).__name__}: {exc})"
             ) from exc
@@ -988,7 +1004,6 @@ def _train_into(
     model.save(run_dir / "model.zip")
     if hasattr(model, "replay_buffer"):
         cast("OffPolicyAlgorithm", model).save_replay_buffer(run_dir / "model_replay_buffer.pkl")
-    vec_env.close()
     last = evaluator.history[-1]["model"] if evaluator.history else {}
     record = {
         "algo": config["algo"],

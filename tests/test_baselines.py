@@ -10,9 +10,11 @@ is available.
 from __future__ import annotations
 
 import csv
+import gc
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -1002,7 +1004,13 @@ def test_train_force_puts_the_run_back_when_learning_fails_before_its_first_step
 
     monkeypatch.setattr("baselines.train.AnalyticPolicy.from_env", broken)  # the evaluator's _on_training_start
     overrides = {**TINY_PPO, "n_envs": 1, "total_timesteps": 256, "checkpoint_freq": 0}
-    with pytest.raises(RuntimeError, match="setup failed"):
-        train("ppo", "planar", overrides=overrides, out=out, force=True, progress=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        with pytest.raises(RuntimeError, match="setup failed"):
+            train("ppo", "planar", overrides=overrides, out=out, force=True, progress=False)
+        gc.collect()
+    # The environments are closed on the failure too (their Monitor files were left open, and
+    # a later test failed on the ResourceWarning of the garbage collection).
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)], [str(w.message) for w in caught]
     assert sorted(p.name for p in out.iterdir()) == ["model.zip", "notes.txt", "run.json"]
     assert (out / "model.zip").read_bytes() == b"old"
