@@ -190,6 +190,22 @@ class Affine(SpeedConstraint):
         return np.array([value * (1.0 + self.residue) + self.offset]), self.c[None, :]
 
 
+def test_a_speed_constraint_of_the_wrong_shape_is_refused_on_every_evaluation():
+    """From a review: SpeedConstraint.evaluate had no shape check, so a compute() whose shapes
+    changed mid-run failed with a bare NumPy broadcasting or matmul error deep in the tick
+    (PositionConstraint checks on every evaluation). Now the same named error as there."""
+    ctx = simple_context(np.zeros(2), [0.5, 0.0], 0.0)
+    row = Affine([1.0, 0.0], 0.0, equality=False)
+    assert row.evaluate(ctx).phi.shape == (1,)
+    for phi, lg, words in (
+        ([0.0], [[1.0, 0.0, 0.0]], r"d\(phi\)/d\(qdot\) of shape \(1, 3\), expected \(1, 2\)"),
+        ([0.0, 0.0], [[1.0, 0.0]], r"phi of shape \(2,\), expected \(1,\)"),
+    ):
+        row.compute = lambda ctx, phi=phi, lg=lg: (np.array(phi), np.array(lg))
+        with pytest.raises(ConfigurationError, match=rf"^affine: compute\(\) returned a {words}$"):
+            row.evaluate(ctx)
+
+
 def test_an_inequality_met_with_equality_at_rest_does_not_move():
     """``phi(q, 0) = 0`` meets ``phi <= 0``: the robot at rest keeps it (moving needs ``> 0``)."""
     rows = Affine([1.0, 0.0], 0.0, equality=False).evaluate(simple_context(np.zeros(2), [0.5, 0.0], 0.0))

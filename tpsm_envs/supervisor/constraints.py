@@ -114,6 +114,15 @@ class Constraint(ABC):
         """Rows ``phi``, ``L_g phi`` and ``sigma`` at the context's state (``ctx``: as in
         :meth:`PositionConstraint.compute`)."""
 
+    def _check_shapes(self, results: Iterable[tuple[str, Any, tuple[int, ...]]]) -> None:
+        """Refuse a :meth:`compute` result of the wrong shape, on every tick, before any
+        broadcasting could hide it: ``results`` holds ``(what, value or None, expected shape)``."""
+        for what, value, shape in results:
+            if value is not None and np.shape(value) != shape:
+                raise ConfigurationError(
+                    self.name, f"compute() returned a {what} of shape {np.shape(value)}, expected {shape}"
+                )
+
     def __repr__(self) -> str:
         kind = "equality" if self.equality else "inequality"
         return f"{type(self).__name__}(name={self.name!r}, size={self.size}, {kind})"
@@ -151,11 +160,7 @@ class PositionConstraint(Constraint):
     def evaluate(self, ctx: Context) -> ConstraintRows:
         sigma, grad, dsdt = self.compute(ctx)
         m, n = self.size, ctx.q.size
-        for what, value, shape in (("sigma", sigma, (m,)), ("gradient", grad, (m, n)), ("time derivative", dsdt, (m,))):
-            if value is not None and np.shape(value) != shape:  # before any broadcasting could hide it
-                raise ConfigurationError(
-                    self.name, f"compute() returned a {what} of shape {np.shape(value)}, expected {shape}"
-                )
+        self._check_shapes((("sigma", sigma, (m,)), ("gradient", grad, (m, n)), ("time derivative", dsdt, (m,))))
         rate = grad @ ctx.qdot
         if dsdt is not None:
             rate = rate + dsdt
@@ -236,6 +241,7 @@ class SpeedConstraint(Constraint):
 
     def evaluate(self, ctx: Context) -> ConstraintRows:
         phi, lg = self.compute(ctx)
+        self._check_shapes((("phi", phi, (self.size,)), ("d(phi)/d(qdot)", lg, (self.size, ctx.q.size))))
         phi, lg = np.asarray(phi, dtype=float), np.asarray(lg, dtype=float)
         with np.errstate(invalid="ignore", over="ignore"):
             carried = lg @ np.asarray(ctx.qdot, dtype=float)
