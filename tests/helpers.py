@@ -245,7 +245,7 @@ def wall_scenario(sup=None, name: str = "mine"):
     from tpsm_envs.scenarios.base import Scenario
 
     sup = wall_system() if sup is None else sup
-    return Scenario(name, None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),), ("wall",))
+    return Scenario(name, None, sup, np.zeros(2), np.zeros(2), (slice(0, 2),))
 
 
 # --------------------------------------------------------------- environments

@@ -381,6 +381,18 @@ def test_a_non_finite_level_1_gradient_is_a_safe_stop():
     np.testing.assert_array_equal(info.qddot, -sup.config.brake_gain * qdot)
 
 
+def test_a_start_with_non_finite_numbers_is_refused_naming_the_part():
+    """From a review: a constraint that gave NaN at the start was accepted (phi_prev = NaN) and
+    the run stopped ``nonfinite`` at its first tick. With ``check`` (the default) the start is
+    refused, naming the constraint and its rows; ``check=False`` still starts anywhere (above)."""
+    sup = small_supervisor([NanGradient()], ConstantPath((0.0, 0.0)), n=2, sample_time=TS)
+    with pytest.raises(ConfigurationError, match=r"^constraint 'nan_gradient': returned a non-finite lg at the start"):
+        sup.initial_state(np.zeros(2))
+    path = ConstantPath((np.nan, 0.0))
+    with pytest.raises(ConfigurationError, match=r"^path: returned a non-finite value at the start state"):
+        wall_system(path=path).initial_state(np.zeros(2))
+
+
 def test_a_non_finite_memory_is_a_nonfinite_stop_with_the_path_stopped():
     """A restored state with NaN in ``v_ref_prev`` makes eq. (39)'s ``vdot_ref`` NaN, so the command
     would be NaN from a finite (q, qdot): the stop latches (``nonfinite``), the joints get the

@@ -179,6 +179,56 @@ def test_a_run_that_raises_midway_leaves_the_engine_as_it_was():
     np.testing.assert_array_equal(eng.q, twin.q)
 
 
+def test_a_tick_whose_path_or_task_raises_leaves_the_state_as_it_was():
+    """From a review: ``Supervisor.tick`` moved ``s`` and ``f_ar`` before it called the path and
+    the lower tasks, so a tick loop whose path raised kept a half-made tick. And a lower task
+    whose A changed shape mid-run failed inside the solve with a plain ValueError; now it is
+    named, as at the start."""
+    fail = {"path": False, "task": False}
+
+    class Path_(RampPath):
+        def __call__(self, s):
+            if fail["path"]:
+                raise RuntimeError("path server lost")
+            return super().__call__(s)
+
+    class Task:
+        name = "changing"
+
+        def equations(self, ctx):
+            n = ctx.q.size + (1 if fail["task"] else 0)
+            return np.eye(n)[: ctx.q.size], np.zeros(ctx.q.size)
+
+    sup = dataclasses.replace(system(path=Path_((1.0, 0.5), s_end=1.0)), lower=[Task()])
+    state = sup.initial_state(np.zeros(2), f_ar=0.5)
+    q, qdot = np.zeros(2), np.zeros(2)
+    for _ in range(5):
+        info = sup.tick(state, q, qdot)
+        q, qdot = q + TS * qdot, qdot + TS * info.qddot
+    assert state.s > 0.0
+    for which, error, words in (
+        ("path", RuntimeError, "path server lost"),
+        ("task", ConfigurationError, r"^level 3 task 'changing': returned A of shape \(2, 3\) and b of shape \(2,\)"),
+    ):
+        before = state.copy()
+        fail[which] = True
+        with pytest.raises(error, match=words):
+            sup.tick(state, q, qdot)
+        fail[which] = False
+        assert (state.s, state.f_ar, state.aborted, state.reason, state.ticks, state.t) == (
+            before.s,
+            before.f_ar,
+            before.aborted,
+            before.reason,
+            before.ticks,
+            before.t,
+        )
+        np.testing.assert_array_equal(state.phi_prev, before.phi_prev)
+    twin = before.copy()
+    a, b = sup.tick(state, q, qdot), sup.tick(twin, q, qdot)  # goes on as if the failed ticks had not run
+    np.testing.assert_array_equal(a.qddot, b.qddot)
+
+
 def test_a_field_replaced_after_construction_is_validated_and_applied():
     """Found by a review: ``sup.config = replace(sup.config, damping=...)`` changed nothing
     (the damping per level, and what eq. 42 counts, were derived once), while the other
@@ -282,6 +332,14 @@ def _failing_context(q, qdot, t):
 
 def _short_coordination(ctx):
     return ctx.q[:1], np.eye(1, 2)
+
+
+def test_scenario_group_names_come_from_the_supervisor():
+    """Left out (or empty), ``group_names`` is the supervisor's level-1 groups; given, it must match."""
+    sup = system()
+    assert Scenario("x", None, sup, np.zeros(2), None, (slice(0, 2),)).group_names == ("wall",)
+    assert Scenario("x", None, sup, np.zeros(2), None, (slice(0, 2),), ["wall"]).group_names == ("wall",)
+    assert Scenario("x", None, sup, 0.0 * np.ones(2), None, (slice(0, 2),)).q0.shape == (2,)
 
 
 @pytest.mark.parametrize(
@@ -529,6 +587,10 @@ def _puma_supervisor() -> Supervisor:
         (lambda: Scenario("x", None, system(), [0.0, 0.0], [0.0], (slice(0, 2),), ()), "qdot0"),
         (lambda: Scenario("x", None, system(), [0.0, 0.0], None, (slice(2, 4),), ()), "joints"),
         (lambda: Scenario("x", None, "sup", [0.0, 0.0], None, (slice(0, 2),), ()), "supervisor"),
+        # From a review: a (2, 1) column was flattened, and group_names was never read.
+        (lambda: Scenario("x", None, system(), np.zeros((2, 1)), None, (slice(0, 2),)), "q0"),
+        (lambda: Scenario("x", None, system(), np.zeros(2), None, (slice(0, 2),), ("nonsense",)), "group_names"),
+        (lambda: Scenario("x", None, system(), np.zeros(2), None, (slice(0, 2),), "wall"), "group_names"),
         (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1.5, K), "f.size"),
         (lambda: FunctionConstraint("f", lambda q, t: 0, lambda q, t: 0, 1, [0.1, 0.2]), "f.approach_time"),
         (lambda: FunctionConstraint("f", 0.0, lambda q, t: 0, 1, K), "f.sigma"),

@@ -400,6 +400,52 @@ def test_nonfinite_state_gives_reason_nonfinite_and_a_finite_brake_command(where
     assert info.aborted and info.reason == "nonfinite" and info.sdot == 0.0 and state.s == s
 
 
+def test_stop_tick_names_the_rows_and_residual_of_the_solve_that_failed():
+    """From a review: on the tick a ``level1_infeasible`` stop latches, ``active`` and
+    ``level1_residual`` are the brake's (here it keeps the feasible equality, residual ~0),
+    so nothing told which rows had missed level 1. ``stop_rows`` / ``stop_residual`` do.
+    Joint 0 between two contradictory inequalities (q0 <= 0 and q0 >= 0.5), joint 1 held
+    at 0 by an equality the brake can keep."""
+    rows = [
+        FunctionConstraint("hold_1", lambda q, t: [q[1]], lambda q, t: [[0.0, 1.0]], 1, K, equality=True),
+        FunctionConstraint("below", lambda q, t: [q[0]], lambda q, t: [[1.0, 0.0]], 1, K),
+        FunctionConstraint("above", lambda q, t: [0.5 - q[0]], lambda q, t: [[-1.0, 0.0]], 1, K),
+    ]
+    sup = small_supervisor(rows, ConstantPath((0.0, 0.0)), n=2, u_plus=U_PLUS, sample_time=TS)
+    q, qdot = np.array([0.25, 0.0]), np.array([0.3, 0.0])
+    state = sup.initial_state(q, qdot, check=False)
+    info = sup.tick(state, q, qdot)
+    assert info.aborted and info.reason == AbortReason.LEVEL1_INFEASIBLE
+    assert info.active.tolist() == [True, False, False]  # the brake kept the equality only
+    assert info.level1_residual < 1e-9 * U_PLUS
+    assert info.stop_rows is not None and info.stop_rows.tolist() == [True, True, True]
+    # Least squares of K qddot_0 = -u1+ and -K qddot_0 = -u1+: qddot_0 = 0, each missed by u1+.
+    assert info.stop_residual == pytest.approx(U_PLUS, rel=1e-9)
+    assert info.stop_residual > sup.config.level1_tolerance * U_PLUS
+    later = sup.tick(state, q + TS * qdot, qdot + TS * info.qddot)  # the stop is latched: no new cause
+    assert later.aborted and later.stop_rows is None and np.isnan(later.stop_residual)
+
+
+def test_stop_rows_of_a_nonfinite_row_and_none_on_normal_ticks():
+    """``nonfinite``: the rows whose phi is NaN; a tick without a stop has no stop fields."""
+    bad = {"on": False}
+    rows = [
+        FunctionConstraint("ok", lambda q, t: [q[0] - 1.0], lambda q, t: [[1.0, 0.0]], 1, K),
+        FunctionConstraint(
+            "flaky", lambda q, t: [np.nan if bad["on"] else q[1] - 1.0], lambda q, t: [[0.0, 1.0]], 1, K
+        ),
+    ]
+    sup = small_supervisor(rows, ConstantPath((0.0, 0.0)), n=2, u_plus=U_PLUS, sample_time=TS)
+    q = np.zeros(2)
+    state = sup.initial_state(q)
+    info = sup.tick(state, q, np.zeros(2))
+    assert not info.aborted and info.stop_rows is None and np.isnan(info.stop_residual)
+    bad["on"] = True
+    info = sup.tick(state, q, np.zeros(2))
+    assert info.reason == AbortReason.NONFINITE
+    assert info.stop_rows.tolist() == [False, True] and info.stop_residual == np.inf
+
+
 @pytest.mark.parametrize("side", [1.0, -1.0])
 def test_excursion_beyond_max_excursion_aborts(side):
     """A level-1 phi beyond 10 bands (0.05 for the planar case) with a feasible level 1.
@@ -417,6 +463,7 @@ def test_excursion_beyond_max_excursion_aborts(side):
     assert info.phi[0] == pytest.approx(side * 0.2, abs=1e-9)
     assert info.aborted and info.reason == AbortReason.EXCURSION == "excursion"
     assert info.level1_residual < 1e-3 * 10.0  # level 1 itself was met
+    assert np.flatnonzero(info.stop_rows).tolist() == [0]  # the bar-length row alone
     # Without the excursion check the same tick runs normally.
     relaxed = scenarios.make("planar", max_excursion=1.0).supervisor
     info = relaxed.tick(relaxed.initial_state(sc.q0, qd, check=False), sc.q0, qd)

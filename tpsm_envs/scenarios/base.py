@@ -312,7 +312,10 @@ class Scenario:
         supervisor: The reference (NumPy) supervisor.
         q0, qdot0: Start state, shape (n,).
         joints: ``joints[i]`` is the slice of robot i's joints in q (one per robot).
-        group_names: Level-1 constraint groups (for reports and plots).
+        group_names: The names of the supervisor's level-1 constraint groups, in
+            order (for reports and plots). Default ``()``: taken from the
+            supervisor; given, it must be those names (``dataclasses.replace``
+            with another supervisor: pass ``group_names=()``).
         disturbance: ``d_c(t, q, qdot) -> (n,)`` of eq. (5), or None.
         geometry: Callable giving the drawable geometry at a configuration.
         start_parameter: Name(s) of the start-configuration parameter(s), for errors.
@@ -324,7 +327,7 @@ class Scenario:
     q0: NDArray[np.float64]
     qdot0: NDArray[np.float64]
     joints: tuple[slice, ...]
-    group_names: tuple[str, ...]
+    group_names: tuple[str, ...] = ()
     disturbance: Callable[[float, NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]] | None = None
     geometry: Callable[..., Any] | None = None
     start_parameter: str = "q0"
@@ -333,10 +336,21 @@ class Scenario:
         if not isinstance(self.supervisor, Supervisor):
             raise ConfigurationError("supervisor", f"must be a Supervisor, got {type(self.supervisor).__name__}")
         try:
-            self.q0 = np.array(self.q0, dtype=float).ravel()
-            self.qdot0 = np.zeros_like(self.q0) if self.qdot0 is None else np.array(self.qdot0, dtype=float)
+            q0 = np.array(self.q0, dtype=float)
+            self.qdot0 = np.zeros_like(np.atleast_1d(q0)) if self.qdot0 is None else np.array(self.qdot0, dtype=float)
         except (TypeError, ValueError):
             raise ConfigurationError(self.start_parameter, "the start state must be numbers") from None
+        if q0.ndim > 1:  # not flattened: a (n, 1) column is as likely a mistake as a choice
+            raise ConfigurationError(self.start_parameter, f"must be a vector of joint values, got shape {q0.shape}")
+        self.q0 = np.atleast_1d(q0)
+        groups = tuple(c.name for c in self.supervisor.level1.constraints)
+        given = tuple(self.group_names) if isinstance(self.group_names, Sequence) else None
+        if given is None or isinstance(self.group_names, str) or (given and given != groups):
+            raise ConfigurationError(
+                "group_names",
+                f"must be the supervisor's level-1 groups {groups} (or (), to take them), got {self.group_names!r}",
+            )
+        self.group_names = groups
         if self.qdot0.shape != self.q0.shape:
             raise ConfigurationError("qdot0", f"must have the shape of q0, {self.q0.shape}, got {self.qdot0.shape}")
         if isinstance(self.joints, slice) or not isinstance(self.joints, Sequence):

@@ -261,12 +261,25 @@ class TickInfo:
             down, else +1. Reported with ``autoregulation`` off too, where it is
             a diagnosis (u1+ too small for the speed) that ``f_ar`` does not follow.
         aborted, reason: Safe-stop state after this tick.
-        level1_residual: ``max |A_1 x - b_1|`` over the active rows.
+        level1_residual: ``max |A_1 x - b_1|`` over the active rows of the solve
+            whose command this tick sends. On the tick a safe stop latches that
+            is the brake's solve (Section 5.3.1), and ``active`` its rows; the
+            cause is in ``stop_rows`` and ``stop_residual``.
         amplitude: The largest level-1 switching amplitude asked of an active
             row, in multiples of ``u_1+``: 1 where eq. (27) as written is
             enough, more where ``SupervisorConfig.max_amplitude`` raised it
             (1 on a tick whose command holds no level-1 row: a non-finite
             tick or the pure joint-space brake).
+        stop_rows: On the tick a safe stop latches, the level-1 rows that caused
+            it, shape (m1,) bool (names: ``supervisor.level1.row_names``): for
+            ``level1_infeasible`` the active set of the solve that missed level 1;
+            for ``excursion`` the rows beyond the excursion limit; for
+            ``nonfinite`` the rows whose phi or L_g phi is not finite (none when
+            the state or a lower level was). None on every other tick.
+        stop_residual: On that tick, ``max |A_1 x - b_1|`` of the tick's own
+            solve, before the brake replaced it (``level1_infeasible``: above
+            ``level1_tolerance * u_1+``; inf for ``nonfinite``); NaN on every
+            other tick.
     """
 
     qddot: NDArray[np.float64]
@@ -283,6 +296,8 @@ class TickInfo:
     reason: str
     level1_residual: float
     amplitude: float = 1.0
+    stop_rows: NDArray[np.bool_] | None = None
+    stop_residual: float = float("nan")
 
 
 @dataclass
@@ -404,7 +419,10 @@ class Supervisor:
                 the commanded speed in ``tau_AR`` (1 jumps to full speed at the
                 first tick, which makes ``vddot_ref`` spike for one sample).
             check: Refuse a start outside level 1 (Section 3.1: "it is assumed
-                that the starting state of the MRS belongs to Phi_1").
+                that the starting state of the MRS belongs to Phi_1"), and one
+                where a constraint, the path, the coordination or a lower task
+                gives a non-finite number. False starts anywhere (the first tick
+                then decides, e.g. a ``nonfinite`` safe stop).
             sigma_tolerance: Allowed ``|sigma|`` of equality rows at the start.
             parameter: Name of the start configuration's parameter, for errors.
             speed_parameter: Name of the start speed's parameter, for errors:
@@ -414,7 +432,8 @@ class Supervisor:
         Raises:
             ConfigurationError: A start value is out of range or not finite, or a
                 constraint, the tracking task or a lower task returns arrays of
-                the wrong shape for this system (the error names which).
+                the wrong shape for this system, or (with ``check``) non-finite
+                numbers at the start (the error names which).
             InfeasibleStartError: The start violates a level-1 constraint.
         """
         for name, value, low, high in (
@@ -457,7 +476,7 @@ class Supervisor:
                     f"must return an object whose .{name} is an array of shape {start.shape} (the start's {name}), "
                     f"got {type(ctx).__name__} with .{name} = {shown(got)}",
                 )
-        evals, v_ref, jac = self._check_shapes(ctx, float(s))
+        evals, v_ref, jac = self._check_shapes(ctx, float(s), finite=check)
         rows = self.level1.stack(evals)
         if check:
             eq = self.level1.equality
@@ -490,8 +509,11 @@ class Supervisor:
             lgx_prev=np.zeros_like(rows.phi),
         )
 
-    def _check_shapes(self, ctx: Context, s: float):
+    def _check_shapes(self, ctx: Context, s: float, finite: bool = True):
         """Evaluate every constraint and task once; a wrong shape is named, not a NumPy error.
+
+        ``finite``: refuse non-finite results too (with ``check``: such a start would
+        only latch a ``nonfinite`` stop at the first tick).
 
         Returns:
             The level-1 constraints' evaluations, ``v_ref(s)`` (k,) and ``J_pq`` (k, n),
@@ -519,6 +541,12 @@ class Supervisor:
                 got = np.shape(getattr(r, field_name))
                 if got != shape:
                     fail(what, f"returned {field_name} of shape {got}, expected {shape} for its {c.size} rows")
+            for field_name in ("sigma", "phi", "lg") if finite else ():
+                value = np.asarray(getattr(r, field_name), dtype=float)
+                if not np.all(np.isfinite(value)):
+                    rows = np.flatnonzero(~np.isfinite(value).reshape(c.size, -1).all(axis=1))
+                    names = ", ".join(c.row_names[i] for i in rows)
+                    fail(what, f"returned a non-finite {field_name} at the start state (rows {names})")
         k = self.tracking.size
         v_ref = np.asarray(run("path", lambda: self.tracking.path(s)), dtype=float)
         v, jac = run("coordination", lambda: self.tracking.coordination(ctx))
@@ -532,13 +560,38 @@ class Supervisor:
                 f"returned v of shape {np.shape(v)} and J_pq of shape {np.shape(jac)}, "
                 f"expected ({k},) and ({k}, {n}) (k = {k} weights of W2)",
             )
+        for what, value in (("path", v_ref), ("coordination", v), ("coordination", jac)) if finite else ():
+            if not np.all(np.isfinite(np.asarray(value, dtype=float))):
+                fail(what, "returned a non-finite value at the start state")
         for i, task in enumerate(self.lower):
-            what = f"level {3 + i} task {getattr(task, 'name', type(task).__name__)!r}"
+            what = self._task_label(i)
             a, b = run(what, lambda task=task: task.equations(ctx))
-            if np.ndim(a) != 2 or np.shape(a)[1] != n or np.shape(b) != (np.shape(a)[0],):
-                shapes = f"A of shape {np.shape(a)} and b of shape {np.shape(b)}"
-                fail(what, f"returned {shapes}, expected (m, {n}) and (m,)")
+            self._check_task_shapes(i, a, b, n)
+            if finite and not all(np.all(np.isfinite(np.asarray(x, dtype=float))) for x in (a, b)):
+                fail(what, "returned a non-finite A or b at the start state")
         return evals, v_ref, jac
+
+    def _task_label(self, i: int) -> str:
+        """``level L task 'name'`` of ``self.lower[i]``, for errors."""
+        task = self.lower[i]
+        return f"level {3 + i} task {getattr(task, 'name', type(task).__name__)!r}"
+
+    def _check_task_shapes(self, i: int, a: Any, b: Any, n: int) -> None:
+        """Refuse ``(A, b)`` of ``self.lower[i]`` unless shaped (m, n) and (m,)."""
+        if np.ndim(a) != 2 or np.shape(a)[1] != n or np.shape(b) != (np.shape(a)[0],):
+            shapes = f"A of shape {np.shape(a)} and b of shape {np.shape(b)}"
+            raise ConfigurationError(
+                self._task_label(i), f"returned {shapes}, expected (m, {n}) and (m,) (system of n = {n} joints)"
+            )
+
+    def _lower_equations(self, ctx: Context) -> list[tuple[Any, Any]]:
+        """``(A_i, b_i)`` of the levels below 2, each checked for its shape on every tick."""
+        out = []
+        for i, task in enumerate(self.lower):
+            a, b = task.equations(ctx)
+            self._check_task_shapes(i, a, b, ctx.q.size)
+            out.append((a, b))
+        return out
 
     # ------------------------------------------------------------------- tick
     def tick(
@@ -568,12 +621,19 @@ class Supervisor:
                 raise ConfigurationError(name, f"must have shape ({n},), got {value.shape}")
         if command.offset is not None and command.offset.shape != state.v_ref_prev.shape:
             raise ConfigurationError("offset", f"must have shape {state.v_ref_prev.shape}, got {command.offset.shape}")
-        if np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)):
-            return self._tick(state, q, qdot, command, finite_state=True)
-        # A non-finite state is the safe stop (reason "nonfinite"): the 0 * inf met on the way
-        # there (a gradient or Jacobian times an infinite speed) is expected, not a warning.
-        with np.errstate(invalid="ignore", over="ignore"):
-            return self._tick(state, q, qdot, command, finite_state=False)
+        # What _tick changes before its last user callback (a path, a task): put back if one
+        # of them raises, so that a failed tick leaves the state as it was.
+        saved = (state.s, state.f_ar, state.aborted, state.reason)
+        try:
+            if np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)):
+                return self._tick(state, q, qdot, command, finite_state=True)
+            # A non-finite state is the safe stop (reason "nonfinite"): the 0 * inf met on the way
+            # there (a gradient or Jacobian times an infinite speed) is expected, not a warning.
+            with np.errstate(invalid="ignore", over="ignore"):
+                return self._tick(state, q, qdot, command, finite_state=False)
+        except BaseException:
+            state.s, state.f_ar, state.aborted, state.reason = saved
+            raise
 
     def _tick(self, state: SupervisorState, q, qdot, command: Command, finite_state: bool) -> TickInfo:
         """The tick of checked inputs (:meth:`tick`); ``finite_state``: q and qdot are finite."""
@@ -605,7 +665,7 @@ class Supervisor:
         jac_dot = (jac - state.jac_prev) / ts
         a2, b2, e, edot = self.tracking.equations(ctx, v, jac, jac_dot, ref)
 
-        lower = [(a2, b2)] + [t.equations(ctx) for t in self.lower] if finite and not state.aborted else []
+        lower = [(a2, b2), *self._lower_equations(ctx)] if finite and not state.aborted else []
         # A non-finite matrix of a level below 1 (a Jacobian, a user's task) is a non-finite
         # number too: the safe stop, not an SVD that fails (a review). (A non-finite b only
         # makes a non-finite command, which the check below turns into the same stop.)
@@ -622,9 +682,11 @@ class Supervisor:
                 qddot, active, residual, peak = self._solve(rows, drift, lower)
 
         # Section 5.3.1: safe stop when level 1 is not met.
+        stop_rows, stop_residual = None, float("nan")
         if not state.aborted:
             reason = self._abort_reason(finite, residual, rows)
             if reason:
+                stop_rows, stop_residual = self._stop_cause(reason, rows, active), residual
                 state.aborted, state.reason = True, reason
                 state.f_ar = 0.0
                 if finite:
@@ -635,6 +697,7 @@ class Supervisor:
         if not np.all(np.isfinite(qddot)):
             if not state.aborted:
                 state.aborted, state.reason = True, AbortReason.NONFINITE
+                stop_rows, stop_residual = self._stop_cause(AbortReason.NONFINITE, rows, active), np.inf
             state.f_ar = 0.0
             qddot = self._joint_brake(qdot)
             residual, peak = np.inf, 1.0
@@ -662,7 +725,20 @@ class Supervisor:
             reason=state.reason,
             level1_residual=residual,
             amplitude=peak,
+            stop_rows=stop_rows,
+            stop_residual=stop_residual,
         )
+
+    def _stop_cause(self, reason: str, rows, active: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """The level-1 rows behind a safe stop of ``reason`` (:attr:`TickInfo.stop_rows`);
+        ``active``: the rows of the solve that missed level 1."""
+        if reason == AbortReason.LEVEL1_INFEASIBLE:
+            return np.array(active, dtype=bool)
+        with np.errstate(invalid="ignore"):
+            if reason == AbortReason.EXCURSION:
+                excess = np.where(rows.equality, np.abs(rows.phi), rows.phi)
+                return np.asarray(excess > self.excursion_limit)
+        return ~np.isfinite(rows.phi) | ~np.all(np.isfinite(rows.lg), axis=1)
 
     def _abort_reason(self, finite: bool, residual: float, rows) -> str:
         cfg = self.config
