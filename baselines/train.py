@@ -47,6 +47,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
+from contextlib import closing
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -907,103 +908,86 @@ def _train_into(
     import torch
 
     torch.set_num_threads(config["torch_threads"])
-    vec_env = _make_vec_env(config, run_dir / "monitor", append=resume_path is not None)
-    try:  # closed however the run ends: a failure in SB3's setup left the Monitor files open
-        return _train_on(vec_env, run_dir, config, overrides, resume_path, progress, verbose, command, start)
-    finally:
-        vec_env.close()
-
-
-def _train_on(
-    vec_env: Any,
-    run_dir: Path,
-    config: dict[str, Any],
-    overrides: dict[str, Any],
-    resume_path: Path | None,
-    progress: bool,
-    verbose: int,
-    command: str,
-    start: Callable[[], None],
-) -> dict[str, Any]:
-    """:func:`_train_into` on its vectorised environment (which it closes)."""
-    cls = algorithm_class(config["algo"])
-    action_dim = int(vec_env.action_space.shape[0])
-    tb = str(run_dir / "tb")
-    if resume_path is not None:
-        # Only the hyperparameters given with --set change a resumed model (the rest are saved in it).
-        names = _hyperparam_names(config["algo"])
-        changed = {k.removeprefix("hyperparams.") for k in overrides}
-        changed = {k for k in changed if k in names and k in config["hyperparams"]}
-        extra = _hyperparams({k: config["hyperparams"][k] for k in changed}, action_dim)
-        try:
-            model = cls.load(resume_path, env=vec_env, device=config["device"], tensorboard_log=tb, **extra)
-        except (ValueError, KeyError) as exc:
-            raise BaselinesError(f"cannot resume from {resume_path}: {exc}") from None
-        buffer = _replay_buffer_of(resume_path)
-        if hasattr(model, "replay_buffer") and buffer is not None:
-            cast("OffPolicyAlgorithm", model).load_replay_buffer(buffer)
-        replay_loaded = int(model.replay_buffer.size()) if hasattr(model, "replay_buffer") else None
-        start_steps = int(model.num_timesteps)
-    else:
-        policy_kwargs = _policy_kwargs(config["policy_kwargs"])
-        hyperparams = _hyperparams(config["hyperparams"], action_dim)
-        try:
-            model = cls(
-                config["policy"],
-                vec_env,
-                tensorboard_log=tb,
-                policy_kwargs=policy_kwargs,
-                verbose=verbose,
-                seed=config["seed"],
-                device=config["device"],
-                **hyperparams,
-            )
-        except TpsmError:  # ours (an environment's), not a refusal of the settings
-            raise
-        except (AssertionError, ValueError, TypeError, RuntimeError) as exc:  # SB3's and torch's argument checks
+    # Closed however the run ends: a failure in SB3's setup left the Monitor files open.
+    with closing(_make_vec_env(config, run_dir / "monitor", append=resume_path is not None)) as vec_env:
+        cls = algorithm_class(config["algo"])
+        action_dim = int(vec_env.action_space.shape[0])
+        tb = str(run_dir / "tb")
+        if resume_path is not None:
+            # Only the hyperparameters given with --set change a resumed model (the rest are saved in it).
+            names = _hyperparam_names(config["algo"])
+            changed = {k.removeprefix("hyperparams.") for k in overrides}
+            changed = {k for k in changed if k in names and k in config["hyperparams"]}
+            extra = _hyperparams({k: config["hyperparams"][k] for k in changed}, action_dim)
+            try:
+                model = cls.load(resume_path, env=vec_env, device=config["device"], tensorboard_log=tb, **extra)
+            except (ValueError, KeyError) as exc:
+                raise BaselinesError(f"cannot resume from {resume_path}: {exc}") from None
+            buffer = _replay_buffer_of(resume_path)
+            if hasattr(model, "replay_buffer") and buffer is not None:
+                cast("OffPolicyAlgorithm", model).load_replay_buffer(buffer)
+            replay_loaded = int(model.replay_buffer.size()) if hasattr(model, "replay_buffer") else None
+            start_steps = int(model.num_timesteps)
+        else:
+            policy_kwargs = _policy_kwargs(config["policy_kwargs"])
+            hyperparams = _hyperparams(config["hyperparams"], action_dim)
+            try:
+                model = cls(
+                    config["policy"],
+                    vec_env,
+                    tensorboard_log=tb,
+                    policy_kwargs=policy_kwargs,
+                    verbose=verbose,
+                    seed=config["seed"],
+                    device=config["device"],
+                    **hyperparams,
+                )
+            except TpsmError:  # ours (an environment's), not a refusal of the settings
+                raise
+            except (AssertionError, ValueError, TypeError, RuntimeError) as exc:  # SB3's and torch's argument checks
+                raise BaselinesError(
+                    f"stable-baselines3 refused the {config['algo'].upper()} settings ({type(exc).__name__}: {exc})"
+                ) from exc
+            start_steps = 0
+            replay_loaded = None
+        remaining = config["total_timesteps"] - start_steps
+        if remaining <= 0:
             raise BaselinesError(
-                f"stable-baselines3 refused the {config['algo'].upper()} settings ({type(exc).__name__}: {exc})"
-            ) from exc
-        start_steps = 0
-        replay_loaded = None
-    remaining = config["total_timesteps"] - start_steps
-    if remaining <= 0:
-        raise BaselinesError(
-            f"{resume_path} has already {start_steps} timesteps >= total_timesteps {config['total_timesteps']}; "
-            "raise it with --timesteps"
+                f"{resume_path} has already {start_steps} timesteps >= total_timesteps {config['total_timesteps']}; "
+                "raise it with --timesteps"
+            )
+        before = (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else None
+        (run_dir / "config.yaml").write_text(_dump_yaml(config))
+        callbacks, evaluator = _callbacks(config, run_dir, start, resume_path, before)
+        previous = read_sidecar(resume_path) if resume_path is not None else {}  # before Rewind moves run.json
+        if progress and not progress_bar_available():
+            print(
+                "tpsm-train: no progress bar: stable-baselines3's needs tqdm and rich (pip install rich); "
+                "training without it",
+                file=sys.stderr,
+            )
+            progress = False
+        warmup = getattr(model, "learning_starts", None)  # SAC and TD3: no gradient step until past it
+        if warmup is not None and config["total_timesteps"] <= warmup:
+            print(
+                f"tpsm-train: warning: total_timesteps {config['total_timesteps']} <= learning_starts {warmup}: "
+                f"{config['algo'].upper()} only collects transitions and makes no gradient step, so the saved "
+                "model is its initial policy; raise --timesteps or lower learning_starts (--set learning_starts=N)",
+                file=sys.stderr,
+            )
+        started = time.perf_counter()
+        model.learn(
+            total_timesteps=remaining,
+            callback=callbacks,
+            log_interval=config["log_interval"],
+            tb_log_name=config["algo"].upper(),
+            reset_num_timesteps=resume_path is None,
+            progress_bar=progress,
         )
-    before = (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else None
-    (run_dir / "config.yaml").write_text(_dump_yaml(config))
-    callbacks, evaluator = _callbacks(config, run_dir, start, resume_path, before)
-    previous = read_sidecar(resume_path) if resume_path is not None else {}  # before Rewind moves run.json
-    if progress and not progress_bar_available():
-        print(
-            "tpsm-train: no progress bar: stable-baselines3's needs tqdm and rich (pip install rich); "
-            "training without it",
-            file=sys.stderr,
-        )
-        progress = False
-    warmup = getattr(model, "learning_starts", None)  # SAC and TD3: no gradient step until past it
-    if warmup is not None and config["total_timesteps"] <= warmup:
-        print(
-            f"tpsm-train: warning: total_timesteps {config['total_timesteps']} <= learning_starts {warmup}: "
-            f"{config['algo'].upper()} only collects transitions and makes no gradient step, so the saved "
-            "model is its initial policy; raise --timesteps or lower learning_starts (--set learning_starts=N)",
-            file=sys.stderr,
-        )
-    started = time.perf_counter()
-    model.learn(
-        total_timesteps=remaining,
-        callback=callbacks,
-        log_interval=config["log_interval"],
-        tb_log_name=config["algo"].upper(),
-        reset_num_timesteps=resume_path is None,
-        progress_bar=progress,
-    )
-    wall = time.perf_counter() - started
-    model.save(run_dir / "model.zip")
-    if hasattr(model, "replay_buffer"):
-        cast("OffPolicyAlgorithm", model).save_replay_buffer(run_dir / "model_replay_buffer.pkl")
+        wall = time.perf_counter() - started
+        model.save(run_dir / "model.zip")
+        if hasattr(model, "replay_buffer"):
+            cast("OffPolicyAlgorithm", model).save_replay_buffer(run_dir / "model_replay_buffer.pkl")
     last = evaluator.history[-1]["model"] if evaluator.history else {}
     record = {
         "algo": config["algo"],
