@@ -337,12 +337,13 @@ class Scenario:
             raise ConfigurationError("supervisor", f"must be a Supervisor, got {type(self.supervisor).__name__}")
         try:
             q0 = np.array(self.q0, dtype=float)
-            self.qdot0 = np.zeros_like(np.atleast_1d(q0)) if self.qdot0 is None else np.array(self.qdot0, dtype=float)
+            qdot0 = None if self.qdot0 is None else np.array(self.qdot0, dtype=float)
         except (TypeError, ValueError):
             raise ConfigurationError(self.start_parameter, "the start state must be numbers") from None
         if q0.ndim > 1:  # not flattened: a (n, 1) column is as likely a mistake as a choice
             raise ConfigurationError(self.start_parameter, f"must be a vector of joint values, got shape {q0.shape}")
         self.q0 = np.atleast_1d(q0)
+        self.qdot0 = np.zeros_like(self.q0) if qdot0 is None else qdot0
         groups = tuple(c.name for c in self.supervisor.level1.constraints)
         given = tuple(self.group_names) if isinstance(self.group_names, Sequence) else None
         if given is None or isinstance(self.group_names, str) or (given and given != groups):

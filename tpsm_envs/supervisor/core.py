@@ -544,8 +544,8 @@ class Supervisor:
             for field_name in ("sigma", "phi", "lg") if finite else ():
                 value = np.asarray(getattr(r, field_name), dtype=float)
                 if not np.all(np.isfinite(value)):
-                    rows = np.flatnonzero(~np.isfinite(value).reshape(c.size, -1).all(axis=1))
-                    names = ", ".join(c.row_names[i] for i in rows)
+                    bad = np.flatnonzero(~np.isfinite(value).reshape(c.size, -1).all(axis=1))
+                    names = ", ".join(c.row_names[i] for i in bad)
                     fail(what, f"returned a non-finite {field_name} at the start state (rows {names})")
         k = self.tracking.size
         v_ref = np.asarray(run("path", lambda: self.tracking.path(s)), dtype=float)
@@ -734,11 +734,13 @@ class Supervisor:
         ``active``: the rows of the solve that missed level 1."""
         if reason == AbortReason.LEVEL1_INFEASIBLE:
             return np.array(active, dtype=bool)
-        with np.errstate(invalid="ignore"):
-            if reason == AbortReason.EXCURSION:
-                excess = np.where(rows.equality, np.abs(rows.phi), rows.phi)
-                return np.asarray(excess > self.excursion_limit)
+        if reason == AbortReason.EXCURSION:
+            return self._beyond_excursion(rows)
         return ~np.isfinite(rows.phi) | ~np.all(np.isfinite(rows.lg), axis=1)
+
+    def _beyond_excursion(self, rows) -> NDArray[np.bool_]:
+        """Rows past the excursion limit (``|phi|`` for an equality, ``phi`` for an inequality)."""
+        return np.asarray(np.where(rows.equality, np.abs(rows.phi), rows.phi) > self.excursion_limit)
 
     def _abort_reason(self, finite: bool, residual: float, rows) -> str:
         cfg = self.config
@@ -746,8 +748,7 @@ class Supervisor:
             return AbortReason.NONFINITE
         if residual > cfg.level1_tolerance * self.level1.u_plus:
             return AbortReason.LEVEL1_INFEASIBLE
-        excess = np.where(rows.equality, np.abs(rows.phi), rows.phi)
-        if np.any(excess > self.excursion_limit):
+        if np.any(self._beyond_excursion(rows)):
             return AbortReason.EXCURSION
         return AbortReason.NONE
 
