@@ -400,3 +400,87 @@ def test_stress_shows_its_report_when_the_write_fails_after_the_run(blocker, mon
     captured = capsys.readouterr()
     assert captured.out.strip() == "THE REPORT"
     assert captured.err.strip().startswith(f"tpsm: error: --out: cannot write '{blocker / 'x.json'}': ")
+
+
+# ------------------------------------------- from a review of the reproduce / stress CLIs
+def test_reproduce_override_literal_runs_the_appendix_as_the_main_run(tmp_path, capsys):
+    """A review: ``--override literal=true`` passed make()'s check and then crashed with
+    ``TypeError: make() got multiple values for keyword argument 'literal'``. It now makes
+    the Appendix as written the main run (the planar one stops: 2 of 19, as its variant)."""
+    import json
+
+    out = tmp_path / "lit"
+    argv = ["reproduce", "planar", "--quiet", "--no-compare", "--out", str(out)]
+    assert main([*argv, "--override", "literal=true"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["overrides"] == {"literal": True}
+    assert m["reason"] == "excursion" and sum(c["ok"] for c in m["checks"]) == 2
+    report = (out / "report.md").read_text()
+    assert "## Headline results (with the overrides above)" in report
+    assert "the variants and the sensitivity sweep run without them" in report
+    assert capsys.readouterr().out.startswith("planar: 2 of 19 headline results match the paper")
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ('name="puma"', "tpsm: error: name: unknown parameter of scenario 'planar'; known: "),
+        ('literal="yes"', "tpsm: error: literal: must be True or False, got 'yes'"),
+    ],
+)
+def test_reproduce_name_or_a_non_bool_literal_override_is_one_line(tmp_path, capsys, override, message):
+    """A review: ``--override name=...`` gave a TypeError traceback (make's positional ``name``)."""
+    out = tmp_path / "x"
+    assert main(["reproduce", "planar", "--quiet", "--out", str(out), "--override", override]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(message) and "\n" not in err
+    assert not out.exists()
+
+
+def test_scenario_overrides_name_is_an_unknown_parameter():
+    """The environments' ``scenario_overrides`` reach the same make(): a TypeError there too."""
+    import gymnasium as gym
+
+    with pytest.raises(ConfigurationError, match="name: unknown parameter of scenario 'planar'"):
+        gym.make("tpsm_envs/PlanarBarCarry-v0", scenario_overrides={"name": "puma"})
+    with pytest.raises(ConfigurationError, match="name: unknown parameter of scenario 'puma'"):
+        tpsm_envs.scenarios.params_for("puma", name="planar")
+
+
+def test_reproduce_notes_files_an_earlier_run_left(tmp_path, capsys):
+    """A review: a PUMA reproduction into a planar folder left Figs. 4-6 and variants.png beside
+    its own, unmentioned. Nothing is deleted; the summary says which files this run did not write."""
+    from tpsm_envs.reproduce import leftover_outputs
+
+    for name in ("fig4_tracking_error.png", "variants.png", "notes.txt", "metrics.json"):
+        (tmp_path / name).write_text("")
+    m = {"figures": ["fig8_tracking_error.png", "fig9_supervisor.png", "fig10_frames.png", "variants.png"]}
+    assert leftover_outputs(tmp_path, m) == ["fig4_tracking_error.png"]  # not the user's own notes.txt
+    assert leftover_outputs(tmp_path, {"figures": ["fig8_tracking_error.png"]}) == [
+        "fig4_tracking_error.png",
+        "variants.png",
+    ]
+    out = tmp_path / "run"
+    assert main(["reproduce", "planar", "--quiet", "--no-compare", "--out", str(out)]) == 0
+    assert "also holds" not in capsys.readouterr().out  # a fresh folder
+    (out / "fig8_tracking_error.png").write_text("")
+    assert main(["reproduce", "planar", "--quiet", "--no-compare", "--out", str(out)]) == 0
+    note = capsys.readouterr().out.splitlines()[-1]
+    assert note == f"  note: {out} also holds fig8_tracking_error.png from an earlier run; this run did not write them"
+
+
+def test_stress_lists_each_environment_once(capsys, no_run):
+    """A review: ``--env planar planar`` ran the planar episodes twice and doubled every row."""
+    assert main(["stress", "--small", "--quiet", "--env", "planar", "planar"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "tpsm: error: env: lists 'tpsm_envs/PlanarBarCarry-v0' twice (by its id or its alias); give each once"
+    with pytest.raises(ConfigurationError, match="twice"):
+        tpsm_envs.stress.StressConfig(env_ids=("puma", "tpsm_envs/PumaBarCarry-v0"))
+
+
+def test_stress_empty_out_is_called_empty(capsys, no_run):
+    """A review: ``--out ''`` was reported as "'.' is a folder" (Path('') is '.')."""
+    assert main(["stress", "--small", "--quiet", "--out", ""]) == 2
+    assert capsys.readouterr().err.strip() == "tpsm: error: --out: is empty: give a file name (e.g. stress.json)"
+    with pytest.raises(ConfigurationError, match="is empty"):
+        check_output_file("  ")

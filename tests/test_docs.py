@@ -169,3 +169,23 @@ def test_ppo_speed_mode_slows_only_the_disturbed_planar_episodes_the_pages_say()
     for text in (readme, (DOC.parent / "results.md").read_text()):
         assert "11 of its 45 disturbed planar episodes" in " ".join(text.split())
         assert "up to 6.257 s against 6.208 s" in " ".join(text.split())
+
+
+def test_reproduction_pages_lambda_2_table_is_the_committed_sweep():
+    """docs/reproduction.md's lambda_2 table is the sweep of docs/reproduction/puma (a review: it
+    showed 7 of the sweep's 9 values while saying it is the sweep report.md prints)."""
+    root = Path(__file__).resolve().parents[1]
+    sweep = json.loads((root / "docs" / "reproduction" / "puma" / "metrics.json").read_text())["sweep"]["rows"]
+    doc = (root / "docs" / "reproduction.md").read_text()
+    start = doc.index("| lambda_2 | max \\|qdot_A\\|")
+    table = doc[start:].split("\n\n", 1)[0].splitlines()[3:]  # after the header, its rule and the paper row
+    rows = [[cell.strip().strip("*") for cell in line.strip("|").split("|")] for line in table]
+    assert len(rows) == len(sweep)
+    for cells, r in zip(rows, sweep):
+        assert float(cells[0].split()[0].strip("*")) == r["value"][-1]
+        assert cells[1].replace("*", "") == ", ".join(f"{x:.2f}" for x in r["max_abs_qdot"])
+        ivs = r["active_intervals"]
+        assert [cells[2], cells[3]] == [f"{ivs[g][0]:.2f}-{ivs[g][1]:.2f}" for g in ("collision", "bar_tilt")]
+        ea = r["max_abs_e_after_obstacle"]
+        assert cells[4].replace("*", "") == f"{1e3 * ea[0]:.2f}, {ea[1]:.3f}"
+        assert cells[5] == f"{r['passed']} of {r['of']}"

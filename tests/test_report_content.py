@@ -456,3 +456,13 @@ def test_the_committed_reproduction_checks_are_those_the_code_gives_its_metrics(
     committed = json.loads(path.read_text())
     again = [dataclasses.asdict(c) for c in checks(committed, params_for(name).band_limit)]
     assert again == committed["checks"]
+
+
+def test_fmt_writes_huge_values_in_exponent_form():
+    """A review: a diverged run (``--override Ts=0.5``) printed a 36-digit integer in report.md."""
+    from tpsm_envs.reproduce import _fmt
+
+    assert _fmt(1.5e36) == "1.5e+36"
+    assert _fmt(-2.0e7) == "-2e+07"
+    assert _fmt(123456.7) == "123456.7"
+    assert _fmt(0.5) == "0.5" and _fmt(0.004) == "0.004" and _fmt(0.0) == "0" and _fmt(2.125) == "2.125"

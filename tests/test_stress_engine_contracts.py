@@ -626,7 +626,10 @@ def test_report_verdict_passes_when_nothing_happened(monkeypatch):
     json.dumps(report, allow_nan=False)  # "JSON-ready": strict JSON, no -inf for a run without stops
     assert report["totals"]["all"]["worst_stop_sigma_ineq"] is None
     text = format_report(report)
-    assert text.splitlines()[-1].startswith("PASSED: 16 episodes in ")
+    assert text.splitlines()[-1].startswith(
+        "PASSED (each count must be 0): exceptions 0, NaN 0, observations outside the space 0, unreported "
+        "excursions 0, unstopped beyond the limit 0, excursion steps outside the beyond_eq20 setting 0. 16 episodes in "
+    )
 
 
 def test_report_records_its_command_line_and_config(monkeypatch):
@@ -718,24 +721,27 @@ def test_worker_processes_give_the_single_process_report():
 
 # Episode 0 is (speed, random, none), episode 4 is (speed, random, beyond_eq20) in the fake config.
 @pytest.mark.parametrize(
-    "changes",
+    ("changes", "count"),
     [
-        {("planar", 0): {"exception": {"type": "E", "message": "m", "traceback": "tb"}}},
-        {("puma", 1): {"nonfinite": ["step1.obs"]}},
-        {("puma", 1): {"obs_outside": 1}},
-        {("planar", 4): {"unreported_excursions": 1, "excursion_steps": 1}},
-        {("planar", 4): {"unstopped_beyond_limit": 1, "excursion_steps": 1}},
-        {("planar", 0): {"excursion_steps": 1}},
-        {("puma", 2): {"excursion_steps": 2}},
+        ({("planar", 0): {"exception": {"type": "E", "message": "m", "traceback": "tb"}}}, "exceptions 1"),
+        ({("puma", 1): {"nonfinite": ["step1.obs"]}}, "NaN 1"),
+        ({("puma", 1): {"obs_outside": 1}}, "observations outside the space 1"),
+        ({("planar", 4): {"unreported_excursions": 1, "excursion_steps": 1}}, "unreported excursions 1"),
+        ({("planar", 4): {"unstopped_beyond_limit": 1, "excursion_steps": 1}}, "unstopped beyond the limit 1"),
+        ({("planar", 0): {"excursion_steps": 1}}, "excursion steps outside the beyond_eq20 setting 1"),
+        ({("puma", 2): {"excursion_steps": 2}}, "excursion steps outside the beyond_eq20 setting 2"),
     ],
 )
-def test_report_verdict_fails_on_each_condition(monkeypatch, changes):
+def test_report_verdict_fails_on_each_condition(monkeypatch, changes, count):
     """run_stress's verdict: no exception, NaN, observation outside, unreported or unstopped
-    excursion, and no excursion outside beyond_eq20; each alone fails it, and the text says FAILED."""
+    excursion, and no excursion outside beyond_eq20; each alone fails it, and the text says
+    FAILED and which count is not 0."""
     report, _ = _fake_report(monkeypatch, changes)
     assert report["passed"] is False
     assert report["flagged_count"] == 1
-    assert format_report(report).splitlines()[-1].startswith("FAILED: ")
+    verdict = format_report(report).splitlines()[-1]
+    assert verdict.startswith("FAILED (each count must be 0): ") and f" {count}," in verdict.replace(".", ",")
+    assert sum(not part.endswith(" 0") for part in verdict.split(": ", 1)[1].split(". ")[0].split(", ")) == 1
 
 
 def test_report_excursions_under_beyond_eq20_alone_pass(monkeypatch):
@@ -831,6 +837,30 @@ def test_format_report_columns(monkeypatch):
     row = next(line for line in lines if line.startswith("| planar | beyond_eq20 | random |"))
     cells = row.split(" | ")
     assert cells[3:8] == ["2", "6", "3", "0.25", "7"]
+
+
+def test_format_report_states_the_verdicts_criteria_and_the_bands(monkeypatch):
+    """A review: the verdict line did not say what PASSED checks, the totals table had no
+    observations-outside column (the verdict reads it), and worst_excess (phi's units) could not be
+    read as bands from the report alone. The report records each environment's band and limits."""
+    changes = {("puma", 3): {"obs_outside": 2}}
+    report, _ = _fake_report(monkeypatch, changes)
+    assert report["limits"] == {
+        ENV_ALIASES["planar"]: {"band": 0.005, "band_limit": pytest.approx(0.00525), "excursion_limit": 0.05},
+        ENV_ALIASES["puma"]: {"band": 0.002, "band_limit": pytest.approx(0.0021), "excursion_limit": 0.02},
+    }
+    assert report["passed"] is False
+    text = format_report(report)
+    lines = text.splitlines()
+    assert lines[0].endswith("| exceptions | observations outside the space |")
+    puma = next(line for line in lines if line.startswith("| puma | 8 |"))
+    assert puma.endswith("| 0 | 0 | 2 |")
+    assert "planar band 0.005, band limit 0.00525, excursion limit 0.05; puma band 0.002" in text
+    assert lines[-1].startswith(
+        "FAILED (each count must be 0): exceptions 0, NaN 0, observations outside the space 2, "
+        "unreported excursions 0, unstopped beyond the limit 0, excursion steps outside the beyond_eq20 setting 0. "
+        "16 episodes in "
+    )
 
 
 def test_stress_defaults_are_the_documented_settings():

@@ -79,9 +79,11 @@ def check_output_file(path: str | os.PathLike[str], option: str = "--out") -> Pa
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
-        ConfigurationError: ``path`` is a folder or a read-only file, or its
+        ConfigurationError: ``path`` is empty, a folder or a read-only file, or its
             folder cannot be created or written (:func:`check_output_dir`).
     """
+    if not str(path).strip():
+        raise ConfigurationError(option, "is empty: give a file name (e.g. stress.json)")
     p = Path(path)
     if p.is_dir():
         raise ConfigurationError(option, f"{str(p)!r} is a folder; give a file name, e.g. {str(p / 'stress.json')!r}")

@@ -38,7 +38,7 @@ def _parse_overrides(items: list[str]) -> dict:
 
 def _reproduce(args: argparse.Namespace) -> int:
     from tpsm_envs._paths import check_output_dir
-    from tpsm_envs.reproduce import reproduce
+    from tpsm_envs.reproduce import leftover_outputs, reproduce
     from tpsm_envs.scenarios import make
 
     overrides = _parse_overrides(args.override)
@@ -64,6 +64,9 @@ def _reproduce(args: argparse.Namespace) -> int:
         for c in m["checks"]:
             if not c["ok"]:
                 print(f"  differs: {c['quantity']}: paper {c['paper']}, ours {c['ours']}")
+        stale = leftover_outputs(out, m)
+        if stale:
+            print(f"  note: {out} also holds {', '.join(stale)} from an earlier run; this run did not write them")
         if args.strict and (m["aborted"] or passed < len(m["checks"])):
             status = 1
     return status
@@ -121,14 +124,21 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce", help="run one of the paper's experiments and write figures, metrics.json and report.md"
     )
     rep.add_argument("scenario", choices=["planar", "puma", "all"], help="planar: Section 7; puma: Section 8")
-    rep.add_argument("--out", required=True, help="output directory")
+    rep.add_argument(
+        "--out", required=True, help="output directory (with 'all': DIR/planar and DIR/puma, one per scenario)"
+    )
     rep.add_argument(
         "--engine",
         default="auto",
         choices=["auto", "fast", "reference"],
         help="supervisor implementation (default: auto)",
     )
-    rep.add_argument("--no-compare", action="store_true", help="skip the runs of the Appendix read literally")
+    rep.add_argument(
+        "--no-compare",
+        action="store_true",
+        help="only the main run: skip the runs of the Appendix read literally, variants.png and the PUMA's "
+        "damping sweep",
+    )
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     rep.add_argument(
         "--strict",
@@ -150,7 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument("--env", nargs="+", default=["planar", "puma"], choices=["planar", "puma"], help="environments")
     st.add_argument("--episodes", type=int, default=None, help="episodes per environment (default 3000; --small: 27)")
-    st.add_argument("--max-steps", type=int, default=None, help="steps per episode (default 320 planar, 250 puma)")
+    st.add_argument(
+        "--max-steps", type=int, default=None, help="steps per episode (default 320 planar, 250 puma; --small: 20)"
+    )
     st.add_argument("--seed", type=int, default=0, help="seed of the whole run (default 0)")
     st.add_argument("--out", default="stress.json", help="JSON report (default stress.json)")
     st.add_argument("--small", action="store_true", help="CI preset: one 20-step episode per combination")

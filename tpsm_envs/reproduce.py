@@ -30,6 +30,7 @@ __all__ = [
     "VARIANTS",
     "Check",
     "checks",
+    "leftover_outputs",
     "metrics",
     "paper_frame_times",
     "reproduce",
@@ -329,7 +330,9 @@ def _fmt(x: Any, digits: int = 3) -> str:
     if isinstance(x, (list, tuple)):
         return "(" + ", ".join(_fmt(v, digits) for v in x) + ")"
     if isinstance(x, float):
-        return f"{x:.{digits}g}" if (abs(x) < 1e-2 and x != 0) else f"{x:.{digits}f}".rstrip("0").rstrip(".") or "0"
+        if x != 0 and not 1e-2 <= abs(x) < 1e6:  # small, and huge (a diverged run), in exponent form
+            return f"{x:.{digits}g}"
+        return f"{x:.{digits}f}".rstrip("0").rstrip(".") or "0"
     return str(x)
 
 
@@ -464,14 +467,14 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             *common,
             Check(
                 "bar-length error, abs sigma_1,R",
-                f"'always zero'; within Ts*u1+ = {band:g} (issue)",
+                f"'always zero' (tolerance: Ts*u1+ = {band:g})",
                 _fmt(m["max_abs_sigma_eq"]),
                 m["max_abs_sigma_eq"] <= band,
                 "<= Ts*u1+",
             ),
             Check(
                 "max abs phi_1,R",
-                f"'always zero'; within Ts*u1+ = {band:g} (issue)",
+                f"'always zero' (tolerance: Ts*u1+ = {band:g})",
                 _fmt(m["max_abs_phi_eq"], 4),
                 m["max_abs_phi_eq"] <= band_limit,
                 f"passes up to {band_limit / band - 1:.0%} above the band (the one-step prediction's error)",
@@ -598,7 +601,8 @@ def reproduce(
             :func:`paper_frame_times`; it is also given ``titles=`` (one per frame) if it
             takes that keyword. Default: :func:`tpsm_envs.render.draw_frame_sequence`.
         overrides: Scenario parameters for the main run (figures, metrics,
-            checks), e.g. ``{"damping": (1e-3, 0.2)}``; the variants and the
+            checks), e.g. ``{"damping": (1e-3, 0.2)}``; ``{"literal": True}``
+            starts them from the Appendix as written. The variants and the
             sweep keep their own. Recorded as ``overrides`` in the metrics.
 
     Returns:
@@ -611,9 +615,12 @@ def reproduce(
     if name not in VARIANTS:
         raise ConfigurationError("scenario", f"unknown scenario {name!r}; known: {sorted(VARIANTS)}")
     overrides = dict(overrides or {})
-    sc = make(name, **overrides)  # bad overrides fail here, before anything is written
+    literal = overrides.pop("literal", False)  # make() checks it is a bool
+    sc = make(name, literal=literal, **overrides)  # bad overrides fail here, before anything is written
     out = check_output_dir(out)  # and an unusable folder here, before the runs
-    tr, band_limit = _run(name, False, overrides, engine, progress)
+    tr, band_limit = _run(name, bool(literal), overrides, engine, progress)
+    if literal:
+        overrides = {"literal": True, **overrides}  # as recorded, and as the variants' test below reads it
     out = prepare_output_dir(out)  # created once there is something to write: a run that fails leaves no folder
     m = metrics(tr)
     m["overrides"] = overrides
@@ -667,6 +674,27 @@ def reproduce(
     (out / "metrics.json").write_text(json.dumps(_jsonable(m), indent=2))
     (out / "report.md").write_text(_report(name, m, results, variants))
     return m
+
+
+def leftover_outputs(out: str | Path, m: dict[str, Any]) -> list[str]:
+    """The files of a reproduction in ``out`` that the run of ``m`` did not write.
+
+    A folder used before keeps what the earlier run wrote and this one did not (the
+    other scenario's figures, or ``variants.png`` after ``compare=False``); nothing is
+    deleted, this says which.
+
+    Args:
+        out: The run's output folder.
+        m: Its metrics (:func:`reproduce`'s return value).
+
+    Returns:
+        The file names, sorted.
+    """
+    known = {"variants.png", "metrics.json", "report.md"}
+    for errors_png, supervisor_png, frames_png, _ in _FIGURES.values():
+        known |= {errors_png[0], supervisor_png[0], frames_png}
+    written = {*m.get("figures", ()), "metrics.json", "report.md"}
+    return sorted(n for n in known - written if (Path(out) / n).exists())
 
 
 def _accepts(fn: Callable[..., Any], name: str) -> bool:
@@ -739,10 +767,19 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
         f"Engine: `{m['backend']}`; {m['ticks']} ticks in {m['wall_time_s']:.2f} s "
         f"({m['us_per_tick']:.2f} us per tick: supervisor, plant and recording every tick; one run on a "
         "shared machine, see the repository's docs/performance.md for the benchmarks).",
-        *([f"Overrides of the default parameters: `{m['overrides']}`.", ""] if m.get("overrides") else []),
+        *(
+            [
+                f"Overrides of the default parameters: `{m['overrides']}`. They apply to the headline results, "
+                "the active intervals and the figures of the run; the variants and the sensitivity sweep run "
+                "without them.",
+                "",
+            ]
+            if m.get("overrides")
+            else []
+        ),
         "Deviations from the literal text of the paper and their reasons: the repository's docs/reproduction.md.",
         "",
-        "## Headline results (default supervisor)",
+        "## Headline results (" + ("with the overrides above" if m.get("overrides") else "default supervisor") + ")",
         "",
         "| quantity | paper | ours | matches | note |",
         "| --- | --- | --- | --- | --- |",

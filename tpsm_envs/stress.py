@@ -155,6 +155,9 @@ class StressConfig:
             return e
 
         ids = tuple(env_id(e, "env") for e in self.env_ids)
+        twice = sorted({e for e in ids if ids.count(e) > 1})
+        if twice:
+            raise ConfigurationError("env", f"lists {twice[0]!r} twice (by its id or its alias); give each once")
         object.__setattr__(self, "env_ids", ids)
         for name, values, known in (
             ("modes", self.modes, ACTION_MODES),
@@ -835,6 +838,9 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
 
     Returns:
         The JSON-ready report: ``config``, ``machine``, ``command``, ``seconds``,
+        ``limits`` (per environment: ``band`` Ts u1+, ``band_limit`` the largest
+        phi counted in the band, ``excursion_limit`` the phi past which a safe stop
+        must latch; ``worst_excess`` is in phi's units beyond ``band_limit``),
         ``totals`` (one summary per environment and ``"all"``), ``by_setting``
         (per environment, disturbance and policy; and per environment and mode),
         ``flagged`` (the specs and results of episodes with an excursion, a safe
@@ -857,13 +863,19 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
     """
     from tqdm.auto import tqdm
 
+    limits: dict[str, dict[str, float]] = {}
     for env_id in config.env_ids:  # pre-flight: a bad override fails now, not in every episode
         try:
-            _env(env_id, config.modes[0], config)
+            u = _env(env_id, config.modes[0], config).unwrapped
         except TpsmError:
             raise
         except Exception:  # a bug: every episode records it (first_traceback), as before
-            pass
+            continue
+        limits[env_id] = {  # to read worst_excess (phi's units beyond band_limit) in bands
+            "band": float(u.scenario.params.band),
+            "band_limit": float(u.engine.band_limit),
+            "excursion_limit": float(u.scenario.params.excursion_limit),
+        }
     specs = episode_specs(config)
     t0 = time.perf_counter()
     results: list[EpisodeResult] = []
@@ -925,6 +937,7 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
         "seconds": time.perf_counter() - t0,
         "passed": bool(passed),
         "excursion_steps_within_eq20": int(outside_beyond),
+        "limits": limits,
         "totals": totals,
         "by_setting": by_setting,
         "by_mode": by_mode,
@@ -963,8 +976,9 @@ def format_report(report: dict[str, Any]) -> str:
     lines = [
         "| env | episodes | rejected starts | steps | ticks | excursion steps (episodes) | worst excess | "
         "within the disturbed band (worst excess) | "
-        "unreported | aborts by reason | stops in band / not growing / sigma held / at rest | NaN | exceptions |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "unreported or unstopped | aborts by reason | stops in band / not growing / sigma held / at rest | NaN | "
+        "exceptions | observations outside the space |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, s in report["totals"].items():
         st = s["stops"]
@@ -974,7 +988,7 @@ def format_report(report: dict[str, Any]) -> str:
             f"{s['disturbed_band_steps']:,} ({_fmt(s['worst_disturbed_band_excess'])}) | "
             f"{s['unreported_excursions'] + s['unstopped_beyond_limit']} | {_reasons(s)} | "
             f"{st['within_band']} / {st['excess_not_growing']} / {st['inequalities_held']} / {st['came_to_rest']} "
-            f"of {s['aborts']} | {s['nonfinite']} | {s['exceptions']} |"
+            f"of {s['aborts']} | {s['nonfinite']} | {s['exceptions']} | {s.get('obs_outside', 'not recorded')} |"
         )
     lines += [
         "",
@@ -994,11 +1008,30 @@ def format_report(report: dict[str, Any]) -> str:
             f"| {short.get(s['env_id'], s['env_id'])} | {s['mode']} | {s['episodes']:,} | {s['steps']:,} | "
             f"{s['excursion_steps']:,} | {_reasons(s)} |"
         )
+    if report.get("limits"):
+        lines += [
+            "",
+            "Excess is in phi's units beyond the band limit: "
+            + "; ".join(
+                f"{short.get(e, e)} band {v['band']:g}, band limit {v['band_limit']:g}, "
+                f"excursion limit {v['excursion_limit']:g}"
+                for e, v in report["limits"].items()
+            )
+            + ".",
+        ]
+    a = report["totals"]["all"]
+    criteria = [
+        ("exceptions", a["exceptions"]),
+        ("NaN", a["nonfinite"]),
+        ("observations outside the space", a.get("obs_outside", 0)),
+        ("unreported excursions", a["unreported_excursions"]),
+        ("unstopped beyond the limit", a["unstopped_beyond_limit"]),
+        ("excursion steps outside the beyond_eq20 setting", report["excursion_steps_within_eq20"]),
+    ]
     verdict = "PASSED" if report["passed"] else "FAILED"
     lines += [
         "",
-        f"{verdict}: {report['totals']['all']['episodes']:,} episodes in {report['seconds']:.0f} s; "
-        f"excursion steps outside the beyond_eq20 setting: {report['excursion_steps_within_eq20']}; "
-        f"flagged episodes: {report['flagged_count']}.",
+        f"{verdict} (each count must be 0): " + ", ".join(f"{k} {v:,}" for k, v in criteria) + ". "
+        f"{a['episodes']:,} episodes in {report['seconds']:.0f} s; flagged episodes: {report['flagged_count']}.",
     ]
     return "\n".join(lines)

@@ -9,6 +9,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from tpsm_envs.errors import ConfigurationError
 from tpsm_envs.scenarios.base import Scenario, SupervisorParams
 from tpsm_envs.scenarios.disturbance import SinusoidalDisturbance
@@ -33,7 +35,7 @@ SCENARIOS: dict[str, tuple[type[SupervisorParams], Callable[[Any], Scenario]]] =
 }
 
 
-def params_for(name: str, literal: bool = False, **overrides: Any) -> SupervisorParams:
+def params_for(name: str, /, literal: bool = False, **overrides: Any) -> SupervisorParams:
     """The validated parameters of a scenario, paper defaults plus overrides.
 
     Args:
@@ -47,6 +49,8 @@ def params_for(name: str, literal: bool = False, **overrides: Any) -> Supervisor
     """
     if name not in SCENARIOS:
         raise ConfigurationError("scenario", f"unknown scenario {name!r}; known: {sorted(SCENARIOS)}")
+    if not isinstance(literal, (bool, np.bool_)):
+        raise ConfigurationError("literal", f"must be True or False, got {literal!r}")
     cls, _ = SCENARIOS[name]
     import dataclasses
 
@@ -57,7 +61,7 @@ def params_for(name: str, literal: bool = False, **overrides: Any) -> Supervisor
     return cls.literal(**overrides) if literal else cls(**overrides)
 
 
-def make(name: str | SupervisorParams, literal: bool = False, **overrides: Any) -> Scenario:
+def make(name: str | SupervisorParams, /, literal: bool = False, **overrides: Any) -> Scenario:
     """Build a scenario with its reference supervisor.
 
     Args:
