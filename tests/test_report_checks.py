@@ -248,3 +248,30 @@ def test_min_f_ar_after_start_skips_the_first_tenth_of_a_second(short_planar):
     i = int(np.searchsorted(tr.t, 0.1))
     assert m["min_f_ar_after_start"] == pytest.approx(float(tr.f_ar[i:].min()))
     assert m["min_f_ar_after_start"] > float(tr.f_ar.min())  # the ramp up from rest is not counted
+
+
+@pytest.mark.parametrize(
+    "metrics_of, quantities",
+    [
+        (passing_puma, ["f_AR", "max abs qdot_A", "max abs qdot_B"]),
+        (passing_planar, ["joint speeds bounded"]),
+    ],
+)
+def test_a_run_cut_short_by_a_safe_stop_does_not_meet_the_whole_run_bounds(metrics_of, quantities):
+    """A review: a PUMA run that stopped at 2.05 s (docs/reproduction.md, lambda = 0.1 on every
+    level) "matched" |qdot_B| < 2 rad/s and f_AR ~1: bounds the paper states over its whole run,
+    which a run of 2 s meets trivially. They fail, and say why, once a safe stop cut the run short."""
+    m = copy.deepcopy(metrics_of())
+    m.update(aborted=True, reason="level1_infeasible", t_safe_stop=2.05)
+    got = {c.quantity: c for c in checks(m, LIMIT)}
+    failed = {q for q, c in got.items() if not c.ok}
+    assert failed == {"safe stop", *quantities}
+    for q in quantities:
+        assert got[q].ours.endswith(" until the safe stop at 2.05 s")
+        assert got[q].note.endswith("; over the whole run, which the stop cut short")
+    m = copy.deepcopy(metrics_of())
+    m["max_abs_qdot"] = [40.0, 40.0]
+    m.update(aborted=True, reason="excursion", t_safe_stop=2.05)
+    speeds = "max abs qdot_B" if m["scenario"] == "puma" else "joint speeds bounded"
+    c = {c.quantity: c for c in checks(m, LIMIT)}[speeds]
+    assert not c.ok and "until the safe stop" not in c.ours  # a bound missed anyway: reported as before

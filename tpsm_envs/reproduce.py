@@ -402,15 +402,18 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 m["t_end"] is not None and abs(m["t_end"] - 10.0) <= 0.15,
                 "+-0.15 s",
             ),
-            Check(
-                "f_AR",
-                "~1 throughout",
-                _share(m["frac_f_ar_below_1"], "< 1 on "),
-                m["frac_f_ar_below_1"] is not None and m["frac_f_ar_below_1"] <= 0.05,
-                "on at most 5% of ticks (the start ramp is 0.05 s)",
+            _whole_run(
+                m,
+                Check(
+                    "f_AR",
+                    "~1 throughout",
+                    _share(m["frac_f_ar_below_1"], "< 1 on "),
+                    m["frac_f_ar_below_1"] is not None and m["frac_f_ar_below_1"] <= 0.05,
+                    "on at most 5% of ticks (the start ramp is 0.05 s)",
+                ),
             ),
-            Check("max abs qdot_A", "< 4 rad/s", _unit(qa, "rad/s"), qa < 4.0, "< 4 rad/s"),
-            Check("max abs qdot_B", "< 2 rad/s", _unit(qb, "rad/s"), qb < 2.0, "< 2 rad/s"),
+            _whole_run(m, Check("max abs qdot_A", "< 4 rad/s", _unit(qa, "rad/s"), qa < 4.0, "< 4 rad/s")),
+            _whole_run(m, Check("max abs qdot_B", "< 2 rad/s", _unit(qb, "rad/s"), qb < 2.0, "< 2 rad/s")),
             _three_inequalities_check(m),
             Check(
                 "active level-1 rows at once",
@@ -480,15 +483,28 @@ def checks(m: dict, band_limit: float) -> list[Check]:
                 f"passes up to {band_limit / band - 1:.0%} above the band (the one-step prediction's error)",
             ),
             _three_inequalities_check(m),
-            Check(
-                "joint speeds bounded",
-                "bounded",
-                _fmt(max(m["max_abs_qdot"])) + " rad/s",
-                max(m["max_abs_qdot"]) < 30.0,
-                "< 30 rad/s",
+            _whole_run(
+                m,
+                Check(
+                    "joint speeds bounded",
+                    "bounded",
+                    _fmt(max(m["max_abs_qdot"])) + " rad/s",
+                    max(m["max_abs_qdot"]) < 30.0,
+                    "< 30 rad/s",
+                ),
             ),
         ]
     return out
+
+
+def _whole_run(m: dict, c: Check) -> Check:
+    """A bound the paper states over its whole run (joint speeds, f_AR): not met by a run
+    that a safe stop cut short, whose few seconds stay below it trivially (a review: a PUMA
+    run stopped at 2.05 s "matched" |qdot_B| < 2 rad/s and f_AR ~1)."""
+    if not m["aborted"] or not c.ok:
+        return c
+    ours = f"{c.ours} until the safe stop at {_fmt(m['t_safe_stop'])} s"
+    return Check(c.quantity, c.paper, ours, False, f"{c.note}; over the whole run, which the stop cut short")
 
 
 def _share(frac: float | None, prefix: str = "") -> str:
