@@ -524,12 +524,13 @@ def format_table(result: dict[str, Any]) -> str:
 
 def _plot(result: dict[str, Any], path: Path) -> None:
     """Progress against time (first episode of each seed) and every metric per episode."""
-    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 5, figsize=(17, 6.5), constrained_layout=True)
+    # Its own Agg canvas, not pyplot: the process's backend (a human-mode window) stays as it is.
+    fig = Figure(figsize=(17, 6.5), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 5)
     ax = axes.flat[0]
     for tr in result.get("traces", []):
         ax.plot(tr["t"], tr["progress"], label=f"seed {tr['seed']}")
@@ -554,7 +555,6 @@ def _plot(result: dict[str, Any], path: Path) -> None:
         ax.grid(alpha=0.3)
     fig.suptitle(f"{result['policy']} on {result['env']} ({result['action_mode']})", fontsize=10)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def write_results(result: dict[str, Any], out: str | Path) -> dict[str, Path]:
@@ -594,8 +594,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--episodes", type=int, default=5, help="episodes per seed (default: 5)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds (default: 0)")
-    p.add_argument("--out", required=True, help="output folder for results.json, results.csv, results.png")
-    p.add_argument("--video", action="store_true", help="record the first episode of each seed to OUT/videos")
+    p.add_argument(
+        "--out", required=True, help="output folder for results.json, results.csv, results.png (and videos/)"
+    )
+    p.add_argument(
+        "--video",
+        action="store_true",
+        help="record the first episode of each seed to OUT/videos/ENV-seedN-episode-0.mp4 (needs moviepy)",
+    )
     p.add_argument(
         "--action-mode",
         choices=ACTION_MODES,
@@ -643,6 +649,10 @@ def _main(argv: Sequence[str] | None) -> int:
     if not args.quiet:
         print(format_table(result))
         print(f"wrote {paths['json']}, {paths['csv']}, {paths['plot']}")
+        if args.video:
+            videos = sorted((out / "videos").glob("*-seed*-episode-*.mp4"))
+            names = ", ".join(v.name for v in videos)
+            print(f"wrote {len(videos)} video{'' if len(videos) == 1 else 's'} to {out / 'videos'}: {names}")
     return 0
 
 

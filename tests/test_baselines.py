@@ -260,6 +260,11 @@ def test_eval_video_and_module_entry(tmp_path):
     assert "shield intervention rate" in proc.stdout and "RMS tracking error" in proc.stdout
     videos = sorted((out / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000  # the first episode only
+    assert f"wrote 1 video to {out / 'videos'}: PlanarBarCarry-v0-seed0-episode-0.mp4" in proc.stdout
+    import imageio_ffmpeg  # moviepy's writer
+
+    meta = next(imageio_ffmpeg.read_frames(str(videos[0])))
+    assert meta["fps"] == pytest.approx(50.0)  # the environment's 1 / control_dt: real time
     # Into the same folder with another seed: the earlier seed's video goes (results.json lists one seed).
     args = ["--env", "planar", "--episodes", "1", "--seeds", "3", "--max-episode-steps", "5", "--out", str(out)]
     assert eval_main([*args, "--video", "--no-progress", "--quiet"]) == 0

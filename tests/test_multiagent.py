@@ -706,6 +706,17 @@ def test_docs_example_runs():
         exec(compile(code, "docs/multiagent.md", "exec"), {})
 
 
+def test_docs_render_example_runs():
+    """docs/multiagent.md's render snippet (a rendering review: the page had none)."""
+    text = (Path(__file__).parents[1] / "docs" / "multiagent.md").read_text()
+    code = next(block for block in text.split("```python")[1:] if "render()" in block).split("```", 1)[0]
+    scope: dict = {"bar_carry_v0": bar_carry_v0}
+    exec(compile(code, "docs/multiagent.md", "exec"), scope)
+    assert scope["frame"].shape == (240, 320, 3) and scope["frame"].dtype == np.uint8
+    assert scope["env"].metadata["render_fps"] == pytest.approx(50.0)
+    scope["env"].close()
+
+
 # -------------------------------------------- the shared-policy SB3 adapter
 def test_shared_policy_vec_env_layout_ids_and_autoreset():
     pytest.importorskip("stable_baselines3")  # the [rl] extra
@@ -746,6 +757,23 @@ def test_shared_policy_vec_env_layout_ids_and_autoreset():
     venv.close()
     with pytest.raises(ConfigurationError):
         SharedPolicyVecEnv([])
+
+
+def test_shared_policy_vec_env_videos_play_in_real_time(tmp_path):
+    """A rendering review: SB3's VecEnv keeps only render_modes in its metadata, so
+    VecVideoRecorder wrote 30 fps videos of the 50 Hz environment (0.6x real time)."""
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    from tpsm_envs.multiagent.shared_policy import SharedPolicyVecEnv
+
+    kwargs = {"render_mode": "rgb_array", "width": 160, "height": 120}
+    for dt, fps in ((0.02, 50.0), (0.04, 25.0)):
+        venv = SharedPolicyVecEnv([make("planar", control_dt=dt, **kwargs) for _ in range(2)])
+        assert venv.metadata["render_fps"] == pytest.approx(fps) and "rgb_array" in venv.metadata["render_modes"]
+        recorder = VecVideoRecorder(venv, str(tmp_path), record_video_trigger=lambda step: False, video_length=2)
+        assert recorder.frames_per_sec == pytest.approx(fps)
+        recorder.close()
 
 
 def test_shared_policy_vec_env_names_what_it_cannot_take():

@@ -53,6 +53,9 @@ def test_scene_renderer_reuses_its_figure(kind):
     assert_frame(first, 160, 200)
     assert not np.array_equal(first, second)
     r.close()
+    r.close()  # twice is fine
+    with pytest.raises(RuntimeError, match="the renderer was closed"):  # was a bare AttributeError
+        r.frame(geometry(sc), t=1.0)
 
 
 def test_draw_functions_on_user_axes():
@@ -134,3 +137,35 @@ def test_draw_frame_sequence_titles(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="titles: need one per frame"):
         render.draw_frame_sequence(tr, sc, tmp_path / "b.png", times, titles=["only one"])
     assert not (tmp_path / "b.png").exists()
+
+
+def test_the_figures_leave_the_process_backend_and_pyplot_alone(tmp_path):
+    """A rendering review: plots and tpsm-eval's results.png switched matplotlib to Agg for the
+    whole process (``matplotlib.use``), after which a human-mode environment stops showing its
+    window (render._interactive_backend() turns False). They now draw on their own Agg canvases,
+    and leave no pyplot figure behind."""
+    import subprocess
+    import sys
+
+    code = """
+import matplotlib
+matplotlib.use("svg")  # a stand-in for the user's backend: neither Agg nor the default
+import matplotlib.pyplot as plt
+import sys
+from pathlib import Path
+from tpsm_envs import plots, simulate
+from baselines.evaluate import evaluate, write_results
+
+tr = simulate("planar", duration=0.2)
+out = Path(sys.argv[1])
+plots.figure_errors(tr, out / "e.png", "e")
+plots.figure_planar_supervisor(tr, out / "s.png", "s")
+plots.figure_compare({"a": tr}, out / "c.png", "c")
+write_results(evaluate("analytic", "planar", episodes=1, max_episode_steps=3, progress=False), out / "eval")
+print(matplotlib.get_backend(), len(plt.get_fignums()))
+"""
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["svg", "0"]
+    for name in ("e.png", "s.png", "c.png", "eval/results.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -424,3 +424,41 @@ def test_puma_equality_panel_draws_the_band_and_the_worst_rows(puma, monkeypatch
     eq = tr.equality
     np.testing.assert_array_equal(lines[r"max $|\phi_{1,eq,i}|$"].get_ydata(), np.abs(tr.phi[:, eq]).max(axis=1))
     np.testing.assert_array_equal(lines[r"max $|\sigma_{1,eq,i}|$"].get_ydata(), np.abs(tr.sigma[:, eq]).max(axis=1))
+
+
+# ------------------------------------------------------------ the docs' images
+def _redraw_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "images" / "redraw.py"
+    spec = importlib.util.spec_from_file_location("tpsm_docs_redraw", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module, path.parent
+
+
+@pytest.mark.parametrize("name", ["planar_bar_carry_v0.png", "puma_bar_carry_v0.png"])
+def test_the_docs_images_are_todays_frames(name):
+    """The README's and docs/envs.md's frames are what the environment renders today (a review:
+    the planar one had been drawn before the level-1 change 4237e27, the arms and the followed
+    path elsewhere; 4,069 pixels differed). The joint positions the image shows (recorded in it by
+    docs/images/redraw.py) are today's run; and where the matplotlib that drew it is this one, the
+    frame is the same pixel by pixel (another version moves text, anti-aliasing and the 3D
+    projection: 12 % of the PUMA frame's pixels with matplotlib 3.7). Redraw with
+    ``python docs/images/redraw.py``."""
+    from PIL import Image
+
+    redraw, folder = _redraw_module()
+    stored = Image.open(folder / name)
+    assert "q" in stored.info, f"{name} does not record its q; redraw with python docs/images/redraw.py"
+    env_id, t = redraw.IMAGES[name]
+    fresh, q = redraw.frame(env_id, t)
+    # 1e-6 rad: the round-off of other CPUs and versions, far below any change of the run
+    np.testing.assert_allclose(q, [float(x) for x in stored.info["q"].split()], rtol=0, atol=1e-6)
+    doc = np.asarray(stored.convert("RGB")).astype(int)
+    assert fresh.shape == doc.shape == (480, 640, 3)
+    if stored.info.get("Software") == redraw.software():
+        differing = int((np.abs(fresh.astype(int) - doc).sum(axis=-1) > 30).sum())
+        assert differing == 0, f"{name}: {differing} pixels differ; redraw with python docs/images/redraw.py"

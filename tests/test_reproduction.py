@@ -403,12 +403,11 @@ def test_supervisor_figures_show_each_active_row_and_keep_legends_off_the_data(p
     """Found by a review: the bottom panel drew one line per constraint group, so the three
     inequalities active at once (P3, P4 and the bar tilt at 4.55 s) showed as two lines;
     and the legends of Fig. 9 sat on robot A's peak and on max |sigma_eq|."""
-    import matplotlib.pyplot as plt
-
     from tpsm_envs import plots
 
     figures = []
-    monkeypatch.setattr(plt, "close", figures.append)  # keep the figures to look at
+    save = plots._save
+    monkeypatch.setattr(plots, "_save", lambda fig, path: (figures.append(fig), save(fig, path))[1])  # keep them
     plots.figure_puma_supervisor(puma[1], tmp_path / "fig9.png", "PUMA")
     plots.figure_planar_supervisor(planar[1], tmp_path / "fig5.png", "3R")
     monkeypatch.undo()
@@ -421,20 +420,19 @@ def test_supervisor_figures_show_each_active_row_and_keep_legends_off_the_data(p
         assert legends
         for ax, legend in legends:
             assert legend.get_window_extent().x0 >= ax.get_window_extent().x1
-        plt.close(fig)
 
 
 def test_error_figures_label_and_style_each_component_as_the_paper(puma, planar, monkeypatch, tmp_path):
     """Figs. 4 and 8: one line per component of e = v_ref - v, in the order of v, styled as the
     captions say (e_x / e_alpha solid blue, e_y / e_beta dashed magenta, e_z / e_theta /
     e_gamma dotted red), and each legend lists its lines in that order."""
-    import matplotlib.pyplot as plt
     from matplotlib.colors import to_rgb
 
     from tpsm_envs import plots
 
     figures = []
-    monkeypatch.setattr(plt, "close", figures.append)
+    save = plots._save
+    monkeypatch.setattr(plots, "_save", lambda fig, path: (figures.append(fig), save(fig, path))[1])
     plots.figure_errors(planar[1], tmp_path / "fig4.png", "3R")
     plots.figure_errors(puma[1], tmp_path / "fig8.png", "PUMA")
     monkeypatch.undo()
@@ -462,7 +460,6 @@ def test_error_figures_label_and_style_each_component_as_the_paper(puma, planar,
             for j, line in enumerate(lines):
                 np.testing.assert_array_equal(line.get_xdata(), tr.t)
                 np.testing.assert_array_equal(line.get_ydata(), tr.e[:, 3 * p + j])
-        plt.close(fig)
     assert (tmp_path / "fig4.png").stat().st_size > 0 and (tmp_path / "fig8.png").stat().st_size > 0
 
 

@@ -1,12 +1,14 @@
 """The paper's time-series figures (Figs. 4, 5, 8, 9) from a :class:`~tpsm_envs.sim.Trajectory`.
 
-Headless: uses matplotlib's Agg backend. Each function writes one PNG and
+Headless: each figure is drawn on its own Agg canvas, without pyplot, so the
+process's matplotlib backend is left as it is. Each function writes one PNG and
 returns its path.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -17,13 +19,23 @@ __all__ = ["figure_compare", "figure_errors", "figure_planar_supervisor", "figur
 _ERR_STYLE = (("solid", "tab:blue"), ("dashed", "tab:pink"), ("dotted", "tab:red"))
 
 
-def _plt():
-    import matplotlib
+def _subplots(nrows: int, ncols: int, *, figsize: tuple[float, float], **kwargs: Any):
+    """``(figure, axes)`` on an off-screen Agg canvas: no pyplot, so no figure registry to
+    leak into and no process-wide backend switch (a human-mode environment in the same
+    process keeps its window; ``matplotlib.use("Agg")`` here had turned it off)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
 
-    return plt
+
+def _save(fig, path: Path) -> Path:
+    """Lay out and write the figure (120 dpi PNG)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
 
 
 def frame_times(tr: Trajectory, count: int = 12) -> np.ndarray:
@@ -43,16 +55,15 @@ def _frame_lines(ax, times) -> None:
 
 def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
     """Tracking error e = v_ref - v (Fig. 4 for 3R; Fig. 8 for PUMA, two panels)."""
-    plt = _plt()
     k = tr.e.shape[1]
     labels: tuple[str, ...]
     if k == 3:
         labels = (r"$e_x$ [m]", r"$e_y$ [m]", r"$e_\theta$ [rad]")
-        fig, axes = plt.subplots(1, 1, figsize=(8, 3.2))
+        fig, axes = _subplots(1, 1, figsize=(8, 3.2))
         groups = [(axes, range(3))]
     else:
         labels = (r"$e_x$", r"$e_y$", r"$e_z$", r"$e_\alpha$", r"$e_\beta$", r"$e_\gamma$")
-        fig, axes = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+        fig, axes = _subplots(2, 1, figsize=(8, 5.2), sharex=True)
         groups = [(axes[0], range(3)), (axes[1], range(3, 6))]
         axes[0].set_ylabel("position [m]")
         axes[1].set_ylabel("angle [rad]")
@@ -63,10 +74,7 @@ def figure_errors(tr: Trajectory, path: Path, title: str) -> Path:
         ax.grid(alpha=0.3)
     (axes if k == 3 else axes[-1]).set_xlabel("t [s]")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _active_panel(ax, tr: Trajectory, rows: list[str], frames) -> None:
@@ -125,15 +133,11 @@ def _inequality_and_active_panels(ax_phi, ax_active, tr: Trajectory, frames, lab
 
 def _finish(fig, ax, frames, path: Path, title: str) -> Path:
     """Grids and frame lines on the time panels, title, save, close."""
-    plt = _plt()
     for a in ax[:-1]:
         a.grid(alpha=0.3)
         _frame_lines(a, frames)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def figure_planar_supervisor(tr: Trajectory, path: Path, title: str, frames=None) -> Path:
@@ -142,9 +146,8 @@ def figure_planar_supervisor(tr: Trajectory, path: Path, title: str, frames=None
     ``frames``: the frame instants [s] marked on the plots (default: evenly spaced,
     :func:`frame_times`).
     """
-    plt = _plt()
     frames = frame_times(tr) if frames is None else np.asarray(frames, dtype=float)
-    fig, ax = plt.subplots(5, 1, figsize=(8, 10), sharex=True, gridspec_kw={"height_ratios": [1, 1, 1.3, 1.3, 1.4]})
+    fig, ax = _subplots(5, 1, figsize=(8, 10), sharex=True, gridspec_kw={"height_ratios": [1, 1, 1.3, 1.3, 1.4]})
     ax[0].plot(tr.t, tr.f_ar, color="tab:blue")
     ax[0].set_ylabel(r"$f_{AR}$")
     ax[0].set_ylim(-0.05, 1.05)
@@ -166,11 +169,8 @@ def figure_puma_supervisor(tr: Trajectory, path: Path, title: str, frames=None) 
     ``frames``: the frame instants [s] marked on the plots (default: evenly spaced,
     :func:`frame_times`).
     """
-    plt = _plt()
     frames = frame_times(tr) if frames is None else np.asarray(frames, dtype=float)
-    fig, ax = plt.subplots(
-        5, 1, figsize=(8, 10.5), sharex=True, gridspec_kw={"height_ratios": [1.2, 1.2, 1.2, 1.2, 1.0]}
-    )
+    fig, ax = _subplots(5, 1, figsize=(8, 10.5), sharex=True, gridspec_kw={"height_ratios": [1.2, 1.2, 1.2, 1.2, 1.0]})
     for r, (sl, name) in enumerate(zip(tr.joints, ("A", "B"), strict=False)):
         for j in range(sl.start, sl.stop):
             ax[r].plot(tr.t, tr.qdot[:, j], lw=0.9, label=f"joint {j - sl.start + 1}")
@@ -188,8 +188,7 @@ def figure_puma_supervisor(tr: Trajectory, path: Path, title: str, frames=None) 
 
 def figure_compare(trajs: dict[str, Trajectory], path: Path, title: str) -> Path:
     """Variants side by side: path parameter s, f_AR, worst level-1 excursion and tracking error."""
-    plt = _plt()
-    fig, ax = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    fig, ax = _subplots(4, 1, figsize=(8, 8), sharex=True)
     for label, tr in trajs.items():
         ax[0].plot(tr.t, tr.s, label=label)
         ax[1].plot(tr.t, tr.f_ar, label=label)
@@ -206,7 +205,4 @@ def figure_compare(trajs: dict[str, Trajectory], path: Path, title: str) -> Path
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

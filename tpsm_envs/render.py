@@ -422,7 +422,13 @@ class SceneRenderer:
         self._shown = False
 
     def frame(self, geometry: dict, *, followed=None, active=(), t=None) -> NDArray[np.uint8] | None:
-        """Draw one frame: uint8 (height, width, 3), or None in human mode."""
+        """Draw one frame: uint8 (height, width, 3), or None in human mode.
+
+        Raises:
+            RuntimeError: The renderer was closed.
+        """
+        if self.fig is None:
+            raise RuntimeError("SceneRenderer.frame: the renderer was closed; make a new one")
         self.scene.update(geometry, followed=followed, active=active, t=t)
         if not self.human:
             return figure_to_rgb(self.fig)

@@ -16,7 +16,8 @@ class PlanarBarCarryEnv(BarCarryEnv):
     (Section 7 of Gracia, Sala and Garelli, "Robot Coordination Using
     Task-Priority and Sliding-Mode Techniques"). The path leaves the robots'
     reach and crosses the workspace limits, so following it exactly is not
-    possible.
+    possible. It ends at ``s_end = 2 pi - 0.1`` (Section 7.2.2), short of its
+    start, which is the gap in the drawn path.
 
     The paper's coordination supervisor is a **safety shield** here: every
     environment step runs it for ``control_dt / Ts`` ticks (Ts = 0.5 ms; 40

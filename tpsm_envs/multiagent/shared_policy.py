@@ -159,6 +159,11 @@ class SharedPolicyVecEnv(VecEnv):
         self._actions: NDArray | None = None
         self._obs_shape: tuple[int, ...] = observation_space.shape
         super().__init__(len(self.envs) * na, observation_space, act0)
+        # SB3's VecEnv keeps only render_modes; VecVideoRecorder reads render_fps (else 30 fps,
+        # 0.6x real time at the default 50 Hz). The copies share one clock: copy 0's.
+        fps = self.envs[0].metadata.get("render_fps")
+        if fps is not None:
+            self.metadata = {**self.metadata, "render_fps": fps}
 
     # ------------------------------------------------------------- helpers
     def _copy_of(self, indices) -> list[int]:
