@@ -462,3 +462,45 @@ def test_the_docs_images_are_todays_frames(name):
     if stored.info.get("Software") == redraw.software():
         differing = int((np.abs(fresh.astype(int) - doc).sum(axis=-1) > 30).sum())
         assert differing == 0, f"{name}: {differing} pixels differ; redraw with python docs/images/redraw.py"
+
+
+def test_the_text_names_a_safe_stop_in_red(planar, puma):
+    """A rendering review: a frame after a safe stop read "active: none" and nothing else. The
+    status line follows the rows, in the highlight colour, and goes with the next update."""
+    import matplotlib
+    from matplotlib.colors import to_rgba
+
+    for scene, geometry in (
+        (planar_scene(planar[0]), planar[0].geometry(planar[0].q0)),
+        (puma_scene(puma[0]), puma[0].geometry(puma[0].q0, 0.0)),
+    ):
+        scene.update(geometry, t=0.5, status="safe stop: excursion")
+        assert scene.text.get_text() == "t = 0.50 s\nactive: none\nsafe stop: excursion"
+        assert to_rgba(scene.text.get_color()) == to_rgba(render.COLORS["active"])
+        scene.update(geometry, t=0.52)
+        assert scene.text.get_text() == "t = 0.52 s\nactive: none"
+        assert to_rgba(scene.text.get_color()) == to_rgba(matplotlib.rcParams["text.color"])
+
+
+def test_an_environment_frame_after_a_safe_stop_says_so():
+    """The environment passes its engine's stop reason to the frame (the review's planar excursion)."""
+    import gymnasium as gym
+
+    import tpsm_envs  # noqa: F401
+
+    env = gym.make("tpsm_envs/PlanarBarCarry-v0", render_mode="rgb_array", width=320, height=240)
+    env.reset(seed=0, options={"disturbance_amplitude": 200.0})
+    before = env.render()
+    info = {}
+    for _ in range(100):
+        _, _, terminated, _, info = env.step(env.action_space.sample())
+        if terminated:
+            break
+    assert info["shield"]["reason"] == "excursion"
+    text = env.unwrapped._renderer.scene.text
+    after = env.render()
+    assert text.get_text().endswith("\nsafe stop: excursion")
+    red = np.array([214, 39, 40])
+    n_red = [int(np.sum(np.all(np.abs(f[:40, :160].astype(int) - red) < 40, axis=-1))) for f in (before, after)]
+    assert n_red[0] == 0 and n_red[1] > 20  # the corner text is red
+    env.close()

@@ -142,6 +142,18 @@ def _active_text(active: Sequence[str]) -> str:
     return "active: " + (", ".join(active) if active else "none")
 
 
+def _set_text(text, t: float | None, active: Sequence[str], status: str | None) -> None:
+    """The corner text: time, active rows and, in red, a status such as a safe stop."""
+    head = "" if t is None else f"t = {t:.2f} s\n"
+    text.set_text(head + _active_text(active) + ("" if not status else f"\n{status}"))
+    if status:
+        text.set_color(COLORS["active"])
+    else:
+        import matplotlib
+
+        text.set_color(matplotlib.rcParams["text.color"])
+
+
 def _index(name: str) -> int:
     """The 1-based index in a row name such as ``x_max[3]`` or ``collision[P2]``."""
     inner = name[name.index("[") + 1 : -1]
@@ -198,6 +210,7 @@ class PlanarScene:
         followed: NDArray[np.float64] | None = None,
         active: Iterable[str] = (),
         t: float | None = None,
+        status: str | None = None,
     ) -> None:
         """Move the scene to a configuration.
 
@@ -207,6 +220,7 @@ class PlanarScene:
             followed: Positions of the tracking point so far (N, 2) [m].
             active: Names of the active level-1 rows (e.g. ``"x_max[3]"``).
             t: Time to print [s].
+            status: A line printed in red below them (e.g. ``"safe stop: excursion"``).
         """
         active = list(active)
         r0, r1 = np.asarray(geometry["robot_0"]), np.asarray(geometry["robot_1"])
@@ -236,8 +250,7 @@ class PlanarScene:
         else:
             self.bar_outline.set_data([], [])
         if self.text is not None:
-            head = "" if t is None else f"t = {t:.2f} s\n"
-            self.text.set_text(head + _active_text([a for a in active if a != "bar_length"]))
+            _set_text(self.text, t, [a for a in active if a != "bar_length"], status)
 
 
 def draw_planar_scene(ax, params, geometry: dict, *, followed=None, active=(), t=None, **kwargs: Any) -> PlanarScene:
@@ -345,6 +358,7 @@ class PumaScene:
         followed: NDArray[np.float64] | None = None,
         active: Iterable[str] = (),
         t: float | None = None,
+        status: str | None = None,
     ) -> None:
         """Move the scene to a configuration.
 
@@ -356,6 +370,7 @@ class PumaScene:
             followed: Positions of the bar midpoint so far (N, 3) [m].
             active: Names of the active level-1 rows (e.g. ``"collision[P3]"``).
             t: Time to print [s].
+            status: A line printed in red below them (e.g. ``"safe stop: excursion"``).
         """
         active = list(active)
         p = self.params
@@ -380,8 +395,7 @@ class PumaScene:
         else:
             self.followed.set_data_3d([], [], [])
         if self.text is not None:
-            head = "" if t is None else f"t = {t:.2f} s\n"
-            self.text.set_text(head + _active_text([a for a in active if not a.startswith("rigid.")]))
+            _set_text(self.text, t, [a for a in active if not a.startswith("rigid.")], status)
 
 
 def draw_puma_scene(ax3d, params, geometry: dict, *, followed=None, active=(), t=None, **kwargs: Any) -> PumaScene:
@@ -421,15 +435,15 @@ class SceneRenderer:
         self.scene = scene_cls(ax, params)
         self._shown = False
 
-    def frame(self, geometry: dict, *, followed=None, active=(), t=None) -> NDArray[np.uint8] | None:
-        """Draw one frame: uint8 (height, width, 3), or None in human mode.
+    def frame(self, geometry: dict, *, followed=None, active=(), t=None, status=None) -> NDArray[np.uint8] | None:
+        """Draw one frame: uint8 (height, width, 3), or None in human mode (``status``: see the scenes' ``update``).
 
         Raises:
             RuntimeError: The renderer was closed.
         """
         if self.fig is None:
             raise RuntimeError("SceneRenderer.frame: the renderer was closed; make a new one")
-        self.scene.update(geometry, followed=followed, active=active, t=t)
+        self.scene.update(geometry, followed=followed, active=active, t=t, status=status)
         if not self.human:
             return figure_to_rgb(self.fig)
         self.fig.canvas.draw()

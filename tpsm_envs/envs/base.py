@@ -920,8 +920,13 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 human=self.render_mode == "human",
                 fps=self.metadata["render_fps"],
             )
+        eng = self._engine
         return self._renderer.frame(
-            self._geometry(), followed=self._trace.view(), active=self._drawn_active, t=self._engine.t
+            self._geometry(),
+            followed=self._trace.view(),
+            active=self._drawn_active,
+            t=eng.t,
+            status=f"safe stop: {eng.reason}" if eng.aborted else None,
         )
 
     def close(self) -> None:
