@@ -169,3 +169,20 @@ print(matplotlib.get_backend(), len(plt.get_fignums()))
     assert proc.stdout.split() == ["svg", "0"]
     for name in ("e.png", "s.png", "c.png", "eval/results.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("kind", ["planar", "puma"])
+def test_a_smaller_frame_is_the_default_frame_at_a_lower_resolution(kind):
+    """A rendering review: at 320 x 240 (a common video size) text kept its 640 x 480 size in
+    pixels and the axis labels were cut off. Text and lines now scale with the frame: the small
+    frame is the default one averaged 2 x 2, up to anti-aliasing (mean difference 1.6-1.9 levels
+    of 255; 9-11 before)."""
+    sc = scenarios.make(kind)
+    g = geometry(sc)
+    frames = {}
+    for w, h in ((640, 480), (320, 240)):
+        r = render.SceneRenderer(kind, sc.params, w, h)
+        frames[w] = r.frame(g, t=1.0).astype(float)
+        r.close()
+    halved = frames[640].reshape(240, 2, 320, 2, 3).mean(axis=(1, 3))
+    assert np.abs(halved - frames[320]).mean() < 4.0

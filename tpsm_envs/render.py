@@ -71,7 +71,9 @@ PUMA_LIMITS = ((-0.6, 1.0), (0.0, 2.0), (-0.3, 1.0))
 
 
 # --------------------------------------------------------------------- figures
-def new_figure(width: int = 640, height: int = 480, dpi: int = 100, projection: str | None = None, human: bool = False):
+def new_figure(
+    width: int = 640, height: int = 480, dpi: float = 100, projection: str | None = None, human: bool = False
+):
     """A figure of ``width x height`` pixels with one axes.
 
     Args:
@@ -427,7 +429,10 @@ class SceneRenderer:
         scene_cls, projection = _SCENES[kind]
         self.human = human
         self.fps = float(fps)
-        self.fig, ax = new_figure(width, height, projection=projection, human=human)
+        # Text and lines scale with the frame, so a small frame is the default one at a lower
+        # resolution (at dpi 100, 320 x 240 clipped the axis labels; a review).
+        dpi = 100.0 * max(0.25, min(width / 640, height / 480))
+        self.fig, ax = new_figure(width, height, dpi=dpi, projection=projection, human=human)
         if projection is None:
             self.fig.subplots_adjust(left=0.1, right=0.98, bottom=0.1, top=0.98)
         else:
