@@ -132,7 +132,7 @@ def _inequality_and_active_panels(ax_phi, ax_active, tr: Trajectory, frames, lab
 
 
 def _finish(fig, ax, frames, path: Path, title: str) -> Path:
-    """Grids and frame lines on the time panels, title, save, close."""
+    """Grids and frame lines on the time panels, title, save."""
     for a in ax[:-1]:
         a.grid(alpha=0.3)
         _frame_lines(a, frames)
