@@ -504,3 +504,17 @@ def test_an_environment_frame_after_a_safe_stop_says_so():
     n_red = [int(np.sum(np.all(np.abs(f[:40, :160].astype(int) - red) < 40, axis=-1))) for f in (before, after)]
     assert n_red[0] == 0 and n_red[1] > 20  # the corner text is red
     env.close()
+
+
+@pytest.mark.parametrize("kind", ["planar", "puma"])
+def test_the_default_view_holds_the_whole_paper_run(kind):
+    """A rendering review: robot B's links reached y = 2.13 m, past the PUMA view's 2.0 m, and were
+    drawn outside the 3D box. Every drawn point of the paper's run lies inside the default view."""
+    sc = scenarios.make(kind)
+    tr = simulate(sc, duration=11.0)
+    limits = np.array(render.PLANAR_LIMITS if kind == "planar" else render.PUMA_LIMITS)
+    keys = ("robot_0", "robot_1", "bar") + (() if kind == "planar" else ("points",))
+    for k in range(0, len(tr), 50):
+        g = sc.geometry(tr.q[k]) if kind == "planar" else sc.geometry(tr.q[k], tr.t[k])
+        pts = np.vstack([np.asarray(g[key]) for key in keys])
+        assert np.all(pts >= limits[:, 0]) and np.all(pts <= limits[:, 1]), (kind, tr.t[k])

@@ -66,8 +66,9 @@ COLORS = {
 
 #: Default view of the planar scene [m].
 PLANAR_LIMITS = ((-3.6, 3.2), (-3.1, 3.3))
-#: Default view of the PUMA operation area [m] (Fig. 10 shows a detail of it).
-PUMA_LIMITS = ((-0.6, 1.0), (0.0, 2.0), (-0.3, 1.0))
+#: Default view of the PUMA operation area [m] (Fig. 10 shows a detail of it); y up to 2.2 m
+#: holds robot B, whose base is at y = 2 m and whose links reach 2.13 m behind it.
+PUMA_LIMITS = ((-0.6, 1.0), (0.0, 2.2), (-0.3, 1.0))
 
 
 # --------------------------------------------------------------------- figures
