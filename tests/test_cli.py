@@ -484,3 +484,18 @@ def test_stress_empty_out_is_called_empty(capsys, no_run):
     assert capsys.readouterr().err.strip() == "tpsm: error: --out: is empty: give a file name (e.g. stress.json)"
     with pytest.raises(ConfigurationError, match="is empty"):
         check_output_file("  ")
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback(tmp_path):
+    """``tpsm reproduce ... | head -2`` ended in a BrokenPipeError traceback (found while
+    checking the README's commands); it now exits quietly with status 1."""
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "tpsm_envs", "stress", "--small", "--env", "planar", "--quiet"]
+    proc = subprocess.Popen([*argv, "--out", str(tmp_path / "s.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the report is printed
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    assert proc.wait(timeout=600) == 1
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err

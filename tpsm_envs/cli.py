@@ -192,6 +192,11 @@ def main(argv: list[str] | None = None) -> int:
     args.command_line = "tpsm " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # `tpsm ... | head`: the reader left; no traceback (Python's own advice)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 1
     except Exception as exc:  # a clear message, not a traceback wall
         from tpsm_envs.errors import TpsmError
 
