@@ -488,7 +488,7 @@ def test_an_environment_frame_after_a_safe_stop_says_so():
 
     import tpsm_envs  # noqa: F401
 
-    env = gym.make("tpsm_envs/PlanarBarCarry-v0", render_mode="rgb_array", width=320, height=240)
+    env = gym.make("tpsm_envs/PlanarBarCarry-v0", render_mode="rgb_array")  # 640 x 480: 8 pt text
     env.reset(seed=0, options={"disturbance_amplitude": 200.0})
     before = env.render()
     info = {}
@@ -501,7 +501,7 @@ def test_an_environment_frame_after_a_safe_stop_says_so():
     after = env.render()
     assert text.get_text().endswith("\nsafe stop: excursion")
     red = np.array([214, 39, 40])
-    n_red = [int(np.sum(np.all(np.abs(f[:40, :160].astype(int) - red) < 40, axis=-1))) for f in (before, after)]
+    n_red = [int(np.sum(np.all(np.abs(f[:60, :300].astype(int) - red) < 60, axis=-1))) for f in (before, after)]
     assert n_red[0] == 0 and n_red[1] > 20  # the corner text is red
     env.close()
 
