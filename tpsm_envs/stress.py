@@ -922,14 +922,7 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
     first_tb = next((r.exception["traceback"] for r in results if r.exception is not None), None)
     all_ = totals["all"]
     outside_beyond = sum(r.excursion_steps for r in results if r.spec["disturbance"] != "beyond_eq20")
-    passed = (
-        all_["exceptions"] == 0
-        and all_["nonfinite"] == 0
-        and all_["obs_outside"] == 0
-        and all_["unreported_excursions"] == 0
-        and all_["unstopped_beyond_limit"] == 0
-        and outside_beyond == 0
-    )
+    passed = all(count == 0 for _, count in _verdict_counts(all_, outside_beyond))
     return {
         "command": command,
         "config": config.to_json(),
@@ -945,6 +938,19 @@ def run_stress(config: StressConfig, progress: bool = True, command: str = "") -
         "flagged": flagged[:MAX_FLAGGED],
         "first_traceback": first_tb,
     }
+
+
+def _verdict_counts(totals: dict[str, Any], outside_beyond: int) -> list[tuple[str, int]]:
+    """The counts the verdict requires to be 0, named as the report prints them (``totals``:
+    the ``"all"`` summary; ``obs_outside`` is 0 in reports written before it was counted)."""
+    return [
+        ("exceptions", totals["exceptions"]),
+        ("NaN", totals["nonfinite"]),
+        ("observations outside the space", totals.get("obs_outside", 0)),
+        ("unreported excursions", totals["unreported_excursions"]),
+        ("unstopped beyond the limit", totals["unstopped_beyond_limit"]),
+        ("excursion steps outside the beyond_eq20 setting", outside_beyond),
+    ]
 
 
 def _fmt(x: float) -> str:
@@ -1020,14 +1026,7 @@ def format_report(report: dict[str, Any]) -> str:
             + ".",
         ]
     a = report["totals"]["all"]
-    criteria = [
-        ("exceptions", a["exceptions"]),
-        ("NaN", a["nonfinite"]),
-        ("observations outside the space", a.get("obs_outside", 0)),
-        ("unreported excursions", a["unreported_excursions"]),
-        ("unstopped beyond the limit", a["unstopped_beyond_limit"]),
-        ("excursion steps outside the beyond_eq20 setting", report["excursion_steps_within_eq20"]),
-    ]
+    criteria = _verdict_counts(a, report["excursion_steps_within_eq20"])
     verdict = "PASSED" if report["passed"] else "FAILED"
     lines += [
         "",
