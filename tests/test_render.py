@@ -186,3 +186,93 @@ def test_a_smaller_frame_is_the_default_frame_at_a_lower_resolution(kind):
         r.close()
     halved = frames[640].reshape(240, 2, 320, 2, 3).mean(axis=(1, 3))
     assert np.abs(halved - frames[320]).mean() < 4.0
+
+
+# ------------------------------------------------- kept decorations (blitting)
+def _frame_calls(kind, sc, n=6, seed=0):
+    """Renderer calls along a made-up motion: joints moved, time on, rows active, a safe stop."""
+    rng = np.random.default_rng(seed)
+    dim = 2 if kind == "planar" else 3
+    calls = []
+    for k in range(n):
+        q = sc.q0 + 0.08 * k * rng.standard_normal(sc.q0.shape)
+        active = ACTIVE[kind][: k % 4]
+        calls.append(
+            {
+                "geometry": geometry(sc, q, t=0.5 * k),
+                "followed": np.cumsum(0.02 * rng.standard_normal((k + 1, dim)), axis=0) + 0.5,
+                "active": active,
+                "t": 0.5 * k,
+                "status": "safe stop: excursion" if k == n - 1 else None,
+            }
+        )
+    return calls
+
+
+def _scenario(kind):
+    # PUMA with a moving sphere (Section 6.4), so that its surface is drawn anew between frames.
+    return scenarios.make("puma", obstacle_velocity=(0.05, -0.05, 0.02)) if kind == "puma" else scenarios.make(kind)
+
+
+@pytest.mark.parametrize("kind", ["planar", "puma"])
+def test_kept_decorations_give_the_pixels_of_whole_draws(kind):
+    """SceneRenderer's default draws the axes' ticks, labels, panes and grid once and only the
+    scene's artists per frame; every frame must be the whole draw's, byte for byte, also after
+    the view changes (the kept background is drawn again) and on a PUMA scene whose sphere
+    moves (mplot3d orders it against the bar by depth each frame)."""
+    sc = _scenario(kind)
+    kept = render.SceneRenderer(kind, sc.params, 320, 240)
+    whole = render.SceneRenderer(kind, sc.params, 320, 240, blit=False)
+    calls = _frame_calls(kind, sc)
+    for k, call in enumerate(calls):
+        if k == 3:  # a new view: stale ticks or panes would differ from here on
+            for r in (kept, whole):
+                ax = r.scene.ax
+                ax.set_xlim(*(np.array(ax.get_xlim()) + 0.3))
+                if kind == "puma":
+                    ax.view_init(elev=40.0, azim=-35.0)
+        a, b = kept.frame(**call), whole.frame(**call)
+        assert_frame(a, 240, 320)
+        assert np.array_equal(a, b), f"frame {k}: {np.count_nonzero(np.any(a != b, axis=-1))} pixels differ"
+    kept.close()
+    whole.close()
+
+
+@pytest.mark.parametrize("kind", ["planar", "puma"])
+def test_kept_decorations_are_drawn_once_per_view(kind):
+    """The fast path is taken: the whole figure is drawn for the first frame and after a change
+    of view only, not per frame; with blit=False, every frame."""
+    sc = _scenario(kind)
+    counts = {}
+    for blit in (True, False):
+        r = render.SceneRenderer(kind, sc.params, 200, 160, blit=blit)
+        draws = []
+        canvas_draw = r.fig.canvas.draw
+        r.fig.canvas.draw = lambda *a, _d=canvas_draw, **k: (draws.append(1), _d(*a, **k))[1]
+        calls = _frame_calls(kind, sc, n=5)
+        for call in calls[:3]:
+            r.frame(**call)
+        r.scene.ax.set_ylim(*(np.array(r.scene.ax.get_ylim()) - 0.2))
+        for call in calls[3:]:
+            r.frame(**call)
+        counts[blit] = len(draws)
+        r.close()
+    assert counts == {True: 2, False: 5}
+
+
+def test_a_figure_changed_beyond_the_scene_is_drawn_whole():
+    """An axes a user adds to the renderer's figure is not in the kept background: the
+    renderer falls back to whole draws and the frame still shows it."""
+    sc = scenarios.make("planar")
+    kept = render.SceneRenderer("planar", sc.params, 320, 240)
+    whole = render.SceneRenderer("planar", sc.params, 320, 240, blit=False)
+    calls = _frame_calls("planar", sc, n=3)
+    assert np.array_equal(kept.frame(**calls[0]), whole.frame(**calls[0]))
+    for r in (kept, whole):
+        inset = r.fig.add_axes((0.6, 0.6, 0.3, 0.3))
+        inset.plot([0, 1], [1, 0], color="k")
+    assert not kept._blitter.can_blit()
+    for call in calls[1:]:
+        assert np.array_equal(kept.frame(**call), whole.frame(**call))
+    with pytest.raises(TypeError, match="blit: must be a bool"):
+        render.SceneRenderer("planar", sc.params, blit="yes")

@@ -412,8 +412,104 @@ def draw_puma_scene(ax3d, params, geometry: dict, *, followed=None, active=(), t
 _SCENES = {"planar": (PlanarScene, None), "puma": (PumaScene, "3d")}
 
 
+class _Blitter:
+    """Draws an axes' decorations once and only its artists per frame (off-screen Agg canvas).
+
+    The decorations (background patch, 3D panes, grid, ticks, tick labels, axis labels) cost
+    most of a frame: in the PUMA scene, 90 % of a full draw is mplot3d's three axes. They do
+    not change between frames, so they are drawn once with every artist of the axes hidden,
+    kept as a pixel buffer, and each frame restores that buffer and draws the artists over it,
+    in the order the axes' own draw would: on a 3D axes by that draw itself with the
+    decorations switched off, so that mplot3d still orders the collections by depth; on a
+    2D axes by zorder, the spines among the artists as :meth:`Axes.draw` has them (the
+    ticks point out of the axes, where its clipped artists cannot reach). The frame is then
+    the full draw's, pixel for pixel (``tests/test_render.py`` compares them). The buffer is
+    drawn again when the view, the limits, the figure size or its axes change.
+    """
+
+    def __init__(self, fig, ax) -> None:
+        self.fig = fig
+        self.ax = ax
+        self.is3d = hasattr(ax, "zaxis")
+        self._background = None
+        self._key: tuple | None = None
+
+    def _view_key(self) -> tuple:
+        ax, fig = self.ax, self.fig
+        key: tuple = (
+            tuple(fig.get_size_inches()),
+            fig.dpi,
+            len(fig.axes),
+            tuple(ax.get_position().bounds),
+            ax.get_xlim(),
+            ax.get_ylim(),
+        )
+        if self.is3d:
+            key += (ax.get_zlim(), ax.elev, ax.azim, getattr(ax, "roll", 0.0))
+        return key
+
+    def _artists(self) -> list:
+        """The axes' artists in drawing order: what a frame draws over the background."""
+        ax = self.ax
+        skip = {id(ax.patch), id(ax.xaxis), id(ax.yaxis), id(getattr(ax, "zaxis", None))}
+        if self.is3d:  # mplot3d hides the 2D frame; its own draw orders the rest
+            skip.update(id(spine) for spine in ax.spines.values())
+        return [a for a in ax.get_children() if id(a) not in skip]
+
+    def can_blit(self) -> bool:
+        """Whether a frame can be drawn over the kept background (else a full draw)."""
+        from matplotlib.image import AxesImage
+
+        ax = self.ax
+        return (
+            len(self.fig.axes) == 1
+            and ax.get_rasterization_zorder() is None
+            and not any(isinstance(a, AxesImage) or a.get_rasterized() for a in ax.get_children())
+        )
+
+    def _draw_background(self) -> None:
+        artists = self._artists()
+        shown = [a.get_visible() for a in artists]
+        for a in artists:
+            a.set_visible(False)
+        try:
+            self.fig.canvas.draw()
+        finally:
+            for a, v in zip(artists, shown, strict=True):
+                a.set_visible(v)
+        self._background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+        self._key = self._view_key()
+
+    def draw(self) -> None:
+        """Draw the current frame into the canvas' buffer."""
+        if self._background is None or self._key != self._view_key():
+            self._draw_background()
+        canvas = self.fig.canvas
+        canvas.restore_region(self._background)
+        renderer = canvas.get_renderer()
+        ax = self.ax
+        if self.is3d:
+            axis_on, patch_on = ax._axis3don, ax.patch.get_visible()
+            ax.set_axis_off()
+            ax.patch.set_visible(False)
+            try:
+                ax.draw(renderer)
+            finally:
+                ax.patch.set_visible(patch_on)
+                if axis_on:
+                    ax.set_axis_on()
+        else:
+            artists = sorted((a for a in self._artists() if not a.get_animated()), key=lambda a: a.zorder)
+            for a in artists:
+                a.draw(renderer)
+
+
 class SceneRenderer:
     """One figure reused frame after frame; returns RGB frames or draws into a window.
+
+    Off-screen, a frame draws only the scene's artists over a kept image of the axes'
+    decorations (see ``blit``); it is the same image a full draw gives, several times faster
+    (``benchmarks/bench_render.py``).
 
     Args:
         kind: ``"planar"`` or ``"puma"``.
@@ -422,11 +518,26 @@ class SceneRenderer:
         human: Draw into a window (pyplot, an interactive backend) instead of
             off-screen; :meth:`frame` then returns None.
         fps: Frame rate of the window [1/s] (human mode).
+        blit: Off-screen, draw the axes' ticks, labels, panes and grid once and keep them
+            (redrawn when the view, limits or figure change); False draws the whole figure
+            every frame. A figure with more axes, images or rasterized artists is drawn
+            whole.
     """
 
-    def __init__(self, kind: str, params, width: int = 640, height: int = 480, human: bool = False, fps=50) -> None:
+    def __init__(
+        self,
+        kind: str,
+        params,
+        width: int = 640,
+        height: int = 480,
+        human: bool = False,
+        fps=50,
+        blit: bool = True,
+    ) -> None:
         if kind not in _SCENES:
             raise ValueError(f"kind: must be one of {sorted(_SCENES)}, got {kind!r}")
+        if not isinstance(blit, (bool, np.bool_)):
+            raise TypeError(f"blit: must be a bool, got {blit!r}")
         scene_cls, projection = _SCENES[kind]
         self.human = human
         self.fps = float(fps)
@@ -440,6 +551,7 @@ class SceneRenderer:
             self.fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=1.0)
         self.scene = scene_cls(ax, params)
         self._shown = False
+        self._blitter = _Blitter(self.fig, ax) if bool(blit) and not human else None
 
     def frame(self, geometry: dict, *, followed=None, active=(), t=None, status=None) -> NDArray[np.uint8] | None:
         """Draw one frame: uint8 (height, width, 3), or None in human mode (``status``: see the scenes' ``update``).
@@ -451,7 +563,11 @@ class SceneRenderer:
             raise RuntimeError("SceneRenderer.frame: the renderer was closed; make a new one")
         self.scene.update(geometry, followed=followed, active=active, t=t, status=status)
         if not self.human:
-            return figure_to_rgb(self.fig)
+            if self._blitter is None or not self._blitter.can_blit():
+                return figure_to_rgb(self.fig)
+            self._blitter.draw()
+            rgba = np.asarray(self.fig.canvas.buffer_rgba())
+            return np.ascontiguousarray(rgba[..., :3])
         self.fig.canvas.draw()
         if _interactive_backend():
             import matplotlib.pyplot as plt
@@ -469,6 +585,7 @@ class SceneRenderer:
 
             plt.close(self.fig)
         self.fig = None
+        self._blitter = None
 
 
 def render_rgb(
