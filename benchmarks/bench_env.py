@@ -38,19 +38,11 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tpsm_envs  # noqa: E402
-from tpsm_envs._machine import cpu_name  # noqa: E402
+from tpsm_envs._machine import cpu_name, pin_one_core  # noqa: E402
 from tpsm_envs.envs import ENV_IDS  # noqa: E402
 
 TARGETS = {"tpsm_envs/PlanarBarCarry-v0": 10_000, "tpsm_envs/PumaBarCarry-v0": 2_000}
 RESULTS = Path(__file__).resolve().parent / "results" / "env.json"
-
-
-def _pin_one_core() -> str:
-    if hasattr(os, "sched_setaffinity"):
-        cpu = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpu})
-        return f"cpu {cpu}"
-    return "not pinned"
 
 
 def bench(env_id: str, backend: str, seconds: float, max_steps: int, seed: int = 0) -> dict:
@@ -148,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="runs per environment (the median is reported)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON output")
     args = parser.parse_args(argv)
-    pinned = _pin_one_core()
+    pinned = pin_one_core()
     load_before = os.getloadavg()
     rows = [
         median_of([bench(env_id, args.backend, args.seconds, args.max_steps) for _ in range(args.repeats)])

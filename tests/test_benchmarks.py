@@ -52,6 +52,22 @@ def test_bench_env_writes_every_figure(tmp_path, monkeypatch, capsys):
     assert "steps/s" in capsys.readouterr().out
 
 
+def test_bench_render_compares_kept_and_whole_draws(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "render.json"
+    _run(
+        "bench_render.py",
+        ["--frames", "3", "--repeats", "1", "--width", "160", "--height", "120", "--out", str(out)],
+        monkeypatch,
+    )
+    rows = json.loads(out.read_text())["results"]
+    assert [r["env_id"] for r in rows] == ["tpsm_envs/PlanarBarCarry-v0", "tpsm_envs/PumaBarCarry-v0"]
+    for r in rows:
+        assert r["identical"] is True and r["frames"] == 3 and (r["width"], r["height"]) == (160, 120)
+        assert r["speedup"] == pytest.approx(r["full_ms_per_frame"] / r["blit_ms_per_frame"])
+        assert r["blit_frame_in_steps"] == pytest.approx(r["blit_ms_per_frame"] / r["step_ms"])
+    assert "identical" in capsys.readouterr().out
+
+
 def test_puma_readings_grid_scores_each_combination():
     """The study behind docs/reproduction.md: the default is 14 of 15 (qdot_B), and the
     paper's damping with the Appendix's switching keeps qdot_B near 2 rad/s but breaks

@@ -189,3 +189,23 @@ def test_reproduction_pages_lambda_2_table_is_the_committed_sweep():
         ea = r["max_abs_e_after_obstacle"]
         assert cells[4].replace("*", "") == f"{1e3 * ea[0]:.2f}, {ea[1]:.3f}"
         assert cells[5] == f"{r['passed']} of {r['of']}"
+
+
+def test_envs_pages_render_table_is_the_committed_benchmark():
+    """docs/envs.md's frame times are the run of benchmarks/results/render.json (outside the
+    brackets), and that run found the kept-decoration frames identical to whole draws."""
+    root = Path(__file__).resolve().parents[1]
+    data = json.loads((root / "benchmarks" / "results" / "render.json").read_text())
+    doc = (root / "docs" / "envs.md").read_text()
+    for r in data["results"]:
+        assert r["identical"] is True
+        name = r["env_id"].split("/")[1]
+        line = next(row for row in doc.splitlines() if row.startswith(f"| {name} |"))
+        cells = [c.split(" (")[0].strip() for c in line.strip("|").split("|")]
+        assert cells[1:6] == [
+            f"{r['blit_ms_per_frame']:.2f}",
+            f"{r['full_ms_per_frame']:.2f}",
+            f"{r['speedup']:.1f}",
+            f"{r['step_ms']:.3f}",
+            f"{r['blit_frame_in_steps']:.0f} / {r['full_frame_in_steps']:.0f}",
+        ]

@@ -6,6 +6,7 @@ host CPU, and a chaotic run can follow another path on another one.
 
 from __future__ import annotations
 
+import os
 import platform
 from pathlib import Path
 
@@ -28,3 +29,16 @@ def cpu_name() -> str:
         return f"{name} ({llvm.get_host_cpu_name()})"
     except Exception:  # llvmlite missing or too old: the model name alone
         return name
+
+
+def pin_one_core() -> str:
+    """Pin the process to the lowest CPU it may run on (a benchmark's timings on one core).
+
+    Returns:
+        ``"cpu N"``, or ``"not pinned"`` where the OS has no affinity call.
+    """
+    if hasattr(os, "sched_setaffinity"):
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        return f"cpu {cpu}"
+    return "not pinned"
