@@ -613,12 +613,13 @@ def test_info_reports_the_shield(env_id):
         "max_abs_sigma_eq",
         "abort",
         "reason",
+        "stop_rows",
         "amplitude",
     }
     for i in (info, step_info):
         assert set(i["shield"]) == keys
         assert i["shield"]["phi"].shape == (len(env.unwrapped.row_names),)
-        assert i["shield"]["abort"] is False and i["shield"]["reason"] == ""
+        assert i["shield"]["abort"] is False and i["shield"]["reason"] == "" and i["shield"]["stop_rows"] == ()
         assert i["shield"]["amplitude"] == 1.0  # the paper's start: eq. (27) as written
     assert {"t", "s", "progress", "tracking_error", "reward_terms", "cost", "cost_terms", "ticks", "is_success"} <= set(
         step_info

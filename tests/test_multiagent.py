@@ -490,6 +490,7 @@ def test_infos_per_agent_cost_and_shield(scenario):
         "max_abs_sigma_eq",
         "abort",
         "reason",
+        "stop_rows",
         "amplitude",
     }
 

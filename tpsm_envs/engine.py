@@ -298,6 +298,23 @@ class Engine(ABC):
     def reason(self) -> str:
         """Why the safe stop happened ('' if none)."""
 
+    @property
+    @abstractmethod
+    def stop_rows(self) -> NDArray[np.bool_]:
+        """The level-1 rows behind the latched safe stop, shape (m1,) bool (all False while
+        none is latched; names: ``scenario.supervisor.level1.row_names``).
+
+        For ``level1_infeasible`` the active set of the solve that missed level 1, for
+        ``excursion`` the rows beyond the excursion limit, for ``nonfinite`` the rows whose
+        phi or L_g phi is not finite (none when the state or a lower level was): see
+        :attr:`~tpsm_envs.supervisor.TickInfo.stop_rows`.
+        """
+
+    def stop_row_names(self) -> list[str]:
+        """The names of :attr:`stop_rows` (empty while no stop is latched)."""
+        names = self.scenario.supervisor.level1.row_names
+        return [name for name, hit in zip(names, self.stop_rows, strict=True) if hit]
+
     @abstractmethod
     def get_state(self) -> dict:
         """A deep copy of the full engine state (for snapshots and tests)."""
@@ -356,6 +373,11 @@ class ReferenceEngine(Engine):
     @property
     def reason(self) -> str:
         return self._state.reason
+
+    @property
+    def stop_rows(self) -> NDArray[np.bool_]:
+        rows = self._state.stop_rows
+        return np.zeros(self.m, dtype=bool) if rows is None else np.array(rows, dtype=bool)
 
     def get_state(self) -> dict:
         return {

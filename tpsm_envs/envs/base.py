@@ -637,9 +637,10 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         sigma_eq,
         reason,
         amplitude,
+        stop_rows=(),
     ) -> dict[str, Any]:
         """``info["shield"]`` (see the class docstring), from values already of their types:
-        Python float / bool / str, ``phi`` an array of its own."""
+        Python float / bool / str, ``phi`` an array of its own, ``stop_rows`` a tuple of names."""
         return {
             "active": names,
             "margins": margins,
@@ -654,6 +655,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "max_abs_sigma_eq": sigma_eq,
             "abort": bool(reason),
             "reason": reason,
+            "stop_rows": stop_rows,
             "amplitude": amplitude,
         }
 
@@ -832,6 +834,7 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             sigma_eq,
             reason,
             amplitude,
+            self._row_subset(self._engine.stop_rows) if reason else (),
         )
         self._drawn_active = names
         if self.render_mode is not None:

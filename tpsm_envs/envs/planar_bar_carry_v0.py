@@ -126,7 +126,10 @@ class PlanarBarCarryEnv(BarCarryEnv):
     (all rows, aligned with ``env.unwrapped.row_names``), ``max_excess``,
     ``intervention``, ``regulated`` (eq. 42 asked to slow down), ``f_ar``,
     ``f_ar_min``, ``max_sigma_ineq``, ``max_abs_sigma_eq``, ``abort``,
-    ``reason`` and ``amplitude`` (the largest level-1 switching amplitude of the
+    ``reason``, ``stop_rows`` (on and after the step a safe stop
+    latched, the names of the level-1 rows behind it, equalities included: the
+    rows of the solve that missed level 1, those beyond the excursion limit, or
+    the non-finite ones; else empty) and ``amplitude`` (the largest level-1 switching amplitude of the
     step in multiples of ``u_1+``: 1 is eq. (27) as written, more where a row's
     drift outran it and the ``max_amplitude`` ceiling raised it). ``info``
     also has ``t``, ``s``, ``progress``, ``tracking_error`` (unclipped),

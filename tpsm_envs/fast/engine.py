@@ -407,6 +407,7 @@ class BatchEngine:
             "reason": st[:, int(lay.ix[L.S_REASON])],
             "ticks": st[:, int(lay.ix[L.S_TICKS])],
             "phi_last": st[:, blk(L.S_PHI_LAST, m)],
+            "stop_rows": st[:, blk(L.S_STOP_ROWS, m)],
         }
         self._scalar_at = [(name, int(lay.ix[pos]), kind) for pos, name, kind in _SUMMARY_SCALARS]
         floats = [(name, pos) for name, pos, kind in self._scalar_at if kind is float]
@@ -493,6 +494,7 @@ class BatchEngine:
         f["reason"][c] = REASONS.index(sup.reason)
         f["ticks"][c] = sup.ticks
         f["phi_last"][c] = sup.phi_prev if phi is None else phi
+        f["stop_rows"][c] = 0.0 if sup.stop_rows is None else np.asarray(sup.stop_rows, dtype=bool)
 
     def supervisor_state(self, c: int) -> SupervisorState:
         """Copy c's supervisor memory as a :class:`~tpsm_envs.supervisor.SupervisorState`."""
@@ -510,6 +512,7 @@ class BatchEngine:
             aborted=bool(f["aborted"][c]),
             reason=REASONS[int(f["reason"][c])],
             ticks=int(f["ticks"][c]),
+            stop_rows=f["stop_rows"][c] != 0.0 if f["aborted"][c] != 0.0 else None,
         )
 
     def load_state(self, c: int, state: dict) -> None:
@@ -567,6 +570,12 @@ class BatchEngine:
     def reason(self) -> tuple[str, ...]:
         """Why each copy stopped ('' if it did not)."""
         return tuple(REASONS[int(r)] for r in self._fields["reason"])
+
+    @property
+    def stop_rows(self) -> NDArray[np.bool_]:
+        """The level-1 rows behind each copy's latched stop, shape (B, m) bool
+        (:attr:`Engine.stop_rows <tpsm_envs.engine.Engine.stop_rows>`)."""
+        return self._fields["stop_rows"] != 0.0
 
     # --------------------------------------------------------------- run
     def _advance(self, ticks: int, until_stopped: bool, recorder: Recorder | None) -> None:
@@ -842,6 +851,10 @@ class FastEngine(Engine):
     @property
     def reason(self) -> str:
         return REASONS[int(self._fields["reason"][0])]
+
+    @property
+    def stop_rows(self) -> NDArray[np.bool_]:
+        return self._fields["stop_rows"][0] != 0.0
 
     def get_state(self) -> dict:
         f = self._fields

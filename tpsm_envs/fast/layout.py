@@ -87,7 +87,10 @@ X_SPD, M_TASK = 98, 99
 #: solve's, 1 after the pure brake or on a non-finite tick), over the ticks (out, 1:
 #: ``peak_amplitude``) and per recorded tick (record, 1).
 W_AMP, O_AMP, R_AMP = 100, 101, 102
-N_INDEX = 103
+#: Block of st[c] (m, 0/1): the level-1 rows behind the latched safe stop
+#: (:attr:`~tpsm_envs.supervisor.SupervisorState.stop_rows`; zeros while none is latched).
+S_STOP_ROWS = 103
+N_INDEX = 104
 
 # ------------------------------------------------------ kernel variants
 #: The kernel variant, the last argument of :func:`tpsm_envs.fast.tick.run`: a tuple
@@ -188,7 +191,7 @@ class Layout:
         ix[[P_K1, P_LIMIT, P_W2, P_DIST, P_GEO]] += N_SCALARS
         st = [(S_Q, n), (S_QDOT, n), (S_T, 1), (S_S, 1), (S_FAR, 1), (S_PHI_PREV, m), (S_VREF_PREV, k)]
         st += [(S_VDOT_PREV, k), (S_JAC_PREV, k * n), (S_QDDOT_PREV, n), (S_LGX_PREV, m)]
-        st += [(S_ABORTED, 1), (S_REASON, 1), (S_TICKS, 1), (S_PHI_LAST, m)]
+        st += [(S_ABORTED, 1), (S_REASON, 1), (S_TICKS, 1), (S_PHI_LAST, m), (S_STOP_ROWS, m)]
         ix[SIZE_ST] = _blocks(ix, st)
         scalars = [O_TICKS, O_N_INT, O_T, O_S, O_S0, O_DS, O_FAR, O_FAR_MIN, O_REGULATED, O_INTERVENTION]
         scalars += [O_MAX_EXCESS, O_MAX_SIG_IN, O_MAX_SIG_EQ, O_E_SQ, O_MAX_QD, O_ABORTED, O_REASON]

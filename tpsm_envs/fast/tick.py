@@ -437,6 +437,7 @@ def solve_or_brake(sh, prm, qdot, aborted, st, w):
                 return residual
             st.aborted[0] = 1.0
             st.reason[0] = reason
+            stop_rows(sh, sp, reason, w, st.stop_rows)
             keep = _KEEP_STATIC
         elif residual <= tol:
             return residual
@@ -471,6 +472,25 @@ def abort_reason(sh, sp, phi, residual):
         if excess > sp[MAX_EXC]:
             return REASON_EXCURSION
     return REASON_NONE
+
+
+@kernel
+def stop_rows(sh, sp, reason, w, out):
+    """The level-1 rows behind a stop of ``reason`` into ``out`` (m, 0/1;
+    ``Supervisor._stop_cause``): for REASON_LEVEL1 the active set of the solve that missed
+    level 1 (``w.active`` before the brake's solve), for REASON_EXCURSION the rows beyond the
+    excursion limit, for REASON_NONFINITE the rows whose phi or L_g phi is not finite."""
+    n = w.lg.shape[1]
+    for i in range(sh.m):
+        if reason == REASON_LEVEL1:
+            hit = w.active[i] != 0.0
+        elif reason == REASON_EXCURSION:
+            hit = (abs(w.phi[i]) if sh.eq[i] else w.phi[i]) > sp[MAX_EXC]
+        else:
+            hit = not math.isfinite(w.phi[i])
+            for j in range(n):
+                hit = hit or not math.isfinite(w.lg[i, j])
+        out[i] = 1.0 if hit else 0.0
 
 
 # ------------------------------------------------------------------- tick
@@ -525,6 +545,7 @@ def tick(sh, prm, st, speed, offset, w):
         if st.aborted[0] == 0.0:
             st.aborted[0] = 1.0
             st.reason[0] = REASON_NONFINITE
+            stop_rows(sh, sp, REASON_NONFINITE, w, st.stop_rows)
         joint_brake(sp, qdot, qddot)
         w.amp[0] = 1.0
     if st.aborted[0] != 0.0:

@@ -30,10 +30,12 @@ Shared = namedtuple(
 Params = namedtuple("Params", "sp k1 limit w2 dist geo")
 
 #: One copy's state: q, qdot (n); t, s, f_ar (1-element views); the memories; the
-#: abort latch, reason code and tick count (1-element views); the engine's last phi.
+#: abort latch, reason code and tick count (1-element views); the engine's last phi; the
+#: rows behind the latched stop (m, 0/1).
 State = namedtuple(
     "State",
-    "q qdot t s f_ar phi_prev v_ref_prev vdot_ref_prev jac_prev qddot_prev lgx_prev aborted reason ticks phi_last",
+    "q qdot t s f_ar phi_prev v_ref_prev vdot_ref_prev jac_prev qddot_prev lgx_prev aborted reason ticks phi_last "
+    "stop_rows",
 )
 
 #: One copy's step summary (1-element views for the scalars, see the layout).
@@ -114,6 +116,7 @@ def state(row, ix):
         row[ix[L.S_REASON] : ix[L.S_REASON] + 1],
         row[ix[L.S_TICKS] : ix[L.S_TICKS] + 1],
         row[ix[L.S_PHI_LAST] : ix[L.S_PHI_LAST] + m],
+        row[ix[L.S_STOP_ROWS] : ix[L.S_STOP_ROWS] + m],
     )
 
 

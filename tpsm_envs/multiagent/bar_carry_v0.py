@@ -196,7 +196,7 @@ band, ``info[agent]["shield"]["max_excess"] > 0``, or a safe stop latched).
 ``info[agent]["shield"]`` is the single-agent shield report (``active``,
 ``margins``, ``active_last``, ``phi``, ``max_excess``, ``intervention``,
 ``regulated``, ``f_ar``, ``f_ar_min``, ``max_sigma_ineq``,
-``max_abs_sigma_eq``, ``abort``, ``reason``, ``amplitude``). ``info[agent]`` also has ``t``,
+``max_abs_sigma_eq``, ``abort``, ``reason``, ``stop_rows``, ``amplitude``). ``info[agent]`` also has ``t``,
 ``s``, ``progress``, ``tracking_error``, ``ticks``, ``is_success``,
 ``end_error`` (its own, unclipped, (d,) [m]), ``end_offset`` (its own
 ``delta_i`` [m]) and ``command`` (``speed`` and the coordination ``offset``,

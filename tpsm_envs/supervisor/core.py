@@ -195,6 +195,9 @@ class SupervisorState:
         aborted: A safe stop has been latched.
         reason: Why (one of :class:`AbortReason`).
         ticks: Ticks run so far.
+        stop_rows: The level-1 rows behind the latched stop, shape (m1,) bool
+            (:attr:`TickInfo.stop_rows` of the tick that latched it); None while no stop
+            is latched.
     """
 
     t: float
@@ -209,6 +212,7 @@ class SupervisorState:
     aborted: bool = False
     reason: str = AbortReason.NONE
     ticks: int = 0
+    stop_rows: NDArray[np.bool_] | None = None
 
     def copy(self) -> SupervisorState:
         """A deep copy."""
@@ -687,7 +691,7 @@ class Supervisor:
             reason = self._abort_reason(finite, residual, rows)
             if reason:
                 stop_rows, stop_residual = self._stop_cause(reason, rows, active), residual
-                state.aborted, state.reason = True, reason
+                state.aborted, state.reason, state.stop_rows = True, reason, stop_rows.copy()
                 state.f_ar = 0.0
                 if finite:
                     qddot, active, residual, peak = self._brake(ctx, rows, drift)
@@ -698,6 +702,7 @@ class Supervisor:
             if not state.aborted:
                 state.aborted, state.reason = True, AbortReason.NONFINITE
                 stop_rows, stop_residual = self._stop_cause(AbortReason.NONFINITE, rows, active), np.inf
+                state.stop_rows = stop_rows.copy()
             state.f_ar = 0.0
             qddot = self._joint_brake(qdot)
             residual, peak = np.inf, 1.0
