@@ -167,3 +167,28 @@ def test_the_environment_reports_the_stop_rows(backend):
     assert terminated and shield["reason"] == "excursion"
     assert isinstance(shield["stop_rows"], tuple) and shield["stop_rows"]
     assert list(shield["stop_rows"]) == env.unwrapped.engine.stop_row_names()
+
+
+def test_simulate_metrics_and_the_report_name_the_stop_rows():
+    """The Appendix as written on the 3R task (docs/reproduction.md, deviation 1): the safe stop is
+    an excursion of x_max[4], the end of robot 2's first link. The Trajectory, metrics.json and
+    report.md's tables say so; the committed planar report has it."""
+    from pathlib import Path
+
+    from tpsm_envs import simulate
+    from tpsm_envs.reproduce import _stop_text, metrics
+
+    tr = simulate(scenarios.make("planar", literal=True), duration=1.0)
+    assert tr.reason == AbortReason.EXCURSION and tr.stop_rows == ["x_max[4]"]
+    m = metrics(tr)
+    assert m["stop_rows"] == ["x_max[4]"]
+    assert (
+        _stop_text(m["reason"], m["stop_rows"], m["t_safe_stop"])
+        == f"excursion of x_max[4] at {m['t_safe_stop']:.3f} s"
+    )
+    assert _stop_text("", []) == "none" and _stop_text("nonfinite", []) == "nonfinite"
+    six = [f"rigid.{c}" for c in "Luvabg"]
+    assert _stop_text("level1_infeasible", six) == "level1_infeasible of rigid.L, rigid.u, rigid.v, +3 more"
+    report = (Path(__file__).resolve().parents[1] / "docs" / "reproduction" / "planar" / "report.md").read_text()
+    assert "| Appendix as written | none | excursion of x_max[4] at 0.603 s |" in report
+    assert simulate(scenarios.make("planar"), duration=0.2).stop_rows == []

@@ -153,6 +153,18 @@ def _live(tr: Trajectory) -> tuple[np.ndarray, float | None, float | None]:
     return live, t_stop, t_stall
 
 
+def _stop_text(reason: str, rows: list[str], t: float | None = None, most: int = 3) -> str:
+    """A safe stop in a report's table: ``"none"``, or the reason, the level-1 rows behind it (the
+    first ``most`` names, then how many more) and when it latched."""
+    if not reason:
+        return "none"
+    text = reason
+    if rows:
+        more = f", +{len(rows) - most} more" if len(rows) > most else ""
+        text += f" of {', '.join(rows[:most])}{more}"
+    return text if t is None else f"{text} at {_fmt(t)} s"
+
+
 def metrics(tr: Trajectory) -> dict[str, Any]:
     """Headline numbers of a run (the fields of ``metrics.json``).
 
@@ -163,11 +175,12 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         [rad/s]), ``max_active_level1`` (rows, equalities included),
         ``max_active_inequalities``, ``active_intervals`` (group -> list of
         [t_start, t_end]), ``band``, ``ticks``, ``wall_time_s``, ``us_per_tick``,
-        ``aborted`` / ``reason``, ``backend``, ``peak_amplitude`` (the largest
-        level-1 switching amplitude, multiples of u_1+: 1 when eq. 27 as written
-        was enough throughout, ``Trajectory.amplitude``); for the PUMA task also
-        ``max_abs_e_gamma`` [rad] and ``max_abs_e_after_obstacle`` (max abs
-        position [m] and angle [rad] error from frame 11, t = 9.09 s, on).
+        ``aborted`` / ``reason`` / ``stop_rows`` (the level-1 rows behind a safe stop),
+        ``backend``, ``peak_amplitude`` (the largest level-1 switching amplitude,
+        multiples of u_1+: 1 when eq. 27 as written was enough throughout,
+        ``Trajectory.amplitude``); for the PUMA task also ``max_abs_e_gamma`` [rad]
+        and ``max_abs_e_after_obstacle`` (max abs position [m] and angle [rad]
+        error from frame 11, t = 9.09 s, on).
         ``t_safe_stop`` and ``t_stall`` [s] (or None) are when a safe stop latched
         and when the path stalled for good; the paper's timeline (the 3R events
         and ``frac_f_ar_below_1``, None without such ticks) counts only the ticks
@@ -201,6 +214,7 @@ def metrics(tr: Trajectory) -> dict[str, Any]:
         "us_per_tick": float(tr.us_per_tick),
         "aborted": bool(tr.aborted[-1]),
         "reason": tr.reason,
+        "stop_rows": list(tr.stop_rows),
         "backend": tr.backend,
         "peak_amplitude": float(tr.amplitude.max()) if len(tr) else 1.0,
     }
@@ -368,7 +382,7 @@ def checks(m: dict, band_limit: float) -> list[Check]:
             f"band Ts*u1+ = {band:g}; passes up to {band_limit / band - 1:.0%} above it",
         ),
         Check("max sigma_1 (inequalities)", "<= 0", _fmt(m["max_sigma_ineq"]), m["max_sigma_ineq"] <= 1e-9, "<= 1e-9"),
-        Check("safe stop", "none", m["reason"] or "none", not m["aborted"]),
+        Check("safe stop", "none", _stop_text(m["reason"], m.get("stop_rows", [])), not m["aborted"]),
     ]
     if m["scenario"] == "puma":
         qa, qb = m["max_abs_qdot"]
@@ -679,6 +693,7 @@ def reproduce(
         k: {
             "t_end": v["metrics"]["t_end"],
             "reason": v["metrics"]["reason"],
+            "stop_rows": v["metrics"]["stop_rows"],
             "passed": sum(c["ok"] for c in v["checks"]),
             "of": len(v["checks"]),
         }
@@ -842,7 +857,7 @@ def _report(name: str, m: dict, results: list[Check], variants: dict) -> str:
             vm = variants[lab]["metrics"]
             passed = sum(c["ok"] for c in variants[lab]["checks"])
             total = len(variants[lab]["checks"])
-            stop = "none" if not vm["reason"] else f"{vm['reason']} at {_fmt(vm['t_safe_stop'])} s"
+            stop = _stop_text(vm["reason"], vm.get("stop_rows", []), vm["t_safe_stop"])
             stall = "no" if vm["t_stall"] is None else f"from {_fmt(vm['t_stall'])} s"
             lines.append(f"| {lab} | {_fmt(vm['t_end'])} | {stop} | {stall} | {passed} of {total} |")
     if "sweep" in m:

@@ -58,6 +58,8 @@ class Trajectory:
         e0: The tracking error at the start, ``v_ref(0) - v(q0)``, before the
             first tick moves s, shape (k,) (``e[0]`` is after it); None when
             not known.
+        stop_rows: Names of the level-1 rows behind the safe stop
+            (:attr:`~tpsm_envs.engine.Engine.stop_rows`; empty when none).
     """
 
     scenario: str
@@ -88,6 +90,7 @@ class Trajectory:
     wall_time_s: float = 0.0
     meta: dict = field(default_factory=dict)
     e0: NDArray[np.float64] | None = None
+    stop_rows: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -288,6 +291,7 @@ def simulate(
         scenario=scenario.name,
         e0=e0,
         reason=eng.reason,
+        stop_rows=eng.stop_row_names(),
         row_names=list(sup.level1.row_names),
         groups=dict(sup.level1.groups),
         equality=sup.level1.equality.copy(),
