@@ -414,6 +414,11 @@ def test_safe_stop_analysis_against_a_replay_written_here(monkeypatch):
     assert a["reason"] == "excursion" and a["step"] == res.steps
     assert a["latch_tick"] == latch
     assert a["latch_row"] == u.row_names[int(np.argmax(mag[latch]))]
+    # the rows behind the stop: those beyond the excursion limit on the latch tick (info's names)
+    assert a["stop_rows"] == [
+        n for n, x in zip(u.row_names, mag[latch], strict=True) if x > u.scenario.params.excursion_limit
+    ]
+    assert a["latch_row"] in a["stop_rows"]
     assert a["latch_excess"] == pytest.approx(excess[latch], rel=1e-12)
     # the stop excursion limit passed on the latch tick: phi > 10 bands
     assert mag[latch].max() > u.scenario.params.excursion_limit

@@ -375,7 +375,8 @@ class EpisodeResult:
             :data:`MAX_DETAILED`): ``step``, ``tick`` within it, ``t``, ``row``,
             ``excess``, ``phi``, ``ticks_beyond`` (ticks of the step beyond the band).
         terminated, truncated, success: How the episode ended.
-        abort: The safe stop, or None: ``reason``, ``step``, ``latch_tick``,
+        abort: The safe stop, or None: ``reason``, ``step``, ``stop_rows`` (the
+            environment's ``info["shield"]["stop_rows"]``), ``latch_tick``,
             ``latch_row`` (the row with the largest phi on it), ``latch_max_abs_qdot``,
             ``latch_excess`` (the excess of the tick that latched), ``stop_max_excess`` and
             ``stop_max_sigma_ineq`` (worst over the ticks after it, to rest),
@@ -682,6 +683,7 @@ def run_episode(spec: EpisodeSpec, config: StressConfig) -> EpisodeResult:
             if sh["abort"]:
                 res.abort = {
                     "step": res.steps,
+                    "stop_rows": list(sh["stop_rows"]),
                     **_analyse_stop(env, snapshot, action, eng.get_state(), config.stop_seconds),
                 }
                 if res.abort["reason"] != sh["reason"]:
