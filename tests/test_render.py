@@ -276,3 +276,26 @@ def test_a_figure_changed_beyond_the_scene_is_drawn_whole():
         assert np.array_equal(kept.frame(**call), whole.frame(**call))
     with pytest.raises(TypeError, match="blit: must be a bool"):
         render.SceneRenderer("planar", sc.params, blit="yes")
+
+
+def test_a_2d_artist_under_the_ticks_or_a_grid_is_drawn_whole():
+    """A 2D axes draws an artist whose zorder is at or below the axis' (1.5: ticks and grid)
+    before them; over a kept background it would cover the grid. Such a scene, or one with
+    the axis above the lines, falls back to whole draws, with the grid the same pixels."""
+    sc = scenarios.make("planar")
+    calls = _frame_calls("planar", sc, n=2)
+    for change in ("grid", "low artist", "axis above"):
+        kept = render.SceneRenderer("planar", sc.params, 320, 240)
+        whole = render.SceneRenderer("planar", sc.params, 320, 240, blit=False)
+        for r in (kept, whole):
+            ax = r.scene.ax
+            if change == "grid":
+                ax.grid(True, lw=3.0)
+            elif change == "low artist":
+                ax.plot([-3.0, 3.0], [0.0, 0.5], color="k", lw=4.0, zorder=1.0)
+            else:
+                ax.set_axisbelow(False)  # ticks and grid at zorder 2.5, above the links
+        expected_kept = change == "grid"  # the grid sits under every scene artist
+        assert kept._blitter.can_blit() is expected_kept, change
+        for call in calls:
+            assert np.array_equal(kept.frame(**call), whole.frame(**call)), change

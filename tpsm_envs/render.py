@@ -195,7 +195,9 @@ class PlanarScene:
         c = COLORS
         (self.x_limit,) = ax.plot([params.x_max] * 2, [y0, y1], ls="--", color=c["limit"], lw=1.0)
         (self.y_limit,) = ax.plot([x0, x1], [params.y_min] * 2, ls="--", color=c["limit"], lw=1.0)
-        ax.plot(ref[:, 0], ref[:, 1], color=c["reference"], lw=3.0, alpha=0.8, zorder=1)
+        # Below the other lines, above the axes' ticks and grid (zorder 1.5): a kept background
+        # (SceneRenderer's blit) holds those, so an artist under them would be drawn whole.
+        ax.plot(ref[:, 0], ref[:, 1], color=c["reference"], lw=3.0, alpha=0.8, zorder=1.6)
         (self.followed,) = ax.plot([], [], color=c["followed"], lw=1.0, zorder=2)
         self.links = [ax.plot([], [], color=c["link"], lw=2.0, zorder=3)[0] for _ in range(2)]
         (self.joints,) = ax.plot([], [], "o", color=c["joint"], ms=5, zorder=5)
@@ -420,11 +422,12 @@ class _Blitter:
     not change between frames, so they are drawn once with every artist of the axes hidden,
     kept as a pixel buffer, and each frame restores that buffer and draws the artists over it,
     in the order the axes' own draw would: on a 3D axes by that draw itself with the
-    decorations switched off, so that mplot3d still orders the collections by depth; on a
-    2D axes by zorder, the spines among the artists as :meth:`Axes.draw` has them (the
-    ticks point out of the axes, where its clipped artists cannot reach). The frame is then
-    the full draw's, pixel for pixel (``tests/test_render.py`` compares them). The buffer is
-    drawn again when the view, the limits, the figure size or its axes change.
+    decorations switched off (mplot3d draws them before every artist, and still orders the
+    collections by depth); on a 2D axes by zorder, the spines among the artists as
+    :meth:`Axes.draw` has them, which holds while every artist lies above the ticks and grid
+    (:meth:`can_blit`). The frame is then the full draw's, pixel for pixel
+    (``tests/test_render.py`` compares them). The buffer is drawn again when the view, the
+    limits, the figure size or its axes change.
     """
 
     def __init__(self, fig, ax) -> None:
@@ -461,8 +464,14 @@ class _Blitter:
         from matplotlib.image import AxesImage
 
         ax = self.ax
+        if self.is3d:
+            below = False
+        else:  # Axes.draw draws an artist with a zorder at or under the axis' before it
+            axis = max(ax.xaxis.get_zorder(), ax.yaxis.get_zorder())
+            below = any(a.get_zorder() <= axis for a in self._artists() if a.get_visible())
         return (
             len(self.fig.axes) == 1
+            and not below
             and ax.get_rasterization_zorder() is None
             and not any(isinstance(a, AxesImage) or a.get_rasterized() for a in ax.get_children())
         )
