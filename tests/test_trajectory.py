@@ -66,3 +66,15 @@ def test_simulate_runs_twice_the_full_speed_path_time_by_default():
     tr = tpsm_envs.simulate(sc, command=Command(speed=1.0 / 3.0))
     assert tr.t_end is None and not tr.aborted[-1]
     assert len(tr) == expected
+
+
+def test_the_progress_bar_writes_its_final_line_once(capsys):
+    """simulate(progress=True) ends its bar on the ticks run and the reason (here the path's end),
+    written once: a refresh before close() had written the final line twice into logs."""
+    from tpsm_envs import scenarios, simulate
+
+    simulate(scenarios.make("planar"), progress=True)
+    lines = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines() if line.strip()]
+    final = [line for line in lines if "path finished" in line]
+    assert len(final) == 1 and "12416/12416" in final[0]
+    assert lines[-1] == final[0]

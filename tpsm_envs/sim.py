@@ -280,8 +280,7 @@ def simulate(
         if bar.n < n_max:  # the path ended (or the brake came to rest) before the time limit
             bar.total = bar.n
             bar.set_postfix_str(eng.reason or "path finished", refresh=False)
-            bar.refresh()
-        bar.close()
+        bar.close()  # draws the final state once (a refresh before it wrote that line twice)
     sup = scenario.supervisor
     tracking = sup.tracking
     v0, _ = tracking.coordination(sup.context(scenario.q0, scenario.qdot0, 0.0))
