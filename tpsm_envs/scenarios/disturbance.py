@@ -59,7 +59,7 @@ class SinusoidalDisturbance:
 
         Raises:
             ConfigurationError: naming ``n``, ``disturbance_amplitude`` or
-                ``max_frequency`` (a finite number >= 0.2 Hz).
+                ``max_frequency`` (a finite number >= 0.2 Hz whose ``2 pi f`` is finite).
         """
         if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ConfigurationError("n", f"must be an integer >= 1 (the number of joints), got {shown(n)}")
@@ -69,6 +69,10 @@ class SinusoidalDisturbance:
             raise ConfigurationError(
                 "max_frequency", f"must be a finite number >= 0.2 [Hz], got {shown(max_frequency)}"
             )
+        with np.errstate(over="ignore"):  # the draws are <= max_frequency: the check of __post_init__, named here
+            overflows = not np.isfinite(2 * np.pi * np.float64(max_frequency))
+        if overflows:
+            raise ConfigurationError("max_frequency", f"is too large (2 pi f overflows), got {shown(max_frequency)}")
         return cls(
             amplitude=(float(amplitude),) * n,
             frequency=tuple(rng.uniform(0.2, max_frequency, n)),
