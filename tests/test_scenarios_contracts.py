@@ -8,9 +8,11 @@ environment contracts, the fast-engine derivatives and the renderers. 74 survive
 equivalent (rot-06: hypot(r21, r22) is cos(beta) as hypot(r00, r10) is; puma-03: a bool
 N_cp is 0 or 1, below the range's 2; puma-12: eq. (63) with -pi instead of +pi wraps to
 the same value; puma-20: Rz(-pi) is Rz(pi) to 1e-16; base-25: ``speed_limits`` without
-``.copy()`` is a fresh read-only array, which no caller writes). Each test here kills one
-or more of the other 69 (named in its docstring); the last one pins a defect this audit
-fixed.
+``.copy()`` is a fresh read-only array, which no caller writes). Of the other 69, four
+were killed by wider test files (base-50 and dist-16 by test_reliability, dist-11 and
+dist-12 by test_envs); the tests here kill the 65 real gaps plus dist-11 and dist-12
+(each names its mutants in its docstring; base-50 and dist-16, also named, are left to
+test_reliability); the last one pins a defect this audit fixed.
 
 Most survivors share three patterns. A parameter dataclass is documented to validate on
 construction, but ``scenarios.make`` re-checks many fields later (SupervisorConfig,
