@@ -57,16 +57,8 @@ def _scenes(env_id: str, frames: int, every: int, width: int, height: int, seed:
         step_time += time.perf_counter() - start
         steps += 1
         if steps % every == 0 or terminated or truncated:
-            eng = env.engine
-            calls.append(
-                {
-                    "geometry": env._geometry(),
-                    "followed": env._trace.view().copy(),
-                    "active": list(env._drawn_active),
-                    "t": eng.t,
-                    "status": f"safe stop: {eng.reason}" if eng.aborted else None,
-                }
-            )
+            call = env._frame_arguments()  # what env.render() draws
+            calls.append({**call, "followed": call["followed"].copy(), "active": list(call["active"])})
         if terminated or truncated:
             env.reset()
     kind, params = env.scenario_name, env._params

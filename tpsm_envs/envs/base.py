@@ -923,14 +923,19 @@ class BarCarryEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 human=self.render_mode == "human",
                 fps=self.metadata["render_fps"],
             )
+        return self._renderer.frame(**self._frame_arguments())
+
+    def _frame_arguments(self) -> dict[str, Any]:
+        """The keyword arguments of :meth:`SceneRenderer.frame <tpsm_envs.render.SceneRenderer.frame>`
+        for the current state (what :meth:`render` draws)."""
         eng = self._engine
-        return self._renderer.frame(
-            self._geometry(),
-            followed=self._trace.view(),
-            active=self._drawn_active,
-            t=eng.t,
-            status=f"safe stop: {eng.reason}" if eng.aborted else None,
-        )
+        return {
+            "geometry": self._geometry(),
+            "followed": self._trace.view(),
+            "active": self._drawn_active,
+            "t": eng.t,
+            "status": f"safe stop: {eng.reason}" if eng.aborted else None,
+        }
 
     def close(self) -> None:
         """Release the figure (the environment can still be used)."""
